@@ -1,0 +1,169 @@
+"""Command-line interface: a thin argparse front over the library.
+
+``template-descriptor describe MESH_OR_DIR... --template sphere --out FILE.npz``
+and ``template-descriptor demo`` live here; ``template`` / ``render``
+(:mod:`template_descriptor.cli_templates`) and ``benchmark``
+(:mod:`template_descriptor.cli_benchmark`) register their own subcommands.
+
+Errors of the library print as one line ``error: …`` on stderr with exit
+status 2 (a traceback only with ``--debug``); a batch in which some models
+failed writes the good ones and exits with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import re
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import TemplateDescriptorError
+
+log = logging.getLogger("template_descriptor")
+
+__all__ = ["main", "build_parser", "collect_mesh_paths"]
+
+_SUBCOMMAND_MODULES = ("cli_templates", "cli_benchmark")
+
+
+def _natural_key(p: Path):
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(p))]
+
+
+def collect_mesh_paths(inputs: list[str]) -> list[Path]:
+    """Mesh files from files and folders (folders searched recursively, natural order).
+
+    A path that does not exist is kept, so the batch reports it as a failure.
+    """
+    from .mesh import MESH_SUFFIXES
+
+    out: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted((q for q in p.rglob("*") if q.suffix.lower() in MESH_SUFFIXES and q.is_file()),
+                           key=_natural_key)
+            if not found:
+                log.warning("%s: no mesh files (%s) in this folder", p, ", ".join(MESH_SUFFIXES))
+            out.extend(found)
+        else:
+            out.append(p)
+    return out
+
+
+def _split_templates(values: list[str] | None) -> list[str]:
+    names: list[str] = []
+    for v in values or ["sphere"]:
+        names.extend(s for s in v.split(",") if s)
+    return names
+
+
+def add_mapping_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by the commands that compute descriptors."""
+    from .descriptor import DEFAULT_SHEPARD_SAMPLES, MAPPINGS
+
+    p.add_argument("--template", "-t", action="append", metavar="NAME_OR_FILE",
+                   help="template name or mesh file; repeat or comma-separate for several (default: sphere)")
+    p.add_argument("--mapping", "-m", choices=MAPPINGS, default="mean-value", help="mapping scheme (default: mean-value)")
+    p.add_argument("--alpha", type=float, default=2.0, help="Shepard exponent α (default: 2)")
+    p.add_argument("--samples", type=int, default=DEFAULT_SHEPARD_SAMPLES,
+                   help=f"Shepard surface samples per model (default: {DEFAULT_SHEPARD_SAMPLES})")
+    p.add_argument("--seed", type=int, default=0, help="seed of the Shepard samples (default: 0)")
+    p.add_argument("--tolerance", type=float, default=0.0,
+                   help="mean-value far-field tolerance, relative; 0 = exact (default: 0)")
+    p.add_argument("--harmonics", "-N", type=int, default=20, help="coefficients per template, N (default: 20)")
+
+
+def _templates_from_args(args):
+    from .template import Template
+
+    return [Template.load(t, n_harmonics=args.harmonics) for t in _split_templates(args.template)]
+
+
+def _cmd_describe(args) -> int:
+    from .descriptor import describe_many
+    from .storage import save_descriptors
+
+    if args.tolerance < 0:
+        raise TemplateDescriptorError(f"--tolerance must be >= 0, got {args.tolerance}")
+    templates = _templates_from_args(args)
+    paths = collect_mesh_paths(args.inputs)
+    if not paths:
+        raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
+    res = describe_many(paths, templates, args.mapping, alpha=args.alpha, n_samples=args.samples, seed=args.seed,
+                        tolerance=args.tolerance, cache_dir=args.cache, progress=not args.no_progress)
+    params = dict(alpha=args.alpha, n_samples=args.samples, seed=args.seed, tolerance=args.tolerance)
+    save_descriptors(args.out, res.descriptors, res.names, templates=[t.name for t in templates],
+                     mapping=args.mapping, N=args.harmonics, failures=res.failures, params=params)
+    for name, reason in res.failures:
+        print(f"error: {name}: {reason}", file=sys.stderr)
+    print(f"wrote {len(res.names)} descriptors ({res.descriptors.shape[1]} values each) to {args.out}"
+          + (f"; {len(res.failures)} models failed" if res.failures else ""), file=sys.stderr)
+    return 1 if res.failures else 0
+
+
+def _cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    return run_demo(templates=_split_templates(args.template), mapping=args.mapping, progress=not args.no_progress)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="template-descriptor",
+        description="Template Based Shape Descriptor (Rustamov 2009): describe, inspect templates, evaluate retrieval.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("describe", help="compute descriptors of meshes or folders of meshes")
+    p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
+    add_mapping_arguments(p)
+    p.add_argument("--out", "-o", required=True, help="output .npz file")
+    p.add_argument("--cache", metavar="DIR", help="per-model cache folder: reruns resume and skip finished models")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_describe)
+
+    p = sub.add_parser("demo", help="describe the bundled sample and print a leave-one-out nearest-neighbour table")
+    p.add_argument("--template", "-t", action="append", metavar="NAME_OR_FILE")
+    p.add_argument("--mapping", "-m", default="mean-value")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_demo)
+
+    for mod in _SUBCOMMAND_MODULES:
+        try:
+            m = importlib.import_module(f".{mod}", __package__)
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__package__}.{mod}":
+                raise
+            continue
+        m.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.debug else logging.WARNING,
+                        format="%(levelname)s: %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (TemplateDescriptorError, OSError, ValueError) as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,573 @@
+"""Triangle meshes: the :class:`Mesh` type, IO through libigl, checks and normalization.
+
+The paper assumes every model S (and every template T) is normalized: the
+origin moved to the surface's centre of mass, the axes rotated by continuous
+PCA (Vranić, Saupe, Richter 2001), and the mesh isotropically scaled to unit
+variance.  :func:`normalize` does exactly that, with every moment integrated
+exactly over the triangles (not estimated from the vertices).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MeshError, MeshFormatError
+
+log = logging.getLogger(__name__)
+
+#: File suffixes :func:`load_mesh` reads (through libigl).
+MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl")
+
+#: Meshes with more vertices or faces than this are refused before allocation.
+MAX_ELEMENTS = 20_000_000
+
+__all__ = [
+    "Mesh",
+    "MESH_SUFFIXES",
+    "MAX_ELEMENTS",
+    "load_mesh",
+    "save_mesh",
+    "normalize",
+    "normalization_transform",
+    "face_areas",
+    "area_moments",
+    "edge_manifold_report",
+    "is_closed_manifold",
+    "require_closed_manifold",
+    "connected_components",
+    "sphere_mesh",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A triangle mesh: ``vertices`` (n, 3) float64 and ``faces`` (m, 3) int64.
+
+    Parameters
+    ----------
+    vertices : (n, 3) array_like of float
+        Vertex positions.
+    faces : (m, 3) array_like of int
+        Triangles as 0-based vertex indices, counter-clockwise seen from outside.
+    name : str, optional
+        A label (the file stem when loaded from a file).
+
+    Notes
+    -----
+    Construction validates once (shapes, finite coordinates, indices in range)
+    and raises :class:`~template_descriptor.errors.MeshError` with a message
+    saying what is wrong; code inside the library then trusts the arrays.
+    The arrays are made read-only so a ``Mesh`` can be shared and cached.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    >>> F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> Mesh(V, F).n_faces
+    4
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        V, F = _validate_arrays(self.vertices, self.faces, self.name)
+        object.__setattr__(self, "vertices", V)
+        object.__setattr__(self, "faces", F)
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def V(self) -> np.ndarray:  # libigl-style short names
+        return self.vertices
+
+    @property
+    def F(self) -> np.ndarray:
+        return self.faces
+
+    def face_areas(self) -> np.ndarray:
+        """Areas of the faces, (m,)."""
+        return face_areas(self.vertices, self.faces)
+
+    @property
+    def area(self) -> float:
+        return float(self.face_areas().sum())
+
+    def copy_with(self, vertices: np.ndarray | None = None, faces: np.ndarray | None = None) -> "Mesh":
+        """A new mesh with some arrays replaced."""
+        return Mesh(
+            self.vertices if vertices is None else vertices,
+            self.faces if faces is None else faces,
+            self.name,
+        )
+
+    def __repr__(self) -> str:
+        label = f" {self.name!r}" if self.name else ""
+        return f"<Mesh{label}: {self.n_vertices} vertices, {self.n_faces} faces>"
+
+
+def _validate_arrays(vertices, faces, name: str = "") -> tuple[np.ndarray, np.ndarray]:
+    what = f"mesh {name!r}" if name else "mesh"
+    try:
+        V = np.array(vertices, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise MeshError(f"{what}: vertices are not numeric ({exc})") from None
+    F_in = np.asarray(faces)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise MeshError(f"{what}: vertices must have shape (n, 3), got {V.shape}")
+    if F_in.ndim != 2 or F_in.shape[1] != 3:
+        raise MeshError(f"{what}: faces must have shape (m, 3) (triangles), got {F_in.shape}")
+    if V.shape[0] > MAX_ELEMENTS or F_in.shape[0] > MAX_ELEMENTS:
+        raise MeshError(f"{what}: {V.shape[0]} vertices / {F_in.shape[0]} faces exceed the limit of {MAX_ELEMENTS}")
+    if V.shape[0] == 0 or F_in.shape[0] == 0:
+        raise MeshError(f"{what}: it has {V.shape[0]} vertices and {F_in.shape[0]} faces; a mesh needs both")
+    if F_in.size and not np.issubdtype(F_in.dtype, np.integer):
+        if not np.all(np.isfinite(F_in)) or not np.all(np.equal(np.mod(F_in, 1), 0)):
+            raise MeshError(f"{what}: face indices must be integers")
+    F = np.array(F_in, dtype=np.int64, copy=True)
+    bad = ~np.isfinite(V).all(axis=1)
+    if bad.any():
+        raise MeshError(
+            f"{what}: {int(bad.sum())} vertices have NaN or infinite coordinates "
+            f"(first: vertex {int(np.flatnonzero(bad)[0])}); repair or remove them"
+        )
+    if F.min() < 0 or F.max() >= V.shape[0]:
+        raise MeshError(
+            f"{what}: face indices must lie in [0, {V.shape[0] - 1}], found range "
+            f"[{int(F.min())}, {int(F.max())}]"
+        )
+    V.setflags(write=False)
+    F.setflags(write=False)
+    return V, F
+
+
+# --------------------------------------------------------------------------- IO
+
+
+def load_mesh(path: str | os.PathLike, *, drop_unreferenced: bool = True) -> Mesh:
+    """Read a triangle mesh (OFF, OBJ, PLY, STL) through libigl.
+
+    Polygon faces (e.g. OFF quads) are triangulated by libigl.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The mesh file.
+    drop_unreferenced : bool, default True
+        Remove vertices that no face uses (with a warning in the log).
+
+    Returns
+    -------
+    Mesh
+        With ``name`` set to the file stem.
+
+    Raises
+    ------
+    MeshFormatError
+        If the file is missing, empty, of an unknown format, or cannot be parsed.
+    MeshError
+        If it parses but is not a valid mesh (NaN, bad indices, no faces, ...).
+    """
+    import igl
+
+    p = Path(path)
+    if not p.exists():
+        raise MeshFormatError(f"{p}: no such file")
+    if p.is_dir():
+        raise MeshFormatError(f"{p}: is a folder, not a mesh file")
+    suffix = p.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise MeshFormatError(f"{p}: unknown mesh format {suffix!r}; readable formats are {', '.join(MESH_SUFFIXES)}")
+    size = p.stat().st_size
+    if size == 0:
+        raise MeshFormatError(f"{p}: the file is empty")
+    if suffix == ".off":
+        _check_off_header(p)
+    try:
+        V, F = igl.read_triangle_mesh(str(p))
+    except (RuntimeError, ValueError) as exc:
+        raise MeshFormatError(f"{p}: cannot be read as {suffix[1:].upper()} (truncated or not a mesh file: {exc})") from None
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    if V.ndim != 2 or V.shape[0] == 0 or F.ndim != 2 or F.shape[0] == 0:
+        raise MeshFormatError(f"{p}: no triangles were read (empty or truncated file)")
+    if drop_unreferenced:
+        V, F = _drop_unreferenced(V, F, str(p))
+    return Mesh(V, F, name=p.stem)
+
+
+def _check_off_header(p: Path) -> None:
+    """Validate the OFF header and counts before libigl allocates anything."""
+    with open(p, "rb") as fh:
+        head = fh.read(4096)
+    try:
+        text = head.decode("ascii")
+    except UnicodeDecodeError:
+        raise MeshFormatError(f"{p}: not an ASCII OFF file (binary or non-text content)") from None
+    tokens = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            tokens.extend(line.split())
+        if len(tokens) >= 4:
+            break
+    if not tokens:
+        raise MeshFormatError(f"{p}: the file holds no OFF header")
+    first = tokens[0]
+    rest = tokens[1:]
+    if first.upper() not in ("OFF", "NOFF", "COFF", "CNOFF") and not first.upper().endswith("OFF"):
+        if first.upper().startswith("OFF") and len(first) > 3:  # "OFF8 6 0" style
+            rest = [first[3:]] + rest
+        else:
+            raise MeshFormatError(f"{p}: first token must be 'OFF', got {first[:20]!r}")
+    try:
+        nv, nf = int(rest[0]), int(rest[1])
+    except (IndexError, ValueError):
+        raise MeshFormatError(f"{p}: OFF header must give vertex and face counts") from None
+    if nv < 0 or nf < 0:
+        raise MeshFormatError(f"{p}: negative counts in OFF header ({nv}, {nf})")
+    if nv > MAX_ELEMENTS or nf > MAX_ELEMENTS:
+        raise MeshFormatError(f"{p}: OFF header announces {nv} vertices / {nf} faces, above the limit of {MAX_ELEMENTS}")
+    # Each vertex line needs at least 6 bytes ("0 0 0\n"), each face at least 8.
+    if 6 * nv + 8 * nf > p.stat().st_size:
+        raise MeshFormatError(f"{p}: truncated: the header announces {nv} vertices and {nf} faces but the file is too short")
+
+
+def _drop_unreferenced(V: np.ndarray, F: np.ndarray, label: str) -> tuple[np.ndarray, np.ndarray]:
+    used = np.zeros(V.shape[0], dtype=bool)
+    Fc = F[(F >= 0).all(axis=1) & (F < V.shape[0]).all(axis=1)]
+    used[Fc.ravel()] = True
+    if used.all() or Fc.shape[0] != F.shape[0]:
+        return V, F  # nothing to drop (or bad indices: left for validation to report)
+    n_drop = int((~used).sum())
+    log.warning("%s: dropped %d unreferenced vertices", label, n_drop)
+    remap = np.cumsum(used) - 1
+    return V[used], remap[F]
+
+
+def save_mesh(path: str | os.PathLike, mesh: Mesh | tuple[np.ndarray, np.ndarray]) -> Path:
+    """Write a mesh (format from the suffix) through libigl; returns the path."""
+    import igl
+
+    V, F = (mesh.vertices, mesh.faces) if isinstance(mesh, Mesh) else mesh
+    p = Path(path)
+    if p.suffix.lower() not in MESH_SUFFIXES:
+        raise MeshFormatError(f"{p}: cannot write format {p.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    ok = igl.write_triangle_mesh(str(p), np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int64))
+    if ok is False:
+        raise MeshFormatError(f"{p}: libigl could not write the mesh")
+    return p
+
+
+# ------------------------------------------------------------------- geometry
+
+
+def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Triangle areas.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    (m,) float64
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
+def area_moments(V: np.ndarray, F: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Exact surface moments of a triangle mesh.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    area : float
+        Total area A = ∫_S dA.
+    centroid : (3,) float64
+        Centre of mass (1/A) ∫_S x dA.
+    second : (3, 3) float64
+        Second moment (1/A) ∫_S (x - centroid)(x - centroid)ᵀ dA.
+
+    Notes
+    -----
+    Over a triangle with vertices a, b, c and area A_t (barycentric integrals
+    ∫ λ_i λ_j dA = A_t (1 + δ_ij) / 12):
+    ∫ x dA = A_t (a + b + c) / 3 and
+    ∫ x xᵀ dA = A_t / 12 · (a aᵀ + b bᵀ + c cᵀ + s sᵀ), s = a + b + c.
+    """
+    A_t = face_areas(V, F)
+    A = float(A_t.sum())
+    if not np.isfinite(A) or A <= 0.0:
+        raise MeshError("surface area must be positive for normalization; the mesh has only zero-area faces")
+    P = V[F]  # (m, 3, 3)
+    centroid = (A_t[:, None] * P.sum(axis=1)).sum(axis=0) / (3.0 * A)
+    Q = P - centroid
+    s = Q.sum(axis=1)
+    second = np.einsum("t,tki,tkj->ij", A_t, Q, Q) + np.einsum("t,ti,tj->ij", A_t, s, s)
+    return A, centroid, second / (12.0 * A)
+
+
+def _third_moments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(1/A)∫_S x_k^3 dA for k = 0, 1, 2, exact (∫ x^3 = A_t/10 · h_3(x_a, x_b, x_c))."""
+    A_t = face_areas(V, F)
+    P = V[F]  # (m, 3 vertices, 3 coords)
+    a, b, c = P[:, 0, :], P[:, 1, :], P[:, 2, :]
+    h3 = (
+        a**3 + b**3 + c**3
+        + a * a * (b + c) + b * b * (a + c) + c * c * (a + b)
+        + a * b * c
+    )
+    return (A_t[:, None] * h3).sum(axis=0) / (10.0 * A_t.sum())
+
+
+#: Relative gap under which two PCA variances are treated as equal.
+PCA_DEGENERACY_TOL = 1e-6
+
+
+def normalization_transform(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The translation, rotation and scale that :func:`normalize` applies.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    centroid : (3,) float64
+        Area-weighted centre of mass (subtracted first).
+    axes : (3, 3) float64
+        Orthogonal matrix whose columns are the new x, y, z axes in the old
+        frame (new coordinates are ``(V - centroid) @ axes``); det may be -1.
+    scale : float
+        Factor applied last, 1 / σ with σ² = (1/A) ∫_S |x - centroid|² dA.
+
+    Notes
+    -----
+    *Axes.* Eigenvectors of the continuous covariance
+    C = (1/A) ∫_S (x - c)(x - c)ᵀ dA, ordered by decreasing variance.
+
+    *Degenerate variances.* When eigenvalues agree to a relative
+    ``PCA_DEGENERACY_TOL`` (a sphere, a cube, a rotationally symmetric vase),
+    PCA does not define the axes inside that eigenspace; the rule then keeps
+    the current coordinate axes: the basis of the eigenspace is the one
+    closest (orthogonal Procrustes) to the coordinate axes that span it best.
+    Hence :func:`normalize` is idempotent also for such meshes.
+
+    *Signs.* Each axis is oriented so the third moment (1/A)∫ x_k³ dA is
+    positive (the heavier tail points to +x_k).  Where that moment vanishes
+    (|m3| ≤ 1e-9 σ³, a symmetric shape) the axis keeps the sign that best
+    agrees with the current coordinate axis.
+    """
+    V = np.asarray(V, np.float64)
+    F = np.asarray(F, np.int64)
+    _, centroid, C = area_moments(V, F)
+    evals, evecs = np.linalg.eigh(C)
+    order = np.argsort(-evals, kind="stable")
+    evals, evecs = evals[order], evecs[:, order]
+    total = float(evals.sum())
+    if total <= 0:
+        raise MeshError("the surface has zero variance (all points coincide); it cannot be normalized")
+
+    # Keep the current axes inside degenerate eigenspaces.
+    axes = evecs.copy()
+    i = 0
+    while i < 3:
+        j = i + 1
+        while j < 3 and abs(evals[j - 1] - evals[j]) <= PCA_DEGENERACY_TOL * total:
+            j += 1
+        if j - i > 1:
+            U = evecs[:, i:j]  # (3, m) orthonormal basis of the eigenspace
+            weight = (U**2).sum(axis=1)  # how well each coordinate axis lies in it
+            chosen = np.sort(np.argsort(-weight, kind="stable")[: j - i])
+            E = np.eye(3)[:, chosen]
+            W, _, Zt = np.linalg.svd(U.T @ E)
+            axes[:, i:j] = U @ (W @ Zt)
+        i = j
+
+    # Sign rule: positive third moment, else agreement with the current axis.
+    sigma = np.sqrt(total)
+    m3 = _third_moments((V - centroid) @ axes, F)
+    for k in range(3):
+        if abs(m3[k]) > 1e-9 * sigma**3:
+            flip = m3[k] < 0
+        else:
+            flip = axes[np.argmax(np.abs(axes[:, k])), k] < 0
+        if flip:
+            axes[:, k] = -axes[:, k]
+    return centroid, axes, 1.0 / sigma
+
+
+def normalize(mesh: Mesh) -> Mesh:
+    """Normalize a mesh as the paper does: centre of mass, continuous PCA, unit variance.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Any mesh with positive area.
+
+    Returns
+    -------
+    Mesh
+        S' with the area-weighted centre of mass at the origin, the principal
+        axes of the continuous covariance along x, y, z by decreasing variance,
+        and σ² = (1/A) ∫_S |x|² dA = 1 (the *total* variance, i.e. the RMS
+        distance of the surface from its centre is 1).  When the rotation is a
+        reflection the faces are re-oriented so normals keep pointing outward.
+
+    Notes
+    -----
+    See :func:`normalization_transform` for the sign rule and for meshes
+    whose variances coincide.  ``normalize(normalize(S)) == normalize(S)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from template_descriptor.mesh import Mesh, normalize
+    >>> V = np.array([[0, 0, 0], [2, 0, 0], [0, 1, 0], [0, 0, 3]], float)
+    >>> F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> S = normalize(Mesh(V, F))
+    >>> bool(np.allclose(normalize(S).vertices, S.vertices))
+    True
+    """
+    centroid, axes, scale = normalization_transform(mesh.vertices, mesh.faces)
+    V = ((mesh.vertices - centroid) @ axes) * scale
+    F = mesh.faces
+    if np.linalg.det(axes) < 0:
+        F = F[:, [0, 2, 1]]
+    return Mesh(V, F, mesh.name)
+
+
+# ----------------------------------------------------------------- topology
+
+
+def _edges(F: np.ndarray) -> np.ndarray:
+    return np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=0)
+
+
+def edge_manifold_report(F: np.ndarray) -> dict:
+    """Counts that decide whether a triangle mesh is closed and edge-manifold.
+
+    Parameters
+    ----------
+    F : (m, 3) int
+
+    Returns
+    -------
+    dict
+        ``boundary_edges`` (edges with one face), ``nonmanifold_edges`` (more
+        than two faces), ``inconsistent_edges`` (two faces traversing the edge
+        in the same direction), ``degenerate_faces`` (repeated vertex index),
+        ``duplicate_faces`` (same vertex set twice).
+    """
+    F = np.asarray(F, np.int64)
+    E = _edges(F)
+    key = np.sort(E, axis=1)
+    uniq, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    # orientation: +1 if the directed edge goes from low to high index
+    direction = np.where(E[:, 0] < E[:, 1], 1, -1)
+    dir_sum = np.bincount(inv, weights=direction, minlength=uniq.shape[0])
+    two = counts == 2
+    degenerate = int(((F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])).sum())
+    fs = np.sort(F, axis=1)
+    n_dup = fs.shape[0] - np.unique(fs, axis=0).shape[0]
+    return {
+        "boundary_edges": int((counts == 1).sum()),
+        "nonmanifold_edges": int((counts > 2).sum()),
+        "inconsistent_edges": int((two & (dir_sum != 0)).sum()),
+        "degenerate_faces": degenerate,
+        "duplicate_faces": int(n_dup),
+    }
+
+
+def is_closed_manifold(F: np.ndarray) -> bool:
+    """True when every edge has exactly two consistently oriented faces and no face repeats."""
+    return not any(edge_manifold_report(F).values())
+
+
+def require_closed_manifold(mesh: Mesh, purpose: str = "mean-value interpolation") -> None:
+    """Raise :class:`MeshError` unless the mesh is closed and edge-manifold.
+
+    The message names the defect and the mappings that accept open meshes.
+    """
+    rep = edge_manifold_report(mesh.faces)
+    problems = [f"{v} {k.replace('_', ' ')}" for k, v in rep.items() if v]
+    if problems:
+        label = f"mesh {mesh.name!r}" if mesh.name else "mesh"
+        raise MeshError(
+            f"{label} is not a closed, edge-manifold, consistently oriented surface "
+            f"({', '.join(problems)}), which {purpose} needs; repair it "
+            f"(e.g. close holes) or use mapping='shepard' or mapping='projection', which accept it"
+        )
+
+
+def connected_components(F: np.ndarray, n_vertices: int | None = None) -> np.ndarray:
+    """Component label per vertex (faces sharing a vertex are connected); (n,) int."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as _cc
+
+    F = np.asarray(F, np.int64)
+    n = int(F.max()) + 1 if n_vertices is None else int(n_vertices)
+    E = _edges(F)
+    A = coo_matrix((np.ones(E.shape[0]), (E[:, 0], E[:, 1])), shape=(n, n))
+    _, labels = _cc(A, directed=False)
+    return labels
+
+
+# ----------------------------------------------------------------- primitives
+
+
+def sphere_mesh(n: int = 500, radius: float = 1.0) -> Mesh:
+    """A closed triangulated sphere with ``n`` nearly uniform vertices.
+
+    The vertices are a Fibonacci (golden-angle) point set on the sphere of the
+    given radius; the faces are their convex hull (scipy's Qhull), oriented
+    outward.  Deterministic: the same ``n`` always gives the same mesh.
+
+    Parameters
+    ----------
+    n : int, default 500
+        Number of vertices (>= 4).
+    radius : float, default 1.0
+
+    Returns
+    -------
+    Mesh
+    """
+    from scipy.spatial import ConvexHull
+
+    if n < 4:
+        raise ValueError(f"a sphere mesh needs at least 4 vertices, got n={n}")
+    i = np.arange(n, dtype=np.float64) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    V = radius * np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    F = ConvexHull(V).simplices.astype(np.int64)
+    # orient outward: the normal must point away from the origin (the centre)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
+    F[inward] = F[inward][:, [0, 2, 1]]
+    return Mesh(V, F, name="sphere")

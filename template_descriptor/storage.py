@@ -1,0 +1,185 @@
+"""Files: descriptor ``.npz`` output, the per-model descriptor cache, atomic writes.
+
+Everything is written atomically (a temporary file in the same folder, then
+``os.replace``), so an interrupted run leaves either nothing or the previous
+file.  Nothing is ever loaded with pickles (``allow_pickle=False``), and a
+cache entry is used only after its shape, dtype, package version and source
+checksum have been checked.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .errors import CacheError
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "atomic_savez",
+    "file_sha256",
+    "save_descriptors",
+    "load_descriptors",
+    "DescriptorCache",
+    "cache_params",
+]
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def atomic_savez(path: str | os.PathLike, **arrays: Any) -> Path:
+    """``np.savez`` to ``path`` atomically (temporary file + rename)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return p
+
+
+def save_descriptors(
+    path: str | os.PathLike,
+    descriptors: np.ndarray,
+    names: list[str],
+    *,
+    templates: list[str],
+    mapping: str,
+    N: int,
+    failures: list[tuple[str, str]] | None = None,
+    params: dict | None = None,
+) -> Path:
+    """Write a descriptor file readable with ``np.load(path, allow_pickle=False)``.
+
+    Fields: ``descriptors`` (n × N·k float64), ``names`` (n, unicode),
+    ``templates`` (k, unicode), ``mapping`` (str), ``N`` (int),
+    ``version`` (str), ``params`` (JSON str), ``failed_names`` and
+    ``failed_reasons`` (unicode, possibly empty).
+    """
+    failures = failures or []
+    return atomic_savez(
+        path,
+        descriptors=np.asarray(descriptors, dtype=np.float64),
+        names=np.array(names, dtype=np.str_).reshape(-1),
+        templates=np.array(templates, dtype=np.str_),
+        mapping=np.array(mapping),
+        N=np.array(int(N)),
+        version=np.array(__version__),
+        params=np.array(json.dumps(params or {}, sort_keys=True)),
+        failed_names=np.array([f[0] for f in failures], dtype=np.str_).reshape(-1),
+        failed_reasons=np.array([f[1] for f in failures], dtype=np.str_).reshape(-1),
+    )
+
+
+def load_descriptors(path: str | os.PathLike) -> dict:
+    """Read a file written by :func:`save_descriptors` (no pickles)."""
+    with np.load(path, allow_pickle=False) as z:
+        out = {k: z[k] for k in z.files}
+    for k in ("mapping", "version", "params"):
+        if k in out:
+            out[k] = str(out[k])
+    if "N" in out:
+        out["N"] = int(out["N"])
+    out["names"] = [str(s) for s in out.get("names", [])]
+    return out
+
+
+def cache_params(mapping: str, params: dict) -> dict:
+    """The parameters that matter for a mapping (others do not split the cache)."""
+    keep = {"mean-value": ("tolerance",), "shepard": ("alpha", "n_samples", "seed"), "projection": ()}[mapping]
+    return {"mapping": mapping, **{k: params[k] for k in keep}}
+
+
+class DescriptorCache:
+    """Per-(model, template, mapping, parameters, version) descriptor cache in a folder.
+
+    Parameters
+    ----------
+    folder : path
+        Created if missing.
+
+    Notes
+    -----
+    The key hashes the model file's SHA-256, the template's geometry and N,
+    the mapping parameters and the package version; an entry stores the
+    descriptor block with the version and the source checksum, and is used
+    only when all of these check out (else it is recomputed and replaced).
+    """
+
+    def __init__(self, folder: str | os.PathLike) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._sha: dict[Path, str] = {}
+
+    def _source_sha(self, source: Path) -> str:
+        p = source.resolve()
+        st = p.stat()
+        k = (p, st.st_mtime_ns, st.st_size)
+        if k not in self._sha:
+            self._sha[k] = file_sha256(p)
+        return self._sha[k]
+
+    def key(self, source: Path, template, params: dict) -> str:
+        payload = json.dumps(
+            {"source": self._source_sha(source), "template": template.fingerprint(), "params": params,
+             "version": __version__},
+            sort_keys=True,
+        )
+        return hashlib.sha256(payload.encode()).hexdigest()[:32]
+
+    def path(self, key: str) -> Path:
+        return self.folder / f"{key}.npz"
+
+    def get(self, key: str, source: Path, N: int) -> np.ndarray | None:
+        p = self.path(key)
+        if not p.is_file():
+            return None
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                d = z["descriptor"]
+                version, sha = str(z["version"]), str(z["source_sha256"])
+            if d.dtype != np.float64 or d.shape != (N,):
+                raise CacheError(f"shape {d.shape} / dtype {d.dtype}, expected ({N},) float64")
+            if version != __version__:
+                raise CacheError(f"written by version {version}, this is {__version__}")
+            if sha != self._source_sha(source):
+                raise CacheError("source checksum differs")
+            if not np.all(np.isfinite(d)):
+                raise CacheError("non-finite values")
+            return d
+        except (CacheError, OSError, ValueError, KeyError) as exc:
+            log.warning("cache entry %s ignored (%s); recomputing", p.name, exc)
+            return None
+
+    def put(self, key: str, descriptor: np.ndarray, source: Path) -> None:
+        atomic_savez(
+            self.path(key),
+            descriptor=np.asarray(descriptor, dtype=np.float64),
+            version=np.array(__version__),
+            source_sha256=np.array(self._source_sha(source)),
+        )

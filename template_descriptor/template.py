@@ -1,0 +1,235 @@
+"""The template T: a fixed closed surface, its manifold harmonics and its own feature f_T.
+
+A :class:`Template` holds the normalized template mesh and, computed once
+and cached, what the descriptor needs of it (paper §2.3): the first N
+eigenvalues λ and R-orthonormal eigenvectors φ of its Laplace–Beltrami
+operator, the Voronoi point areas R, and the template's own feature
+f_T(v) = |v| at its vertices.
+
+Bundled templates live in the top-level ``templates/`` folder of the source
+tree (installed as the package ``template_descriptor.templates``) as
+``NAME.off`` plus ``NAME.json``, the record of how each was made.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MeshError, TemplateError
+from .features import distance_to_origin
+from .harmonics import expand, manifold_harmonics
+from .mesh import MESH_SUFFIXES, Mesh, load_mesh, normalize, require_closed_manifold
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Template", "bundled_template_dir", "DEFAULT_N"]
+
+#: The paper's descriptor length per template.
+DEFAULT_N = 20
+
+
+def bundled_template_dir() -> Path:
+    """Folder holding the bundled ``NAME.off`` / ``NAME.json`` files (installed or in a checkout)."""
+    return Path(str(resources.files("template_descriptor.templates")))
+
+
+class Template:
+    """A template surface T with its manifold harmonics.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        A closed, edge-manifold triangle mesh.
+    name : str, optional
+        Defaults to ``mesh.name``.
+    n_harmonics : int, default 20
+        N, the number of eigenfunctions (descriptor length).
+    info : dict, optional
+        Provenance (source model, checksum, ...), as stored in ``NAME.json``.
+    normalize_mesh : bool, default True
+        Normalize T like the models (centre of mass, continuous PCA, unit
+        variance), as the paper does.  Normalization is idempotent, so an
+        already-normalized template is unchanged.
+
+    Attributes
+    ----------
+    vertices, faces : ndarray
+        The (normalized) template mesh.
+    eigenvalues : (N,) ndarray
+        λ_1 = 0 ≤ λ_2 ≤ … ≤ λ_N.
+    eigenvectors : (n, N) ndarray
+        φ, R-orthonormal: φᵀ R φ = I; sign rule of :func:`harmonics.fix_signs`.
+    areas : (n,) ndarray
+        R, the Voronoi point areas.
+    f_T : (n,) ndarray
+        The template's own feature |v| at its vertices.
+    scale : float
+        1 / (1ᵀ R φ_1) = 1 / sqrt(area): multiplies the coefficients so that
+        g ≡ 1 expands to (1, 0, …, 0).
+
+    Examples
+    --------
+    >>> T = Template.load("sphere")
+    >>> T.eigenvectors.shape
+    (500, 20)
+    """
+
+    def __init__(
+        self,
+        mesh: Mesh,
+        name: str = "",
+        n_harmonics: int = DEFAULT_N,
+        info: dict | None = None,
+        *,
+        normalize_mesh: bool = True,
+    ) -> None:
+        if not isinstance(mesh, Mesh):
+            raise TypeError(f"Template needs a Mesh, got {type(mesh).__name__}; use Mesh(V, F)")
+        self.name = name or mesh.name or "template"
+        try:
+            require_closed_manifold(mesh, purpose="a template (its Laplace–Beltrami basis)")
+        except MeshError as exc:
+            raise TemplateError(f"template {self.name!r}: {exc}") from None
+        n_harmonics = int(n_harmonics)
+        if not 1 <= n_harmonics < mesh.n_vertices:
+            raise TemplateError(
+                f"template {self.name!r}: n_harmonics must be between 1 and {mesh.n_vertices - 1}, got {n_harmonics}"
+            )
+        self.mesh = normalize(mesh) if normalize_mesh else mesh
+        self.n_harmonics = n_harmonics
+        self.info = dict(info or {})
+
+    # ---------------------------------------------------------------- data
+    @property
+    def vertices(self) -> np.ndarray:
+        return self.mesh.vertices
+
+    @property
+    def faces(self) -> np.ndarray:
+        return self.mesh.faces
+
+    @property
+    def n_vertices(self) -> int:
+        return self.mesh.n_vertices
+
+    @cached_property
+    def _basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        log.debug("computing %d manifold harmonics of template %r", self.n_harmonics, self.name)
+        return manifold_harmonics(self.vertices, self.faces, self.n_harmonics)
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        return self._basis[0]
+
+    @property
+    def eigenvectors(self) -> np.ndarray:
+        return self._basis[1]
+
+    @property
+    def areas(self) -> np.ndarray:
+        return self._basis[2]
+
+    @cached_property
+    def f_T(self) -> np.ndarray:
+        return distance_to_origin(self.vertices)
+
+    @cached_property
+    def scale(self) -> float:
+        return float(1.0 / (self.areas @ self.eigenvectors[:, 0]))
+
+    # ------------------------------------------------------------ operations
+    def expand(self, g: np.ndarray) -> np.ndarray:
+        """Scaled coefficients scale · (gᵀ R φ_1, …, gᵀ R φ_N) of a function g on T's vertices."""
+        g = np.asarray(g, dtype=np.float64)
+        if g.shape[0] != self.n_vertices:
+            raise ValueError(f"g has {g.shape[0]} values; template {self.name!r} has {self.n_vertices} vertices")
+        return self.scale * expand(g, self.eigenvectors, self.areas)
+
+    def with_harmonics(self, n_harmonics: int) -> "Template":
+        """The same template with another N (shares nothing mutable)."""
+        return Template(self.mesh, self.name, n_harmonics, self.info, normalize_mesh=False)
+
+    def fingerprint(self) -> str:
+        """A short hash of the template's geometry and N (used in cache keys)."""
+        import hashlib
+
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(self.vertices).tobytes())
+        h.update(np.ascontiguousarray(self.faces).tobytes())
+        h.update(str(self.n_harmonics).encode())
+        return h.hexdigest()[:16]
+
+    def __repr__(self) -> str:
+        return f"<Template {self.name!r}: {self.n_vertices} vertices, N={self.n_harmonics}>"
+
+    # --------------------------------------------------------------- loading
+    @classmethod
+    def load(cls, name_or_path: str | os.PathLike, n_harmonics: int = DEFAULT_N) -> "Template":
+        """A bundled template by name (``"sphere"``, ``"hand"``, …) or any closed mesh file.
+
+        Parameters
+        ----------
+        name_or_path : str or path-like
+            A bundled name (see :meth:`available`) or a mesh file path.
+        n_harmonics : int, default 20
+
+        Raises
+        ------
+        TemplateError
+            If the name is unknown and no such file exists, or the mesh is not
+            closed and edge-manifold.
+        """
+        key = str(name_or_path)
+        bundled = bundled_template_dir() / f"{key}.off"
+        if os.sep not in key and "/" not in key and bundled.is_file():
+            path, info = bundled, _read_info(bundled.with_suffix(".json"))
+        else:
+            path = Path(key)
+            if not path.is_file():
+                names = ", ".join(t["name"] for t in cls.available()) or "none"
+                raise TemplateError(
+                    f"no bundled template named {key!r} and no file at that path; bundled templates: {names}"
+                )
+            if path.suffix.lower() not in MESH_SUFFIXES:
+                raise TemplateError(f"{path}: not a mesh file (expected one of {', '.join(MESH_SUFFIXES)})")
+            info = _read_info(path.with_suffix(".json"))
+        mesh = load_mesh(path)
+        return cls(mesh, name=info.get("name", path.stem), n_harmonics=n_harmonics, info=info)
+
+    @staticmethod
+    def available() -> list[dict]:
+        """The bundled templates: a list of ``{name, source, n_vertices, path}``."""
+        out = []
+        for off in sorted(bundled_template_dir().glob("*.off")):
+            info = _read_info(off.with_suffix(".json"))
+            n_vertices = info.get("achieved_vertices")
+            if n_vertices is None:
+                with open(off) as fh:
+                    fh.readline()
+                    n_vertices = int(fh.readline().split()[0])
+            out.append(
+                {
+                    "name": info.get("name", off.stem),
+                    "source": info.get("source", ""),
+                    "n_vertices": int(n_vertices),
+                    "path": str(off),
+                }
+            )
+        return out
+
+
+def _read_info(path: Path) -> dict:
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        log.warning("%s: unreadable template record (%s); ignoring it", path, exc)
+        return {}

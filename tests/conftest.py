@@ -1,0 +1,24 @@
+"""Shared fixtures: benchmark data location (tests needing it skip when ../shared is absent)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+
+REPO = Path(__file__).resolve().parents[1]
+WATERTIGHT = Path(os.environ.get("TEMPLATE_DESCRIPTOR_DATA", REPO.parent / "shared" / "data" / "watertight"))
+
+
+@pytest.fixture(scope="session")
+def watertight() -> Path:
+    if not (WATERTIGHT / "off").is_dir():
+        pytest.skip(f"benchmark data not found at {WATERTIGHT}")
+    return WATERTIGHT
+
+
+def benchmark_model(watertight: Path, i: int) -> Path:
+    return watertight / "off" / f"{i}.off"
