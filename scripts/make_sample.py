@@ -17,6 +17,8 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from template_descriptor.datasets import read_cla, write_cla
 from template_descriptor.decimate import decimate_closed
 from template_descriptor.mesh import load_mesh, save_mesh
@@ -46,6 +48,8 @@ def main() -> None:
             src = data / "off" / f"{mid}.off"
             mesh = load_mesh(src)
             small = decimate_closed(mesh, args.faces)
+            # 6 decimals, as in the benchmark's own files, keep the sample small
+            small = small.copy_with(vertices=np.round(small.vertices, 6))
             save_mesh(out / f"{mid}.off", small)
             chosen[mid] = cls
             record.append({"id": mid, "class": cls, "source_sha256": file_sha256(src),

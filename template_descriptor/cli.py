@@ -93,8 +93,11 @@ def _cmd_describe(args) -> int:
     paths = collect_mesh_paths(args.inputs)
     if not paths:
         raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
+    from .storage import default_cache_dir
+
+    cache = None if args.no_cache else (args.cache or default_cache_dir() / "descriptors")
     res = describe_many(paths, templates, args.mapping, alpha=args.alpha, n_samples=args.samples, seed=args.seed,
-                        tolerance=args.tolerance, cache_dir=args.cache, progress=not args.no_progress)
+                        tolerance=args.tolerance, cache_dir=cache, progress=not args.no_progress)
     params = dict(alpha=args.alpha, n_samples=args.samples, seed=args.seed, tolerance=args.tolerance)
     save_descriptors(args.out, res.descriptors, res.names, templates=[t.name for t in templates],
                      mapping=args.mapping, N=args.harmonics, failures=res.failures, params=params)
@@ -124,7 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
     add_mapping_arguments(p)
     p.add_argument("--out", "-o", required=True, help="output .npz file")
-    p.add_argument("--cache", metavar="DIR", help="per-model cache folder: reruns resume and skip finished models")
+    p.add_argument("--cache", metavar="DIR",
+                   help="per-model cache folder, so an interrupted run resumes and reruns skip finished models "
+                        "(default: $TEMPLATE_DESCRIPTOR_CACHE or ~/.cache/template-descriptor/descriptors)")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_describe)
 

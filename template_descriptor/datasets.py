@@ -149,7 +149,8 @@ class ClassFile:
                     else ""
                 )
                 raise MeshFormatError(
-                    f"{label}, line {no}: expected a class line 'name parent count', got {' '.join(toks)[:60]!r}{after}"
+                    f"{label}, line {no}: expected a class line 'name parent count', "
+                    f"got {' '.join(toks)[:60]!r}{after}"
                 )
             name, parent = toks[0], toks[1]
             (count,) = _ints(toks[2:], 1, label, no, f"the model count of class {name!r}")
@@ -173,7 +174,9 @@ class ClassFile:
             prev = name
             k += 1 + count
         if len(classes) != n_classes:
-            raise MeshFormatError(f"{label}: the header announces {n_classes} classes but the file defines {len(classes)}")
+            raise MeshFormatError(
+                f"{label}: the header announces {n_classes} classes but the file defines {len(classes)}"
+            )
         total = sum(len(v) for v in classes.values())
         if total != n_models:
             raise MeshFormatError(f"{label}: the header announces {n_models} models but the classes list {total}")
@@ -203,7 +206,9 @@ class ClassFile:
 
 def _check_token(value: str, what: str) -> None:
     if not value or any(ch.isspace() for ch in value):
-        raise ValueError(f"{what} {value!r} must be a non-empty word without spaces (the .cla format is whitespace separated)")
+        raise ValueError(
+            f"{what} {value!r} must be a non-empty word without spaces (the .cla format is whitespace separated)"
+        )
 
 
 def _ints(tokens: list[str], k: int, label: str, no: int, what: str) -> list[int]:

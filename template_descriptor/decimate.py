@@ -31,11 +31,11 @@ def closed_mesh_problems(mesh: Mesh) -> list[str]:
     return problems
 
 
-def _retry_targets(target: int, tries: int) -> list[int]:
-    """target, then target ± 1 %, ± 2 %, … alternating (deterministic)."""
+def _retry_targets(target: int, tries: int, spread: float = 0.05) -> list[int]:
+    """target, then target·(1 ± 5 %), target·(1 ± 10 %), … alternating (deterministic)."""
     out = [target]
     for k in range(1, tries):
-        step = max(1, round(target * 0.01 * ((k + 1) // 2)))
+        step = max(1, round(target * spread * ((k + 1) // 2)))
         out.append(target + step if k % 2 else target - step)
     return out
 
@@ -44,7 +44,7 @@ def _retry_targets(target: int, tries: int) -> list[int]:
 AGGRESSIVENESS = (7.0, 5.0, 9.0, 3.0)
 
 
-def decimate_closed(mesh: Mesh, target_faces: int, *, tries: int = 5,
+def decimate_closed(mesh: Mesh, target_faces: int, *, tries: int = 9,
                     aggressiveness: tuple[float, ...] = AGGRESSIVENESS) -> Mesh:
     """Decimate to about ``target_faces`` faces, keeping the mesh closed, edge-manifold and connected.
 
@@ -54,8 +54,11 @@ def decimate_closed(mesh: Mesh, target_faces: int, *, tries: int = 5,
         A closed, edge-manifold mesh.
     target_faces : int
         Wanted face count (a closed genus-0 mesh with n vertices has 2n - 4 faces).
-    tries : int, default 5
-        Targets tried per aggressiveness: the target, then ±1 %, ±2 %, … of it.
+    tries : int, default 9
+        Targets tried per aggressiveness: the target, then ±5 %, ±10 %, … of
+        it (up to ±20 %: a small change of target rarely changes the outcome,
+        on model 121 every target from 1,200 to 2,500 faces failed at
+        aggressiveness 7 and 3,000 worked).
     aggressiveness : tuple of float
         fast-simplification aggressiveness values, tried in this order (on
         model 201 every target failed at 7 and every one worked at 5).

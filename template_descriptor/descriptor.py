@@ -26,7 +26,7 @@ import numpy as np
 
 from .errors import TemplateDescriptorError
 from .features import get_feature
-from .mesh import Mesh, load_mesh, normalize, require_closed_manifold
+from .mesh import Mesh, load_mesh, normalize, require_closed_manifold, warn_if_several_pieces
 from .template import Template
 
 log = logging.getLogger(__name__)
@@ -38,6 +38,9 @@ __all__ = [
     "describe",
     "describe_many",
     "resolve_templates",
+    "Config",
+    "describe_configs",
+    "describe_configs_batch",
     "BatchResult",
 ]
 
@@ -166,16 +169,88 @@ def describe(
     _check_mapping(mapping)
     if not isinstance(mesh, Mesh):
         raise TypeError(f"describe() needs a Mesh, got {type(mesh).__name__}; use load_mesh(path) or Mesh(V, F)")
+    warn_if_several_pieces(mesh)
     S = mesh if normalized else normalize(mesh)
-    blocks = []
-    for T in resolve_templates(templates):
-        f_hat = map_feature(S, T, mapping, alpha=alpha, n_samples=n_samples, seed=seed, tolerance=tolerance)
-        g = f_hat / T.f_T
-        blocks.append(T.expand(g))
-    return np.concatenate(blocks)
+    configs = [Config(T, mapping, alpha, n_samples, seed, tolerance) for T in resolve_templates(templates)]
+    return np.concatenate(describe_configs(S, configs))
 
 
 # ---------------------------------------------------------------------- batches
+
+
+@dataclass(frozen=True)
+class Config:
+    """One descriptor block to compute: a template, a mapping and its parameters."""
+
+    template: Template
+    mapping: str = "mean-value"
+    alpha: float = 2.0
+    n_samples: int = DEFAULT_SHEPARD_SAMPLES
+    seed: int = 0
+    tolerance: float = 0.0
+
+    def params(self) -> dict:
+        """The parameters that identify this block in the cache."""
+        from .storage import cache_params
+
+        return cache_params(self.mapping, dict(alpha=self.alpha, n_samples=self.n_samples, seed=self.seed,
+                                               tolerance=self.tolerance))
+
+    @property
+    def tag(self) -> str:
+        return self.template.fingerprint()
+
+    @property
+    def width(self) -> int:
+        return self.template.n_harmonics
+
+    def compute(self, S: Mesh) -> np.ndarray:
+        """The block for a normalized model S: scale · (gᵀ R φ_i), g = f̂ / f_T."""
+        f_hat = map_feature(S, self.template, self.mapping, alpha=self.alpha, n_samples=self.n_samples,
+                            seed=self.seed, tolerance=self.tolerance)
+        return self.template.expand(f_hat / self.template.f_T)
+
+
+def describe_configs(S: Mesh, configs: Sequence[Config]) -> list[np.ndarray]:
+    """Descriptor blocks of a normalized model for several configurations.
+
+    Mean-value configurations with the same tolerance are evaluated in one
+    kernel call on the stacked vertices of their templates (the per-vertex
+    set-up of the model is then shared); the others go through
+    :func:`map_feature`.
+
+    Parameters
+    ----------
+    S : Mesh
+        The model, already normalized.
+    configs : sequence of Config
+        Or any objects with ``tag``, ``width``, ``params()`` and
+        ``compute(S)`` (e.g. the peers of the benchmark).
+
+    Returns
+    -------
+    list of (N_j,) arrays, one per configuration, in order.
+    """
+    from . import mapping as mp
+
+    out: list[np.ndarray | None] = [None] * len(configs)
+    mv = [i for i, c in enumerate(configs) if isinstance(c, Config) and c.mapping == "mean-value"]
+    if mv:
+        require_closed_manifold(S, purpose="mean-value interpolation")
+        f = get_feature("distance")(S.vertices)
+        for tol in sorted({configs[i].tolerance for i in mv}):
+            idx = [i for i in mv if configs[i].tolerance == tol]
+            P = np.vstack([configs[i].template.vertices for i in idx])
+            f_hat = mp.mean_value_interpolation(S.vertices, S.faces, f, P, tolerance=tol)
+            start = 0
+            for i in idx:
+                T = configs[i].template
+                out[i] = T.expand(f_hat[start:start + T.n_vertices] / T.f_T)
+                start += T.n_vertices
+    for i, c in enumerate(configs):
+        if out[i] is None:
+            out[i] = np.asarray(c.compute(S), dtype=np.float64)
+    return out  # type: ignore[return-value]
 
 
 @dataclass
@@ -190,12 +265,73 @@ class BatchResult:
         Their names (file stems, or ``mesh.name``).
     failures : list of (name, reason)
         Models that could not be described, with the error message.
+    cached : int
+        How many rows came entirely from the cache.
     """
 
     descriptors: np.ndarray
     names: list[str]
     failures: list[tuple[str, str]] = field(default_factory=list)
     cached: int = 0
+
+
+def describe_configs_batch(
+    items: Sequence[Mesh | str | os.PathLike],
+    configs: Sequence[Config],
+    *,
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+    on_error: str = "collect",
+    desc: str = "describe",
+) -> BatchResult:
+    """:func:`describe_configs` over many models, with cache, progress bar and error collection.
+
+    Each row is the concatenation of the configurations' blocks.  A model is
+    loaded and normalized at most once, and not at all when every block is
+    in the cache.  See :func:`describe_many` for the parameters.
+    """
+    from tqdm.auto import tqdm
+
+    from .storage import DescriptorCache
+
+    if on_error not in ("collect", "raise"):
+        raise ValueError(f"on_error must be 'collect' or 'raise', got {on_error!r}")
+    cache = DescriptorCache(cache_dir) if cache_dir is not None else None
+    tags = [c.tag for c in configs]
+    rows: list[np.ndarray] = []
+    names: list[str] = []
+    failures: list[tuple[str, str]] = []
+    n_cached = 0
+    for item in tqdm(list(items), desc=desc, unit="model", disable=not progress, leave=False):
+        name = item.name if isinstance(item, Mesh) else Path(item).stem
+        try:
+            blocks: list[np.ndarray | None] = [None] * len(configs)
+            keys: list[str | None] = [None] * len(configs)
+            if cache is not None and not isinstance(item, Mesh):
+                for j, c in enumerate(configs):
+                    keys[j] = cache.key(Path(item), tags[j], c.params())
+                    blocks[j] = cache.get(keys[j], Path(item), c.width)
+            todo = [j for j, b in enumerate(blocks) if b is None]
+            if todo:
+                M = item if isinstance(item, Mesh) else load_mesh(item)
+                warn_if_several_pieces(M)
+                S = normalize(M)
+                for j, b in zip(todo, describe_configs(S, [configs[j] for j in todo])):
+                    blocks[j] = b
+                    if keys[j] is not None:
+                        cache.put(keys[j], b, Path(item))
+            else:
+                n_cached += 1
+            rows.append(np.concatenate(blocks))
+            names.append(name)
+        except TemplateDescriptorError as exc:
+            if on_error == "raise":
+                raise
+            log.warning("%s: %s", name, exc)
+            failures.append((name, str(exc)))
+    width = sum(c.width for c in configs)
+    D = np.vstack(rows) if rows else np.zeros((0, width))
+    return BatchResult(D, names, failures, n_cached)
 
 
 def describe_many(
@@ -231,52 +367,9 @@ def describe_many(
     Returns
     -------
     BatchResult
+        Rows equal ``describe(load_mesh(item), templates, mapping, ...)``.
     """
-    from tqdm.auto import tqdm
-
-    from .storage import DescriptorCache, cache_params
-
     _check_mapping(mapping)
-    if on_error not in ("collect", "raise"):
-        raise ValueError(f"on_error must be 'collect' or 'raise', got {on_error!r}")
-    Ts = resolve_templates(templates)
-    items = list(items)
-    params = dict(mapping=mapping, alpha=alpha, n_samples=n_samples, seed=seed, tolerance=tolerance)
-    cache = DescriptorCache(cache_dir) if cache_dir is not None else None
-    rows: list[np.ndarray] = []
-    names: list[str] = []
-    failures: list[tuple[str, str]] = []
-    n_cached = 0
-    bar = tqdm(items, desc=f"describe ({mapping})", unit="model", disable=not progress, leave=False)
-    for item in bar:
-        name = item.name if isinstance(item, Mesh) else Path(item).stem
-        try:
-            blocks = []
-            S = None
-            for T in Ts:
-                key = None
-                if cache is not None and not isinstance(item, Mesh):
-                    key = cache.key(Path(item), T, cache_params(mapping, params))
-                    hit = cache.get(key, Path(item), T.n_harmonics)
-                    if hit is not None:
-                        blocks.append(hit)
-                        continue
-                if S is None:
-                    S = normalize(item if isinstance(item, Mesh) else load_mesh(item))
-                FV = describe(S, T, mapping, alpha=alpha, n_samples=n_samples, seed=seed,
-                              tolerance=tolerance, normalized=True)
-                if key is not None:
-                    cache.put(key, FV, Path(item))
-                blocks.append(FV)
-            if S is None:
-                n_cached += 1
-            rows.append(np.concatenate(blocks))
-            names.append(name)
-        except TemplateDescriptorError as exc:
-            if on_error == "raise":
-                raise
-            log.warning("%s: %s", name, exc)
-            failures.append((name, str(exc)))
-    width = sum(T.n_harmonics for T in Ts)
-    D = np.vstack(rows) if rows else np.zeros((0, width))
-    return BatchResult(D, names, failures, n_cached)
+    configs = [Config(T, mapping, alpha, n_samples, seed, tolerance) for T in resolve_templates(templates)]
+    return describe_configs_batch(list(items), configs, cache_dir=cache_dir, progress=progress,
+                                  on_error=on_error, desc=f"describe ({mapping})")

@@ -26,10 +26,15 @@ MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl")
 #: Meshes with more vertices or faces than this are refused before allocation.
 MAX_ELEMENTS = 20_000_000
 
+#: Mesh files larger than this (bytes) are refused before reading.
+MAX_FILE_BYTES = 4 * 1024**3
+
 __all__ = [
     "Mesh",
     "MESH_SUFFIXES",
     "MAX_ELEMENTS",
+    "MAX_FILE_BYTES",
+    "warn_if_several_pieces",
     "load_mesh",
     "save_mesh",
     "normalize",
@@ -194,6 +199,8 @@ def load_mesh(path: str | os.PathLike, *, drop_unreferenced: bool = True) -> Mes
     size = p.stat().st_size
     if size == 0:
         raise MeshFormatError(f"{p}: the file is empty")
+    if size > MAX_FILE_BYTES:
+        raise MeshFormatError(f"{p}: {size} bytes is above the limit of {MAX_FILE_BYTES} bytes (MAX_FILE_BYTES)")
     if suffix == ".off":
         _check_off_header(p)
     try:
@@ -206,7 +213,10 @@ def load_mesh(path: str | os.PathLike, *, drop_unreferenced: bool = True) -> Mes
         raise MeshFormatError(f"{p}: no triangles were read (empty or truncated file)")
     if drop_unreferenced:
         V, F = _drop_unreferenced(V, F, str(p))
-    return Mesh(V, F, name=p.stem)
+    mesh = Mesh(V, F, name=p.stem)
+    if not (mesh.face_areas() > 0).any():
+        raise MeshError(f"{p}: every face has zero area (all triangles are degenerate); nothing to describe")
+    return mesh
 
 
 def _check_off_header(p: Path) -> None:
@@ -521,6 +531,15 @@ def require_closed_manifold(mesh: Mesh, purpose: str = "mean-value interpolation
             f"({', '.join(problems)}), which {purpose} needs; repair it "
             f"(e.g. close holes) or use mapping='shepard' or mapping='projection', which accept it"
         )
+
+
+def warn_if_several_pieces(mesh: Mesh) -> int:
+    """Log a warning when a mesh has several connected pieces (allowed); returns their number."""
+    n = int(np.unique(connected_components(mesh.faces, mesh.n_vertices)).size)
+    if n > 1:
+        log.warning("%s has %d connected pieces; they are described together as one surface",
+                    f"mesh {mesh.name!r}" if mesh.name else "the mesh", n)
+    return n
 
 
 def connected_components(F: np.ndarray, n_vertices: int | None = None) -> np.ndarray:

@@ -27,11 +27,22 @@ log = logging.getLogger(__name__)
 __all__ = [
     "atomic_savez",
     "file_sha256",
+    "default_cache_dir",
     "save_descriptors",
     "load_descriptors",
     "DescriptorCache",
     "cache_params",
 ]
+
+
+def default_cache_dir() -> Path:
+    """Where the CLI caches descriptors: ``$TEMPLATE_DESCRIPTOR_CACHE``, else
+    ``$XDG_CACHE_HOME/template-descriptor``, else ``~/.cache/template-descriptor``."""
+    env = os.environ.get("TEMPLATE_DESCRIPTOR_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "template-descriptor"
 
 
 def file_sha256(path: str | os.PathLike) -> str:
@@ -134,7 +145,7 @@ class DescriptorCache:
     def __init__(self, folder: str | os.PathLike) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self._sha: dict[Path, str] = {}
+        self._sha: dict[tuple, str] = {}
 
     def _source_sha(self, source: Path) -> str:
         p = source.resolve()
@@ -144,9 +155,10 @@ class DescriptorCache:
             self._sha[k] = file_sha256(p)
         return self._sha[k]
 
-    def key(self, source: Path, template, params: dict) -> str:
+    def key(self, source: Path, tag: str, params: dict) -> str:
+        """Cache key of a model file, a block tag (a template fingerprint, a peer's name) and parameters."""
         payload = json.dumps(
-            {"source": self._source_sha(source), "template": template.fingerprint(), "params": params,
+            {"source": self._source_sha(source), "tag": tag, "params": params,
              "version": __version__},
             sort_keys=True,
         )
@@ -172,8 +184,8 @@ class DescriptorCache:
             if not np.all(np.isfinite(d)):
                 raise CacheError("non-finite values")
             return d
-        except (CacheError, OSError, ValueError, KeyError) as exc:
-            log.warning("cache entry %s ignored (%s); recomputing", p.name, exc)
+        except Exception as exc:  # any unreadable entry (corrupt zip, a pickle, a plain .npy) is recomputed
+            log.warning("cache entry %s ignored (%s: %s); recomputing", p.name, type(exc).__name__, exc)
             return None
 
     def put(self, key: str, descriptor: np.ndarray, source: Path) -> None:

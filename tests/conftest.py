@@ -22,3 +22,9 @@ def watertight() -> Path:
 
 def benchmark_model(watertight: Path, i: int) -> Path:
     return watertight / "off" / f"{i}.off"
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path_factory, monkeypatch):
+    """Keep the CLI's default descriptor cache out of the user's home during tests."""
+    monkeypatch.setenv("TEMPLATE_DESCRIPTOR_CACHE", str(tmp_path_factory.getbasetemp() / "td-cache"))

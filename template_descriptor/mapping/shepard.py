@@ -40,10 +40,10 @@ __all__ = [
 #: unit icosphere as T: at 50,000 samples f̂ differs from a 400,000-sample
 #: reference by 0.14-0.24 % RMS (median over models, α = 1, 2, 3; at most
 #: 0.3 %), against a 6-12 % RMS spread of f̂ between models; 20,000 samples give
-#: 0.2-0.4 % (at most 0.6 %).  The error decays roughly like n^-1/2, and one
-#: interpolation of ~500 template vertices from 50,000 samples takes tens of
-#: milliseconds, so the sample noise is kept an order of magnitude below
-#: everything it is compared with at negligible cost.
+#: 0.2-0.4 % (at most 0.6 %).  The error decays roughly like n^-1/2.  One
+#: interpolation of 500 template vertices from 50,000 samples takes about
+#: 0.1 s on two cores (α = 1, 2, 3), so the sample noise is kept more than an
+#: order of magnitude below the differences between models at small cost.
 DEFAULT_N_SAMPLES = 50_000
 
 #: A point closer to a sample than ``COINCIDENCE_RTOL`` times the diagonal of

@@ -1,0 +1,42 @@
+"""``template-descriptor benchmark``: the paper's Tables 1–2, Figure 2 and peers on a benchmark."""
+
+from __future__ import annotations
+
+import sys
+
+__all__ = ["register"]
+
+
+def _cmd_benchmark(args) -> int:
+    from .benchmark import run_benchmark
+
+    if args.clean_cache and args.cache:
+        import shutil
+
+        shutil.rmtree(args.cache, ignore_errors=True)
+    res = run_benchmark(args.data, args.out, cache_dir=None if args.no_cache else args.cache,
+                        tolerance=args.tolerance, shepard_samples=args.samples, peers=not args.no_peers,
+                        progress=not args.no_progress, limit=args.limit)
+    sys.stdout.write((__import__("pathlib").Path(args.out) / "tables.md").read_text())
+    t = res["meta"]["timings"]
+    print(f"\nwrote {args.out}/benchmark.json, tables.md, figure2.png, precision_recall.png "
+          f"in {t['total_s']:.0f} s", file=sys.stderr)
+    return 0
+
+
+def register(sub) -> None:
+    from .descriptor import DEFAULT_SHEPARD_SAMPLES
+
+    p = sub.add_parser("benchmark", help="reproduce the paper's Tables 1-2 and Figure 2, with peers")
+    p.add_argument("--data", default=None,
+                   help="benchmark folder (meshes + .cla); default ../shared/data/watertight or $TEMPLATE_DESCRIPTOR_DATA")
+    p.add_argument("--out", default="results", help="output folder (default: results)")
+    p.add_argument("--cache", default=".cache/benchmark", help="descriptor cache folder (default: .cache/benchmark)")
+    p.add_argument("--no-cache", action="store_true", help="compute everything, cache nothing")
+    p.add_argument("--clean-cache", action="store_true", help="empty the cache first (a run from a clean cache)")
+    p.add_argument("--tolerance", type=float, default=0.0, help="mean-value far-field tolerance (0 = exact)")
+    p.add_argument("--samples", type=int, default=DEFAULT_SHEPARD_SAMPLES, help="Shepard samples per model")
+    p.add_argument("--no-peers", action="store_true", help="skip Shape-DNA and D2")
+    p.add_argument("--limit", type=int, default=None, help="first LIMIT models only (smoke test)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_benchmark)

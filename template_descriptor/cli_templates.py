@@ -1,0 +1,175 @@
+"""``template-descriptor template make|list|show`` and ``template-descriptor render``.
+
+Registered by :func:`template_descriptor.cli.build_parser`::
+
+    template-descriptor template make MODEL --vertices 500 --name NAME [--out DIR] [--rotate AXIS:DEGREES]
+    template-descriptor template list [--eigenvalues K]
+    template-descriptor template show NAME [--eigenfunctions 1-8] [--out eig.png]
+    template-descriptor render MESH --template NAME [--mapping mean-value] [--out f.png]
+
+Library errors propagate; ``cli.main`` prints them as ``error: ...`` (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import TemplateDescriptorError
+
+__all__ = ["register"]
+
+
+def _table(rows: list[list[str]], header: list[str]) -> str:
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+    fmt = lambda r: "  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip()  # noqa: E731
+    return "\n".join([fmt(header), fmt(["-" * w for w in widths]), *map(fmt, rows)])
+
+
+def _need_out_or_display(args, what: str) -> bool:
+    """True for an interactive window; raises when there is neither --out nor a display."""
+    from .render import has_display
+
+    if args.out:
+        return False
+    if not has_display():
+        raise TemplateDescriptorError(f"no display for an interactive {what}; give --out FILE.png to write a picture")
+    return True
+
+
+# ------------------------------------------------------------------ commands
+
+
+def _cmd_make(args) -> int:
+    from .template_make import make_template, save_template
+
+    T, info = make_template(args.model, vertices=args.vertices, name=args.name, rotate=args.rotate, seed=args.seed)
+    off = save_template(args.out, T, info)
+    n_try = len(info["attempts"])
+    print(f"wrote {off} and {off.with_suffix('.json').name}: {T.n_vertices} vertices, {T.n_faces} faces "
+          f"from {info['source']} ({n_try} decimation{'s' if n_try != 1 else ''}"
+          f"{', rotated ' + info['rotation'] if info['rotation'] else ''}); "
+          f"load it with Template.load({str(off)!r})")
+    return 0
+
+
+def _cmd_list(args) -> int:
+    from .template import Template
+
+    k = int(args.eigenvalues or 0)
+    if k < 0:
+        raise TemplateDescriptorError(f"--eigenvalues must be >= 0, got {k}")
+    rows = []
+    for t in Template.available():
+        row = [t["name"], t["source"] or "", str(t["n_vertices"])]
+        if k:
+            lam = Template.load(t["path"], n_harmonics=max(k, 1)).eigenvalues
+            row += [f"{x:.4f}" for x in lam[:k]]
+        rows.append(row)
+    header = ["name", "source", "vertices"] + [f"lambda_{i}" for i in range(1, k + 1)]
+    print(_table(rows, header))
+    return 0
+
+
+def _cmd_show(args) -> int:
+    import numpy as np
+
+    from .mesh import edge_manifold_report
+    from .render import parse_indices, render_eigenfunctions
+    from .template import Template
+
+    idx = parse_indices(args.eigenfunctions) if args.eigenfunctions else []
+    n = max([args.harmonics, *idx])
+    T = Template.load(args.name, n_harmonics=n)
+    rep = edge_manifold_report(T.faces)
+    defects = ", ".join(f"{v} {k}" for k, v in rep.items() if v) or "none"
+    info = T.info
+    lines = [
+        f"template   {T.name}",
+        f"source     {info.get('source') or 'unknown'}"
+        + (f"  (sha256 {info['source_sha256'][:12]}…)" if info.get("source_sha256") else ""),
+        f"mesh       {T.n_vertices} vertices, {T.faces.shape[0]} faces; closed-manifold defects: {defects}",
+        f"rotation   {info.get('rotation') or 'none'}",
+        f"min |v|    {float(np.linalg.norm(T.vertices, axis=1).min()):.4f}  (where f_T is smallest)",
+        f"lambda     " + " ".join(f"{x:.4f}" for x in T.eigenvalues[: args.harmonics]),
+    ]
+    print("\n".join(lines))
+    if idx:
+        interactive = _need_out_or_display(args, "view of the eigenfunctions")
+        res = render_eigenfunctions(T, idx, out=args.out, interactive=interactive)
+        if interactive:
+            res.show()
+        else:
+            print(f"wrote {res.path} ({res.size[0]}x{res.size[1]})")
+    elif args.out:
+        raise TemplateDescriptorError("--out needs --eigenfunctions (e.g. --eigenfunctions 1-8)")
+    return 0
+
+
+def _cmd_render(args) -> int:
+    from .render import render_mapping
+
+    interactive = _need_out_or_display(args, "view")
+    opts = {}
+    if args.mapping == "shepard":
+        opts = dict(alpha=args.alpha, n_samples=args.samples, seed=args.seed)
+    elif args.mapping == "mean-value":
+        opts = dict(tolerance=args.tolerance)
+    res = render_mapping(args.mesh, args.template, args.mapping, out=args.out, interactive=interactive, **opts)
+    if interactive:
+        res.show()
+    else:
+        print(f"wrote {res.path} ({res.size[0]}x{res.size[1]})")
+    return 0
+
+
+# ------------------------------------------------------------------ parser
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``template`` and ``render`` subcommands to the main parser."""
+    from .descriptor import DEFAULT_SHEPARD_SAMPLES, MAPPINGS
+    from .template_make import DEFAULT_VERTICES
+
+    tp = subparsers.add_parser("template", help="make, list and inspect templates")
+    tsub = tp.add_subparsers(dest="template_command", metavar="ACTION")
+    tp.set_defaults(func=lambda args: (tp.print_help(sys.stderr), 2)[1])
+
+    p = tsub.add_parser("make", help="make a template from a closed model (decimate, check, normalize, rotate)",
+                        description="Decimate a closed model to about --vertices vertices (fast-simplification, "
+                        "checked closed/edge-manifold/connected and retried), normalize it like the models, "
+                        "optionally rotate it, and write NAME.off + NAME.json.")
+    p.add_argument("model", metavar="MODEL", help="closed mesh file (.off, .obj, .ply, .stl)")
+    p.add_argument("--vertices", "-n", type=int, default=DEFAULT_VERTICES,
+                   help=f"target vertex count; ±20%% accepted (default: {DEFAULT_VERTICES})")
+    p.add_argument("--name", help="template name, the file stem (default: the model's file stem)")
+    p.add_argument("--out", "-o", default=".", help="output folder (default: current folder)")
+    p.add_argument("--rotate", metavar="AXIS:DEGREES",
+                   help="rotation after normalization, e.g. x:90 or x:90,z:-30 (default: none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the perturbed retries (default: 0)")
+    p.set_defaults(func=_cmd_make)
+
+    p = tsub.add_parser("list", help="the bundled templates: name, source, vertex count")
+    p.add_argument("--eigenvalues", "-k", type=int, default=0, metavar="K",
+                   help="also print the first K eigenvalues of each (default: 0)")
+    p.set_defaults(func=_cmd_list)
+
+    p = tsub.add_parser("show", help="a template's record and spectrum; optionally a picture of its eigenfunctions")
+    p.add_argument("name", metavar="NAME", help="bundled template name or mesh file")
+    p.add_argument("--eigenfunctions", "-e", metavar="RANGE",
+                   help="draw these eigenfunctions (1-based), e.g. 1-8 or 2,5,9")
+    p.add_argument("--out", "-o", help="PNG file (default: an interactive window, where there is a display)")
+    p.add_argument("--harmonics", "-N", type=int, default=20, help="eigenvalues to print (default: 20)")
+    p.set_defaults(func=_cmd_show)
+
+    p = subparsers.add_parser("render", help="picture of a model's f, and f_hat and g = f_hat / f_T on a template")
+    p.add_argument("mesh", metavar="MESH", help="model mesh file (it is normalized first)")
+    p.add_argument("--template", "-t", default="sphere", metavar="NAME_OR_FILE", help="template (default: sphere)")
+    p.add_argument("--mapping", "-m", choices=MAPPINGS, default="mean-value", help="mapping scheme (default: mean-value)")
+    p.add_argument("--out", "-o", help="PNG file (default: an interactive window, where there is a display)")
+    p.add_argument("--alpha", type=float, default=2.0, help="Shepard exponent (default: 2)")
+    p.add_argument("--samples", type=int, default=DEFAULT_SHEPARD_SAMPLES,
+                   help=f"Shepard samples (default: {DEFAULT_SHEPARD_SAMPLES})")
+    p.add_argument("--seed", type=int, default=0, help="Shepard sample seed (default: 0)")
+    p.add_argument("--tolerance", type=float, default=0.0, help="mean-value far-field tolerance (default: 0 = exact)")
+    p.set_defaults(func=_cmd_render)

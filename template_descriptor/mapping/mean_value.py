@@ -1,0 +1,474 @@
+"""Mean-value interpolation (Ju, Schaefer, Warren 2005) of per-vertex values of a closed mesh.
+
+The mapping step of the paper (§2.2): the feature f, known at the vertices of
+the model S, is extended to all of R³ by mean-value interpolation and read at
+the template's vertices, giving f_hat.  For a point x and a closed triangle
+mesh with vertices v_j and piecewise-linear f,
+
+.. math::
+
+    \\hat f(x) = \\frac{\\int_{S_x} f(p(\\omega)) / |p(\\omega) - x| \\, d\\omega}
+                      {\\int_{S_x} 1 / |p(\\omega) - x| \\, d\\omega}
+               = \\frac{\\int_S f(p) K(x, p)\\, dA_p}{\\int_S K(x, p)\\, dA_p},
+    \\qquad K(x, p) = \\frac{n_p \\cdot (p - x)}{|p - x|^4},
+
+where ``S_x`` is the unit sphere of directions around x and p(ω) the (signed,
+all) surface points seen in direction ω.  Per triangle the integrals are in
+closed form, ``f_hat(x) = Σ_j w_j f_j / Σ_j w_j``.
+
+Three implementations:
+
+* :func:`mean_value_reference` -- plain NumPy transcription of Ju et al.'s
+  pseudocode (arcsin / sin chain), vectorized over points × triangles; the
+  cross-check reference.
+* :func:`mean_value_interpolation` with ``tolerance=0`` (default) -- compiled
+  (numba, parallel over points) vector form of Floater, Kós, Reimers 2005: unit
+  vectors once per (point, vertex), one atan2 per (point, edge), shared by the
+  edge's two faces; edge-on faces through a cancellation-free planar form.
+* :func:`mean_value_interpolation` with ``tolerance > 0`` -- far-field mode:
+  a tree over the triangles with per-node Cartesian multipole moments of the
+  numerator and denominator integrals (the idea of Barill et al. 2018, fast
+  winding numbers), nodes opened while too close for the tolerance.  See
+  :mod:`template_descriptor.mapping._bvh` for the error model.
+
+Special positions (both implementations; L is the diagonal of the bounding
+box of the model's vertices):
+
+* **on a vertex** -- a point within ``EPS_VERTEX * L`` of vertex v_j gets f_j;
+* **on a face or an edge** -- a point within ``EPS_SNAP * L`` of a face gets the
+  face's linear interpolant (compiled: the foot of the perpendicular, tested
+  along the face normal; reference: Ju's test π - h < ``REF_EPS_ANGLE``);
+* **on a face's plane, outside it** -- the face contributes nothing (its
+  weights vanish linearly with the distance to the plane; the compiled path
+  evaluates them without cancellation, the reference skips the face when Ju's
+  |s_i| <= ``REF_EPS_ANGLE``);
+* **zero-area faces** -- a face with |(v_2 - v_1) × (v_3 - v_1)| <=
+  ``EPS_DEGENERATE`` × (its longest edge)² has zero area up to rounding and
+  contributes nothing (model 351 of the benchmark has 20 such faces); points
+  on it lie on its neighbours' edges, which handle them.
+
+Points close to the surface but not snapped get finite values: the compiled
+kernel keeps full accuracy down to about 1e-9 from the surface (relative to
+L), the reference loses accuracy there (its own accuracy is stated in
+``tests/test_mean_value.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import MeshError
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "mean_value_interpolation",
+    "mean_value_reference",
+    "EPS_VERTEX",
+    "EPS_SNAP",
+    "EPS_DEGENERATE",
+    "REF_EPS_ANGLE",
+    "EXACT_CHUNK_FACES",
+]
+
+#: A point within ``EPS_VERTEX * L`` of a vertex (L: bounding-box diagonal of
+#: the model) takes that vertex's value (Lagrange property).
+EPS_VERTEX = 1e-12
+
+#: A point within ``EPS_SNAP * L`` of a face takes the face's linear
+#: interpolant (compiled path).
+EPS_SNAP = 1e-12
+
+#: Faces with doubled area at most ``EPS_DEGENERATE * (longest edge)²``
+#: (collinear vertices up to rounding) are zero-area faces and are skipped.
+EPS_DEGENERATE = 1e-14
+
+#: Ju et al.'s ε in the reference: on the face when π - h < ε, on its plane
+#: outside it when some |s_i| <= ε.
+REF_EPS_ANGLE = 1e-12
+
+#: Faces per cache-sized chunk in exact mode (consecutive along a Morton curve).
+EXACT_CHUNK_FACES = 384
+
+_CACHE_SIZE = 4
+
+
+# --------------------------------------------------------------------- checks
+
+
+def _check_inputs(V, F, f, points, tolerance) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    try:
+        V = np.ascontiguousarray(V, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MeshError(f"mean-value interpolation: vertices V are not numeric ({exc})") from None
+    if V.ndim != 2 or V.shape[1] != 3 or V.shape[0] < 3:
+        raise MeshError(f"mean-value interpolation: V must have shape (n, 3) with n >= 3, got {V.shape}")
+    if not np.isfinite(V).all():
+        raise MeshError("mean-value interpolation: V holds NaN or infinite coordinates; repair the mesh")
+    F_in = np.asarray(F)
+    if F_in.ndim != 2 or F_in.shape[1] != 3 or F_in.shape[0] == 0:
+        raise MeshError(f"mean-value interpolation: F must have shape (m, 3) with m >= 1 (triangles), got {F_in.shape}")
+    if not np.issubdtype(F_in.dtype, np.integer):
+        if not (np.isfinite(F_in).all() and np.all(np.mod(F_in, 1) == 0)):
+            raise MeshError("mean-value interpolation: face indices F must be integers")
+    F = np.ascontiguousarray(F_in, dtype=np.int64)
+    if F.min() < 0 or F.max() >= V.shape[0]:
+        raise MeshError(
+            f"mean-value interpolation: face indices must lie in [0, {V.shape[0] - 1}], "
+            f"found [{int(F.min())}, {int(F.max())}]"
+        )
+    try:
+        f = np.ascontiguousarray(f, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"mean-value interpolation: values f are not numeric ({exc})") from None
+    if f.ndim != 1 or f.shape[0] != V.shape[0]:
+        raise ValueError(
+            f"mean-value interpolation: f must hold one value per vertex, shape ({V.shape[0]},), got {f.shape}"
+        )
+    if not np.isfinite(f).all():
+        raise ValueError("mean-value interpolation: f holds NaN or infinite values")
+    try:
+        points = np.ascontiguousarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"mean-value interpolation: points are not numeric ({exc})") from None
+    if points.ndim == 1 and points.shape[0] == 3:
+        points = points[None, :]
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"mean-value interpolation: points must have shape (k, 3), got {points.shape}")
+    if not np.isfinite(points).all():
+        raise ValueError("mean-value interpolation: points hold NaN or infinite coordinates")
+    try:
+        tolerance = float(tolerance)
+    except (TypeError, ValueError):
+        raise ValueError(f"mean-value interpolation: tolerance must be a number, got {tolerance!r}") from None
+    if not (tolerance >= 0.0) or not np.isfinite(tolerance):
+        raise ValueError(f"mean-value interpolation: tolerance must be finite and >= 0 (0 = exact), got {tolerance!r}")
+    return V, F, f, points, tolerance
+
+
+def _scale(V: np.ndarray) -> float:
+    """Diagonal L of the bounding box of the vertices (> 0 for a real mesh)."""
+    L = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    if not L > 0.0:
+        raise MeshError("mean-value interpolation: all vertices coincide; the mesh has no extent")
+    return L
+
+
+def _nondegenerate(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """True for faces of positive area (see :data:`EPS_DEGENERATE`)."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    n2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    l2 = np.maximum(np.maximum(((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1)), ((a - c) ** 2).sum(1))
+    return n2 > EPS_DEGENERATE * l2
+
+
+# ---------------------------------------------------------------- preparation
+
+
+def morton_order(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Faces sorted along a 3D Morton (Z-order) curve of their centroids (stable)."""
+    C = (V[F[:, 0]] + V[F[:, 1]] + V[F[:, 2]]) / 3.0
+    lo = C.min(axis=0)
+    ext = float((C.max(axis=0) - lo).max())
+    q = np.zeros_like(C, dtype=np.uint64)
+    if ext > 0:
+        q = np.minimum(((C - lo) / ext * (2**21 - 1)).astype(np.uint64), np.uint64(2**21 - 1))
+    code = np.zeros(C.shape[0], dtype=np.uint64)
+    for axis in range(3):
+        x = q[:, axis].copy()
+        x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+        x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+        x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+        x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+        x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
+        code |= x << np.uint64(axis)
+    return np.argsort(code, kind="stable"), code
+
+
+@dataclass(frozen=True)
+class _Ranges:
+    """Faces cut into ranges, each with private vertex and edge lists."""
+
+    f_ptr: np.ndarray  # (R+1,) face ranges in ``order``
+    v_ptr: np.ndarray
+    v_gid: np.ndarray
+    e_ptr: np.ndarray
+    e_a: np.ndarray
+    e_b: np.ndarray
+    fl_v: np.ndarray
+    fl_e: np.ndarray
+    fl_s: np.ndarray
+    f_ok: np.ndarray  # (m,) in ``order``: face has positive area
+    P: np.ndarray  # (Σ range vertices, 3) coordinates, copied per range
+
+
+@dataclass
+class _Prepared:
+    V: np.ndarray
+    F: np.ndarray
+    L: float
+    order: np.ndarray
+    codes: np.ndarray
+    edges: np.ndarray
+    fe: np.ndarray
+    fs: np.ndarray
+    ok: np.ndarray
+    exact: _Ranges | None = None
+    tree: object | None = None
+
+
+def _make_ranges(prep: _Prepared, f_ptr: np.ndarray) -> _Ranges:
+    from . import _mvc_kernels as K
+
+    v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e, fl_s = K.build_ranges(
+        prep.F, prep.order, f_ptr, prep.edges, prep.fe, prep.fs, prep.V.shape[0]
+    )
+    return _Ranges(
+        f_ptr=f_ptr, v_ptr=v_ptr, v_gid=v_gid, e_ptr=e_ptr, e_a=e_a, e_b=e_b,
+        fl_v=fl_v, fl_e=fl_e, fl_s=fl_s, f_ok=prep.ok[prep.order], P=np.ascontiguousarray(prep.V[v_gid]),
+    )
+
+
+_cache: OrderedDict[bytes, _Prepared] = OrderedDict()
+_cache_lock = threading.Lock()
+
+
+def _prepare(V: np.ndarray, F: np.ndarray) -> _Prepared:
+    """Mesh structures shared by all calls on the same (V, F) (small LRU cache)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(np.asarray(V.shape, np.int64).tobytes())
+    h.update(V.tobytes())
+    h.update(F.tobytes())
+    key = h.digest()
+    with _cache_lock:
+        prep = _cache.get(key)
+        if prep is not None:
+            _cache.move_to_end(key)
+            return prep
+    from . import _mvc_kernels as K
+
+    order, codes = morton_order(V, F)
+    edges, fe, fs = K.face_edges(F, V.shape[0])
+    prep = _Prepared(V=V.copy(), F=F.copy(), L=_scale(V), order=order, codes=codes[order], edges=edges, fe=fe, fs=fs,
+                     ok=_nondegenerate(V, F))
+    with _cache_lock:
+        _cache[key] = prep
+        while len(_cache) > _CACHE_SIZE:
+            _cache.popitem(last=False)
+    return prep
+
+
+def _exact_ranges(prep: _Prepared) -> _Ranges:
+    if prep.exact is None:
+        m = prep.F.shape[0]
+        f_ptr = np.unique(np.r_[np.arange(0, m, EXACT_CHUNK_FACES), m]).astype(np.int64)
+        prep.exact = _make_ranges(prep, f_ptr)
+    return prep.exact
+
+
+# ------------------------------------------------------------------- public
+
+
+def mean_value_interpolation(
+    V: np.ndarray,
+    F: np.ndarray,
+    f: np.ndarray,
+    points: np.ndarray,
+    *,
+    tolerance: float = 0.0,
+) -> np.ndarray:
+    """Mean-value interpolant f_hat of per-vertex values f of a closed mesh, at points.
+
+    Parameters
+    ----------
+    V : (n, 3) array_like of float
+        Vertices v_j of the (normalized) model S.
+    F : (m, 3) array_like of int
+        Triangles, counter-clockwise seen from outside (the orientation only
+        matters for points outside a non-convex mesh... it fixes the sign of
+        every weight, which cancels in the ratio).
+    f : (n,) array_like of float
+        Feature values f_j = f(v_j).
+    points : (k, 3) array_like of float
+        Points x (e.g. the template's vertices) where f_hat is wanted.
+    tolerance : float, default 0
+        0: exact evaluation (compiled kernel).  > 0: far-field mode, every
+        value within about ``tolerance`` relative of the exact one (see Notes).
+
+    Returns
+    -------
+    f_hat : (k,) float64
+        f_hat(x) for each point.
+
+    Raises
+    ------
+    MeshError
+        If V or F is malformed (shapes, non-finite coordinates, bad indices).
+    ValueError
+        If f does not hold one finite value per vertex, points are not a finite
+        (k, 3) array, or tolerance is negative or not finite.
+
+    Notes
+    -----
+    Exact mode equals :func:`mean_value_reference` to about 1e-12 relative at
+    points farther than 1e-6 L from the surface; it is deterministic (same
+    bits for any number of numba threads: each point is summed serially in a
+    fixed order).  Special positions (vertex, face, plane, zero-area faces)
+    follow the module notes.
+
+    Far-field mode (``tolerance > 0``) replaces distant clusters of triangles by
+    multipole expansions of the numerator Σ w_j f_j and denominator Σ w_j; a
+    cluster is expanded only when the estimated truncation error of its
+    expansion is below its share (by area) of ``tolerance × |Σ w_j| × s(x)``,
+    s(x) = max(|f_hat(x)|, 1e-3 max|f|), with Σ w_j and f_hat(x) from a coarse
+    first pass.  The error of f_hat is then about ``tolerance`` relative (the
+    tests check that it stays below 10 × tolerance).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    >>> F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> f = 2.0 + V @ [1.0, -1.0, 3.0]          # linear: reproduced exactly
+    >>> x = np.array([[0.2, 0.2, 0.2], [2.0, 1.0, -1.0]])
+    >>> bool(np.allclose(mean_value_interpolation(V, F, f, x), 2.0 + x @ [1.0, -1.0, 3.0]))
+    True
+    """
+    V, F, f, points, tolerance = _check_inputs(V, F, f, points, tolerance)
+    out = np.empty(points.shape[0], dtype=np.float64)
+    if points.shape[0] == 0:
+        return out
+    prep = _prepare(V, F)
+    if tolerance > 0.0:
+        from . import _bvh
+
+        return _bvh.far_field(prep, f, points, tolerance)
+    from . import _mvc_kernels as K
+
+    rg = _exact_ranges(prep)
+    K.exact_kernel(
+        points, rg.v_ptr, rg.P, f[rg.v_gid], rg.e_ptr, rg.e_a, rg.e_b, rg.f_ptr, rg.fl_v, rg.fl_e, rg.fl_s, rg.f_ok,
+        EPS_VERTEX * prep.L, EPS_SNAP * prep.L, out,
+    )
+    return out
+
+
+def mean_value_reference(V: np.ndarray, F: np.ndarray, f: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Mean-value interpolation by Ju, Schaefer, Warren 2005's pseudocode, in plain NumPy.
+
+    Parameters
+    ----------
+    V : (n, 3) array_like of float
+        Vertices v_j of a closed triangle mesh.
+    F : (m, 3) array_like of int
+        Triangles (counter-clockwise seen from outside).
+    f : (n,) array_like of float
+        Values f_j at the vertices.
+    points : (k, 3) array_like of float
+        Query points x.
+
+    Returns
+    -------
+    f_hat : (k,) float64
+
+    Notes
+    -----
+    Per point x: ``d_j = |v_j - x|`` (``f_j`` returned when d_j <= EPS_VERTEX L),
+    ``u_j = (v_j - x)/d_j``; per triangle ``l_i = |u_{i+1} - u_{i-1}|``,
+    ``θ_i = 2 arcsin(l_i/2)``, ``h = Σθ_i/2``; when ``π - h < ε`` x lies on the
+    triangle and ``w_i = sin θ_i d_{i-1} d_{i+1}`` give the result; otherwise
+    ``c_i = 2 sin h sin(h - θ_i)/(sin θ_{i+1} sin θ_{i-1}) - 1``,
+    ``s_i = sign(det[u_1, u_2, u_3]) sqrt(1 - c_i²)``, the triangle is skipped
+    when some ``|s_i| <= ε`` (x on its plane, outside), and
+    ``w_i = (θ_i - c_{i+1} θ_{i-1} - c_{i-1} θ_{i+1})/(d_i sin θ_{i+1} s_{i-1})``.
+    ε = :data:`REF_EPS_ANGLE`; zero-area faces (:data:`EPS_DEGENERATE`) are
+    skipped.  Vectorized over blocks of points × triangles in float64; cost
+    about k × m × 100 floating-point operations.  Its accuracy degrades for
+    points within about 1e-6 L of the surface or of a face's plane (the arcsin
+    and the sqrt(1 - c²) lose digits there).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    >>> F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> round(float(mean_value_reference(V, F, V[:, 0], [[0.1, 0.2, 0.3]])[0]), 12)
+    0.1
+    """
+    V, F, f, points, _ = _check_inputs(V, F, f, points, 0.0)
+    return _reference(V, F, f, points, np.float64)
+
+
+def _reference(V, F, f, points, dtype=np.float64, block: int = 100_000) -> np.ndarray:
+    """Ju et al.'s pseudocode in ``dtype`` (float64; longdouble gives a tighter oracle for tests)."""
+    L = _scale(V)
+    ok = _nondegenerate(V, F)
+    F = F[ok]
+    V = V.astype(dtype)
+    f = f.astype(dtype)
+    X_all = points.astype(dtype)
+    k, n, m = X_all.shape[0], V.shape[0], F.shape[0]
+    eps = dtype(REF_EPS_ANGLE)
+    pi = np.pi if dtype == np.float64 else dtype(np.arccos(dtype(-1)))
+    out = np.empty(k, dtype=np.float64)
+    kc = max(1, min(k, block // max(n, 1), 64))
+    mc = max(1, block // kc)
+    fF = f[F]  # (m, 3)
+    for p0 in range(0, k, kc):
+        X = X_all[p0 : p0 + kc]
+        kk = X.shape[0]
+        E = V[None, :, :] - X[:, None, :]
+        d = np.sqrt((E * E).sum(-1))  # (kk, n)
+        done = np.zeros(kk, dtype=bool)
+        res = np.zeros(kk, dtype=dtype)
+        jmin = d.argmin(axis=1)
+        hit = d[np.arange(kk), jmin] <= EPS_VERTEX * L
+        res[hit] = f[jmin[hit]]
+        done |= hit
+        with np.errstate(divide="ignore", invalid="ignore"):
+            U = E / d[:, :, None]
+        totF = np.zeros(kk, dtype=dtype)
+        totW = np.zeros(kk, dtype=dtype)
+        for f0 in range(0, m, mc):
+            Fi = F[f0 : f0 + mc]
+            u = U[:, Fi]  # (kk, mc, 3 vertices, 3 coords)
+            dd = d[:, Fi]  # (kk, mc, 3)
+            up = np.roll(u, -1, axis=2)  # u_{i+1}
+            um = np.roll(u, 1, axis=2)  # u_{i-1}
+            l = np.sqrt(((up - um) ** 2).sum(-1))
+            theta = 2 * np.arcsin(np.minimum(l / 2, 1))
+            h = theta.sum(-1) / 2
+            sin_t = np.sin(theta)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                onface = (pi - h) < eps
+                # 2D barycentric coordinates on the face
+                wb = sin_t * np.roll(dd, 1, axis=2) * np.roll(dd, -1, axis=2)
+                wbs = wb.sum(-1)
+                onface &= wbs > 0
+                c = 2 * np.sin(h)[..., None] * np.sin(h[..., None] - theta) / (
+                    np.roll(sin_t, -1, axis=2) * np.roll(sin_t, 1, axis=2)
+                ) - 1
+                det = (u[..., 0, :] * np.cross(u[..., 1, :], u[..., 2, :])).sum(-1)
+                s = np.sign(det)[..., None] * np.sqrt(np.maximum(1 - c * c, 0))
+                skip = (np.abs(s) <= eps).any(-1) | ~np.isfinite(c).all(-1) | onface
+                w = (theta - np.roll(c, -1, axis=2) * np.roll(theta, 1, axis=2) - np.roll(c, 1, axis=2) * np.roll(theta, -1, axis=2)) / (
+                    dd * np.roll(sin_t, -1, axis=2) * np.roll(s, 1, axis=2)
+                )
+                w = np.where(skip[..., None], 0, w)
+            totF += (w * fF[None, f0 : f0 + mc]).sum(axis=(1, 2))
+            totW += w.sum(axis=(1, 2))
+            if onface.any():
+                rows = np.flatnonzero(onface.any(axis=1) & ~done)
+                for r in rows:
+                    j = int(np.flatnonzero(onface[r])[0])
+                    res[r] = (wb[r, j] * fF[f0 + j]).sum() / wbs[r, j]
+                    done[r] = True
+        val = np.where(done, res, totF / np.where(done, 1, totW))
+        out[p0 : p0 + kk] = val.astype(np.float64)
+    return out

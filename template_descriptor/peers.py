@@ -1,0 +1,285 @@
+"""Peer descriptors the benchmark compares against: Shape-DNA and the D2 shape distribution.
+
+* :func:`shape_dna` -- Reuter, Wolter, Peinecke 2006, "Laplace–Beltrami spectra
+  as 'Shape-DNA' of surfaces and solids": the first n non-zero eigenvalues of
+  the Laplace–Beltrami operator of the model S, scaled by its surface area.
+* :func:`d2_histogram` -- Osada, Funkhouser, Chazelle, Dobkin 2002, "Shape
+  distributions": the histogram of distances between random pairs of
+  area-uniform surface points.
+
+Both are invariant to rotation, translation and uniform scaling by
+construction, so they need no pose normalization; compare them with
+:func:`template_descriptor.retrieval.distance_matrix` (Euclidean) like the
+template descriptor.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import numpy as np
+
+from .errors import MeshError
+from .mesh import Mesh, connected_components, face_areas
+
+log = logging.getLogger(__name__)
+
+#: Faces with area at most this fraction of the mean face area are left out of the Laplacian.
+DEGENERATE_AREA = 1e-12
+
+#: Shift of the shift-invert eigensolver, in units of 1 / area (the eigenvalues are area-normalized).
+SHIFT = -1e-6
+
+#: D2 distances are divided by their mean; the histogram covers [0, D2_RANGE] of those units.
+D2_RANGE = 4.0
+
+#: Default number of random point pairs of :func:`d2_histogram` (Osada et al. used 1024², as here).
+D2_PAIRS = 1024 * 1024
+
+__all__ = ["shape_dna", "d2_histogram", "PEERS", "DEGENERATE_AREA", "SHIFT", "D2_RANGE", "D2_PAIRS"]
+
+
+def _as_VF(mesh_or_VF) -> tuple[np.ndarray, np.ndarray, str]:
+    if isinstance(mesh_or_VF, Mesh):
+        m = mesh_or_VF
+    else:
+        try:
+            V, F = mesh_or_VF
+        except (TypeError, ValueError):
+            raise MeshError("expected a Mesh or a (V, F) pair of arrays") from None
+        m = Mesh(V, F)  # validates
+    return m.vertices, m.faces, m.name
+
+
+# ------------------------------------------------------------------ Shape-DNA
+
+
+def shape_dna(mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray], n: int = 20) -> np.ndarray:
+    """Shape-DNA: the first n non-zero Laplace–Beltrami eigenvalues, times the surface area.
+
+    Parameters
+    ----------
+    mesh_or_VF : Mesh or (V, F)
+        A triangle mesh S, V (n_v, 3) float and F (m, 3) int.
+    n : int, default 20
+        Number of eigenvalues.
+
+    Returns
+    -------
+    lam : (n,) ndarray of float64
+        λ_1·A ≤ … ≤ λ_n·A, with A the surface area and λ_i the non-zero
+        eigenvalues of the generalized problem L φ = λ M φ.  Dimensionless,
+        hence invariant to scale (λ ∝ 1/s², A ∝ s²), rotation and translation.
+
+    Raises
+    ------
+    MeshError
+        If the mesh has too few vertices for n eigenvalues, or the eigensolver
+        does not converge.
+
+    Notes
+    -----
+    * L is libigl's cotangent stiffness (``-igl.cotmatrix``, positive
+      semidefinite) and M the Voronoi mass matrix
+      (``igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)``), both on the mesh
+      first scaled to unit area, so the eigenvalues come out area-normalized.
+    * Faces of area ≤ :data:`DEGENERATE_AREA` × the mean face area (e.g. the 20
+      collinear triangles of Watertight ``351.off``) are left out of L and M:
+      their cotangents are infinite (libigl returns NaN) and their area is 0.
+      Vertices no longer used are dropped.
+    * One zero eigenvalue per connected component (of the remaining faces) is
+      skipped, so "non-zero" is decided by topology, not by a threshold.
+    * ``scipy.sparse.linalg.eigsh`` in shift-invert mode with σ = :data:`SHIFT`
+      (slightly negative, so L − σM is positive definite); meshes with few
+      vertices use a dense solver.
+
+    Examples
+    --------
+    >>> from template_descriptor.mesh import Mesh
+    >>> import numpy as np
+    >>> V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    >>> F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> shape_dna(Mesh(V, F), n=3).shape
+    (3,)
+    """
+    import igl
+    import scipy.linalg
+    import scipy.sparse.linalg as sla
+
+    V, F, name = _as_VF(mesh_or_VF)
+    label = f"mesh {name!r}" if name else "mesh"
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"n must be a positive number of eigenvalues, got {n}")
+    A_t = face_areas(V, F)
+    keep = A_t > DEGENERATE_AREA * A_t.mean()
+    if not keep.all():
+        log.debug("%s: %d degenerate faces left out of the Laplacian", label, int((~keep).sum()))
+    F = F[keep]
+    if F.shape[0] == 0:
+        raise MeshError(f"{label}: every face has zero area; shape-DNA needs a surface with area")
+    used = np.zeros(V.shape[0], dtype=bool)
+    used[F.ravel()] = True
+    remap = np.cumsum(used) - 1
+    V = V[used]
+    F = remap[F]
+    A = float(A_t[keep].sum())
+    V = np.ascontiguousarray(V / np.sqrt(A))  # unit area: eigenvalues are then λ·A
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    n_comp = int(connected_components(F, V.shape[0]).max()) + 1
+    k = n + n_comp
+    n_v = V.shape[0]
+    if k > n_v:
+        raise MeshError(
+            f"{label}: {n_v} vertices give at most {n_v - n_comp} non-zero eigenvalues, fewer than n = {n}; "
+            "use a finer mesh or a smaller n"
+        )
+    L = -igl.cotmatrix(V, F)
+    M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
+    if n_v <= 600 or k >= n_v - 1:
+        lam = scipy.linalg.eigh(L.toarray(), M.toarray(), eigvals_only=True, subset_by_index=[0, k - 1])
+    else:
+        try:
+            lam = sla.eigsh(L.tocsc(), k=k, M=M.tocsc(), sigma=SHIFT, which="LM", return_eigenvectors=False)
+        except (sla.ArpackNoConvergence, sla.ArpackError, RuntimeError) as exc:
+            raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
+    lam = np.sort(np.asarray(lam, dtype=np.float64))
+    gap = lam[n_comp]
+    if np.abs(lam[:n_comp]).max() > 1e-6 * max(gap, 1e-300):
+        log.warning(
+            "%s: the %d smallest eigenvalues (%s) are not clearly zero next to the first non-zero one (%g)",
+            label, n_comp, np.array2string(lam[:n_comp], precision=3), gap,
+        )
+    return lam[n_comp:k].copy()
+
+
+# ------------------------------------------------------------------------ D2
+
+
+def _face_frames(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per face (a, b − a, c − a) as one (m, 9) row (one gather per sample) and the cumulative areas."""
+    T = V[F]
+    frames = np.ascontiguousarray(np.concatenate([T[:, 0], T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]], axis=1))
+    return frames, np.cumsum(face_areas(V, F))
+
+
+def _sample_surface(
+    frames: np.ndarray, cum: np.ndarray, n: int, rng: np.random.Generator, *, by_face: bool = False
+) -> np.ndarray:
+    """n area-uniform random points: a face with probability ∝ area, then uniform barycentrics.
+
+    With ``by_face`` the points come ordered by face (faster lookups); pair such a
+    batch only with an independent, unordered one, which leaves the pairs i.i.d.
+    """
+    u = rng.random(n) * cum[-1]
+    if by_face:
+        u.sort()
+    face = np.minimum(np.searchsorted(cum, u, side="right"), cum.size - 1)
+    g = frames[face]
+    s = np.sqrt(rng.random(n))
+    r2 = rng.random(n)
+    return g[:, 0:3] + (s * (1.0 - r2))[:, None] * g[:, 3:6] + (s * r2)[:, None] * g[:, 6:9]
+
+
+def d2_histogram(
+    mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray],
+    bins: int = 64,
+    n_pairs: int = D2_PAIRS,
+    seed: int = 0,
+    *,
+    r_max: float = D2_RANGE,
+) -> np.ndarray:
+    """The D2 shape distribution of Osada et al. 2002 as a normalized histogram.
+
+    Parameters
+    ----------
+    mesh_or_VF : Mesh or (V, F)
+        A triangle mesh S.
+    bins : int, default 64
+        Number of histogram bins.
+    n_pairs : int, default 1024²
+        Number of random point pairs.
+    seed : int, default 0
+        Seed of the random sampling (``numpy.random.default_rng``); the same
+        seed on the same mesh gives the same histogram.
+    r_max : float, default :data:`D2_RANGE` = 4
+        Upper end of the histogram, in units of the mean pair distance.
+
+    Returns
+    -------
+    h : (bins,) ndarray of float64
+        Fractions of the pairs whose distance / mean distance falls in each of
+        ``bins`` equal bins over [0, r_max]; sums to 1.
+
+    Notes
+    -----
+    *Sampling.* Each point of a pair is drawn independently and area-uniformly
+    (a face with probability proportional to its area, then barycentrics
+    (1 − √r₁, √r₁(1 − r₂), √r₁ r₂)).  The first point of each batch of pairs
+    is drawn in face order (a sorted lookup, 3× faster) and the second
+    independently in random order; since the second points are i.i.d. and
+    independent of the first, the pairs are still i.i.d. area-uniform pairs.
+
+    *Scale.* Distances are divided by their mean over the ``n_pairs`` samples,
+    Osada et al.'s "align by mean" normalization, so the histogram is scale
+    invariant without normalizing the model; it is rotation and translation
+    invariant because distances are.
+
+    *Range.* [0, 4] mean distances, so bins are 1/16 of the mean distance
+    wide.  Measured on the 380 Watertight models (2¹⁷ pairs each): the
+    largest distance is 4.0 mean distances (glasses); 40 models have pairs
+    beyond 3 (at most 1.7 % of them), one beyond 4 (0.0008 %).  A distance
+    beyond ``r_max`` is counted in the last bin rather than dropped, keeping
+    the sum at 1.
+
+    Examples
+    --------
+    >>> from template_descriptor.mesh import Mesh
+    >>> import numpy as np
+    >>> V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    >>> F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> h = d2_histogram(Mesh(V, F), bins=8, n_pairs=1000)
+    >>> h.shape, round(float(h.sum()), 12)
+    ((8,), 1.0)
+    """
+    V, F, name = _as_VF(mesh_or_VF)
+    label = f"mesh {name!r}" if name else "mesh"
+    bins, n_pairs = int(bins), int(n_pairs)
+    if bins < 1:
+        raise ValueError(f"bins must be positive, got {bins}")
+    if n_pairs < 1:
+        raise ValueError(f"n_pairs must be positive, got {n_pairs}")
+    if not (np.isfinite(r_max) and r_max > 0):
+        raise ValueError(f"r_max must be a positive number of mean distances, got {r_max}")
+    frames, cum = _face_frames(V, F)
+    if not cum[-1] > 0:
+        raise MeshError(f"{label}: the surface has zero area; D2 needs area to sample points on")
+    rng = np.random.default_rng(seed)
+    d = np.empty(n_pairs)
+    chunk = 1 << 18
+    for start in range(0, n_pairs, chunk):
+        m = min(chunk, n_pairs - start)
+        p = _sample_surface(frames, cum, m, rng, by_face=True)
+        q = _sample_surface(frames, cum, m, rng)
+        d[start : start + m] = np.sqrt(((p - q) ** 2).sum(axis=1))
+    mean = d.mean()
+    if not mean > 0:
+        raise MeshError(f"{label}: all sampled point pairs coincide; the surface is degenerate")
+    r = d / mean
+    over = r > r_max
+    if over.any():
+        log.debug(
+            "%s: %d of %d D2 distances beyond %g mean distances go to the last bin",
+            label, int(over.sum()), n_pairs, r_max,
+        )
+    idx = np.minimum((r * (bins / r_max)).astype(np.int64), bins - 1)
+    h = np.bincount(idx, minlength=bins).astype(np.float64)
+    return h / n_pairs
+
+
+#: Peer descriptors by name, each ``f(mesh) -> (k,)``, for the benchmark command.
+PEERS: dict[str, Callable[[Mesh], np.ndarray]] = {
+    "shape-dna": shape_dna,
+    "d2": d2_histogram,
+}

@@ -1,0 +1,183 @@
+"""Tests of template_descriptor.datasets: .cla files and folders of meshes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from template_descriptor.datasets import DATA_ENV, ClassFile, Dataset, read_cla, watertight_root, write_cla
+from template_descriptor.errors import MeshFormatError
+from template_descriptor.mesh import Mesh, save_mesh
+
+WATERTIGHT = Path(__file__).resolve().parents[2] / "shared" / "data" / "watertight"
+
+TETRA = Mesh(
+    np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float),
+    np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]),
+)
+
+GOOD = """PSB 1
+3 5
+
+Cup 0 2
+1
+2
+
+Mammal 0 0
+
+Ant Mammal 3
+10
+3
+4
+"""
+
+
+def _write(tmp_path: Path, text: str, name: str = "x.cla") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_read_cla_hand_written(tmp_path):
+    p = _write(tmp_path, GOOD)
+    assert read_cla(p) == {"1": "Cup", "2": "Cup", "10": "Ant", "3": "Ant", "4": "Ant"}
+    cf = ClassFile.read(p)
+    assert list(cf.classes) == ["Cup", "Mammal", "Ant"]
+    assert cf.classes["Mammal"] == [] and cf.parents["Ant"] == "Mammal" and cf.parents["Cup"] == "0"
+    assert cf.n_models == 5
+
+
+def test_cla_round_trip_text_and_labels(tmp_path):
+    p = _write(tmp_path, GOOD)
+    cf = ClassFile.read(p)
+    assert cf.to_text() == GOOD  # byte-identical, parents and empty classes kept
+    labels = {"7": "b", "1": "a", "3": "b", "2": "a"}
+    q = write_cla(tmp_path / "sub" / "y.cla", labels)
+    assert read_cla(q) == labels
+    assert q.read_text().splitlines()[:4] == ["PSB 1", "2 4", "", "b 0 2"]
+
+
+@pytest.mark.skipif(not (WATERTIGHT / "watertight.cla").exists(), reason="needs ../shared/data/watertight")
+def test_watertight_cla_round_trip_is_identical(tmp_path):
+    src = WATERTIGHT / "watertight.cla"
+    cf = ClassFile.read(src)
+    assert len(cf.classes) == 19 and cf.n_models == 380
+    out = cf.write(tmp_path / "w.cla")
+    assert out.read_bytes() == src.read_bytes()
+    assert read_cla(write_cla(tmp_path / "w2.cla", read_cla(src))) == read_cla(src)
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("", "empty"),
+        ("PSB 2\n0 0\n", "version"),
+        ("PBS 1\n0 0\n", "header must be 'PSB 1'"),
+        ("PSB 1\n", "numClasses numModels"),
+        ("PSB 1\n1 x\n", "must be integers"),
+        ("PSB 1\n2 2\n\nA 0 2\n1\n2\n", "announces 2 classes but the file defines 1"),
+        ("PSB 1\n1 3\n\nA 0 2\n1\n2\n", "announces 3 models but the classes list 2"),
+        ("PSB 1\n1 3\n\nA 0 3\n1\n2\n", "announces 3 models but lists only 2"),
+        ("PSB 1\n2 3\n\nA 0 2\n1\n\nB 0 1\n2\n", "lists only 1"),
+        ("PSB 1\n1 3\n\nA 0 2\n1\n2\n3\n", "lists more models than its count"),
+        ("PSB 1\n2 2\n\nA 0 1\n1\n\nA 0 1\n2\n", "appears twice"),
+        ("PSB 1\n2 2\n\nA 0 1\n1\n\nB 0 1\n1\n", "listed in class 'A' and again in 'B'"),
+        ("PSB 1\n1 1\n\nA 0 -1\n", "negative"),
+    ],
+)
+def test_malformed_cla(tmp_path, text, match):
+    p = _write(tmp_path, text)
+    with pytest.raises(MeshFormatError, match=match):
+        read_cla(p)
+
+
+def test_cla_missing_file_and_bad_names(tmp_path):
+    with pytest.raises(MeshFormatError, match="no such class file"):
+        read_cla(tmp_path / "nope.cla")
+    with pytest.raises(ValueError, match="without spaces"):
+        write_cla(tmp_path / "z.cla", {"1": "two words"})
+
+
+def _make_folder(root: Path, names, suffix=".off") -> None:
+    root.mkdir(parents=True, exist_ok=True)
+    for n in names:
+        save_mesh(root / f"{n}{suffix}", TETRA)
+
+
+def test_dataset_numeric_order_and_labels(tmp_path):
+    _make_folder(tmp_path, ["10", "2", "1", "b", "a"])
+    write_cla(tmp_path / "c.cla", {"1": "x", "2": "x", "10": "y", "a": "y", "b": "z", "99": "z"})
+    ds = Dataset.from_folder(tmp_path)  # finds the single .cla
+    assert ds.names == ("1", "2", "10", "a", "b")
+    assert [p.name for p in ds.paths] == ["1.off", "2.off", "10.off", "a.off", "b.off"]
+    assert ds.labels == ("x", "x", "y", "y", "z")
+    assert len(ds) == 5 and ds.classes == ["x", "y", "z"] and ds.cla == tmp_path / "c.cla"
+    assert ds.load(2).n_faces == 4 and ds.load(2).name == "10"
+    sub = ds.subset([4, 0])
+    assert sub.names == ("b", "1") and sub.labels == ("z", "x")
+    assert read_cla(write_cla(tmp_path / "out" / "d.cla", ds.class_file())) == dict(zip(ds.names, ds.labels))
+    assert Dataset.from_folder(tmp_path, cla=False).labels is None
+
+
+def test_dataset_off_subfolder_like_watertight(tmp_path):
+    _make_folder(tmp_path / "off", ["3", "1"])
+    write_cla(tmp_path / "bench.cla", {"1": "a", "3": "b"})
+    ds = Dataset.from_folder(tmp_path)
+    assert ds.names == ("1", "3") and ds.labels == ("a", "b")
+    assert all(p.parent.name == "off" for p in ds.paths)
+    (tmp_path / "bench.cla").rename(tmp_path / "watertight.cla")
+    wt = Dataset.watertight(tmp_path)
+    assert wt.names == ds.names and wt.labels == ds.labels and wt.cla == tmp_path / "watertight.cla"
+
+
+def test_dataset_errors(tmp_path):
+    with pytest.raises(MeshFormatError, match="no such folder"):
+        Dataset.from_folder(tmp_path / "none")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(MeshFormatError, match="holds no mesh files"):
+        Dataset.from_folder(empty)
+    _make_folder(tmp_path / "m", ["1", "2"])
+    write_cla(tmp_path / "m" / "c.cla", {"1": "a"})
+    with pytest.raises(MeshFormatError, match="have no class"):
+        Dataset.from_folder(tmp_path / "m")
+    write_cla(tmp_path / "m" / "d.cla", {"1": "a", "2": "a"})
+    with pytest.raises(MeshFormatError, match="several class files"):
+        Dataset.from_folder(tmp_path / "m")
+    assert Dataset.from_folder(tmp_path / "m", cla=tmp_path / "m" / "d.cla").labels == ("a", "a")
+    _make_folder(tmp_path / "dup", ["1"])
+    _make_folder(tmp_path / "dup", ["1"], suffix=".obj")
+    with pytest.raises(MeshFormatError, match="share the model name"):
+        Dataset.from_folder(tmp_path / "dup")
+
+
+def test_watertight_root_env(tmp_path, monkeypatch):
+    (tmp_path / "watertight" / "off").mkdir(parents=True)
+    monkeypatch.setenv(DATA_ENV, str(tmp_path))
+    assert watertight_root() == tmp_path / "watertight"
+    monkeypatch.setenv(DATA_ENV, str(tmp_path / "watertight"))
+    assert watertight_root() == tmp_path / "watertight"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (WATERTIGHT / "watertight.cla").exists(), reason="needs ../shared/data/watertight")
+def test_watertight_dataset(monkeypatch):
+    monkeypatch.delenv(DATA_ENV, raising=False)
+    ds = Dataset.watertight()
+    assert len(ds) == 380 and len(ds.classes) == 19
+    assert ds.names[:3] == ("1", "2", "3") and ds.names[-1] == "400" and "261" not in ds.names
+    assert ds.labels[0] == "Human" and ds.labels[ds.names.index("381")] == ds.labels[-1]
+    assert ds.paths[0] == WATERTIGHT / "off" / "1.off"
+
+
+def test_sample_dataset():
+    try:
+        ds = Dataset.sample()
+    except MeshFormatError as exc:
+        assert "bundled sample" in str(exc)  # the lead has not bundled it yet
+        pytest.skip("no bundled sample yet")
+    assert len(ds) > 0 and all(p.suffix == ".off" for p in ds.paths)
+    if ds.labels is not None:
+        assert len(ds.labels) == len(ds)

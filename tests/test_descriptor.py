@@ -1,0 +1,98 @@
+"""The descriptor: self-description, concatenation, invariances, batches and the cache."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from template_descriptor import Template, describe
+from template_descriptor.descriptor import Config, describe_configs, describe_many, map_feature
+from template_descriptor.errors import MeshError
+from template_descriptor.mesh import Mesh, load_mesh, normalize, sphere_mesh
+
+
+@pytest.fixture(scope="module")
+def sphere_T():
+    return Template.load("sphere")
+
+
+@pytest.fixture(scope="module")
+def model():
+    from template_descriptor.datasets import Dataset
+
+    return load_mesh(Dataset.sample().paths[0])
+
+
+def test_template_describes_itself_as_unit_vector(sphere_T):
+    """g = f̂ / f_T ≡ 1 by the Lagrange property, so FV = (1, 0, …, 0)."""
+    FV = describe(sphere_T.mesh, sphere_T)
+    expected = np.zeros(20)
+    expected[0] = 1
+    np.testing.assert_allclose(FV, expected, atol=1e-9)
+
+
+def test_unit_function_expands_to_unit_vector(sphere_T):
+    np.testing.assert_allclose(sphere_T.expand(np.ones(sphere_T.n_vertices)), np.eye(20)[0], atol=1e-12)
+
+
+def test_concatenation_matches_blocks(model, sphere_T):
+    other = Template(normalize(sphere_mesh(300)), "sphere300", n_harmonics=8)
+    both = describe(model, [sphere_T, other])
+    assert both.shape == (28,)
+    np.testing.assert_allclose(both[:20], describe(model, sphere_T), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(both[20:], describe(model, other), rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("mapping", ["mean-value", "shepard", "projection"])
+def test_descriptor_invariant_to_similarity(model, sphere_T, mapping):
+    R = Rotation.random(random_state=3).as_matrix()
+    moved = Mesh(2.5 * model.V @ R.T + [1.0, -2.0, 0.5], model.F)
+    a = describe(model, sphere_T, mapping)
+    b = describe(moved, sphere_T, mapping)
+    # normalization is exact to ~1e-12, Shepard samples are drawn on the same faces with the same seed
+    np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-7)
+
+
+def test_mean_value_of_sphere_inside_sphere(sphere_T):
+    """A sphere model gives f ≡ r on its surface; mean-value reproduces constants, so g = r / f_T."""
+    S = normalize(sphere_mesh(800))
+    f_hat = map_feature(S, sphere_T, "mean-value")
+    np.testing.assert_allclose(f_hat, np.linalg.norm(S.V, axis=1).mean(), rtol=1e-3)
+
+
+def test_mean_value_needs_closed_mesh(sphere_T):
+    S = sphere_mesh(200)
+    open_mesh = Mesh(S.V, S.F[2:])
+    with pytest.raises(MeshError, match="shepard"):
+        describe(open_mesh, sphere_T)
+    assert np.all(np.isfinite(describe(open_mesh, sphere_T, "shepard")))
+
+
+def test_unknown_mapping(model, sphere_T):
+    with pytest.raises(ValueError, match="unknown mapping"):
+        describe(model, sphere_T, "nearest")
+
+
+def test_describe_configs_groups_mean_value(model, sphere_T):
+    S = normalize(model)
+    other = Template(normalize(sphere_mesh(300)), "s300", n_harmonics=6)
+    cfgs = [Config(sphere_T), Config(sphere_T, "shepard", alpha=1.0), Config(other)]
+    blocks = describe_configs(S, cfgs)
+    for c, b in zip(cfgs, blocks):
+        np.testing.assert_allclose(b, c.compute(S), rtol=1e-12, atol=1e-14)
+
+
+def test_describe_many_with_cache(tmp_path, sphere_T):
+    from template_descriptor.datasets import Dataset
+
+    paths = Dataset.sample().paths[:3]
+    bad = tmp_path / "broken.off"
+    bad.write_text("OFF\n3 1 0\n0 0 0\n")
+    first = describe_many([*paths, bad], sphere_T, cache_dir=tmp_path / "c", progress=False)
+    assert first.names == [p.stem for p in paths] and first.failures[0][0] == "broken"
+    assert first.cached == 0
+    second = describe_many(paths, sphere_T, cache_dir=tmp_path / "c", progress=False)
+    assert second.cached == 3
+    np.testing.assert_array_equal(first.descriptors, second.descriptors)
+    np.testing.assert_allclose(first.descriptors[0], describe(load_mesh(paths[0]), sphere_T), rtol=1e-12)

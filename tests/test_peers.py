@@ -1,0 +1,139 @@
+"""Tests of the peer descriptors (Shape-DNA, D2) against known truths."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from template_descriptor.errors import MeshError
+from template_descriptor.mesh import Mesh, normalize
+from template_descriptor.peers import d2_histogram, shape_dna
+
+
+def icosphere(level: int) -> Mesh:
+    """Unit icosphere: the icosahedron subdivided 4:1 `level` times, vertices projected to the sphere."""
+    t = (1 + 5**0.5) / 2
+    V = [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+         [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]  # fmt: skip
+    F = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
+         [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5],
+         [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]  # fmt: skip
+    V = [np.array(v, float) / np.linalg.norm(v) for v in V]
+    for _ in range(level):
+        mid: dict = {}
+
+        def midpoint(i, j):
+            key = (min(i, j), max(i, j))
+            if key not in mid:
+                m = V[i] + V[j]
+                V.append(m / np.linalg.norm(m))
+                mid[key] = len(V) - 1
+            return mid[key]
+
+        new = []
+        for a, b, c in F:
+            ab, bc, ca = midpoint(a, b), midpoint(b, c), midpoint(c, a)
+            new += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+        F = new
+    return Mesh(np.array(V), np.array(F))
+
+
+SPHERE = icosphere(3)  # 642 vertices, 1280 faces
+FINE_SPHERE = icosphere(4)  # 2562 vertices, 5120 faces
+
+
+def _random_rotation(seed: int) -> np.ndarray:
+    Q, R = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    Q = Q * np.sign(np.diag(R))
+    return Q if np.linalg.det(Q) > 0 else -Q
+
+
+def test_icosphere_is_closed_unit_sphere():
+    assert SPHERE.n_vertices == 642 and SPHERE.n_faces == 1280
+    assert np.allclose(np.linalg.norm(SPHERE.V, axis=1), 1.0)
+    assert SPHERE.area == pytest.approx(4 * math.pi, rel=0.01)
+    assert FINE_SPHERE.n_vertices == 2562 and FINE_SPHERE.area == pytest.approx(4 * math.pi, rel=0.002)
+
+
+def test_shape_dna_of_sphere_matches_spherical_harmonics():
+    lam = shape_dna(FINE_SPHERE, n=15)
+    assert lam.shape == (15,) and np.all(np.diff(lam) >= 0)
+    # Unit sphere: λ = l(l+1), area 4π, so λ·A = 4π l(l+1) with multiplicity 2l + 1.
+    # (Measured discretization error at this resolution: 0.5 % at l = 3; 2 % one level coarser.)
+    expected = np.concatenate([np.full(2 * l + 1, 4 * math.pi * l * (l + 1)) for l in (1, 2, 3)])
+    np.testing.assert_allclose(lam, expected, rtol=0.007)
+    # the groups 3, 5, 7 are tight and well apart from each other
+    for lo, hi in ((0, 3), (3, 8), (8, 15)):
+        group = lam[lo:hi]
+        assert (group.max() - group.min()) / group.mean() < 0.003
+    assert lam[3] / lam[2] > 2.5 and lam[8] / lam[7] > 1.6
+
+
+def test_shape_dna_invariant_to_rotation_scale_translation():
+    rng = np.random.default_rng(5)
+    V = SPHERE.V * np.array([1.0, 0.7, 0.4]) + 0.05 * rng.normal(size=SPHERE.V.shape)  # an irregular blob
+    base = shape_dna((V, SPHERE.F), n=20)
+    moved = shape_dna((3.7 * V @ _random_rotation(1).T + [4.0, -2.0, 9.0], SPHERE.F), n=20)
+    np.testing.assert_allclose(moved, base, rtol=1e-7)
+    # and it sees shape: the blob differs from the sphere by far more than that
+    assert np.abs(base - shape_dna(SPHERE, n=20)).max() / base.max() > 0.05
+
+
+def test_shape_dna_skips_one_zero_per_component_and_degenerate_faces():
+    one = icosphere(2)
+    two = Mesh(np.vstack([one.V, one.V * 0.5 + [5.0, 0, 0]]), np.vstack([one.F, one.F + one.n_vertices]))
+    lam = shape_dna(two, n=6)
+    assert lam[0] > 1.0  # both constant functions skipped
+    # Copy one face as a zero-area sliver (three collinear points) glued nowhere: it is ignored.
+    V = np.vstack([one.V, [[2.0, 0, 0], [3.0, 0, 0], [4.0, 0, 0]]])
+    F = np.vstack([one.F, [[one.n_vertices, one.n_vertices + 1, one.n_vertices + 2]]])
+    np.testing.assert_allclose(shape_dna((V, F), n=6), shape_dna(one, n=6), rtol=1e-9)
+
+
+def test_shape_dna_errors():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    tet = Mesh(V, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+    assert shape_dna(tet, n=3).shape == (3,)
+    with pytest.raises(MeshError, match="at most 3 non-zero eigenvalues"):
+        shape_dna(tet, n=4)
+    with pytest.raises(ValueError, match="positive"):
+        shape_dna(tet, n=0)
+
+
+def test_d2_sums_to_one_and_is_deterministic():
+    h = d2_histogram(SPHERE, bins=64, n_pairs=50_000, seed=3)
+    assert h.shape == (64,) and np.all(h >= 0)
+    assert h.sum() == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_array_equal(h, d2_histogram(SPHERE, bins=64, n_pairs=50_000, seed=3))
+    assert not np.array_equal(h, d2_histogram(SPHERE, bins=64, n_pairs=50_000, seed=4))
+
+
+def test_d2_of_sphere_matches_the_analytic_density():
+    # Chord length of two uniform points on the unit sphere: density d/2 on [0, 2], mean 4/3.
+    bins, r_max = 32, 1.5
+    h = d2_histogram(SPHERE, bins=bins, n_pairs=400_000, seed=0, r_max=r_max)
+    edges = np.linspace(0, r_max, bins + 1) * (4 / 3)  # in units of the true mean distance
+    expected = np.diff(np.clip(edges, 0, 2) ** 2 / 4)
+    np.testing.assert_allclose(h, expected, atol=0.004)
+
+
+def test_d2_invariant_to_rotation_scale_translation():
+    rng = np.random.default_rng(7)
+    V = SPHERE.V * np.array([1.0, 0.6, 0.3]) + 0.03 * rng.normal(size=SPHERE.V.shape)
+    h = d2_histogram((V, SPHERE.F), n_pairs=60_000)
+    moved = d2_histogram((2.5 * V @ _random_rotation(2).T + [1.0, 2.0, 3.0], SPHERE.F), n_pairs=60_000)
+    np.testing.assert_allclose(moved, h, atol=1e-4)  # same seed: the same samples, moved
+    assert np.abs(h - d2_histogram(SPHERE, n_pairs=60_000)).sum() > 0.1  # but not blind to shape
+
+
+def test_d2_overflow_goes_to_last_bin_and_errors():
+    h = d2_histogram(normalize(SPHERE), bins=10, n_pairs=20_000, r_max=1.0)
+    assert h.sum() == pytest.approx(1.0) and h[-1] > 0.3  # chords beyond the mean pile up at the end
+    with pytest.raises(ValueError, match="bins"):
+        d2_histogram(SPHERE, bins=0)
+    with pytest.raises(ValueError, match="r_max"):
+        d2_histogram(SPHERE, r_max=-1.0)
+    with pytest.raises(MeshError, match="Mesh or a"):
+        d2_histogram(np.zeros((3, 3)))
