@@ -3,7 +3,7 @@
 
 Takes the first ``--per-class`` models of every class of
 ../shared/data/watertight (by id order in watertight.cla), decimates each to
-at most ``--faces`` faces with :func:`template_descriptor.decimate.decimate_closed`
+about ``--faces`` faces (±20 %) with :func:`template_descriptor.template_make.decimate_checked`
 (closed, edge-manifold, connected; checked and retried), and writes them with
 a class file to template_descriptor/sample/ (N.off + sample.cla +
 sample.json recording sources and checksums).
@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from template_descriptor.datasets import read_cla, write_cla
-from template_descriptor.decimate import decimate_closed
-from template_descriptor.mesh import load_mesh, save_mesh
+from template_descriptor.mesh import Mesh, load_mesh, save_mesh
+from template_descriptor.template_make import decimate_checked
 from template_descriptor.storage import file_sha256
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,7 +47,12 @@ def main() -> None:
         for mid in sorted(ids, key=int)[: args.per_class]:
             src = data / "off" / f"{mid}.off"
             mesh = load_mesh(src)
-            small = decimate_closed(mesh, args.faces)
+            # about faces/2 vertices (closed genus 0: F = 2V - 4), accepted within ±20 %
+            target = args.faces // 2
+            offsets = tuple(int(round(target * k)) for k in (0, 0.05, -0.05, 0.1, -0.1, 0.2, -0.2))
+            V, F, _ = decimate_checked(mesh, target, int(0.8 * target), int(1.2 * target), offsets=offsets,
+                                       label=str(src))
+            small = Mesh(V, F, mesh.name)
             # 6 decimals, as in the benchmark's own files, keep the sample small
             small = small.copy_with(vertices=np.round(small.vertices, 6))
             save_mesh(out / f"{mid}.off", small)

@@ -177,7 +177,11 @@ class Template:
         Parameters
         ----------
         name_or_path : str or path-like
-            A bundled name (see :meth:`available`) or a mesh file path.
+            A bundled name (see :meth:`available`; recorded aliases such as
+            ``"horse"`` or ``"pliers"`` work too) or a mesh file path.  A mesh
+            whose ``NAME.json`` beside it records ``"normalized": true`` is
+            taken as it is (it may be posed on purpose); any other is
+            normalized like the models.
         n_harmonics : int, default 20
 
         Raises
@@ -187,9 +191,9 @@ class Template:
             closed and edge-manifold.
         """
         key = str(name_or_path)
-        bundled = bundled_template_dir() / f"{key}.off"
-        if os.sep not in key and "/" not in key and bundled.is_file():
-            path, info = bundled, _read_info(bundled.with_suffix(".json"))
+        bundled = _bundled_path(key) if os.sep not in key and "/" not in key else None
+        if bundled is not None:
+            path = bundled
         else:
             path = Path(key)
             if not path.is_file():
@@ -199,9 +203,12 @@ class Template:
                 )
             if path.suffix.lower() not in MESH_SUFFIXES:
                 raise TemplateError(f"{path}: not a mesh file (expected one of {', '.join(MESH_SUFFIXES)})")
-            info = _read_info(path.with_suffix(".json"))
+        info = _read_info(path.with_suffix(".json"))
         mesh = load_mesh(path)
-        return cls(mesh, name=info.get("name", path.stem), n_harmonics=n_harmonics, info=info)
+        # A record saying the mesh was normalized (then perhaps posed by a rotation) is honoured:
+        # normalizing again would undo the pose.
+        return cls(mesh, name=info.get("name", path.stem), n_harmonics=n_harmonics, info=info,
+                   normalize_mesh=not info.get("normalized", False))
 
     @staticmethod
     def available() -> list[dict]:
@@ -223,6 +230,21 @@ class Template:
                 }
             )
         return out
+
+
+def _bundled_path(key: str) -> Path | None:
+    """The bundled NAME.off for a name or one of its recorded aliases (case-insensitive)."""
+    folder = bundled_template_dir()
+    direct = folder / f"{key}.off"
+    if direct.is_file():
+        return direct
+    wanted = key.lower()
+    for off in sorted(folder.glob("*.off")):
+        info = _read_info(off.with_suffix(".json"))
+        names = [off.stem, info.get("name", "")] + list(info.get("aliases", []))
+        if wanted in (n.lower() for n in names if n):
+            return off
+    return None
 
 
 def _read_info(path: Path) -> dict:

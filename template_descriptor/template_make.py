@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MeshError, TemplateError
+from .storage import file_sha256
 from .mesh import (
     Mesh,
     connected_components,
@@ -162,15 +163,6 @@ def _format_rotation(terms: list[tuple[str, float]]) -> str | None:
 
 
 # ------------------------------------------------------------- provenance
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _geometry_sha256(V: np.ndarray, F: np.ndarray) -> str:
@@ -386,6 +378,84 @@ def _failure_message(label: str, vertices: int, n_min: int, n_max: int, attempts
     )
 
 
+def decimate_checked(
+    mesh: Mesh,
+    vertices: int,
+    n_min: int,
+    n_max: int,
+    *,
+    seed: int = 0,
+    offsets: tuple[int, ...] = OFFSETS,
+    aggressiveness: tuple[float, ...] = AGGRESSIVENESS,
+    label: str = "the mesh",
+) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """Decimate a closed mesh to about ``vertices`` vertices, checked, retried by :func:`retry_plan`.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Closed, edge-manifold, connected (checked by the caller).
+    vertices : int
+        Target vertex count.
+    n_min, n_max : int
+        Accepted vertex counts.
+    seed, offsets, aggressiveness
+        See :func:`retry_plan`.
+    label : str
+        How messages name the mesh.
+
+    Returns
+    -------
+    V : (n', 3) float64
+    F : (m', 3) int64
+        The first result that passes :func:`template_problems`.
+    attempts : list of dict
+        Every try with its outcome.
+
+    Raises
+    ------
+    TemplateError
+        If no attempt passes; the message lists what was tried.
+    """
+    chi = _euler_characteristic(mesh.F, mesh.n_vertices)
+    attempts: list[dict] = []
+    result: tuple[np.ndarray, np.ndarray] | None = None
+    if mesh.n_vertices <= min(vertices, n_max):
+        log.info("%s: %d vertices already within %d–%d; not decimated", label, mesh.n_vertices, n_min, n_max)
+        problems = template_problems(mesh.V, mesh.F, n_min, n_max)
+        if problems:
+            raise TemplateError(
+                f"cannot make a template from {label}: it is small enough to use as it is, but has "
+                f"{', '.join(problems)}; repair it first"
+            )
+        attempts.append({"target_vertices": vertices, "target_faces": mesh.n_faces, "agg": None, "jitter": False,
+                         "vertices": mesh.n_vertices, "faces": mesh.n_faces, "problems": [],
+                         "note": "source already small enough; not decimated"})
+        result = (np.array(mesh.V), np.array(mesh.F))
+    else:
+        V0 = np.array(mesh.V)
+        diag = float(np.linalg.norm(V0.max(axis=0) - V0.min(axis=0)))
+        V_jit = V0 + np.random.default_rng(seed).uniform(-1.0, 1.0, V0.shape) * (JITTER * diag)
+        for step in retry_plan(vertices, n_min, n_max, offsets=offsets, aggressiveness=aggressiveness):
+            tv = step["target_vertices"]
+            tf = 2 * (tv - chi)
+            if not 0 < tf <= mesh.n_faces:
+                continue
+            Vd, Fd = decimate(V_jit if step["jitter"] else V0, mesh.F, tf, agg=step["agg"])
+            problems = template_problems(Vd, Fd, n_min, n_max)
+            attempts.append({"target_vertices": tv, "target_faces": tf, "agg": step["agg"],
+                             "jitter": step["jitter"], "vertices": int(Vd.shape[0]),
+                             "faces": int(Fd.shape[0]), "problems": problems})
+            if not problems:
+                result = (Vd, Fd)
+                break
+            log.info("%s: decimation to %d faces (agg %g%s) gave %s; retrying", label, tf, step["agg"],
+                     ", jittered" if step["jitter"] else "", ", ".join(problems))
+    if result is None:
+        raise TemplateError(_failure_message(label, vertices, n_min, n_max, attempts))
+    return result[0], result[1], attempts
+
+
 def make_template(
     mesh: Mesh | str | os.PathLike,
     vertices: int = DEFAULT_VERTICES,
@@ -500,43 +570,8 @@ def make_template(
         )
     chi = _euler_characteristic(mesh.F, mesh.n_vertices)
 
-    attempts: list[dict] = []
-    result: tuple[np.ndarray, np.ndarray] | None = None
-    if mesh.n_vertices <= min(vertices, n_max):
-        log.info("%s: %d vertices already within %d–%d; not decimated", label, mesh.n_vertices, n_min, n_max)
-        problems = template_problems(mesh.V, mesh.F, n_min, n_max)
-        if problems:
-            raise TemplateError(
-                f"cannot make a template from {label}: it is small enough to use as it is, but has "
-                f"{', '.join(problems)}; repair it first"
-            )
-        attempts.append({"target_vertices": vertices, "target_faces": mesh.n_faces, "agg": None, "jitter": False,
-                         "vertices": mesh.n_vertices, "faces": mesh.n_faces, "problems": [],
-                         "note": "source already small enough; not decimated"})
-        result = (np.array(mesh.V), np.array(mesh.F))
-    else:
-        V0 = np.array(mesh.V)
-        diag = float(np.linalg.norm(V0.max(axis=0) - V0.min(axis=0)))
-        V_jit = V0 + np.random.default_rng(seed).uniform(-1.0, 1.0, V0.shape) * (JITTER * diag)
-        for step in retry_plan(vertices, n_min, n_max, offsets=offsets, aggressiveness=aggressiveness):
-            tv = step["target_vertices"]
-            tf = 2 * (tv - chi)
-            if not 0 < tf <= mesh.n_faces:
-                continue
-            Vd, Fd = decimate(V_jit if step["jitter"] else V0, mesh.F, tf, agg=step["agg"])
-            problems = template_problems(Vd, Fd, n_min, n_max)
-            attempts.append({"target_vertices": tv, "target_faces": tf, "agg": step["agg"],
-                             "jitter": step["jitter"], "vertices": int(Vd.shape[0]),
-                             "faces": int(Fd.shape[0]), "problems": problems})
-            if not problems:
-                result = (Vd, Fd)
-                break
-            log.info("%s: decimation to %d faces (agg %g%s) gave %s; retrying", label, tf, step["agg"],
-                     ", jittered" if step["jitter"] else "", ", ".join(problems))
-    if result is None:
-        raise TemplateError(_failure_message(label, vertices, n_min, n_max, attempts))
-
-    Vd, Fd = result
+    Vd, Fd, attempts = decimate_checked(mesh, vertices, n_min, n_max, seed=seed, offsets=offsets,
+                                        aggressiveness=aggressiveness, label=label)
     T = normalize(Mesh(Vd, Fd, name=name))
     Q = rotation_matrix(terms)
     if terms:

@@ -206,8 +206,6 @@ def test_rotation_is_applied_after_normalization(made, sample_model):
     np.testing.assert_allclose(normalize(T1).V, T0.V, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="Template.load renormalizes, losing the pose; needs template.py to honour "
-                   "info['normalized'] (lead)")
 def test_rotated_template_keeps_its_pose_when_loaded(tmp_path):
     T1, info = make_template(SAMPLE / "181.off", vertices=500, name="hand_rot", rotate="z:90")
     off = save_template(tmp_path, T1, info)

@@ -1,57 +1,81 @@
 """Compiled (numba) kernels of exact mean-value interpolation.
 
 Private module: :mod:`template_descriptor.mapping.mean_value` is the public
-front.  The functions here trust their inputs (validated there).
+front; the functions here trust their (validated) inputs.
 
-Notation (Ju, Schaefer, Warren 2005; Floater, Kós, Reimers 2005): for a query
-point x and a model vertex v_j, ``d_j = |v_j - x|`` and ``u_j = (v_j - x)/d_j``.
-For a directed edge a -> b, ``c_ab = u_a x u_b``, ``s_ab = |c_ab| = sin θ_ab`` and
-the arc length ``θ_ab = atan2(s_ab, u_a . u_b)`` (one atan2 per *undirected*
-edge, shared by the two faces of the edge).  For a face (v_1, v_2, v_3) with
-``C_i = c`` of the edge opposite v_i (directed v_{i+1} -> v_{i+2}) and
-``n_i = C_i / s_i``, the mean vector of its spherical triangle is
-``m = ½ Σ_i θ_i n_i`` and, writing ``m = Σ_j λ_j u_j``,
+Notation (Ju, Schaefer, Warren 2005; Floater, Kós, Reimers 2005).  For a query
+point x and a model vertex v_j: ``d_j = |v_j - x|``, ``u_j = (v_j - x)/d_j``.
+Per undirected edge (a, b), computed once per point and shared by the edge's
+two faces::
 
-    λ_i = (C_i · m) / D,      D = det[u_1, u_2, u_3] = u_1 · C_1,
+    θ = 2 atan(|u_a - u_b| / |u_a + u_b|)        (arc length, accurate on [0, π])
+    s = sin θ = |u_a - u_b| |u_a + u_b| / 2
+    ν = 1 - cos θ = |u_a - u_b|² / 2
 
-and the face adds ``w_i = λ_i / d_i`` to the weight of v_i.  Faces seen almost
-edge-on (|D| small against θ², where the formula above cancels) go through
-:func:`near_plane_face`, an algebraically equivalent form written in the
-face's plane that needs no cancellation (see its docstring).
+one arctangent per edge, evaluated by :func:`atan2pos` (a polynomial that the
+compiler vectorizes; ~2 ulp).  For a face (v_1, v_2, v_3), counter-clockwise
+from outside, let C_i = u_{i+1} × u_{i+2} (the edge opposite v_i), so that
+``n_i = C_i / s_i`` are the normals of the planes through x and the edges and
+the mean vector of the spherical triangle is ``m = ½ Σ_i θ_i n_i``.  Writing
+``m = Σ_j λ_j u_j`` gives ``λ_i = (C_i · m) / D`` with
+``D = det[u_1, u_2, u_3]``, and by the Binet–Cauchy identity
+``C_i · C_j = cos θ_i cos θ_j - cos θ_k = ν_k - ν_i - ν_j + ν_i ν_j`` (i, j, k
+distinct) and ``C_i · C_i = s_i²``, so::
+
+    2 C_1 · m = θ_1 s_1 + (θ_2/s_2) P_3 + (θ_3/s_3) P_2,   P_k = C_i · C_j   (cyclic)
+    D = (u_1 · Ñ) / (d_2 d_3),     Ñ = (v_2 - v_1) × (v_3 - v_1)
+
+-- scalars per edge and one precomputed normal per face, no cross products
+per point.  The face adds ``w_i = λ_i / d_i`` to v_i's weight and f_hat(x) =
+Σ w_i f_i / Σ w_i.  Faces seen (almost) edge-on, where λ = (C·m)/D cancels,
+are recomputed by :func:`near_plane_face`, a cancellation-free planar form.
 
 Layout: faces are ordered along a Morton curve and cut into *ranges* (cache
-sized chunks in exact mode, tree leaves in far-field mode).  Each range owns a
-private copy of its vertices and edges, so per query point the unit vectors
-are computed once per (point, range vertex) and the arcs once per (point,
-range edge).  Results are summed per point in a fixed order: they do not
-depend on the number of threads.
+sized chunks in exact mode, tree leaves in far-field mode).  Each range owns
+private copies of its vertices and edges.  Results are summed per point in a
+fixed order, so they do not depend on the number of threads.  All kernels use
+``error_model='numpy'`` (no Python zero-division checks, which would block
+vectorization) and no fast-math except FMA contraction.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 from numba import njit, prange
 
 __all__ = [
+    "SNAP",
+    "NEAR_PLANE_RATIO",
+    "POINT_BLOCK",
     "face_edges",
     "build_ranges",
-    "exact_kernel",
-    "range_contribution",
+    "atan2pos",
     "near_plane_face",
-    "SNAP",
+    "range_contribution",
+    "exact_kernel",
 ]
 
-#: Status returned by :func:`range_contribution` when the point is (within
-#: the snapping distance of) a vertex or a face: the value is then final.
+#: Status of :func:`range_contribution` / :func:`near_plane_face` when x is
+#: within the snapping distance of a vertex or a face (the value is final).
 SNAP = 1
 
-#: |D| <= NEAR_PLANE_RATIO * (θ_1² + θ_2² + θ_3²) sends a face to
-#: :func:`near_plane_face`.  Measured harmless: the general formula's error is
-#: about 1e-16 / NEAR_PLANE_RATIO in λ (absolute) just above the threshold.
+#: A face with |D| <= NEAR_PLANE_RATIO * (ν_1 + ν_2 + ν_3) (x within about
+#: 1e-4 of its plane, relative to its angular size) goes to
+#: :func:`near_plane_face`; above it the general formula's error is about
+#: 1e-16 / NEAR_PLANE_RATIO in λ (absolute), i.e. 1e-12.
 NEAR_PLANE_RATIO = 1e-4
+
+#: Points evaluated together against each range (the range's data is then
+#: read once from memory for POINT_BLOCK points).
+POINT_BLOCK = 4
+
+_JIT = dict(cache=True, error_model="numpy", fastmath={"contract"})
+
+_TAN_PI_8 = 0.41421356237309504880
+_PI_4 = 0.78539816339744830962
+_PI_2 = 1.57079632679489661923
 
 
 # ----------------------------------------------------------------- preparation
@@ -61,10 +85,9 @@ NEAR_PLANE_RATIO = 1e-4
 def face_edges(F: np.ndarray, n: int):
     """Undirected edges of a triangle list and, per face corner, its opposite edge.
 
-    Returns ``(edges (E, 2) int64 with edges[:, 0] < edges[:, 1],
-    fe (m, 3) int64, fs (m, 3) float64)``: ``fe[f, i]`` is the edge opposite
-    corner i of face f, directed F[f, i+1] -> F[f, i+2]; ``fs[f, i]`` is +1
-    when that direction is edges[e, 0] -> edges[e, 1], else -1.
+    Returns ``(edges, fe)``: ``edges`` (E, 2) int64 with ``edges[:, 0] <
+    edges[:, 1]``; ``fe[f, i]`` the edge opposite corner i of face f (between
+    ``F[f, i+1]`` and ``F[f, i+2]``).  Open addressing hash, O(m).
     """
     m = F.shape[0]
     size = 16
@@ -76,7 +99,6 @@ def face_edges(F: np.ndarray, n: int):
     ea = np.empty(3 * m, np.int64)
     eb = np.empty(3 * m, np.int64)
     fe = np.empty((m, 3), np.int64)
-    fs = np.empty((m, 3), np.float64)
     ne = 0
     for f in range(m):
         for i in range(3):
@@ -102,22 +124,21 @@ def face_edges(F: np.ndarray, n: int):
                     break
                 slot = (slot + 1) & (size - 1)
             fe[f, i] = e
-            fs[f, i] = 1.0 if a == lo else -1.0
     edges = np.empty((ne, 2), np.int64)
     edges[:, 0] = ea[:ne]
     edges[:, 1] = eb[:ne]
-    return edges, fe, fs
+    return edges, fe
 
 
 @njit(cache=True)
-def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, edges: np.ndarray, fe: np.ndarray, fs: np.ndarray, n: int):
-    """Range-local vertex and edge lists for faces ``order[ptr[r]:ptr[r+1]]``.
+def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, edges: np.ndarray, fe: np.ndarray, n: int):
+    """Range-local vertex and edge lists for the faces ``order[ptr[r]:ptr[r+1]]``.
 
-    Returns ``(v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e, fl_s)``: range r owns
+    Returns ``(v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e)``: range r owns the
     local vertices ``v_gid[v_ptr[r]:v_ptr[r+1]]`` (global ids) and local edges
-    ``e_ptr[r]:e_ptr[r+1]`` with endpoints ``e_a``, ``e_b`` as indices into the
-    range's vertex block; ``fl_v[j]``, ``fl_e[j]``, ``fl_s[j]`` are face
-    ``order[j]``'s corners, opposite edges and edge signs in local indices.
+    ``e_ptr[r]:e_ptr[r+1]``, whose endpoints ``e_a``, ``e_b`` index the range's
+    vertex block; ``fl_v[j]`` and ``fl_e[j]`` are face ``order[j]``'s corners
+    and opposite edges as local indices.
     """
     m = order.shape[0]
     R = ptr.shape[0] - 1
@@ -133,7 +154,6 @@ def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, edges: np.nd
     e_ptr = np.zeros(R + 1, np.int64)
     fl_v = np.empty((m, 3), np.int32)
     fl_e = np.empty((m, 3), np.int32)
-    fl_s = np.empty((m, 3), np.float64)
     nv = 0
     nedge = 0
     for r in range(R):
@@ -158,16 +178,56 @@ def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, edges: np.nd
                     e_b[nedge] = vloc[edges[e, 1]]
                     nedge += 1
                 fl_e[j, i] = eloc[e]
-                fl_s[j, i] = fs[g, i]
         v_ptr[r + 1] = nv
         e_ptr[r + 1] = nedge
-    return v_ptr, v_gid[:nv].copy(), e_ptr, e_a[:nedge].copy(), e_b[:nedge].copy(), fl_v, fl_e, fl_s
+    return v_ptr, v_gid[:nv].copy(), e_ptr, e_a[:nedge].copy(), e_b[:nedge].copy(), fl_v, fl_e
 
 
-# ------------------------------------------------------------- near-plane face
+# ------------------------------------------------------------------ arithmetic
 
 
-@njit(cache=True)
+@njit(inline="always", **_JIT)
+def atan2pos(a: float, b: float) -> float:
+    """atan2(a, b) for a, b >= 0 (not both 0), branch-free so loops vectorize.
+
+    Reduction to |y| <= tan(π/8) (atan z = π/4 + atan((z-1)/(z+1)), atan z =
+    π/2 - atan(1/z)), then the Taylor series Σ_{k<20} (-1)^k y^{2k+1}/(2k+1),
+    whose truncation error is below 1e-17 there.  Measured: at most 2 ulp from
+    libm's atan2 on [0, π/2].
+    """
+    sw = a > b
+    hi = a if sw else b
+    lo = b if sw else a
+    big = lo > _TAN_PI_8 * hi
+    num = lo - hi if big else lo
+    den = lo + hi if big else hi
+    y = num / den
+    y2 = y * y
+    p = -0.02564102564102564
+    p = p * y2 + 0.02702702702702703
+    p = p * y2 - 0.02857142857142857
+    p = p * y2 + 0.030303030303030304
+    p = p * y2 - 0.03225806451612903
+    p = p * y2 + 0.034482758620689655
+    p = p * y2 - 0.037037037037037035
+    p = p * y2 + 0.04
+    p = p * y2 - 0.043478260869565216
+    p = p * y2 + 0.047619047619047616
+    p = p * y2 - 0.05263157894736842
+    p = p * y2 + 0.058823529411764705
+    p = p * y2 - 0.06666666666666667
+    p = p * y2 + 0.07692307692307693
+    p = p * y2 - 0.09090909090909091
+    p = p * y2 + 0.1111111111111111
+    p = p * y2 - 0.14285714285714285
+    p = p * y2 + 0.2
+    p = p * y2 - 0.3333333333333333
+    p = p * y2 + 1.0
+    r = y * p + (_PI_4 if big else 0.0)
+    return _PI_2 - r if sw else r
+
+
+@njit(**_JIT)
 def _atanc(z: float) -> float:
     """atan(z) / z, accurate near 0."""
     if abs(z) < 1e-4:
@@ -176,17 +236,20 @@ def _atanc(z: float) -> float:
     return math.atan(z) / z
 
 
-@njit(cache=True)
-def near_plane_face(x0, x1, x2, P, i1, i2, i3, fv, eps_snap):
+# ------------------------------------------------------------- near-plane face
+
+
+@njit(**_JIT)
+def near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, eps_snap):
     """Weights of one face seen (almost) edge-on from x, without cancellation.
 
     Parameters
     ----------
     x0, x1, x2 : float
         Query point x.
-    P : (nv, 3) float64
-        Vertex coordinates; the face is ``P[i1], P[i2], P[i3]`` (counter-clockwise
-        seen from outside).
+    P : (3, nv) float64
+        Vertex coordinates (x row, y row, z row); the face is columns i1, i2,
+        i3, counter-clockwise seen from outside.
     fv : (nv,) float64
         Vertex values f.
     eps_snap : float
@@ -195,72 +258,61 @@ def near_plane_face(x0, x1, x2, P, i1, i2, i3, fv, eps_snap):
     Returns
     -------
     status : int
-        0: the weights below are final; 2: the foot of x lies in the closed
-        face and x is off its plane by more than ``eps_snap`` (the caller uses
-        the general formula, which is accurate there); :data:`SNAP`: x lies
-        within ``eps_snap`` of the face, ``value`` is the face's linear
-        interpolant at the foot of x.
+        0: the contributions are final; 2: the foot of x lies in the closed
+        face and x is off the face by more than ``eps_snap`` (the general
+        formula is accurate there: use it); :data:`SNAP`: x lies within
+        ``eps_snap`` of the face and ``value`` is the face's linear interpolant
+        at the foot of x (barycentrics clipped to the triangle).
     n_c, w_c : float
-        The face's contributions Σ_i w_i f_i and Σ_i w_i.
+        The face's Σ_i w_i f_i and Σ_i w_i (status 0).
     value : float
         Snapped value (status SNAP).
 
     Notes
     -----
     With N the unit normal, H = N·(v_1 - x) the height of the plane above x,
-    q = x + H N the foot, and per directed edge a -> b (opposite vertex j) its
-    length L, inward in-plane normal t = N × (b - a)/L, signed distance
-    δ = t·(q - a) of the foot to the edge line and r = sqrt(δ² + H²), the unit
-    normal of the plane through x, a, b is n = (δ N + H t)/r (exact).  The mean
-    vector m = ½ Σ θ n splits into m·N = ½ Σ θ δ / r and m_∥ = (H/2) Σ θ t / r,
-    and ``w = H J`` with ``Σ_j J_j = S0 = m·N / H²`` and ``Σ_j J_j (v_j - q) =
-    S1 = m_∥ / H``, solved with the face's barycentric coordinates.  For a foot
-    outside the face the planar angles φ of the edges seen from q sum (signed)
-    to zero, so
+    q = x + H N the foot, and per directed edge a -> b its length L, inward
+    in-plane normal t = N × (b - a)/L, signed distance δ = t·(q - a) of the
+    foot to the edge's line and r = sqrt(δ² + H²), the unit normal of the plane
+    through x, a, b is exactly n = (δ N + H t)/r.  The mean vector
+    m = ½ Σ θ n then splits into m·N = ½ Σ θ δ/r and m_∥ = (H/2) Σ θ t/r, and
+    w = H J with ``Σ_j J_j = S0 = m·N/H²``, ``Σ_j J_j (v_j - q) = S1 = m_∥/H``,
+    solved with the face's barycentric coordinates.  For a foot outside the
+    face the edges' planar angles φ seen from q sum (signed) to zero, so
 
-        S0 = ½ Σ sgn(δ) [ (θ - φ)/H² - θ / (r (r + |δ|)) ],
+        S0 = ½ Σ sgn(δ) [(θ - φ)/H² - θ/(r (r + |δ|))],
 
-    where θ - φ = atan2(L H² (P/(r + |δ|) - |δ|), (P + H²) P + L² r |δ|) with
-    P = (a - q)·(b - q) has the factor H² in closed form: nothing cancels as
-    H -> 0, and the face's weights vanish linearly with H as they should.
+    where ``θ - φ = atan2(L H² (p/(r + |δ|) - |δ|), (p + H²) p + L² r |δ|)``,
+    p = (a - q)·(b - q), carries its factor H² in closed form: nothing cancels
+    as H -> 0 and the weights vanish linearly with H, as they should.
     """
-    ax = P[i1, 0]
-    ay = P[i1, 1]
-    az = P[i1, 2]
-    bx = P[i2, 0]
-    by = P[i2, 1]
-    bz = P[i2, 2]
-    cx = P[i3, 0]
-    cy = P[i3, 1]
-    cz = P[i3, 2]
-    # face normal
-    e1x = bx - ax
-    e1y = by - ay
-    e1z = bz - az
-    e2x = cx - ax
-    e2y = cy - ay
-    e2z = cz - az
+    ax = P[0, i1]
+    ay = P[1, i1]
+    az = P[2, i1]
+    e1x = P[0, i2] - ax
+    e1y = P[1, i2] - ay
+    e1z = P[2, i2] - az
+    e2x = P[0, i3] - ax
+    e2y = P[1, i3] - ay
+    e2z = P[2, i3] - az
     nx = e1y * e2z - e1z * e2y
     ny = e1z * e2x - e1x * e2z
     nz = e1x * e2y - e1y * e2x
     A2 = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if not A2 > 0.0:
+        return 0, 0.0, 0.0, 0.0
     nx /= A2
     ny /= A2
     nz /= A2
     H = nx * (ax - x0) + ny * (ay - x1) + nz * (az - x2)
-    # in-plane vectors v'_j = (v_j - x) - H N
+    idx = (i1, i2, i3)
     vx = np.empty(3)
     vy = np.empty(3)
     vz = np.empty(3)
-    vx[0] = ax - x0 - H * nx
-    vy[0] = ay - x1 - H * ny
-    vz[0] = az - x2 - H * nz
-    vx[1] = bx - x0 - H * nx
-    vy[1] = by - x1 - H * ny
-    vz[1] = bz - x2 - H * nz
-    vx[2] = cx - x0 - H * nx
-    vy[2] = cy - x1 - H * ny
-    vz[2] = cz - x2 - H * nz
+    for j in range(3):  # in-plane vectors v'_j = (v_j - x) - H N = v_j - q
+        vx[j] = P[0, idx[j]] - x0 - H * nx
+        vy[j] = P[1, idx[j]] - x1 - H * ny
+        vz[j] = P[2, idx[j]] - x2 - H * nz
     L = np.empty(3)
     tx = np.empty(3)
     ty = np.empty(3)
@@ -275,7 +327,6 @@ def near_plane_face(x0, x1, x2, P, i1, i2, i3, fv, eps_snap):
         gz = vz[q] - vz[p]
         Lj = math.sqrt(gx * gx + gy * gy + gz * gz)
         L[j] = Lj
-        # t = N x (b - a) / L
         tx[j] = (ny * gz - nz * gy) / Lj
         ty[j] = (nz * gx - nx * gz) / Lj
         tz[j] = (nx * gy - ny * gx) / Lj
@@ -285,12 +336,11 @@ def near_plane_face(x0, x1, x2, P, i1, i2, i3, fv, eps_snap):
     fb = fv[i2]
     fc = fv[i3]
     if abs(H) <= eps_snap and dmin >= -eps_snap:
-        # on the face: linear interpolation at the foot (clipped barycentrics)
         b0 = max(L[0] * dl[0], 0.0)
         b1 = max(L[1] * dl[1], 0.0)
         b2 = max(L[2] * dl[2], 0.0)
         s = b0 + b1 + b2
-        if s <= 0.0:
+        if not s > 0.0:
             return SNAP, 0.0, 0.0, (fa + fb + fc) / 3.0
         return SNAP, 0.0, 0.0, (b0 * fa + b1 * fb + b2 * fc) / s
     if dmin >= 0.0:
@@ -308,24 +358,17 @@ def near_plane_face(x0, x1, x2, P, i1, i2, i3, fv, eps_snap):
         d = dl[j]
         ad = abs(d)
         r = math.sqrt(d * d + H2)
-        # arc θ between a - x and b - x  (|cross| = L r exactly)
-        pax = vx[p] + H * nx
-        pay = vy[p] + H * ny
-        paz = vz[p] + H * nz
-        pbx = vx[q] + H * nx
-        pby = vy[q] + H * ny
-        pbz = vz[q] + H * nz
-        th = math.atan2(L[j] * r, pax * pbx + pay * pby + paz * pbz)
+        pab = (vx[p] + H * nx) * (vx[q] + H * nx) + (vy[p] + H * ny) * (vy[q] + H * ny) + (vz[p] + H * nz) * (vz[q] + H * nz)
+        th = math.atan2(L[j] * r, pab)  # |(a - x) × (b - x)| = L r exactly
         S1x += th * tx[j] / r
         S1y += th * ty[j] / r
         S1z += th * tz[j] / r
         if d != 0.0:
-            Pp = vx[p] * vx[q] + vy[p] * vy[q] + vz[p] * vz[q]
-            y = L[j] * (Pp / (r + ad) - ad)
-            X = (Pp + H2) * Pp + L[j] * L[j] * r * ad
+            pp = vx[p] * vx[q] + vy[p] * vy[q] + vz[p] * vz[q]
+            y = L[j] * (pp / (r + ad) - ad)
+            X = (pp + H2) * pp + L[j] * L[j] * r * ad
             if X > 0.0:
-                z = H2 * y / X
-                G = (y / X) * _atanc(z)
+                G = (y / X) * _atanc(H2 * y / X)
             else:
                 G = math.atan2(H2 * y, X) / H2
             sg = 1.0 if d > 0.0 else -1.0
@@ -334,166 +377,201 @@ def near_plane_face(x0, x1, x2, P, i1, i2, i3, fv, eps_snap):
     S1x *= 0.5
     S1y *= 0.5
     S1z *= 0.5
-    # J_j = S0 α_j + γ_j · S1, α_j = L_j δ_j / 2A, γ_j = t_j L_j / 2A ; w_j = H J_j
     nc = 0.0
     wc = 0.0
+    fj = (fa, fb, fc)
     for j in range(3):
-        J = (S0 * L[j] * dl[j] + L[j] * (tx[j] * S1x + ty[j] * S1y + tz[j] * S1z)) / A2
+        J = L[j] * (S0 * dl[j] + tx[j] * S1x + ty[j] * S1y + tz[j] * S1z) / A2
         w = H * J
         wc += w
-        if j == 0:
-            nc += w * fa
-        elif j == 1:
-            nc += w * fb
-        else:
-            nc += w * fc
+        nc += w * fj[j]
     return 0, nc, wc, 0.0
 
 
 # ------------------------------------------------------------------ the kernel
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **_JIT)
 def range_contribution(
-    x0, x1, x2, vb, ve, eb, ee, fb, fe_, P, fv, e_a, e_b, fl_v, fl_e, fl_s, f_ok,
-    ux, uy, uz, invd, cx, cy, cz, T, th, eps_vertex, eps_snap,
+    x0, x1, x2, vb, ve, eb, ee, fb, fe_, P, fv, e_a, e_b, fl_v, fl_e, fN,
+    ux, uy, uz, invd, TS, T, NU, nbuf, wbuf, flag, eps_vertex, eps_snap,
 ):
-    """Σ_i w_i f_i and Σ_i w_i over the faces fb..fe_ of one range.
+    """Σ_i w_i f_i and Σ_i w_i over the faces fb..fe_ of one range, for point x.
 
-    ``P[vb:ve]``, ``fv[vb:ve]`` are the range's vertices and values, edges
-    ``eb:ee`` index into them.  The scratch arrays hold at least ``ve - vb``
-    (vertex) and ``ee - eb`` (edge) entries.  Returns ``(status, N, W, value)``
-    with status :data:`SNAP` when x is within ``eps_vertex`` of a vertex or
-    ``eps_snap`` of a face (``value`` is then f̂(x)).
+    ``P[:, vb:ve]``, ``fv[vb:ve]`` are the range's vertices and values; edges
+    ``eb:ee`` index into them; ``fN[:, j]`` is face j's Ñ (zero for zero-area
+    faces).  Scratch arrays hold at least the range's vertex, edge and face
+    counts.  Returns ``(status, N, W, value)``; status :data:`SNAP` when x is
+    within ``eps_vertex`` of a vertex or ``eps_snap`` of a face (``value`` is
+    then f_hat(x)).
     """
     nv = ve - vb
-    jmin = -1
-    dmin = np.inf
-    for j in range(nv):
-        ex = P[vb + j, 0] - x0
-        ey = P[vb + j, 1] - x1
-        ez = P[vb + j, 2] - x2
-        d = math.sqrt(ex * ex + ey * ey + ez * ez)
-        if d < dmin:
-            dmin = d
-            jmin = j
-        inv = 1.0 / d
+    for j in range(nv):  # unit vectors and distances once per (point, vertex)
+        ex = P[0, vb + j] - x0
+        ey = P[1, vb + j] - x1
+        ez = P[2, vb + j] - x2
+        inv = 1.0 / math.sqrt(ex * ex + ey * ey + ez * ez)
         ux[j] = ex * inv
         uy[j] = ey * inv
         uz[j] = ez * inv
         invd[j] = inv
-    if dmin <= eps_vertex:
-        return SNAP, 0.0, 0.0, fv[vb + jmin]
+    jmax = 0
+    imax = invd[0]
+    for j in range(1, nv):
+        if invd[j] > imax:
+            imax = invd[j]
+            jmax = j
+    if not imax < 1.0 / eps_vertex:  # also catches d == 0 (inv = inf)
+        return SNAP, 0.0, 0.0, fv[vb + jmax]
     ne = ee - eb
-    for e in range(ne):
+    for e in range(ne):  # one arc per (point, edge)
         a = e_a[eb + e]
         b = e_b[eb + e]
-        ax = ux[a]
-        ay = uy[a]
-        az = uz[a]
-        bx = ux[b]
-        by = uy[b]
-        bz = uz[b]
-        qx = ay * bz - az * by
-        qy = az * bx - ax * bz
-        qz = ax * by - ay * bx
-        s = math.sqrt(qx * qx + qy * qy + qz * qz)
-        t = math.atan2(s, ax * bx + ay * by + az * bz)
-        cx[e] = qx
-        cy[e] = qy
-        cz[e] = qz
-        th[e] = t
-        T[e] = t / s if s > 0.0 else 0.0
-    N = 0.0
-    W = 0.0
-    for j in range(fb, fe_):
-        if not f_ok[j]:
-            continue
+        dx = ux[a] - ux[b]
+        dy = uy[a] - uy[b]
+        dz = uz[a] - uz[b]
+        sx = ux[a] + ux[b]
+        sy = uy[a] + uy[b]
+        sz = uz[a] + uz[b]
+        dd2 = dx * dx + dy * dy + dz * dz
+        ss2 = sx * sx + sy * sy + sz * sz
+        dn = math.sqrt(dd2)
+        sn = math.sqrt(ss2)
+        th = 2.0 * atan2pos(dn, sn)
+        s = 0.5 * dn * sn
+        TS[e] = th * s
+        T[e] = th / s if s > 0.0 else 1.0
+        NU[e] = 0.5 * dd2
+    nf = fe_ - fb
+    for jj in range(nf):  # branch-free per face; edge-on faces flagged
+        j = fb + jj
         i1 = fl_v[j, 0]
         i2 = fl_v[j, 1]
         i3 = fl_v[j, 2]
         k1 = fl_e[j, 0]
         k2 = fl_e[j, 1]
         k3 = fl_e[j, 2]
-        s1 = fl_s[j, 0]
-        s2 = fl_s[j, 1]
-        s3 = fl_s[j, 2]
-        C1x = s1 * cx[k1]
-        C1y = s1 * cy[k1]
-        C1z = s1 * cz[k1]
-        C2x = s2 * cx[k2]
-        C2y = s2 * cy[k2]
-        C2z = s2 * cz[k2]
-        C3x = s3 * cx[k3]
-        C3y = s3 * cy[k3]
-        C3z = s3 * cz[k3]
+        n1 = NU[k1]
+        n2 = NU[k2]
+        n3 = NU[k3]
         T1 = T[k1]
         T2 = T[k2]
         T3 = T[k3]
-        mx = 0.5 * (T1 * C1x + T2 * C2x + T3 * C3x)
-        my = 0.5 * (T1 * C1y + T2 * C2y + T3 * C3y)
-        mz = 0.5 * (T1 * C1z + T2 * C2z + T3 * C3z)
-        D = ux[i1] * C1x + uy[i1] * C1y + uz[i1] * C1z
-        t1 = th[k1]
-        t2 = th[k2]
-        t3 = th[k3]
-        if abs(D) <= NEAR_PLANE_RATIO * (t1 * t1 + t2 * t2 + t3 * t3):
-            st, nc, wc, val = near_plane_face(x0, x1, x2, P, vb + i1, vb + i2, vb + i3, fv, eps_snap)
+        p3 = n3 - n1 - n2 + n1 * n2  # C_1 . C_2
+        p1 = n1 - n2 - n3 + n2 * n3  # C_2 . C_3
+        p2 = n2 - n1 - n3 + n1 * n3  # C_1 . C_3
+        c1 = TS[k1] + T2 * p3 + T3 * p2
+        c2 = T1 * p3 + TS[k2] + T3 * p1
+        c3 = T1 * p2 + T2 * p1 + TS[k3]
+        id1 = invd[i1]
+        id2 = invd[i2]
+        id3 = invd[i3]
+        D = (ux[i1] * fN[0, j] + uy[i1] * fN[1, j] + uz[i1] * fN[2, j]) * id2 * id3
+        near = abs(D) <= NEAR_PLANE_RATIO * (n1 + n2 + n3)
+        g = 0.5 / D
+        a1 = c1 * id1
+        a2 = c2 * id2
+        a3 = c3 * id3
+        tn = (a1 * fv[vb + i1] + a2 * fv[vb + i2] + a3 * fv[vb + i3]) * g
+        tw = (a1 + a2 + a3) * g
+        nbuf[jj] = 0.0 if near else tn
+        wbuf[jj] = 0.0 if near else tw
+        flag[jj] = near
+    N = 0.0
+    W = 0.0
+    for jj in range(nf):
+        if flag[jj]:
+            j = fb + jj
+            if fN[0, j] == 0.0 and fN[1, j] == 0.0 and fN[2, j] == 0.0:
+                continue  # zero-area face
+            i1 = vb + fl_v[j, 0]
+            i2 = vb + fl_v[j, 1]
+            i3 = vb + fl_v[j, 2]
+            st, nc, wc, val = near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, eps_snap)
             if st == SNAP:
                 return SNAP, 0.0, 0.0, val
-            if st == 0:
-                N += nc
-                W += wc
-                continue
-            if D == 0.0:  # foot inside, off the plane by rounding only: snap
-                st, nc, wc, val = near_plane_face(x0, x1, x2, P, vb + i1, vb + i2, vb + i3, fv, np.inf)
-                return SNAP, 0.0, 0.0, val
-        invD = 1.0 / D
-        w1 = (C1x * mx + C1y * my + C1z * mz) * invD * invd[i1]
-        w2 = (C2x * mx + C2y * my + C2z * mz) * invD * invd[i2]
-        w3 = (C3x * mx + C3y * my + C3z * mz) * invD * invd[i3]
-        N += w1 * fv[vb + i1] + w2 * fv[vb + i2] + w3 * fv[vb + i3]
-        W += w1 + w2 + w3
+            if st == 2:  # foot inside, off the face: general formula is accurate
+                k1 = fl_e[j, 0]
+                k2 = fl_e[j, 1]
+                k3 = fl_e[j, 2]
+                n1 = NU[k1]
+                n2 = NU[k2]
+                n3 = NU[k3]
+                p3 = n3 - n1 - n2 + n1 * n2
+                p1 = n1 - n2 - n3 + n2 * n3
+                p2 = n2 - n1 - n3 + n1 * n3
+                c1 = TS[k1] + T[k2] * p3 + T[k3] * p2
+                c2 = T[k1] * p3 + TS[k2] + T[k3] * p1
+                c3 = T[k1] * p2 + T[k2] * p1 + TS[k3]
+                l1 = fl_v[j, 0]
+                l2 = fl_v[j, 1]
+                l3 = fl_v[j, 2]
+                D = (ux[l1] * fN[0, j] + uy[l1] * fN[1, j] + uz[l1] * fN[2, j]) * invd[l2] * invd[l3]
+                if D == 0.0:
+                    st, nc, wc, val = near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, np.inf)
+                    return SNAP, 0.0, 0.0, val
+                g = 0.5 / D
+                a1 = c1 * invd[l1]
+                a2 = c2 * invd[l2]
+                a3 = c3 * invd[l3]
+                nc = (a1 * fv[i1] + a2 * fv[i2] + a3 * fv[i3]) * g
+                wc = (a1 + a2 + a3) * g
+            N += nc
+            W += wc
+        else:
+            N += nbuf[jj]
+            W += wbuf[jj]
     return 0, N, W, 0.0
 
 
-@njit(cache=True, parallel=True)
-def exact_kernel(points, v_ptr, P, fv, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fl_s, f_ok, eps_vertex, eps_snap, out):
-    """f̂ at every point: sum over all ranges (parallel over points)."""
+@njit(parallel=True, **_JIT)
+def exact_kernel(points, v_ptr, P, fv, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fN, eps_vertex, eps_snap, out):
+    """f_hat at every point, summing all ranges (parallel over blocks of points)."""
     k = points.shape[0]
     R = f_ptr.shape[0] - 1
     maxv = 1
     maxe = 1
+    maxf = 1
     for r in range(R):
         maxv = max(maxv, v_ptr[r + 1] - v_ptr[r])
         maxe = max(maxe, e_ptr[r + 1] - e_ptr[r])
-    for p in prange(k):
+        maxf = max(maxf, f_ptr[r + 1] - f_ptr[r])
+    B = POINT_BLOCK
+    nblocks = (k + B - 1) // B
+    for blk in prange(nblocks):
         ux = np.empty(maxv)
         uy = np.empty(maxv)
         uz = np.empty(maxv)
         invd = np.empty(maxv)
-        cx = np.empty(maxe)
-        cy = np.empty(maxe)
-        cz = np.empty(maxe)
+        TS = np.empty(maxe)
         T = np.empty(maxe)
-        th = np.empty(maxe)
-        x0 = points[p, 0]
-        x1 = points[p, 1]
-        x2 = points[p, 2]
-        N = 0.0
-        W = 0.0
-        snapped = False
-        val = 0.0
+        NU = np.empty(maxe)
+        nbuf = np.empty(maxf)
+        wbuf = np.empty(maxf)
+        flag = np.empty(maxf, np.bool_)
+        p0 = blk * B
+        p1 = min(k, p0 + B)
+        Nacc = np.zeros(B)
+        Wacc = np.zeros(B)
+        done = np.zeros(B, np.bool_)
+        val = np.zeros(B)
         for r in range(R):
-            st, n_r, w_r, v_r = range_contribution(
-                x0, x1, x2, v_ptr[r], v_ptr[r + 1], e_ptr[r], e_ptr[r + 1], f_ptr[r], f_ptr[r + 1],
-                P, fv, e_a, e_b, fl_v, fl_e, fl_s, f_ok, ux, uy, uz, invd, cx, cy, cz, T, th,
-                eps_vertex, eps_snap,
-            )
-            if st == SNAP:
-                snapped = True
-                val = v_r
-                break
-            N += n_r
-            W += w_r
-        out[p] = val if snapped else N / W
+            for p in range(p0, p1):
+                q = p - p0
+                if done[q]:
+                    continue
+                st, n_r, w_r, v_r = range_contribution(
+                    points[p, 0], points[p, 1], points[p, 2],
+                    v_ptr[r], v_ptr[r + 1], e_ptr[r], e_ptr[r + 1], f_ptr[r], f_ptr[r + 1],
+                    P, fv, e_a, e_b, fl_v, fl_e, fN, ux, uy, uz, invd, TS, T, NU, nbuf, wbuf, flag,
+                    eps_vertex, eps_snap,
+                )
+                if st == SNAP:
+                    done[q] = True
+                    val[q] = v_r
+                else:
+                    Nacc[q] += n_r
+                    Wacc[q] += w_r
+        for p in range(p0, p1):
+            q = p - p0
+            out[p] = val[q] if done[q] else Nacc[q] / Wacc[q]

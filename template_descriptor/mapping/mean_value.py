@@ -203,9 +203,8 @@ class _Ranges:
     e_b: np.ndarray
     fl_v: np.ndarray
     fl_e: np.ndarray
-    fl_s: np.ndarray
-    f_ok: np.ndarray  # (m,) in ``order``: face has positive area
-    P: np.ndarray  # (Σ range vertices, 3) coordinates, copied per range
+    fN: np.ndarray  # (3, m) in ``order``: Ñ = (v2 - v1) x (v3 - v1), zero for zero-area faces
+    P: np.ndarray  # (3, Σ range vertices) coordinates, copied per range
 
 
 @dataclass
@@ -217,8 +216,8 @@ class _Prepared:
     codes: np.ndarray
     edges: np.ndarray
     fe: np.ndarray
-    fs: np.ndarray
     ok: np.ndarray
+    fN: np.ndarray
     exact: _Ranges | None = None
     tree: object | None = None
 
@@ -226,12 +225,12 @@ class _Prepared:
 def _make_ranges(prep: _Prepared, f_ptr: np.ndarray) -> _Ranges:
     from . import _mvc_kernels as K
 
-    v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e, fl_s = K.build_ranges(
-        prep.F, prep.order, f_ptr, prep.edges, prep.fe, prep.fs, prep.V.shape[0]
+    v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e = K.build_ranges(
+        prep.F, prep.order, f_ptr, prep.edges, prep.fe, prep.V.shape[0]
     )
     return _Ranges(
-        f_ptr=f_ptr, v_ptr=v_ptr, v_gid=v_gid, e_ptr=e_ptr, e_a=e_a, e_b=e_b,
-        fl_v=fl_v, fl_e=fl_e, fl_s=fl_s, f_ok=prep.ok[prep.order], P=np.ascontiguousarray(prep.V[v_gid]),
+        f_ptr=f_ptr, v_ptr=v_ptr, v_gid=v_gid, e_ptr=e_ptr, e_a=e_a, e_b=e_b, fl_v=fl_v, fl_e=fl_e,
+        fN=prep.fN, P=np.ascontiguousarray(prep.V[v_gid].T),
     )
 
 
@@ -254,9 +253,14 @@ def _prepare(V: np.ndarray, F: np.ndarray) -> _Prepared:
     from . import _mvc_kernels as K
 
     order, codes = morton_order(V, F)
-    edges, fe, fs = K.face_edges(F, V.shape[0])
-    prep = _Prepared(V=V.copy(), F=F.copy(), L=_scale(V), order=order, codes=codes[order], edges=edges, fe=fe, fs=fs,
-                     ok=_nondegenerate(V, F))
+    edges, fe = K.face_edges(F, V.shape[0])
+    ok = _nondegenerate(V, F)
+    Fo = F[order]
+    a = V[Fo[:, 0]]
+    fN = np.cross(V[Fo[:, 1]] - a, V[Fo[:, 2]] - a)
+    fN[~ok[order]] = 0.0
+    prep = _Prepared(V=V.copy(), F=F.copy(), L=_scale(V), order=order, codes=codes[order], edges=edges, fe=fe,
+                     ok=ok, fN=np.ascontiguousarray(fN.T))
     with _cache_lock:
         _cache[key] = prep
         while len(_cache) > _CACHE_SIZE:
@@ -353,7 +357,7 @@ def mean_value_interpolation(
 
     rg = _exact_ranges(prep)
     K.exact_kernel(
-        points, rg.v_ptr, rg.P, f[rg.v_gid], rg.e_ptr, rg.e_a, rg.e_b, rg.f_ptr, rg.fl_v, rg.fl_e, rg.fl_s, rg.f_ok,
+        points, rg.v_ptr, rg.P, f[rg.v_gid], rg.e_ptr, rg.e_a, rg.e_b, rg.f_ptr, rg.fl_v, rg.fl_e, rg.fN,
         EPS_VERTEX * prep.L, EPS_SNAP * prep.L, out,
     )
     return out
