@@ -9,8 +9,10 @@ exactly over the triangles (not estimated from the vertices).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -204,7 +206,8 @@ def load_mesh(path: str | os.PathLike, *, drop_unreferenced: bool = True) -> Mes
     if suffix == ".off":
         _check_off_header(p)
     try:
-        V, F = igl.read_triangle_mesh(str(p))
+        with _silenced_native_output():
+            V, F = igl.read_triangle_mesh(str(p))
     except (RuntimeError, ValueError) as exc:
         raise MeshFormatError(f"{p}: cannot be read as {suffix[1:].upper()} (truncated or not a mesh file: {exc})") from None
     V = np.asarray(V, dtype=np.float64)
@@ -217,6 +220,32 @@ def load_mesh(path: str | os.PathLike, *, drop_unreferenced: bool = True) -> Mes
     if not (mesh.face_areas() > 0).any():
         raise MeshError(f"{p}: every face has zero area (all triangles are degenerate); nothing to describe")
     return mesh
+
+
+@contextlib.contextmanager
+def _silenced_native_output():
+    """Silence what libigl's C++ readers print ("Error: bad line") on the process's stdout/stderr.
+
+    Our own exception carries the message instead.  Falls back to doing
+    nothing where file descriptors cannot be duplicated.
+    """
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = [os.dup(1), os.dup(2)]
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
 
 
 def _check_off_header(p: Path) -> None:

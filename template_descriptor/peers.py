@@ -91,8 +91,9 @@ def shape_dna(mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray], n: int = 20) -> 
     * One zero eigenvalue per connected component (of the remaining faces) is
       skipped, so "non-zero" is decided by topology, not by a threshold.
     * ``scipy.sparse.linalg.eigsh`` in shift-invert mode with σ = :data:`SHIFT`
-      (slightly negative, so L − σM is positive definite); meshes with few
-      vertices use a dense solver.
+      (slightly negative, so L − σM is positive definite) and a fixed start
+      vector, so a rerun gives the same bits; meshes with too few vertices
+      for ARPACK use a dense solver.
 
     Examples
     --------
@@ -137,11 +138,12 @@ def shape_dna(mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray], n: int = 20) -> 
         )
     L = -igl.cotmatrix(V, F)
     M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
-    if n_v <= 600 or k >= n_v - 1:
+    if n_v <= 2 * k + 1:  # too small for ARPACK's Lanczos basis: dense solve
         lam = scipy.linalg.eigh(L.toarray(), M.toarray(), eigvals_only=True, subset_by_index=[0, k - 1])
     else:
         try:
-            lam = sla.eigsh(L.tocsc(), k=k, M=M.tocsc(), sigma=SHIFT, which="LM", return_eigenvectors=False)
+            v0 = np.random.default_rng(0).random(n_v)  # fixed start: reproducible to the last bit
+            lam = sla.eigsh(L.tocsc(), k=k, M=M.tocsc(), sigma=SHIFT, which="LM", v0=v0, return_eigenvectors=False)
         except (sla.ArpackNoConvergence, sla.ArpackError, RuntimeError) as exc:
             raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
     lam = np.sort(np.asarray(lam, dtype=np.float64))

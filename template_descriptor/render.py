@@ -544,3 +544,170 @@ def render_mapping(
         _add_panel(p, V, F, values, title=title, cmap=cmap, clim=clim, font=font,
                    show_edges=show_edges, scalar_bar=bar)
     return _finish(p, out, interactive, [S.vertices, T.vertices], width_fraction=0.8)  # room for the bars
+
+
+#: Uniform colour of :func:`render_meshes` panels drawn without values.
+PLAIN_COLOR = "#c9ced6"
+
+
+def render_meshes(
+    meshes: Sequence[Mesh | tuple[np.ndarray, np.ndarray]],
+    values: Sequence[np.ndarray | None] | None = None,
+    *,
+    titles: Sequence[str] | None = None,
+    title_colors: str | Sequence[str] = "black",
+    colors: str | Sequence[str] = PLAIN_COLOR,
+    n_cols: int | None = 4,
+    cmap: str | None = None,
+    clim: tuple[float, float] | None = None,
+    center: float | None = None,
+    shared_clim: bool = True,
+    scalar_bar: str | None = None,
+    link_views: bool = True,
+    show_edges: bool | Sequence[bool] = False,
+    panel_size: tuple[int, int] | None = None,
+    window_size: tuple[int, int] | None = None,
+    out: str | os.PathLike | None = None,
+    off_screen: bool | None = None,
+    interactive: bool = False,
+):
+    """A grid of several meshes, each plain or coloured by a per-vertex function.
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh or (V, F)
+        One panel each, filled row by row.
+    values : sequence of (n_k,) float or None, optional
+        Per panel, one value per vertex of that mesh, or None for a plain
+        surface in ``colors``.  Default: all plain.
+    titles : sequence of str, optional
+        Text in each panel's upper left corner (may contain Greek letters).
+    title_colors : str or sequence of str, default "black"
+        One colour for every title, or one per panel (e.g. to mark
+        retrieval hits of the query's class).
+    colors : str or sequence of str, default ``PLAIN_COLOR``
+        Surface colour of the plain panels, one for all or one per panel.
+    n_cols : int, default 4
+        Panels per row.
+    cmap : str, optional
+        Colormap; default diverging when ``center`` is given, else sequential.
+    clim : (lo, hi), optional
+        Colour limits for every coloured panel.  Default: from the values,
+        over all panels together (``shared_clim=True``) or per panel; about
+        ``center`` symmetric (:func:`symmetric_clim`).
+    center : float, optional
+        Centre a diverging map at this value (0 for φ_i, 1 for g).
+    shared_clim : bool, default True
+        One colour range for all panels, so that they compare.
+    scalar_bar : str, optional
+        Colour bar title; with a shared range the bar is shown on the first
+        coloured panel only, else on each.
+    link_views : bool, default True
+        One camera for all panels, fitting every mesh (positions and sizes
+        compare, e.g. a model before and after normalization).  False fits
+        the camera to each panel's mesh (a gallery of different models).
+    show_edges : bool or sequence of bool, default False
+        Draw the triangle edges, for all panels or per panel.
+    panel_size : (w, h), optional
+        Size of one panel in pixels; default ``PANEL_SIZE``.
+    window_size : (w, h), optional
+        Size of the whole picture (overrides ``panel_size``).
+    out : path, optional
+        Write the picture as PNG there.
+    off_screen, interactive : see :func:`render_function`.
+
+    Returns
+    -------
+    Rendering or pyvista.Plotter
+
+    Raises
+    ------
+    ValueError
+        If the numbers of meshes, values, titles or colours disagree, or a
+        value array does not have one entry per vertex of its mesh.
+
+    Examples
+    --------
+    >>> from template_descriptor.mesh import sphere_mesh
+    >>> S = sphere_mesh(200)
+    >>> render_meshes([S, S], [None, S.V[:, 2]], titles=["plain", "z"], panel_size=(200, 180)).size
+    (400, 180)
+    """
+    import pyvista as pv
+
+    items = [(m.vertices, m.faces) if isinstance(m, Mesh) else (np.asarray(m[0], np.float64), np.asarray(m[1]))
+             for m in meshes]
+    n = len(items)
+    if n == 0:
+        raise ValueError("render_meshes needs at least one mesh")
+
+    def per_panel(x, what: str) -> list:
+        if x is None or isinstance(x, (str, bool, np.bool_)):
+            return [x] * n
+        x = list(x)
+        if len(x) != n:
+            raise ValueError(f"got {len(x)} {what} for {n} meshes; give one per mesh")
+        return x
+
+    vals = [None if v is None else np.asarray(v, np.float64) for v in per_panel(values, "value arrays")]
+    for k, ((V, _), v) in enumerate(zip(items, vals)):
+        if v is not None and v.shape != (V.shape[0],):
+            raise ValueError(f"values[{k}] must have one entry per vertex of mesh {k}, shape ({V.shape[0]},), "
+                             f"got {v.shape}")
+    title_list = per_panel(titles if titles is not None else [""] * n, "titles")
+    title_col = per_panel(title_colors, "title colours")
+    surf_col = per_panel(colors, "colours")
+    edges = per_panel(show_edges, "show_edges flags")
+
+    def limits(v_list: list[np.ndarray]) -> tuple[float, float]:
+        allv = np.concatenate([v[np.isfinite(v)] for v in v_list]) if v_list else np.zeros(0)
+        if center is not None:
+            return symmetric_clim(allv, center)
+        lo, hi = (float(allv.min()), float(allv.max())) if allv.size else (0.0, 1.0)
+        return (lo, hi) if hi > lo else (lo - 0.5, hi + 0.5)
+
+    coloured = [v for v in vals if v is not None]
+    shared = clim if clim is not None else (limits(coloured) if shared_clim and coloured else None)
+    cmap = cmap or (DIVERGING if center is not None else SEQUENTIAL)
+    font = _font_file()
+    rows, cols = _grid(n, n_cols)
+    if window_size is None:
+        pw, ph = panel_size or PANEL_SIZE
+        window_size = (pw * cols, ph * rows)
+    pw, ph = window_size[0] / cols, window_size[1] / rows
+    p = _new_plotter((rows, cols), window_size, _off_screen(off_screen, interactive))
+    first_bar = True
+    for k, ((V, F), v) in enumerate(zip(items, vals)):
+        p.subplot(k // cols, k % cols)
+        if v is None:
+            p.add_mesh(_polydata(V, F), color=surf_col[k], smooth_shading=True, ambient=0.3, diffuse=0.75,
+                       specular=0.1, show_edges=bool(edges[k]), edge_color="#555555", line_width=0.5)
+        else:
+            bar = scalar_bar if (scalar_bar and (first_bar or shared is None)) else None
+            first_bar = first_bar and not bar
+            _add_panel(p, V, F, v, title="", cmap=cmap, clim=shared if shared is not None else limits([v]),
+                       font=font, show_edges=bool(edges[k]), scalar_bar=bar)
+        if title_list[k]:  # fixed-size text (a corner annotation would scale with the text's length)
+            p.add_text(str(title_list[k]), position=(6 / pw, 1.0 - 22 / ph), viewport=True, font_size=6,
+                       color=title_col[k], font_file=font)
+    verts = [V for V, _ in items]
+    if link_views:
+        return _finish(p, out, interactive, verts, width_fraction=0.8 if scalar_bar else 1.0)
+    aspect = _aspect(p)
+    for k, V in enumerate(verts):
+        p.subplot(k // cols, k % cols)
+        p.camera_position = _camera([V], aspect * (0.8 if scalar_bar and vals[k] is not None else 1.0))
+    if interactive:
+        return p
+    with pv.vtk_verbosity("off"):
+        img = np.asarray(p.screenshot(return_img=True))
+    p.close()
+    img = np.ascontiguousarray(img[..., :3].astype(np.uint8))
+    rendering = Rendering(img)
+    if out is not None:
+        rendering = Rendering(img, rendering.save(out))
+        log.info("wrote %s (%dx%d)", rendering.path, img.shape[1], img.shape[0])
+    return rendering
+
+
+__all__ += ["render_meshes", "PLAIN_COLOR"]

@@ -202,7 +202,11 @@ def query_stats(D: np.ndarray, labels: Sequence) -> dict[str, np.ndarray]:
     -----
     See the module docstring for the definitions and the tie rule.
     """
-    rel, C, _, _ = _relevance(D, labels)
+    return _query_stats(D, labels)[0]
+
+
+def _query_stats(D, labels) -> tuple[dict[str, np.ndarray], np.ndarray, list]:
+    rel, C, codes, classes = _relevance(D, labels)
     n, L = rel.shape
     valid = C > 0
     Cs = np.maximum(C, 1)
@@ -224,7 +228,7 @@ def query_stats(D: np.ndarray, labels: Sequence) -> dict[str, np.ndarray]:
     for key in STAT_NAMES:
         out[key] = np.where(valid, out[key], np.nan)
     out["C"] = C
-    return out
+    return out, codes, classes
 
 
 def _warn_singletons(C: np.ndarray, codes: np.ndarray, classes: list) -> np.ndarray:
@@ -290,8 +294,7 @@ def retrieval_stats(D: np.ndarray, labels: Sequence, *, per_class: bool = False)
     >>> [round(s[k], 1) for k in STAT_NAMES]
     [100.0, 100.0, 100.0, 100.0, 100.0]
     """
-    q = query_stats(D, labels)
-    _, codes, classes = _check_inputs(D, labels)
+    q, codes, classes = _query_stats(D, labels)
     valid = _warn_singletons(q["C"], codes, classes)
     out: dict = {k: float(100.0 * q[k][valid].mean()) for k in STAT_NAMES}
     if per_class:

@@ -77,6 +77,7 @@ def test_shape_dna_invariant_to_rotation_scale_translation():
     base = shape_dna((V, SPHERE.F), n=20)
     moved = shape_dna((3.7 * V @ _random_rotation(1).T + [4.0, -2.0, 9.0], SPHERE.F), n=20)
     np.testing.assert_allclose(moved, base, rtol=1e-7)
+    np.testing.assert_array_equal(shape_dna((V, SPHERE.F), n=20), base)  # reproducible bit for bit
     # and it sees shape: the blob differs from the sphere by far more than that
     assert np.abs(base - shape_dna(SPHERE, n=20)).max() / base.max() > 0.05
 
@@ -90,6 +91,22 @@ def test_shape_dna_skips_one_zero_per_component_and_degenerate_faces():
     V = np.vstack([one.V, [[2.0, 0, 0], [3.0, 0, 0], [4.0, 0, 0]]])
     F = np.vstack([one.F, [[one.n_vertices, one.n_vertices + 1, one.n_vertices + 2]]])
     np.testing.assert_allclose(shape_dna((V, F), n=6), shape_dna(one, n=6), rtol=1e-9)
+
+
+def test_shape_dna_closed_mesh_with_zero_area_face():
+    # Split a face abc at the midpoint m of ab and close the T-junction with the collinear
+    # face (b, m, a), as in Watertight 351.off: still closed and manifold, one face of zero area.
+    from template_descriptor.mesh import is_closed_manifold
+
+    V, F = SPHERE.V, SPHERE.F
+    a, b, c = F[0]
+    m = V.shape[0]
+    V2 = np.vstack([V, (V[a] + V[b]) / 2])
+    F2 = np.vstack([F[1:], [[a, m, c], [m, b, c], [b, m, a]]])
+    assert is_closed_manifold(F2) and Mesh(V2, F2).face_areas().min() < 1e-15
+    lam = shape_dna((V2, F2), n=8)
+    assert np.all(np.isfinite(lam))
+    np.testing.assert_allclose(lam, shape_dna(SPHERE, n=8), rtol=0.02)
 
 
 def test_shape_dna_errors():

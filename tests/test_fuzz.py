@@ -1,0 +1,101 @@
+"""Property-based tests (hypothesis): the mesh reader and mean-value interpolation on random closed meshes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from template_descriptor.errors import MeshError
+from template_descriptor.mapping import mean_value_interpolation
+from template_descriptor.mesh import Mesh, load_mesh, sphere_mesh
+
+SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+_tokens = st.sampled_from(["0", "1", "-1", "2", "3", "4", "0.5", "nan", "inf", "-inf", "1e308", "x", "OFF", "\n",
+                           "#", "99999999", "-7", "3.", ".5e-3"])
+
+
+@SETTINGS
+@given(head=st.sampled_from(["OFF\n", "OFF\n4 4 0\n", "COFF\n", "", "OFF 3 1 0\n", "ply\n"]),
+       body=st.lists(_tokens, max_size=80), suffix=st.sampled_from([".off", ".obj", ".ply", ".stl"]))
+def test_reader_never_fails_unexpectedly(tmp_path, head, body, suffix):
+    """Any text gives either a valid Mesh or a MeshError (never another exception, never a crash)."""
+    p = tmp_path / f"m{suffix}"
+    p.write_text(head + " ".join(body))
+    try:
+        M = load_mesh(p)
+    except MeshError:
+        return
+    assert np.isfinite(M.vertices).all() and M.faces.min() >= 0 and M.faces.max() < M.n_vertices
+
+
+@SETTINGS
+@given(data=st.binary(max_size=300), suffix=st.sampled_from([".off", ".obj", ".ply", ".stl"]))
+def test_reader_on_random_bytes(tmp_path, data, suffix):
+    p = tmp_path / f"b{suffix}"
+    p.write_bytes(data)
+    try:
+        load_mesh(p)
+    except MeshError:
+        pass
+
+
+_BASE = sphere_mesh(60)
+
+
+def _random_closed_mesh(radii: np.ndarray) -> Mesh:
+    """A star-shaped (generally non-convex) closed mesh: the sphere's vertices moved radially."""
+    return Mesh(_BASE.V * radii[:, None], _BASE.F)
+
+
+radii_st = st.lists(st.floats(0.4, 1.6), min_size=_BASE.n_vertices, max_size=_BASE.n_vertices).map(np.array)
+coef_st = st.lists(st.floats(-3, 3), min_size=4, max_size=4).map(np.array)
+
+
+@SETTINGS
+@given(radii=radii_st, coef=coef_st, seed=st.integers(0, 2**31 - 1))
+def test_linear_precision_on_random_closed_meshes(radii, coef, seed):
+    S = _random_closed_mesh(radii)
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-2.5, 2.5, size=(40, 3))
+    f = coef[0] + S.V @ coef[1:]
+    got = mean_value_interpolation(S.V, S.F, f, points)
+    want = coef[0] + points @ coef[1:]
+    scale = 1 + np.abs(coef).sum() * 2.5
+    np.testing.assert_allclose(got, want, atol=1e-9 * scale)
+
+
+@SETTINGS
+@given(radii=radii_st, seed=st.integers(0, 2**31 - 1), offset=st.sampled_from([0.0, 1e-12, 1e-10, 1e-9, -1e-9]))
+def test_finite_near_the_surface(radii, seed, offset):
+    """Points on or within 1e-9 of the surface give finite values (no range bound: weights may be negative)."""
+    S = _random_closed_mesh(radii)
+    rng = np.random.default_rng(seed)
+    t = rng.integers(0, S.n_faces, 30)
+    b = rng.dirichlet([1, 1, 1], 30)
+    tri = S.V[S.F[t]]
+    p = np.einsum("ki,kij->kj", b, tri)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    points = p + offset * n
+    f = np.linalg.norm(S.V, axis=1)
+    vals = mean_value_interpolation(S.V, S.F, f, points)
+    assert np.isfinite(vals).all()
+    if offset == 0.0:  # on a face: the face's linear interpolant
+        np.testing.assert_allclose(vals, np.einsum("ki,ki->k", b, f[S.F[t]]), rtol=1e-6)
+
+
+@pytest.mark.parametrize("which", ["vertex", "edge"])
+def test_on_vertices_and_edges_of_random_mesh(which):
+    rng = np.random.default_rng(5)
+    S = _random_closed_mesh(rng.uniform(0.5, 1.5, _BASE.n_vertices))
+    f = rng.normal(size=S.n_vertices)
+    if which == "vertex":
+        np.testing.assert_allclose(mean_value_interpolation(S.V, S.F, f, S.V), f, rtol=1e-12, atol=1e-12)
+    else:
+        a, b = S.F[:, 0], S.F[:, 1]
+        mid = 0.3 * S.V[a] + 0.7 * S.V[b]
+        np.testing.assert_allclose(mean_value_interpolation(S.V, S.F, f, mid), 0.3 * f[a] + 0.7 * f[b], rtol=1e-8,
+                                   atol=1e-8)
