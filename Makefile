@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench benchmark templates sample perf eigenfunctions clean
+.PHONY: demo test benchmark templates sample perf eigenfunctions notebooks clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,12 @@ templates: $(STAMP)
 
 perf: $(STAMP)
 	$(BIN)/python benchmarks/bench_mvc.py --out results/perf.md
+
+eigenfunctions: $(STAMP)
+	$(BIN)/python scripts/render_eigenfunctions.py --out results/
+
+notebooks: $(STAMP)
+	$(BIN)/python scripts/run_notebooks.py
 
 benchmark: $(STAMP)
 	$(BIN)/template-descriptor benchmark --data ../shared/data/watertight --out results/

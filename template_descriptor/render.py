@@ -685,6 +685,8 @@ def render_meshes(
         else:
             bar = scalar_bar if (scalar_bar and (first_bar or shared is None)) else None
             first_bar = first_bar and not bar
+            if bar and shared is None:  # pyvista merges the ranges of bars with equal titles: keep them apart
+                bar = bar + " " * k
             _add_panel(p, V, F, v, title="", cmap=cmap, clim=shared if shared is not None else limits([v]),
                        font=font, show_edges=bool(edges[k]), scalar_bar=bar)
         if title_list[k]:  # fixed-size text (a corner annotation would scale with the text's length)

@@ -53,10 +53,12 @@ class Template:
         N, the number of eigenfunctions (descriptor length).
     info : dict, optional
         Provenance (source model, checksum, ...), as stored in ``NAME.json``.
-    normalize_mesh : bool, default True
+    normalize_mesh : bool, optional
         Normalize T like the models (centre of mass, continuous PCA, unit
-        variance), as the paper does.  Normalization is idempotent, so an
-        already-normalized template is unchanged.
+        variance), as the paper does.  Default: yes, unless ``info`` records
+        ``"normalized": true`` (a template made by ``make_template``, perhaps
+        posed by a rotation that normalizing again would undo).
+        Normalization is idempotent, so a normalized template is unchanged.
 
     Attributes
     ----------
@@ -88,7 +90,7 @@ class Template:
         n_harmonics: int = DEFAULT_N,
         info: dict | None = None,
         *,
-        normalize_mesh: bool = True,
+        normalize_mesh: bool | None = None,
     ) -> None:
         if not isinstance(mesh, Mesh):
             raise TypeError(f"Template needs a Mesh, got {type(mesh).__name__}; use Mesh(V, F)")
@@ -102,6 +104,8 @@ class Template:
             raise TemplateError(
                 f"template {self.name!r}: n_harmonics must be between 1 and {mesh.n_vertices - 1}, got {n_harmonics}"
             )
+        if normalize_mesh is None:
+            normalize_mesh = not (info or {}).get("normalized", False)
         self.mesh = normalize(mesh) if normalize_mesh else mesh
         self.n_harmonics = n_harmonics
         self.info = dict(info or {})
@@ -207,8 +211,7 @@ class Template:
         mesh = load_mesh(path)
         # A record saying the mesh was normalized (then perhaps posed by a rotation) is honoured:
         # normalizing again would undo the pose.
-        return cls(mesh, name=info.get("name", path.stem), n_harmonics=n_harmonics, info=info,
-                   normalize_mesh=not info.get("normalized", False))
+        return cls(mesh, name=info.get("name", path.stem), n_harmonics=n_harmonics, info=info)
 
     @staticmethod
     def available() -> list[dict]:

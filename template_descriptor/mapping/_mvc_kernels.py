@@ -46,6 +46,7 @@ import numpy as np
 from numba import njit, prange
 
 __all__ = [
+    "face_data",
     "SNAP",
     "NEAR_PLANE_RATIO",
     "POINT_BLOCK",
@@ -62,10 +63,11 @@ __all__ = [
 SNAP = 1
 
 #: A face with |D| <= NEAR_PLANE_RATIO * (ν_1 + ν_2 + ν_3) (x within about
-#: 1e-4 of its plane, relative to its angular size) goes to
-#: :func:`near_plane_face`; above it the general formula's error is about
-#: 1e-16 / NEAR_PLANE_RATIO in λ (absolute), i.e. 1e-12.
-NEAR_PLANE_RATIO = 1e-4
+#: 1e-3 of its plane, relative to its angular size) goes to
+#: :func:`near_plane_face`.  Measured on model 305 with 50 sphere points
+#: against an extended-precision reference: max relative error 1.5e-12 at
+#: 1e-4, 3.9e-13 at 1e-3, 1.7e-13 at 1e-2, for 0 %, 3 % and 15 % more time.
+NEAR_PLANE_RATIO = 1e-3
 
 #: Points evaluated together against each range (the range's data is then
 #: read once from memory for POINT_BLOCK points).
@@ -79,6 +81,71 @@ _PI_2 = 1.57079632679489661923
 
 
 # ----------------------------------------------------------------- preparation
+
+
+@njit(cache=True)
+def _spread3(x):
+    """Insert two zero bits between the low 21 bits of x (Morton interleave)."""
+    x = x & np.uint64(0x1FFFFF)
+    x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return x
+
+
+@njit(cache=True, error_model="numpy")
+def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
+    """Per face: Morton code of the centroid, Ñ = (v2 - v1) × (v3 - v1), positive-area flag, centroid.
+
+    A face is zero-area when |Ñ|² <= eps_degenerate² × (longest edge)⁴; its Ñ
+    is then set to 0.
+    """
+    m = F.shape[0]
+    N = np.empty((m, 3))
+    Cn = np.empty((m, 3))
+    ok = np.empty(m, np.bool_)
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for f in range(m):
+        a = F[f, 0]
+        b = F[f, 1]
+        c = F[f, 2]
+        e1x = V[b, 0] - V[a, 0]
+        e1y = V[b, 1] - V[a, 1]
+        e1z = V[b, 2] - V[a, 2]
+        e2x = V[c, 0] - V[a, 0]
+        e2y = V[c, 1] - V[a, 1]
+        e2z = V[c, 2] - V[a, 2]
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        l1 = e1x * e1x + e1y * e1y + e1z * e1z
+        l2 = e2x * e2x + e2y * e2y + e2z * e2z
+        l3 = (e2x - e1x) ** 2 + (e2y - e1y) ** 2 + (e2z - e1z) ** 2
+        lm = max(l1, max(l2, l3))
+        n2 = nx * nx + ny * ny + nz * nz
+        good = n2 > eps_degenerate * eps_degenerate * lm * lm
+        ok[f] = good
+        N[f, 0] = nx if good else 0.0
+        N[f, 1] = ny if good else 0.0
+        N[f, 2] = nz if good else 0.0
+        for k in range(3):
+            q = (V[a, k] + V[b, k] + V[c, k]) / 3.0
+            Cn[f, k] = q
+            lo[k] = min(lo[k], q)
+            hi[k] = max(hi[k], q)
+    ext = max(hi[0] - lo[0], max(hi[1] - lo[1], hi[2] - lo[2]))
+    scale = (2.0**21 - 1.0) / ext if ext > 0.0 else 0.0
+    codes = np.empty(m, np.uint64)
+    for f in range(m):
+        code = np.uint64(0)
+        for k in range(3):
+            q = np.uint64(min((Cn[f, k] - lo[k]) * scale, 2.0**21 - 1.0))
+            code |= _spread3(q) << np.uint64(k)
+        codes[f] = code
+    return codes, N, ok, Cn
 
 
 @njit(cache=True)
@@ -187,22 +254,12 @@ def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, edges: np.nd
 
 
 @njit(inline="always", **_JIT)
-def atan2pos(a: float, b: float) -> float:
-    """atan2(a, b) for a, b >= 0 (not both 0), branch-free so loops vectorize.
+def _atan_poly(y2: float) -> float:
+    """atan(y)/y as a polynomial in y² for |y| <= tan(π/8).
 
-    Reduction to |y| <= tan(π/8) (atan z = π/4 + atan((z-1)/(z+1)), atan z =
-    π/2 - atan(1/z)), then the Taylor series Σ_{k<20} (-1)^k y^{2k+1}/(2k+1),
-    whose truncation error is below 1e-17 there.  Measured: at most 2 ulp from
-    libm's atan2 on [0, π/2].
+    The Taylor series Σ_{k<20} (-1)^k y^{2k}/(2k+1): truncation error below
+    1e-17 on the interval.
     """
-    sw = a > b
-    hi = a if sw else b
-    lo = b if sw else a
-    big = lo > _TAN_PI_8 * hi
-    num = lo - hi if big else lo
-    den = lo + hi if big else hi
-    y = num / den
-    y2 = y * y
     p = -0.02564102564102564
     p = p * y2 + 0.02702702702702703
     p = p * y2 - 0.02857142857142857
@@ -223,8 +280,54 @@ def atan2pos(a: float, b: float) -> float:
     p = p * y2 + 0.2
     p = p * y2 - 0.3333333333333333
     p = p * y2 + 1.0
-    r = y * p + (_PI_4 if big else 0.0)
+    return p
+
+
+@njit(inline="always", **_JIT)
+def atan2pos(a: float, b: float) -> float:
+    """atan2(a, b) for a, b >= 0 (not both 0), branch-free so loops vectorize.
+
+    Reduction to |y| <= tan(π/8) (atan z = π/2 - atan(1/z), atan z = π/4 +
+    atan((z-1)/(z+1))), then :func:`_atan_poly`.  Measured: at most 2 ulp from
+    libm's atan2 on [0, π/2].
+    """
+    sw = a > b
+    hi = a if sw else b
+    lo = b if sw else a
+    big = lo > _TAN_PI_8 * hi
+    num = lo - hi if big else lo
+    den = lo + hi if big else hi
+    y = num / den
+    r = y * _atan_poly(y * y) + (_PI_4 if big else 0.0)
     return _PI_2 - r if sw else r
+
+
+@njit(inline="always", **_JIT)
+def edge_terms(dd2: float, ss2: float):
+    """(θ s, θ / s, ν) of an edge from dd2 = |u_a - u_b|², ss2 = |u_a + u_b|².
+
+    θ = 2 atan(|u_a - u_b| / |u_a + u_b|) with one square root and one
+    division: with P = sqrt(dd2 ss2) = 2 sin θ, tan(θ/2) or its inverse is
+    P / max(dd2, ss2), and the second reduction (z - 1)/(z + 1) equals
+    (lo2 - hi2)/(lo2 + hi2 + 2P); the reciprocals of the denominator and of P
+    come from one division.  θ/s is set to 1 where s = 0 (u_a = ±u_b: the edge's
+    faces are then edge-on and handled by :func:`near_plane_face`).
+    """
+    P = math.sqrt(dd2 * ss2)
+    sw = dd2 > ss2
+    hi2 = dd2 if sw else ss2
+    lo2 = ss2 if sw else dd2
+    big = lo2 > (_TAN_PI_8 * _TAN_PI_8) * hi2
+    num = lo2 - hi2 if big else P
+    den = lo2 + hi2 + 2.0 * P if big else hi2
+    pos = P > 0.0
+    R = 1.0 / (den * P)
+    y = num * (P * R) if pos else 0.0
+    half = y * _atan_poly(y * y) + (_PI_4 if big else 0.0)
+    half = _PI_2 - half if sw else half
+    th = 2.0 * half
+    T = 2.0 * th * (den * R) if pos else 1.0
+    return 0.5 * th * P, T, 0.5 * dd2
 
 
 @njit(**_JIT)
@@ -390,60 +493,80 @@ def near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, eps_snap):
 
 # ------------------------------------------------------------------ the kernel
 
+#: Rows of the per-thread scratch arrays.
+_WV = 4  # per vertex: u_x, u_y, u_z, 1/d
+_WE = 9  # per edge: gathered u_a, u_b (6), θ s, θ/s, ν
+_WF = 21  # per face: gathered ν (3), θ/s (3), θ s (3), u_1 (3), 1/d (3), f (3), then N_f, W_f, edge-on flag
+
+
+@njit(fastmath={"contract", "reassoc"}, error_model="numpy", cache=True, inline="always")
+def _sum2(a, b, n):
+    """Σ a[:n], Σ b[:n] (vectorized; a fixed order for a given build)."""
+    sa = 0.0
+    sb = 0.0
+    for i in range(n):
+        sa += a[i]
+        sb += b[i]
+    return sa, sb
+
 
 @njit(inline="always", **_JIT)
-def range_contribution(
-    x0, x1, x2, vb, ve, eb, ee, fb, fe_, P, fv, e_a, e_b, fl_v, fl_e, fN,
-    ux, uy, uz, invd, TS, T, NU, nbuf, wbuf, flag, eps_vertex, eps_snap,
-):
+def range_contribution(x0, x1, x2, vb, ve, eb, ee, fb, fe_, P, fv, e_a, e_b, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap):
     """Σ_i w_i f_i and Σ_i w_i over the faces fb..fe_ of one range, for point x.
 
     ``P[:, vb:ve]``, ``fv[vb:ve]`` are the range's vertices and values; edges
     ``eb:ee`` index into them; ``fN[:, j]`` is face j's Ñ (zero for zero-area
-    faces).  Scratch arrays hold at least the range's vertex, edge and face
-    counts.  Returns ``(status, N, W, value)``; status :data:`SNAP` when x is
-    within ``eps_vertex`` of a vertex or ``eps_snap`` of a face (``value`` is
-    then f_hat(x)).
+    faces).  ``wv``, ``we``, ``wf`` are scratch arrays of shapes (4, >= vertices),
+    (9, >= edges), (21, >= faces) of the range.  Returns ``(status, N, W,
+    value)``; status :data:`SNAP` when x is within ``eps_vertex`` of a vertex
+    or ``eps_snap`` of a face (``value`` is then f_hat(x)).
+
+    Each stage is a gather loop (indexed loads into contiguous rows) followed
+    by a contiguous arithmetic loop, which the compiler vectorizes (a loop
+    mixing gathers with stores does not vectorize: the aliasing cannot be
+    checked).
     """
     nv = ve - vb
-    for j in range(nv):  # unit vectors and distances once per (point, vertex)
+    for j in range(nv):  # unit vectors and distances, once per (point, vertex)
         ex = P[0, vb + j] - x0
         ey = P[1, vb + j] - x1
         ez = P[2, vb + j] - x2
         inv = 1.0 / math.sqrt(ex * ex + ey * ey + ez * ez)
-        ux[j] = ex * inv
-        uy[j] = ey * inv
-        uz[j] = ez * inv
-        invd[j] = inv
+        wv[0, j] = ex * inv
+        wv[1, j] = ey * inv
+        wv[2, j] = ez * inv
+        wv[3, j] = inv
     jmax = 0
-    imax = invd[0]
+    imax = wv[3, 0]
     for j in range(1, nv):
-        if invd[j] > imax:
-            imax = invd[j]
+        if wv[3, j] > imax:
+            imax = wv[3, j]
             jmax = j
-    if not imax < 1.0 / eps_vertex:  # also catches d == 0 (inv = inf)
+    if not imax < 1.0 / eps_vertex:  # also catches d == 0 (1/d = inf)
         return SNAP, 0.0, 0.0, fv[vb + jmax]
     ne = ee - eb
-    for e in range(ne):  # one arc per (point, edge)
+    for e in range(ne):  # gather the edges' unit vectors
         a = e_a[eb + e]
         b = e_b[eb + e]
-        dx = ux[a] - ux[b]
-        dy = uy[a] - uy[b]
-        dz = uz[a] - uz[b]
-        sx = ux[a] + ux[b]
-        sy = uy[a] + uy[b]
-        sz = uz[a] + uz[b]
-        dd2 = dx * dx + dy * dy + dz * dz
-        ss2 = sx * sx + sy * sy + sz * sz
-        dn = math.sqrt(dd2)
-        sn = math.sqrt(ss2)
-        th = 2.0 * atan2pos(dn, sn)
-        s = 0.5 * dn * sn
-        TS[e] = th * s
-        T[e] = th / s if s > 0.0 else 1.0
-        NU[e] = 0.5 * dd2
+        we[0, e] = wv[0, a]
+        we[1, e] = wv[1, a]
+        we[2, e] = wv[2, a]
+        we[3, e] = wv[0, b]
+        we[4, e] = wv[1, b]
+        we[5, e] = wv[2, b]
+    for e in range(ne):  # one arc per (point, edge)
+        dx = we[0, e] - we[3, e]
+        dy = we[1, e] - we[4, e]
+        dz = we[2, e] - we[5, e]
+        sx = we[0, e] + we[3, e]
+        sy = we[1, e] + we[4, e]
+        sz = we[2, e] + we[5, e]
+        ts, t, nu = edge_terms(dx * dx + dy * dy + dz * dz, sx * sx + sy * sy + sz * sz)
+        we[6, e] = ts
+        we[7, e] = t
+        we[8, e] = nu
     nf = fe_ - fb
-    for jj in range(nf):  # branch-free per face; edge-on faces flagged
+    for jj in range(nf):  # gather per face
         j = fb + jj
         i1 = fl_v[j, 0]
         i2 = fl_v[j, 1]
@@ -451,77 +574,115 @@ def range_contribution(
         k1 = fl_e[j, 0]
         k2 = fl_e[j, 1]
         k3 = fl_e[j, 2]
-        n1 = NU[k1]
-        n2 = NU[k2]
-        n3 = NU[k3]
-        T1 = T[k1]
-        T2 = T[k2]
-        T3 = T[k3]
+        wf[0, jj] = we[8, k1]
+        wf[1, jj] = we[8, k2]
+        wf[2, jj] = we[8, k3]
+        wf[3, jj] = we[7, k1]
+        wf[4, jj] = we[7, k2]
+        wf[5, jj] = we[7, k3]
+        wf[6, jj] = we[6, k1]
+        wf[7, jj] = we[6, k2]
+        wf[8, jj] = we[6, k3]
+        wf[9, jj] = wv[0, i1]
+        wf[10, jj] = wv[1, i1]
+        wf[11, jj] = wv[2, i1]
+        wf[12, jj] = wv[3, i1]
+        wf[13, jj] = wv[3, i2]
+        wf[14, jj] = wv[3, i3]
+        wf[15, jj] = fv[vb + i1]
+        wf[16, jj] = fv[vb + i2]
+        wf[17, jj] = fv[vb + i3]
+    nflag = 0
+    for jj in range(nf):  # the face formula, branch-free; edge-on faces flagged (W_f = NaN)
+        n1 = wf[0, jj]
+        n2 = wf[1, jj]
+        n3 = wf[2, jj]
+        T1 = wf[3, jj]
+        T2 = wf[4, jj]
+        T3 = wf[5, jj]
         p3 = n3 - n1 - n2 + n1 * n2  # C_1 . C_2
         p1 = n1 - n2 - n3 + n2 * n3  # C_2 . C_3
         p2 = n2 - n1 - n3 + n1 * n3  # C_1 . C_3
-        c1 = TS[k1] + T2 * p3 + T3 * p2
-        c2 = T1 * p3 + TS[k2] + T3 * p1
-        c3 = T1 * p2 + T2 * p1 + TS[k3]
-        id1 = invd[i1]
-        id2 = invd[i2]
-        id3 = invd[i3]
-        D = (ux[i1] * fN[0, j] + uy[i1] * fN[1, j] + uz[i1] * fN[2, j]) * id2 * id3
+        c1 = wf[6, jj] + T2 * p3 + T3 * p2  # 2 C_i . m
+        c2 = T1 * p3 + wf[7, jj] + T3 * p1
+        c3 = T1 * p2 + T2 * p1 + wf[8, jj]
+        j = fb + jj
+        id2 = wf[13, jj]
+        id3 = wf[14, jj]
+        D = (wf[9, jj] * fN[0, j] + wf[10, jj] * fN[1, j] + wf[11, jj] * fN[2, j]) * id2 * id3
         near = abs(D) <= NEAR_PLANE_RATIO * (n1 + n2 + n3)
         g = 0.5 / D
-        a1 = c1 * id1
+        a1 = c1 * wf[12, jj]
         a2 = c2 * id2
         a3 = c3 * id3
-        tn = (a1 * fv[vb + i1] + a2 * fv[vb + i2] + a3 * fv[vb + i3]) * g
+        tn = (a1 * wf[15, jj] + a2 * wf[16, jj] + a3 * wf[17, jj]) * g
         tw = (a1 + a2 + a3) * g
-        nbuf[jj] = 0.0 if near else tn
-        wbuf[jj] = 0.0 if near else tw
-        flag[jj] = near
-    N = 0.0
-    W = 0.0
-    for jj in range(nf):
-        if flag[jj]:
-            j = fb + jj
-            if fN[0, j] == 0.0 and fN[1, j] == 0.0 and fN[2, j] == 0.0:
-                continue  # zero-area face
-            i1 = vb + fl_v[j, 0]
-            i2 = vb + fl_v[j, 1]
-            i3 = vb + fl_v[j, 2]
-            st, nc, wc, val = near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, eps_snap)
-            if st == SNAP:
+        wf[18, jj] = 0.0 if near else tn
+        wf[19, jj] = 0.0 if near else tw
+        wf[20, jj] = 1.0 if near else 0.0
+        nflag += 1 if near else 0
+    N, W = _sum2(wf[18], wf[19], nf)
+    if nflag == 0:
+        return 0, N, W, 0.0
+    for jj in range(nf):  # edge-on faces (rare)
+        if wf[20, jj] == 0.0:
+            continue
+        j = fb + jj
+        n1 = wf[0, jj]
+        n2 = wf[1, jj]
+        n3 = wf[2, jj]
+        D = (wf[9, jj] * fN[0, j] + wf[10, jj] * fN[1, j] + wf[11, jj] * fN[2, j]) * wf[13, jj] * wf[14, jj]
+        if fN[0, j] == 0.0 and fN[1, j] == 0.0 and fN[2, j] == 0.0:
+            continue  # zero-area face
+        i1 = vb + fl_v[j, 0]
+        i2 = vb + fl_v[j, 1]
+        i3 = vb + fl_v[j, 2]
+        st, nc, wc, val = near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, eps_snap)
+        if st == SNAP:
+            return SNAP, 0.0, 0.0, val
+        if st == 2:  # foot inside, off the face: the general formula is accurate
+            if D == 0.0:
+                st, nc, wc, val = near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, np.inf)
                 return SNAP, 0.0, 0.0, val
-            if st == 2:  # foot inside, off the face: general formula is accurate
-                k1 = fl_e[j, 0]
-                k2 = fl_e[j, 1]
-                k3 = fl_e[j, 2]
-                n1 = NU[k1]
-                n2 = NU[k2]
-                n3 = NU[k3]
-                p3 = n3 - n1 - n2 + n1 * n2
-                p1 = n1 - n2 - n3 + n2 * n3
-                p2 = n2 - n1 - n3 + n1 * n3
-                c1 = TS[k1] + T[k2] * p3 + T[k3] * p2
-                c2 = T[k1] * p3 + TS[k2] + T[k3] * p1
-                c3 = T[k1] * p2 + T[k2] * p1 + TS[k3]
-                l1 = fl_v[j, 0]
-                l2 = fl_v[j, 1]
-                l3 = fl_v[j, 2]
-                D = (ux[l1] * fN[0, j] + uy[l1] * fN[1, j] + uz[l1] * fN[2, j]) * invd[l2] * invd[l3]
-                if D == 0.0:
-                    st, nc, wc, val = near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, np.inf)
-                    return SNAP, 0.0, 0.0, val
-                g = 0.5 / D
-                a1 = c1 * invd[l1]
-                a2 = c2 * invd[l2]
-                a3 = c3 * invd[l3]
-                nc = (a1 * fv[i1] + a2 * fv[i2] + a3 * fv[i3]) * g
-                wc = (a1 + a2 + a3) * g
-            N += nc
-            W += wc
-        else:
-            N += nbuf[jj]
-            W += wbuf[jj]
+            T1 = wf[3, jj]
+            T2 = wf[4, jj]
+            T3 = wf[5, jj]
+            p3 = n3 - n1 - n2 + n1 * n2
+            p1 = n1 - n2 - n3 + n2 * n3
+            p2 = n2 - n1 - n3 + n1 * n3
+            a1 = (wf[6, jj] + T2 * p3 + T3 * p2) * wf[12, jj]
+            a2 = (T1 * p3 + wf[7, jj] + T3 * p1) * wf[13, jj]
+            a3 = (T1 * p2 + T2 * p1 + wf[8, jj]) * wf[14, jj]
+            g = 0.5 / D
+            nc = (a1 * wf[15, jj] + a2 * wf[16, jj] + a3 * wf[17, jj]) * g
+            wc = (a1 + a2 + a3) * g
+        N += nc
+        W += wc
     return 0, N, W, 0.0
+
+
+@njit(inline="always", **_JIT)
+def _padded(n):
+    """A row length >= n whose byte stride is an odd multiple of 64 (rows of the
+    scratch arrays then fall in different cache sets: a stride that is a
+    multiple of 4 KiB made them collide and ran 3x slower)."""
+    s = (n + 7) // 8
+    if s % 2 == 0:
+        s += 1
+    return 8 * s
+
+
+@njit(inline="always", **_JIT)
+def range_sizes(v_ptr, e_ptr, f_ptr):
+    """Scratch row lengths: largest vertex, edge and face counts over the ranges, padded."""
+    maxv = 1
+    maxe = 1
+    maxf = 1
+    for r in range(f_ptr.shape[0] - 1):
+        maxv = max(maxv, v_ptr[r + 1] - v_ptr[r])
+        maxe = max(maxe, e_ptr[r + 1] - e_ptr[r])
+        maxf = max(maxf, f_ptr[r + 1] - f_ptr[r])
+    return _padded(maxv), _padded(maxe), _padded(maxf)
 
 
 @njit(parallel=True, **_JIT)
@@ -529,26 +690,13 @@ def exact_kernel(points, v_ptr, P, fv, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fN, e
     """f_hat at every point, summing all ranges (parallel over blocks of points)."""
     k = points.shape[0]
     R = f_ptr.shape[0] - 1
-    maxv = 1
-    maxe = 1
-    maxf = 1
-    for r in range(R):
-        maxv = max(maxv, v_ptr[r + 1] - v_ptr[r])
-        maxe = max(maxe, e_ptr[r + 1] - e_ptr[r])
-        maxf = max(maxf, f_ptr[r + 1] - f_ptr[r])
+    maxv, maxe, maxf = range_sizes(v_ptr, e_ptr, f_ptr)
     B = POINT_BLOCK
     nblocks = (k + B - 1) // B
     for blk in prange(nblocks):
-        ux = np.empty(maxv)
-        uy = np.empty(maxv)
-        uz = np.empty(maxv)
-        invd = np.empty(maxv)
-        TS = np.empty(maxe)
-        T = np.empty(maxe)
-        NU = np.empty(maxe)
-        nbuf = np.empty(maxf)
-        wbuf = np.empty(maxf)
-        flag = np.empty(maxf, np.bool_)
+        wv = np.empty((_WV, maxv))
+        we = np.empty((_WE, maxe))
+        wf = np.empty((_WF, maxf))
         p0 = blk * B
         p1 = min(k, p0 + B)
         Nacc = np.zeros(B)
@@ -563,8 +711,7 @@ def exact_kernel(points, v_ptr, P, fv, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fN, e
                 st, n_r, w_r, v_r = range_contribution(
                     points[p, 0], points[p, 1], points[p, 2],
                     v_ptr[r], v_ptr[r + 1], e_ptr[r], e_ptr[r + 1], f_ptr[r], f_ptr[r + 1],
-                    P, fv, e_a, e_b, fl_v, fl_e, fN, ux, uy, uz, invd, TS, T, NU, nbuf, wbuf, flag,
-                    eps_vertex, eps_snap,
+                    P, fv, e_a, e_b, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap,
                 )
                 if st == SNAP:
                     done[q] = True

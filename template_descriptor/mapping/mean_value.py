@@ -163,32 +163,12 @@ def _scale(V: np.ndarray) -> float:
 def _nondegenerate(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """True for faces of positive area (see :data:`EPS_DEGENERATE`)."""
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    n2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    n2 = (np.cross(b - a, c - a) ** 2).sum(1)
     l2 = np.maximum(np.maximum(((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1)), ((a - c) ** 2).sum(1))
-    return n2 > EPS_DEGENERATE * l2
+    return n2 > EPS_DEGENERATE**2 * l2 * l2
 
 
 # ---------------------------------------------------------------- preparation
-
-
-def morton_order(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Faces sorted along a 3D Morton (Z-order) curve of their centroids (stable)."""
-    C = (V[F[:, 0]] + V[F[:, 1]] + V[F[:, 2]]) / 3.0
-    lo = C.min(axis=0)
-    ext = float((C.max(axis=0) - lo).max())
-    q = np.zeros_like(C, dtype=np.uint64)
-    if ext > 0:
-        q = np.minimum(((C - lo) / ext * (2**21 - 1)).astype(np.uint64), np.uint64(2**21 - 1))
-    code = np.zeros(C.shape[0], dtype=np.uint64)
-    for axis in range(3):
-        x = q[:, axis].copy()
-        x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-        x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-        x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-        x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-        x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
-        code |= x << np.uint64(axis)
-    return np.argsort(code, kind="stable"), code
 
 
 @dataclass(frozen=True)
@@ -217,7 +197,8 @@ class _Prepared:
     edges: np.ndarray
     fe: np.ndarray
     ok: np.ndarray
-    fN: np.ndarray
+    fN: np.ndarray  # (3, m) in ``order``: Ñ = (v2 - v1) x (v3 - v1), zero for zero-area faces
+    centroids: np.ndarray  # (m, 3) in ``order``
     exact: _Ranges | None = None
     tree: object | None = None
 
@@ -252,15 +233,11 @@ def _prepare(V: np.ndarray, F: np.ndarray) -> _Prepared:
             return prep
     from . import _mvc_kernels as K
 
-    order, codes = morton_order(V, F)
+    codes, fN, ok, cen = K.face_data(V, F, EPS_DEGENERATE)
+    order = np.argsort(codes, kind="stable")
     edges, fe = K.face_edges(F, V.shape[0])
-    ok = _nondegenerate(V, F)
-    Fo = F[order]
-    a = V[Fo[:, 0]]
-    fN = np.cross(V[Fo[:, 1]] - a, V[Fo[:, 2]] - a)
-    fN[~ok[order]] = 0.0
     prep = _Prepared(V=V.copy(), F=F.copy(), L=_scale(V), order=order, codes=codes[order], edges=edges, fe=fe,
-                     ok=ok, fN=np.ascontiguousarray(fN.T))
+                     ok=ok, fN=np.ascontiguousarray(fN[order].T), centroids=np.ascontiguousarray(cen[order]))
     with _cache_lock:
         _cache[key] = prep
         while len(_cache) > _CACHE_SIZE:
@@ -409,25 +386,66 @@ def mean_value_reference(V: np.ndarray, F: np.ndarray, f: np.ndarray, points: np
     return _reference(V, F, f, points, np.float64)
 
 
+def _ju_triangles(u: np.ndarray, dd: np.ndarray, eps, pi):
+    """Ju et al.'s per-triangle step on arrays.
+
+    ``u`` (..., 3, 3): unit vectors u_i of the corners (axis -2: corner i);
+    ``dd`` (..., 3): distances d_i.  Returns ``(w, onface, wb, min_s)``: the
+    weights w_i (0 for skipped triangles), whether x lies on the triangle
+    (π - h < ε), its 2D barycentric weights wb_i = sin θ_i d_{i-1} d_{i+1}, and
+    min_i |s_i| (how far from edge-on the triangle is seen).
+    """
+    up = np.roll(u, -1, axis=-2)  # u_{i+1}
+    um = np.roll(u, 1, axis=-2)  # u_{i-1}
+    l = np.sqrt(((up - um) ** 2).sum(-1))
+    theta = 2 * np.arcsin(np.minimum(l / 2, 1))
+    h = theta.sum(-1) / 2
+    sin_t = np.sin(theta)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        wb = sin_t * np.roll(dd, 1, axis=-1) * np.roll(dd, -1, axis=-1)
+        onface = ((pi - h) < eps) & (wb.sum(-1) > 0)
+        c = 2 * np.sin(h)[..., None] * np.sin(h[..., None] - theta) / (np.roll(sin_t, -1, axis=-1) * np.roll(sin_t, 1, axis=-1)) - 1
+        det = (u[..., 0, :] * np.cross(u[..., 1, :], u[..., 2, :])).sum(-1)
+        s = np.sign(det)[..., None] * np.sqrt(np.maximum(1 - c * c, 0))
+        min_s = np.where(np.isfinite(c).all(-1), np.abs(s).min(-1), 0)
+        skip = (min_s <= eps) | onface
+        w = (theta - np.roll(c, -1, axis=-1) * np.roll(theta, 1, axis=-1) - np.roll(c, 1, axis=-1) * np.roll(theta, -1, axis=-1)) / (
+            dd * np.roll(sin_t, -1, axis=-1) * np.roll(s, 1, axis=-1)
+        )
+        w = np.where(skip[..., None], 0, w)
+    return w, onface, wb, min_s
+
+
+#: Triangles seen with min |s_i| below this (x within about 1e-3 of their
+#: plane, relative to their angular size) are re-evaluated in extended
+#: precision (np.longdouble) by the reference: there Ju's formula loses about
+#: 1e-16 / min|s_i| in the weights.
+REF_EXTENDED_S = 1e-3
+
+
 def _reference(V, F, f, points, dtype=np.float64, block: int = 100_000) -> np.ndarray:
-    """Ju et al.'s pseudocode in ``dtype`` (float64; longdouble gives a tighter oracle for tests)."""
+    """Ju et al.'s pseudocode in ``dtype``; ill-conditioned triangles in np.longdouble.
+
+    With ``dtype=np.longdouble`` everything is extended precision (a tighter
+    oracle for the tests).
+    """
     L = _scale(V)
-    ok = _nondegenerate(V, F)
-    F = F[ok]
-    V = V.astype(dtype)
-    f = f.astype(dtype)
-    X_all = points.astype(dtype)
-    k, n, m = X_all.shape[0], V.shape[0], F.shape[0]
+    F = F[_nondegenerate(V, F)]
+    ld = np.longdouble
+    Vd = V.astype(dtype)
+    Vl = V.astype(ld)
+    fF = f[F].astype(dtype)  # (m, 3)
+    k, n, m = points.shape[0], V.shape[0], F.shape[0]
     eps = dtype(REF_EPS_ANGLE)
-    pi = np.pi if dtype == np.float64 else dtype(np.arccos(dtype(-1)))
+    pi = dtype(np.pi) if dtype == np.float64 else np.arccos(dtype(-1))
+    pi_l = np.arccos(ld(-1))
     out = np.empty(k, dtype=np.float64)
     kc = max(1, min(k, block // max(n, 1), 64))
     mc = max(1, block // kc)
-    fF = f[F]  # (m, 3)
     for p0 in range(0, k, kc):
-        X = X_all[p0 : p0 + kc]
+        X = points[p0 : p0 + kc].astype(dtype)
         kk = X.shape[0]
-        E = V[None, :, :] - X[:, None, :]
+        E = Vd[None, :, :] - X[:, None, :]
         d = np.sqrt((E * E).sum(-1))  # (kk, n)
         done = np.zeros(kk, dtype=bool)
         res = np.zeros(kk, dtype=dtype)
@@ -441,38 +459,23 @@ def _reference(V, F, f, points, dtype=np.float64, block: int = 100_000) -> np.nd
         totW = np.zeros(kk, dtype=dtype)
         for f0 in range(0, m, mc):
             Fi = F[f0 : f0 + mc]
-            u = U[:, Fi]  # (kk, mc, 3 vertices, 3 coords)
-            dd = d[:, Fi]  # (kk, mc, 3)
-            up = np.roll(u, -1, axis=2)  # u_{i+1}
-            um = np.roll(u, 1, axis=2)  # u_{i-1}
-            l = np.sqrt(((up - um) ** 2).sum(-1))
-            theta = 2 * np.arcsin(np.minimum(l / 2, 1))
-            h = theta.sum(-1) / 2
-            sin_t = np.sin(theta)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                onface = (pi - h) < eps
-                # 2D barycentric coordinates on the face
-                wb = sin_t * np.roll(dd, 1, axis=2) * np.roll(dd, -1, axis=2)
-                wbs = wb.sum(-1)
-                onface &= wbs > 0
-                c = 2 * np.sin(h)[..., None] * np.sin(h[..., None] - theta) / (
-                    np.roll(sin_t, -1, axis=2) * np.roll(sin_t, 1, axis=2)
-                ) - 1
-                det = (u[..., 0, :] * np.cross(u[..., 1, :], u[..., 2, :])).sum(-1)
-                s = np.sign(det)[..., None] * np.sqrt(np.maximum(1 - c * c, 0))
-                skip = (np.abs(s) <= eps).any(-1) | ~np.isfinite(c).all(-1) | onface
-                w = (theta - np.roll(c, -1, axis=2) * np.roll(theta, 1, axis=2) - np.roll(c, 1, axis=2) * np.roll(theta, -1, axis=2)) / (
-                    dd * np.roll(sin_t, -1, axis=2) * np.roll(s, 1, axis=2)
-                )
-                w = np.where(skip[..., None], 0, w)
+            w, onface, wb, min_s = _ju_triangles(U[:, Fi], d[:, Fi], eps, pi)
+            if dtype != ld:
+                pi_, fi_ = np.nonzero((min_s < REF_EXTENDED_S) & ~done[:, None])
+                if pi_.size:  # recompute edge-on triangles in extended precision
+                    El = Vl[Fi[fi_]] - points[p0 + pi_].astype(ld)[:, None, :]
+                    dl = np.sqrt((El * El).sum(-1))
+                    wl, ol, wbl, _ = _ju_triangles(El / dl[..., None], dl, ld(REF_EPS_ANGLE), pi_l)
+                    w[pi_, fi_] = wl
+                    onface[pi_, fi_] = ol
+                    wb[pi_, fi_] = wbl
             totF += (w * fF[None, f0 : f0 + mc]).sum(axis=(1, 2))
             totW += w.sum(axis=(1, 2))
-            if onface.any():
-                rows = np.flatnonzero(onface.any(axis=1) & ~done)
-                for r in rows:
-                    j = int(np.flatnonzero(onface[r])[0])
-                    res[r] = (wb[r, j] * fF[f0 + j]).sum() / wbs[r, j]
-                    done[r] = True
+            rows = np.flatnonzero(onface.any(axis=1) & ~done)
+            for r in rows:
+                j = int(np.flatnonzero(onface[r])[0])
+                res[r] = (wb[r, j] * fF[f0 + j]).sum() / wb[r, j].sum()
+                done[r] = True
         val = np.where(done, res, totF / np.where(done, 1, totW))
         out[p0 : p0 + kk] = val.astype(np.float64)
     return out

@@ -1,0 +1,708 @@
+"""Far-field mean-value interpolation: a tree over the triangles with multipole moments.
+
+Private module behind ``mean_value_interpolation(..., tolerance > 0)``.
+
+The interpolant is a ratio of two surface integrals (numerator with density
+ρ = f, denominator with ρ = 1) of the kernel
+
+    K(x, p) = n_p · g(p - x),    g(y) = y / |y|⁴ = -½ ∇Φ(y),   Φ(y) = 1/|y|²,
+
+so a cluster of triangles around a centre c seen from far away is a
+"dipole layer" of the potential Φ, as the solid-angle kernel is for the
+winding number (Barill, Dickson, Schmidt, Levin, Jacobson 2018).  With
+z = c - x, δ = p - c and the Taylor coefficients T_β(z) of Φ(z + δ) = Σ_β T_β δ^β,
+
+    ∫_node ρ K dA = -½ Σ_{1 <= |β| <= P} T_β(z) M_β,    M_β = ∫_node ρ n · ∇(δ^β) dA.
+
+The coefficients follow from Φ(z + δ) |z + δ|² = 1 by the recurrence
+
+    T_0 = 1/|z|²,   T_β = -(2 Σ_a z_a T_{β-e_a} + Σ_a T_{β-2e_a}) / |z|²,
+
+(a few flops each).  Moments are computed per leaf by a 7-point degree-5
+triangle rule and carried up the tree exactly by the binomial shift
+``M_β(c') = Σ_{γ<=β} C(β, γ) (c - c')^{β-γ} M_γ(c)``.
+
+Tree: the faces in Morton order split at the highest differing Morton bit
+(octree cells), leaves of at most :data:`LEAF_FACES` faces, nodes in preorder
+with ``skip`` pointers for a stackless traversal.  Node centre: the
+area-weighted centroid; radius r: largest distance to a vertex of the node.
+
+Error model.  For |δ| <= r < d = |z|, the Gegenbauer expansion of 1/|z + δ|³
+bounds the truncation error of the kernel after order P by
+
+    E(t) = (P+1)(P+2)/2 · t^P / (1 - t)³ / d³,    t = r/d,
+
+per unit area and unit density.  Each point is evaluated twice: a coarse pass
+(order :data:`COARSE_ORDER`, nodes with t <= :data:`COARSE_T`) gives
+W̃ ≈ Σ w and f̄ ≈ f_hat(x); then the fine pass, at order P, expands a node when
+t <= :data:`T_MAX` and
+
+    E(t) · A_node · (max_node |f - f̄| + COARSE_SLACK · s) <= tol · s · |W̃| · A_node / A,
+
+s = max(|f̄|, :data:`SCALE_FLOOR` · max|f|), A the model's area: every node
+gets its area's share of the budget for the centred numerator Σ w (f - f̄)
+(f_hat = f̄ + Σ w (f - f̄) / Σ w), so the error of f_hat is at most about
+tol · s.  The bound is a worst case (the measured errors are one to three
+orders of magnitude below it, see ``results/perf.md``); leaves are always
+evaluated exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numba import njit, prange
+
+from . import _mvc_kernels as K
+
+__all__ = ["far_field", "order_for_tolerance", "LEAF_FACES"]
+
+_JIT = dict(cache=True, error_model="numpy", fastmath={"contract"})
+
+#: Faces per tree leaf (evaluated exactly when opened).
+LEAF_FACES = 32
+#: Expansion order and opening ratio of the coarse pass.
+COARSE_ORDER = 4
+COARSE_T = 0.35
+#: Largest r/d at which the fine pass expands a node.
+T_MAX = 0.5
+#: Relative floor of the error scale s (in units of max|f|).
+SCALE_FLOOR = 1e-3
+#: Allowance for the coarse pass's relative error of f̄.
+COARSE_SLACK = 0.1
+
+
+def order_for_tolerance(tol: float) -> int:
+    """Expansion order P used for a tolerance (more terms for tighter tolerances)."""
+    if tol >= 1e-3:
+        return 4
+    if tol >= 1e-5:
+        return 6
+    if tol >= 1e-7:
+        return 8
+    return 10
+
+
+# ------------------------------------------------------------ multi-indices
+
+
+def _tensor_norms(P: int) -> np.ndarray:
+    """c_k = |∇^k Φ(z)|_F / k! at |z| = 1, k = 0..P (rotation invariant).
+
+    By Cauchy–Schwarz, |Σ_{|β|=k} T_β(z) M_β| <= c_k μ_k / |z|^(k+2) with
+    μ_k² = Σ_{|β|=k} (k!/β!) M_β² (the Frobenius norm of the moment tensor).
+    """
+    exps = [(i, j, n - i - j) for n in range(P + 1) for i in range(n, -1, -1) for j in range(n - i, -1, -1)]
+    index = {e: k for k, e in enumerate(exps)}
+    T = np.zeros(len(exps))
+    ck = np.zeros(P + 1)
+    for k, e in enumerate(exps):  # recurrence at z = (1, 0, 0)
+        if k == 0:
+            T[0] = 1.0
+        else:
+            acc = 0.0
+            if e[0] >= 1:
+                acc += 2.0 * T[index[(e[0] - 1, e[1], e[2])]]
+            for a in range(3):
+                if e[a] >= 2:
+                    g = list(e)
+                    g[a] -= 2
+                    acc += T[index[tuple(g)]]
+            T[k] = -acc
+        n = sum(e)
+        ck[n] += T[k] ** 2 * math.factorial(e[0]) * math.factorial(e[1]) * math.factorial(e[2]) / math.factorial(n)
+    return np.sqrt(ck)
+
+
+@lru_cache(maxsize=None)
+def tables(P: int) -> dict[str, np.ndarray]:
+    """Index tables of the multi-indices β (|β| <= P, graded order) for order P."""
+    exps = []
+    for n in range(P + 1):
+        for i in range(n, -1, -1):
+            for j in range(n - i, -1, -1):
+                exps.append((i, j, n - i - j))
+    index = {e: k for k, e in enumerate(exps)}
+    nb = len(exps)
+    unit = ((1, 0, 0), (0, 1, 0), (0, 0, 1))
+    p1 = np.full((nb, 3), nb, np.int64)  # nb: a slot that holds 0
+    p2 = np.full((nb, 3), nb, np.int64)
+    cidx = np.zeros((nb, 3), np.int64)
+    ccoef = np.zeros((nb, 3), np.float64)
+    for k, e in enumerate(exps):
+        for a in range(3):
+            if e[a] >= 1:
+                g = tuple(e[b] - unit[a][b] for b in range(3))
+                p1[k, a] = index[g]
+                cidx[k, a] = index[g]
+                ccoef[k, a] = e[a]
+            if e[a] >= 2:
+                p2[k, a] = index[tuple(e[b] - 2 * unit[a][b] for b in range(3))]
+    ng = math.comb(P + 2, 3)  # |γ| <= P - 1
+    mono_parent = np.zeros(ng, np.int64)
+    mono_axis = np.zeros(ng, np.int64)
+    for k in range(1, ng):
+        e = exps[k]
+        a = next(b for b in range(3) if e[b] > 0)
+        mono_parent[k] = index[tuple(e[b] - unit[a][b] for b in range(3))]
+        mono_axis[k] = a
+    pb, pg, pc, pt = [], [], [], []
+    for k, e in enumerate(exps):
+        if k == 0:
+            continue
+        for i in range(e[0] + 1):
+            for j in range(e[1] + 1):
+                for l in range(e[2] + 1):
+                    if i + j + l == 0:
+                        continue
+                    pb.append(k)
+                    pg.append(index[(i, j, l)])
+                    pc.append(math.comb(e[0], i) * math.comb(e[1], j) * math.comb(e[2], l))
+                    pt.append(index[(e[0] - i, e[1] - j, e[2] - l)])
+    mult = np.array([math.factorial(sum(e)) / (math.factorial(e[0]) * math.factorial(e[1]) * math.factorial(e[2])) for e in exps])
+    ck = _tensor_norms(P + 1)
+    # the shift M(c') = exp((c - c')·∇) M(c) factorizes into three one-axis shifts:
+    # along axis a, M'_β = Σ_{m <= β_a} C(β_a, m) t_a^m M_{β - m e_a}
+    sh_ptr = np.zeros((3, nb + 1), np.int64)
+    sh_src, sh_m, sh_c = [], [], []
+    for a in range(3):
+        sh_ptr[a, 0] = len(sh_src)
+        for k, e in enumerate(exps):
+            for mm in range(e[a] + 1):
+                g = list(e)
+                g[a] -= mm
+                sh_src.append(index[tuple(g)])
+                sh_m.append(mm)
+                sh_c.append(math.comb(e[a], mm))
+            sh_ptr[a, k + 1] = len(sh_src)
+    return {
+        "sh_ptr": sh_ptr, "sh_src": np.array(sh_src, np.int64), "sh_m": np.array(sh_m, np.int64),
+        "sh_c": np.array(sh_c, np.float64),
+        "exps": np.array(exps, np.int64), "nb": nb, "ng": ng, "mult": mult, "ck": ck, "p1": p1, "p2": p2, "cidx": cidx, "ccoef": ccoef,
+        "mono_parent": mono_parent, "mono_axis": mono_axis,
+        "pb": np.array(pb, np.int64), "pg": np.array(pg, np.int64), "pc": np.array(pc, np.float64),
+        "pt": np.array(pt, np.int64),
+    }
+
+
+def _radon7() -> tuple[np.ndarray, np.ndarray]:
+    """Radon's 7-point rule on a triangle (exact to degree 5): barycentrics (7, 3), weights (7,)."""
+    s = math.sqrt(15.0)
+    a1, b1, w1 = (6 - s) / 21, (9 + 2 * s) / 21, (155 - s) / 1200
+    a2, b2, w2 = (6 + s) / 21, (9 - 2 * s) / 21, (155 + s) / 1200
+    lam = np.array(
+        [[1 / 3, 1 / 3, 1 / 3], [a1, a1, b1], [a1, b1, a1], [b1, a1, a1], [a2, a2, b2], [a2, b2, a2], [b2, a2, a2]]
+    )
+    w = np.array([9 / 40, w1, w1, w1, w2, w2, w2])
+    return lam, w
+
+
+# ----------------------------------------------------------------- the tree
+
+
+@njit(cache=True)
+def build_tree(codes: np.ndarray, leaf_size: int):
+    """Radix tree over sorted Morton codes; nodes in preorder.
+
+    Returns ``(lo, hi, skip, depth)``: node i covers sorted faces lo[i]:hi[i];
+    its subtree ends before skip[i]; a node with hi - lo <= leaf_size is a leaf;
+    the children of an inner node i are i + 1 and skip[i + 1].
+    """
+    m = codes.shape[0]
+    cap = 2 * m + 1
+    lo = np.empty(cap, np.int64)
+    hi = np.empty(cap, np.int64)
+    parent = np.empty(cap, np.int64)
+    st_lo = np.empty(cap, np.int64)
+    st_hi = np.empty(cap, np.int64)
+    st_par = np.empty(cap, np.int64)
+    top = 0
+    st_lo[0] = 0
+    st_hi[0] = m
+    st_par[0] = -1
+    top = 1
+    n = 0
+    while top > 0:
+        top -= 1
+        a = st_lo[top]
+        b = st_hi[top]
+        par = st_par[top]
+        lo[n] = a
+        hi[n] = b
+        parent[n] = par
+        if b - a > leaf_size:
+            x = codes[a] ^ codes[b - 1]
+            if x == 0:
+                mid = (a + b) // 2
+            else:
+                bit = 0
+                while (x >> np.uint64(bit + 1)) != 0:
+                    bit += 1
+                mask = np.uint64(1) << np.uint64(bit)
+                l = a
+                h = b - 1  # codes[l] has the bit clear, codes[h] set
+                while h - l > 1:
+                    c = (l + h) // 2
+                    if codes[c] & mask:
+                        h = c
+                    else:
+                        l = c
+                mid = h
+            st_lo[top] = mid
+            st_hi[top] = b
+            st_par[top] = n
+            top += 1
+            st_lo[top] = a
+            st_hi[top] = mid
+            st_par[top] = n
+            top += 1
+        n += 1
+    size = np.ones(n, np.int64)
+    for i in range(n - 1, 0, -1):
+        size[parent[i]] += size[i]
+    skip = np.arange(n) + size
+    depth = np.zeros(n, np.int64)
+    for i in range(1, n):
+        depth[i] = depth[parent[i]] + 1
+    return lo[:n].copy(), hi[:n].copy(), skip, depth
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def node_geometry(V, F, order, lo, hi, fN, cen):
+    """Area-weighted centroid c, radius r (max |v - c| over the node's corners) and area of each node.
+
+    ``fN`` (3, m) and ``cen`` (m, 3) are per face in Morton order.  Sums come
+    from prefix sums (O(1) per node); the radius scans the node's corners.
+    """
+    m = order.shape[0]
+    nn = lo.shape[0]
+    pa = np.zeros(m + 1)
+    px = np.zeros(m + 1)
+    py = np.zeros(m + 1)
+    pz = np.zeros(m + 1)
+    corners = np.empty((9, m))
+    for j in range(m):
+        a = 0.5 * math.sqrt(fN[0, j] ** 2 + fN[1, j] ** 2 + fN[2, j] ** 2)
+        pa[j + 1] = pa[j] + a
+        px[j + 1] = px[j] + a * cen[j, 0]
+        py[j + 1] = py[j] + a * cen[j, 1]
+        pz[j + 1] = pz[j] + a * cen[j, 2]
+        g = order[j]
+        for k in range(3):
+            for q in range(3):
+                corners[3 * k + q, j] = V[F[g, k], q]
+    C = np.empty((nn, 3))
+    R = np.empty(nn)
+    A = np.empty(nn)
+    for i in prange(nn):
+        a0 = lo[i]
+        a1 = hi[i]
+        sa = pa[a1] - pa[a0]
+        if sa > 0.0:
+            cx = (px[a1] - px[a0]) / sa
+            cy = (py[a1] - py[a0]) / sa
+            cz = (pz[a1] - pz[a0]) / sa
+        else:
+            cx = 0.0
+            cy = 0.0
+            cz = 0.0
+            for j in range(a0, a1):
+                cx += cen[j, 0]
+                cy += cen[j, 1]
+                cz += cen[j, 2]
+            cx /= a1 - a0
+            cy /= a1 - a0
+            cz /= a1 - a0
+        r2 = 0.0
+        for k in range(3):
+            for j in range(a0, a1):
+                q = (corners[3 * k, j] - cx) ** 2 + (corners[3 * k + 1, j] - cy) ** 2 + (corners[3 * k + 2, j] - cz) ** 2
+                r2 = q if q > r2 else r2
+        C[i, 0] = cx
+        C[i, 1] = cy
+        C[i, 2] = cz
+        R[i] = math.sqrt(r2)
+        A[i] = sa
+    return C, R, A
+
+
+@njit(cache=True)
+def node_fbounds(f, F, order, lo, hi, skip, leaf_size):
+    """min and max of f over the vertices of each node's faces."""
+    nn = lo.shape[0]
+    fmin = np.empty(nn)
+    fmax = np.empty(nn)
+    for i in range(nn - 1, -1, -1):
+        if hi[i] - lo[i] <= leaf_size:
+            a = np.inf
+            b = -np.inf
+            for j in range(lo[i], hi[i]):
+                g = order[j]
+                for k in range(3):
+                    v = f[F[g, k]]
+                    a = min(a, v)
+                    b = max(b, v)
+            fmin[i] = a
+            fmax[i] = b
+        else:
+            left = i + 1
+            right = skip[i + 1]
+            fmin[i] = min(fmin[left], fmin[right])
+            fmax[i] = max(fmax[left], fmax[right])
+    return fmin, fmax
+
+
+@njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract", "reassoc"})
+def leaf_moments(V, F, f, order, lo, hi, leaves, C, fN, lam, qw, nb, ng, mono_parent, mono_axis, cidx, ccoef, M1, Mf):
+    """Moments M_β (ρ = 1 into M1, ρ = f into Mf) of every leaf, by the 7-point rule per triangle.
+
+    Per face S_γ = Σ_q ω_q ρ(p_q) δ_q^γ (|γ| <= P - 1), U^a_γ = Σ_faces (Ñ_a/2) S_γ,
+    M_β = Σ_a β_a U^a_{β - e_a}; loops run over the leaf's faces (vectorized).
+    """
+    nq = qw.shape[0]
+    for li in prange(leaves.shape[0]):
+        i = leaves[li]
+        nf = hi[i] - lo[i]
+        d = np.empty((3, nq, nf))
+        rho = np.empty((nq, nf))
+        hn = np.empty((3, nf))
+        cx = C[i, 0]
+        cy = C[i, 1]
+        cz = C[i, 2]
+        for jj in range(nf):
+            j = lo[i] + jj
+            g = order[j]
+            a0 = F[g, 0]
+            a1 = F[g, 1]
+            a2 = F[g, 2]
+            hn[0, jj] = 0.5 * fN[0, j]
+            hn[1, jj] = 0.5 * fN[1, j]
+            hn[2, jj] = 0.5 * fN[2, j]
+            for q in range(nq):
+                d[0, q, jj] = lam[q, 0] * V[a0, 0] + lam[q, 1] * V[a1, 0] + lam[q, 2] * V[a2, 0] - cx
+                d[1, q, jj] = lam[q, 0] * V[a0, 1] + lam[q, 1] * V[a1, 1] + lam[q, 2] * V[a2, 1] - cy
+                d[2, q, jj] = lam[q, 0] * V[a0, 2] + lam[q, 1] * V[a1, 2] + lam[q, 2] * V[a2, 2] - cz
+                rho[q, jj] = lam[q, 0] * f[a0] + lam[q, 1] * f[a1] + lam[q, 2] * f[a2]
+        mono = np.empty((ng, nq, nf))
+        s1 = np.empty(nf)
+        sf = np.empty(nf)
+        U1 = np.zeros((3, ng))
+        Uf = np.zeros((3, ng))
+        for gi in range(ng):
+            par = mono_parent[gi]
+            ax = mono_axis[gi]
+            for jj in range(nf):
+                s1[jj] = 0.0
+                sf[jj] = 0.0
+            for q in range(nq):
+                w = qw[q]
+                if gi == 0:
+                    for jj in range(nf):
+                        mono[0, q, jj] = 1.0
+                else:
+                    for jj in range(nf):
+                        mono[gi, q, jj] = mono[par, q, jj] * d[ax, q, jj]
+                for jj in range(nf):
+                    mk = w * mono[gi, q, jj]
+                    s1[jj] += mk
+                    sf[jj] += mk * rho[q, jj]
+            for a in range(3):
+                u1 = 0.0
+                uf = 0.0
+                for jj in range(nf):
+                    u1 += hn[a, jj] * s1[jj]
+                    uf += hn[a, jj] * sf[jj]
+                U1[a, gi] = u1
+                Uf[a, gi] = uf
+        M1[i, 0] = 0.0
+        Mf[i, 0] = 0.0
+        for b in range(1, nb):
+            s = 0.0
+            t = 0.0
+            for a in range(3):
+                s += ccoef[b, a] * U1[a, cidx[b, a]]
+                t += ccoef[b, a] * Uf[a, cidx[b, a]]
+            M1[i, b] = s
+            Mf[i, b] = t
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _shift_add(src1, srcf, dst1, dstf, tx, ty, tz, nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw):
+    """dst += exp(t·∇) src (three one-axis binomial shifts)."""
+    for k in range(nb):
+        a1[k] = src1[k]
+        af[k] = srcf[k]
+    for ax in range(3):
+        t = tx if ax == 0 else (ty if ax == 1 else tz)
+        pw[0] = 1.0
+        for mm in range(1, P + 1):
+            pw[mm] = pw[mm - 1] * t
+        for k in range(nb):
+            s1 = 0.0
+            sf = 0.0
+            for e in range(sh_ptr[ax, k], sh_ptr[ax, k + 1]):
+                w = sh_c[e] * pw[sh_m[e]]
+                s1 += w * a1[sh_src[e]]
+                sf += w * af[sh_src[e]]
+            b1[k] = s1
+            bf[k] = sf
+        for k in range(nb):
+            a1[k] = b1[k]
+            af[k] = bf[k]
+    for k in range(nb):
+        dst1[k] += a1[k]
+        dstf[k] += af[k]
+
+
+@njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
+def upward_pass(lo, hi, skip, depth, C, leaf_size, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf):
+    """Moments of the inner nodes from their children (exact shifts), level by level from the deepest."""
+    nn = lo.shape[0]
+    maxd = 0
+    for i in range(nn):
+        maxd = max(maxd, depth[i])
+    for lev in range(maxd, -1, -1):
+        for i in prange(nn):
+            if depth[i] != lev or hi[i] - lo[i] <= leaf_size:
+                continue
+            a1 = np.empty(nb)
+            af = np.empty(nb)
+            b1 = np.empty(nb)
+            bf = np.empty(nb)
+            pw = np.empty(P + 1)
+            for k in range(nb):
+                M1[i, k] = 0.0
+                Mf[i, k] = 0.0
+            for side in range(2):
+                c = i + 1 if side == 0 else skip[i + 1]
+                _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2],
+                           nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw)
+
+
+# --------------------------------------------------------------- evaluation
+
+
+@njit(inline="always", **_JIT)
+def _expand(zx, zy, zz, nb, p1, p2, T, M1, Mf, i):
+    """(-½ Σ T_β Mf_β, -½ Σ T_β M1_β) of node i, terms 1 <= index < nb."""
+    inv = 1.0 / (zx * zx + zy * zy + zz * zz)
+    T[0] = inv
+    for b in range(1, nb):
+        T[b] = -inv * (2.0 * (zx * T[p1[b, 0]] + zy * T[p1[b, 1]] + zz * T[p1[b, 2]]) + T[p2[b, 0]] + T[p2[b, 1]] + T[p2[b, 2]])
+    sn = 0.0
+    sd = 0.0
+    for b in range(1, nb):
+        sn += T[b] * Mf[i, b]
+        sd += T[b] * M1[i, b]
+    return -0.5 * sn, -0.5 * sd
+
+
+@njit(parallel=True, **_JIT)
+def far_kernel(
+    points, C, R, A, skip, lo, hi, leaf_of, Q, c_next, M1, Mf, nb_fine, nb_coarse, P, p1, p2,
+    v_ptr, Pl, fvl, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fNl, n_leaves,
+    eps_vertex, eps_snap, tol, floor, A_tot, alpha, out, stats,
+):
+    """Two-pass far-field evaluation (see the module notes); stats[p] = (expanded nodes, exact leaves)."""
+    k = points.shape[0]
+    nn = skip.shape[0]
+    maxv, maxe, maxf = K.range_sizes(v_ptr, e_ptr, f_ptr)
+    for p in prange(k):
+        wv = np.empty((4, maxv))
+        we = np.empty((9, maxe))
+        wf = np.empty((21, maxf))
+        T = np.zeros(max(nb_fine, nb_coarse) + 1)
+        cache_id = np.empty(n_leaves, np.int64)
+        cache_n = np.empty(n_leaves)
+        cache_w = np.empty(n_leaves)
+        x0 = points[p, 0]
+        x1 = points[p, 1]
+        x2 = points[p, 2]
+        # ---- coarse pass
+        N = 0.0
+        W = 0.0
+        nc = 0
+        snapped = False
+        val = 0.0
+        i = 0
+        n_exp = 0
+        while i < nn:
+            zx = C[i, 0] - x0
+            zy = C[i, 1] - x1
+            zz = C[i, 2] - x2
+            d = math.sqrt(zx * zx + zy * zy + zz * zz)
+            li = leaf_of[i]
+            if li < 0 and R[i] <= 0.35 * d:
+                a, b = _expand(zx, zy, zz, nb_coarse, p1, p2, T, M1, Mf, i)
+                N += a
+                W += b
+                i = skip[i]
+            elif li >= 0:
+                st, a, b, v = K.range_contribution(
+                    x0, x1, x2, v_ptr[li], v_ptr[li + 1], e_ptr[li], e_ptr[li + 1], f_ptr[li], f_ptr[li + 1],
+                    Pl, fvl, e_a, e_b, fl_v, fl_e, fNl, wv, we, wf, eps_vertex, eps_snap,
+                )
+                if st == K.SNAP:
+                    snapped = True
+                    val = v
+                    break
+                cache_id[nc] = li
+                cache_n[nc] = a
+                cache_w[nc] = b
+                nc += 1
+                N += a
+                W += b
+                i = skip[i]
+            else:
+                i += 1
+        if snapped:
+            out[p] = val
+            stats[p, 0] = 0
+            stats[p, 1] = nc
+            continue
+        fbar = N / W
+        s = max(abs(fbar), floor)
+        budget = tol * s * abs(W)
+        # ---- fine pass
+        N = 0.0
+        W = 0.0
+        ci = 0
+        n_leaf = 0
+        i = 0
+        while i < nn:
+            li = leaf_of[i]
+            if li >= 0:
+                if ci < nc and cache_id[ci] == li:
+                    a = cache_n[ci]
+                    b = cache_w[ci]
+                    ci += 1
+                else:
+                    st, a, b, v = K.range_contribution(
+                        x0, x1, x2, v_ptr[li], v_ptr[li + 1], e_ptr[li], e_ptr[li + 1], f_ptr[li], f_ptr[li + 1],
+                        Pl, fvl, e_a, e_b, fl_v, fl_e, fNl, wv, we, wf, eps_vertex, eps_snap,
+                    )
+                    if st == K.SNAP:
+                        snapped = True
+                        val = v
+                        break
+                n_leaf += 1
+                N += a
+                W += b
+                i = skip[i]
+                continue
+            zx = C[i, 0] - x0
+            zy = C[i, 1] - x1
+            zz = C[i, 2] - x2
+            d = math.sqrt(zx * zx + zy * zy + zz * zz)
+            r = R[i]
+            t = r / d
+            ok = False
+            if t <= 0.5:
+                # |order-k terms| <= c_k mu_k / d^(k+2); next order extrapolated by r
+                mp = math.sqrt(max(Q[i, 5] - 2.0 * fbar * Q[i, 4] + fbar * fbar * Q[i, 3], 0.0))
+                mq = math.sqrt(max(Q[i, 2] - 2.0 * fbar * Q[i, 1] + fbar * fbar * Q[i, 0], 0.0))
+                ep = max(mp * r, mq * r * r) + 0.1 * s * max(math.sqrt(Q[i, 3]) * r, math.sqrt(Q[i, 0]) * r * r)
+                err = c_next * ep / (d ** (P + 3) * (1.0 - t))
+                ok = err <= budget * (A[i] / A_tot) ** alpha
+            if ok:
+                a, b = _expand(zx, zy, zz, nb_fine, p1, p2, T, M1, Mf, i)
+                n_exp += 1
+                N += a
+                W += b
+                i = skip[i]
+            else:
+                i += 1
+        stats[p, 0] = n_exp
+        stats[p, 1] = n_leaf
+        out[p] = val if snapped else N / W
+
+
+# ------------------------------------------------------------------- driver
+
+
+@dataclass
+class _Tree:
+    lo: np.ndarray
+    hi: np.ndarray
+    skip: np.ndarray
+    depth: np.ndarray
+    leaf_of: np.ndarray
+    leaves: np.ndarray
+    C: np.ndarray
+    R: np.ndarray
+    A: np.ndarray
+    ranges: object
+    moments: dict
+
+
+def _tree(prep) -> _Tree:
+    if prep.tree is None:
+        lo, hi, skip, depth = build_tree(prep.codes, LEAF_FACES)
+        is_leaf = (hi - lo) <= LEAF_FACES
+        leaves = np.flatnonzero(is_leaf)
+        leaf_of = np.full(lo.shape[0], -1, np.int64)
+        leaf_of[leaves] = np.arange(leaves.size)
+        C, R, A = node_geometry(prep.V, prep.F, prep.order, lo, hi, prep.fN, prep.centroids)
+        f_ptr = np.r_[lo[leaves], prep.F.shape[0]].astype(np.int64)
+        # leaves in preorder are consecutive ranges of the Morton order
+        from .mean_value import _make_ranges
+
+        prep.tree = _Tree(lo=lo, hi=hi, skip=skip, depth=depth, leaf_of=leaf_of, leaves=leaves, C=C, R=R, A=A,
+                          ranges=_make_ranges(prep, f_ptr), moments={})
+    return prep.tree
+
+
+def _moments(prep, tree: _Tree, f: np.ndarray, P: int):
+    key = (P, f.tobytes())
+    got = tree.moments.get(key)
+    if got is not None:
+        return got
+    tb = tables(P)
+    nn = tree.lo.shape[0]
+    M1 = np.zeros((nn, tb["nb"]))
+    Mf = np.zeros((nn, tb["nb"]))
+    lam, qw = _radon7()
+    leaf_moments(prep.V, prep.F, f, prep.order, tree.lo, tree.hi, tree.leaves, tree.C, prep.fN, lam, qw,
+                 tb["nb"], tb["ng"], tb["mono_parent"], tb["mono_axis"], tb["cidx"], tb["ccoef"], M1, Mf)
+    upward_pass(tree.lo, tree.hi, tree.skip, tree.depth, tree.C, LEAF_FACES, tb["nb"], P, tb["sh_ptr"], tb["sh_src"],
+                tb["sh_m"], tb["sh_c"], M1, Mf)
+    # squared Frobenius norms of the order P-1 and P moment blocks: (11, 1f, ff) each
+    Q = np.zeros((nn, 6))
+    for slot, k in enumerate((P - 1, P)):
+        sl = slice(math.comb(k + 2, 3), math.comb(k + 3, 3))
+        w = tb["mult"][sl]
+        Q[:, 3 * slot + 0] = (M1[:, sl] ** 2 * w).sum(1)
+        Q[:, 3 * slot + 1] = (M1[:, sl] * Mf[:, sl] * w).sum(1)
+        Q[:, 3 * slot + 2] = (Mf[:, sl] ** 2 * w).sum(1)
+    got = (M1, Mf, Q)
+    tree.moments.clear()  # keep one f per mesh
+    tree.moments[key] = got
+    return got
+
+
+def far_field(prep, f: np.ndarray, points: np.ndarray, tol: float, *, return_stats: bool = False, P: int | None = None, cal: float = 1.0, alpha: float = 1.0):
+    """f_hat at points in far-field mode (``tol`` > 0); see the module notes."""
+    from .mean_value import EPS_SNAP, EPS_VERTEX
+
+    tree = _tree(prep)
+    P = order_for_tolerance(tol) if P is None else P
+    M1, Mf, Q = _moments(prep, tree, f, P)
+    tb = tables(P)
+    nb_coarse = math.comb(min(COARSE_ORDER, P) + 3, 3)
+    rg = tree.ranges
+    out = np.empty(points.shape[0])
+    stats = np.zeros((points.shape[0], 2), np.int64)
+    floor = SCALE_FLOOR * float(np.abs(f).max()) if f.size else 0.0
+    floor = max(floor, np.finfo(float).tiny)
+    far_kernel(
+        points, tree.C, tree.R, tree.A, tree.skip, tree.lo, tree.hi, tree.leaf_of, Q, float(tb["ck"][P + 1]), M1, Mf,
+        tb["nb"], nb_coarse, P,
+        tb["p1"], tb["p2"], rg.v_ptr, rg.P, f[rg.v_gid], rg.e_ptr, rg.e_a, rg.e_b, rg.f_ptr, rg.fl_v, rg.fl_e, rg.fN,
+        tree.leaves.size, EPS_VERTEX * prep.L, EPS_SNAP * prep.L, tol * cal, floor, float(tree.A[0]), alpha, out, stats,
+    )
+    if return_stats:
+        return out, stats
+    return out
