@@ -363,21 +363,24 @@ def area_moments(V: np.ndarray, F: np.ndarray) -> tuple[float, np.ndarray, np.nd
     centroid = (A_t[:, None] * P.sum(axis=1)).sum(axis=0) / (3.0 * A)
     Q = P - centroid
     s = Q.sum(axis=1)
-    second = np.einsum("t,tki,tkj->ij", A_t, Q, Q) + np.einsum("t,ti,tj->ij", A_t, s, s)
+    Qf = Q.reshape(-1, 3)
+    second = (Qf * np.repeat(A_t, 3)[:, None]).T @ Qf + (s * A_t[:, None]).T @ s
     return A, centroid, second / (12.0 * A)
 
 
 def _third_moments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """(1/A)∫_S x_k^3 dA for k = 0, 1, 2, exact (∫ x^3 = A_t/10 · h_3(x_a, x_b, x_c))."""
+    """(1/A)∫_S x_k^3 dA for k = 0, 1, 2, exact.
+
+    Over a triangle, ∫ x³ dA = A_t/10 · h_3(x_a, x_b, x_c), with the complete
+    homogeneous polynomial h_3 = (p_1³ + 3 p_1 p_2 + 2 p_3) / 6 in the power
+    sums p_k = x_a^k + x_b^k + x_c^k.
+    """
     A_t = face_areas(V, F)
     P = V[F]  # (m, 3 vertices, 3 coords)
-    a, b, c = P[:, 0, :], P[:, 1, :], P[:, 2, :]
-    h3 = (
-        a**3 + b**3 + c**3
-        + a * a * (b + c) + b * b * (a + c) + c * c * (a + b)
-        + a * b * c
-    )
-    return (A_t[:, None] * h3).sum(axis=0) / (10.0 * A_t.sum())
+    P2 = P * P
+    p1, p2, p3 = P.sum(axis=1), P2.sum(axis=1), (P2 * P).sum(axis=1)
+    h3 = (p1 * p1 * p1 + 3.0 * p1 * p2 + 2.0 * p3) / 6.0
+    return (A_t @ h3) / (10.0 * A_t.sum())
 
 
 #: Relative gap under which two PCA variances are treated as equal.
@@ -521,17 +524,21 @@ def edge_manifold_report(F: np.ndarray) -> dict:
         ``duplicate_faces`` (same vertex set twice).
     """
     F = np.asarray(F, np.int64)
+    n = int(F.max()) + 1 if F.size else 0
     E = _edges(F)
-    key = np.sort(E, axis=1)
-    uniq, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
+    lo, hi = np.minimum(E[:, 0], E[:, 1]), np.maximum(E[:, 0], E[:, 1])
+    key = lo * n + hi  # one int64 per undirected edge (n² < 2⁶³ for any mesh we accept)
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
     # orientation: +1 if the directed edge goes from low to high index
     direction = np.where(E[:, 0] < E[:, 1], 1, -1)
-    dir_sum = np.bincount(inv, weights=direction, minlength=uniq.shape[0])
+    dir_sum = np.bincount(inv, weights=direction, minlength=counts.shape[0])
     two = counts == 2
     degenerate = int(((F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])).sum())
     fs = np.sort(F, axis=1)
-    n_dup = fs.shape[0] - np.unique(fs, axis=0).shape[0]
+    if n < 2_000_000:  # n³ < 2⁶³: one int64 per face
+        n_dup = fs.shape[0] - np.unique((fs[:, 0] * n + fs[:, 1]) * n + fs[:, 2]).shape[0]
+    else:
+        n_dup = fs.shape[0] - np.unique(fs, axis=0).shape[0]
     return {
         "boundary_edges": int((counts == 1).sum()),
         "nonmanifold_edges": int((counts > 2).sum()),

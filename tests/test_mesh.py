@@ -157,3 +157,23 @@ def test_edge_manifold_report():
     flipped = S.F.copy()
     flipped[0] = flipped[0, [0, 2, 1]]
     assert edge_manifold_report(flipped)["inconsistent_edges"] == 3
+
+
+def test_third_moments_exact():
+    from template_descriptor.mesh import _third_moments
+
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    # ∫ x³ over the unit right triangle = ∫₀¹ x³ (1 - x) dx = 1/20; area 1/2
+    np.testing.assert_allclose(_third_moments(V, np.array([[0, 1, 2]])), [0.1, 0.1, 0.0], atol=1e-15)
+    rng = np.random.default_rng(1)
+    T = rng.normal(size=(3, 3))
+    # midpoint rule on a fine barycentric grid of the same triangle
+    k = 400
+    i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+    keep = i + j < k
+    b1, b2 = (i[keep] + 1 / 3) / k, (j[keep] + 1 / 3) / k
+    up = np.stack([b1, b2, 1 - b1 - b2], 1) @ T
+    b1d, b2d = (i[i + j < k - 1] + 2 / 3) / k, (j[i + j < k - 1] + 2 / 3) / k
+    down = np.stack([b1d, b2d, 1 - b1d - b2d], 1) @ T
+    pts = np.vstack([up, down])
+    np.testing.assert_allclose(_third_moments(T, np.array([[0, 1, 2]])), (pts**3).mean(axis=0), rtol=1e-4, atol=1e-5)
