@@ -106,6 +106,7 @@ def run_benchmark(
     peers: bool = True,
     progress: bool = True,
     limit: int | None = None,
+    workers: int = 1,
 ) -> dict:
     """Run the paper's experiments and write the result files.
 
@@ -126,6 +127,8 @@ def run_benchmark(
         Also compute Shape-DNA and D2.
     limit : int, optional
         Use only the first ``limit`` models (smoke tests).
+    workers : int, default 1
+        Processes for the per-model work (results do not depend on it).
 
     Returns
     -------
@@ -155,7 +158,7 @@ def run_benchmark(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     res = describe_configs_batch(ds.paths, configs, cache_dir=cache_dir, progress=progress, on_error="raise",
-                                 desc="tables 1-2")
+                                 desc="tables 1-2", workers=workers)
     timings["tables_s"] = time.perf_counter() - t0
     blocks = _split(res.descriptors, configs, names)
     blocks["mv-sphere"] = blocks["mean-value"]
@@ -178,7 +181,7 @@ def run_benchmark(
         pcfg = [PeerConfig("shape-dna", 20), PeerConfig("d2", 64)]
         t1 = time.perf_counter()
         pres = describe_configs_batch(ds.paths, pcfg, cache_dir=cache_dir, progress=progress, on_error="raise",
-                                      desc="peers")
+                                      desc="peers", workers=workers)
         timings["peers_s"] = time.perf_counter() - t1
         peer_desc = _split(pres.descriptors, pcfg, [c.name for c in pcfg])
         peer_rows = {k: _stats(v, labels) for k, v in peer_desc.items()}
@@ -197,6 +200,7 @@ def run_benchmark(
         "timings": {k: round(v, 2) for k, v in timings.items()},
         "peak_rss_mib": round(_peak_rss_mib(), 1),
         "cpu_count": os.cpu_count(),
+        "workers": workers,
         "python": platform.python_version(),
     }
     result = {"table1": rows1, "table2": rows2, "peers": peer_rows, "leave_one_template_out": loo,

@@ -98,7 +98,8 @@ def _cmd_describe(args) -> int:
 
     cache = None if args.no_cache else (args.cache or default_cache_dir() / "descriptors")
     res = describe_many(paths, templates, args.mapping, alpha=args.alpha, n_samples=args.samples, seed=args.seed,
-                        tolerance=args.tolerance, cache_dir=cache, progress=not args.no_progress)
+                        tolerance=args.tolerance, cache_dir=cache, progress=not args.no_progress,
+                        workers=args.workers)
     params = dict(alpha=args.alpha, n_samples=args.samples, seed=args.seed, tolerance=args.tolerance)
     save_descriptors(args.out, res.descriptors, res.names, templates=[t.name for t in templates],
                      mapping=args.mapping, N=args.harmonics, failures=res.failures, params=params)
@@ -132,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="per-model cache folder, so an interrupted run resumes and reruns skip finished models "
                         "(default: $TEMPLATE_DESCRIPTOR_CACHE or ~/.cache/template-descriptor/descriptors)")
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
+    p.add_argument("--workers", "-j", type=int, default=1,
+                   help="processes, one model each (default 1: one model at a time on all cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_describe)
 

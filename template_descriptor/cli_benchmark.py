@@ -16,7 +16,7 @@ def _cmd_benchmark(args) -> int:
         shutil.rmtree(args.cache, ignore_errors=True)
     res = run_benchmark(args.data, args.out, cache_dir=None if args.no_cache else args.cache,
                         tolerance=args.tolerance, shepard_samples=args.samples, peers=not args.no_peers,
-                        progress=not args.no_progress, limit=args.limit)
+                        progress=not args.no_progress, limit=args.limit, workers=args.workers)
     sys.stdout.write((__import__("pathlib").Path(args.out) / "tables.md").read_text())
     t = res["meta"]["timings"]
     print(f"\nwrote {args.out}/benchmark.json, tables.md, figure2.png, precision_recall.png "
@@ -38,5 +38,7 @@ def register(sub) -> None:
     p.add_argument("--samples", type=int, default=DEFAULT_SHEPARD_SAMPLES, help="Shepard samples per model")
     p.add_argument("--no-peers", action="store_true", help="skip Shape-DNA and D2")
     p.add_argument("--limit", type=int, default=None, help="first LIMIT models only (smoke test)")
+    p.add_argument("--workers", "-j", type=int, default=1,
+                   help="processes, one model each (default 1: one model at a time on all cores)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_benchmark)

@@ -275,6 +275,24 @@ class BatchResult:
     cached: int = 0
 
 
+def _compute_blocks(item, configs) -> tuple[bool, list[np.ndarray] | str]:
+    """Load, check and normalize one model and compute its blocks: (True, blocks) or (False, reason)."""
+    try:
+        M = item if isinstance(item, Mesh) else load_mesh(item)
+        warn_if_several_pieces(M)
+        return True, describe_configs(normalize(M), configs)
+    except TemplateDescriptorError as exc:
+        return False, str(exc)
+
+
+def _worker_init() -> None:
+    """Each worker process computes one model at a time on one thread (no oversubscription)."""
+    import numba
+
+    numba.set_num_threads(1)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(name)s: %(message)s")
+
+
 def describe_configs_batch(
     items: Sequence[Mesh | str | os.PathLike],
     configs: Sequence[Config],
@@ -283,12 +301,21 @@ def describe_configs_batch(
     progress: bool = True,
     on_error: str = "collect",
     desc: str = "describe",
+    workers: int = 1,
 ) -> BatchResult:
     """:func:`describe_configs` over many models, with cache, progress bar and error collection.
 
     Each row is the concatenation of the configurations' blocks.  A model is
     loaded and normalized at most once, and not at all when every block is
-    in the cache.  See :func:`describe_many` for the parameters.
+    in the cache.  See :func:`describe_many` for the other parameters.
+
+    Parameters
+    ----------
+    workers : int, default 1
+        1: models one after the other, each using every core in the compiled
+        kernels.  k > 1: k processes, one model each on one thread, which also
+        spreads loading and normalization over the cores.  Results are
+        bit-identical either way (every kernel sums in a fixed order).
     """
     from tqdm.auto import tqdm
 
@@ -296,39 +323,65 @@ def describe_configs_batch(
 
     if on_error not in ("collect", "raise"):
         raise ValueError(f"on_error must be 'collect' or 'raise', got {on_error!r}")
+    if int(workers) < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    items = list(items)
     cache = DescriptorCache(cache_dir) if cache_dir is not None else None
-    tags = [c.tag for c in configs]
-    rows: list[np.ndarray] = []
-    names: list[str] = []
-    failures: list[tuple[str, str]] = []
-    n_cached = 0
-    for item in tqdm(list(items), desc=desc, unit="model", disable=not progress, leave=False):
-        name = item.name if isinstance(item, Mesh) else Path(item).stem
-        try:
-            blocks: list[np.ndarray | None] = [None] * len(configs)
-            keys: list[str | None] = [None] * len(configs)
-            if cache is not None and not isinstance(item, Mesh):
-                for j, c in enumerate(configs):
-                    keys[j] = cache.key(Path(item), tags[j], c.params())
-                    blocks[j] = cache.get(keys[j], Path(item), c.width)
-            todo = [j for j, b in enumerate(blocks) if b is None]
-            if todo:
-                M = item if isinstance(item, Mesh) else load_mesh(item)
-                warn_if_several_pieces(M)
-                S = normalize(M)
-                for j, b in zip(todo, describe_configs(S, [configs[j] for j in todo])):
-                    blocks[j] = b
-                    if keys[j] is not None:
-                        cache.put(keys[j], b, Path(item))
-            else:
-                n_cached += 1
-            rows.append(np.concatenate(blocks))
-            names.append(name)
-        except TemplateDescriptorError as exc:
+    n = len(items)
+    blocks: list[list[np.ndarray | None]] = [[None] * len(configs) for _ in range(n)]
+    keys: list[list[str | None]] = [[None] * len(configs) for _ in range(n)]
+    if cache is not None:
+        for i, item in enumerate(items):
+            if isinstance(item, Mesh) or not Path(item).is_file():
+                continue
+            for j, c in enumerate(configs):
+                keys[i][j] = cache.key(Path(item), c.tag, c.params())
+                blocks[i][j] = cache.get(keys[i][j], Path(item), c.width)
+    todo = {i: [j for j in range(len(configs)) if blocks[i][j] is None] for i in range(n)}
+    todo = {i: js for i, js in todo.items() if js}
+    n_cached = n - len(todo)
+    errors: dict[int, str] = {}
+
+    def store(i: int, result: tuple[bool, list[np.ndarray] | str]) -> None:
+        ok, value = result
+        if not ok:
+            name = items[i].name if isinstance(items[i], Mesh) else Path(items[i]).stem
             if on_error == "raise":
-                raise
-            log.warning("%s: %s", name, exc)
-            failures.append((name, str(exc)))
+                raise TemplateDescriptorError(f"{name}: {value}")
+            log.warning("%s: %s", name, value)
+            errors[i] = value  # type: ignore[assignment]
+            return
+        for j, b in zip(todo[i], value):
+            blocks[i][j] = b
+            if keys[i][j] is not None:
+                cache.put(keys[i][j], b, Path(items[i]))
+
+    bar = tqdm(total=n, initial=n_cached, desc=desc, unit="model", disable=not progress, leave=False)
+    order = sorted(todo)
+    if int(workers) == 1 or len(order) < 2:
+        for i in order:
+            store(i, _compute_blocks(items[i], [configs[j] for j in todo[i]]))
+            bar.update()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn"),
+                                 initializer=_worker_init) as pool:
+            futures = [pool.submit(_compute_blocks, items[i], [configs[j] for j in todo[i]]) for i in order]
+            for i, fut in zip(order, futures):
+                store(i, fut.result())
+                bar.update()
+    bar.close()
+
+    rows, names, failures = [], [], []
+    for i, item in enumerate(items):
+        name = item.name if isinstance(item, Mesh) else Path(item).stem
+        if i in errors:
+            failures.append((name, errors[i]))
+        else:
+            rows.append(np.concatenate(blocks[i]))
+            names.append(name)
     width = sum(c.width for c in configs)
     D = np.vstack(rows) if rows else np.zeros((0, width))
     return BatchResult(D, names, failures, n_cached)
@@ -346,6 +399,7 @@ def describe_many(
     cache_dir: str | os.PathLike | None = None,
     progress: bool = True,
     on_error: str = "collect",
+    workers: int = 1,
 ) -> BatchResult:
     """Describe many models, with a progress bar, an optional per-model cache and error collection.
 
@@ -362,7 +416,9 @@ def describe_many(
         Show a tqdm progress bar.
     on_error : {"collect", "raise"}
         ``"collect"``: record a failing model in ``failures`` and go on;
-        ``"raise"``: re-raise its error.
+        ``"raise"``: raise a :class:`TemplateDescriptorError` naming it.
+    workers : int, default 1
+        Processes (see :func:`describe_configs_batch`); results do not depend on it.
 
     Returns
     -------
@@ -372,4 +428,4 @@ def describe_many(
     _check_mapping(mapping)
     configs = [Config(T, mapping, alpha, n_samples, seed, tolerance) for T in resolve_templates(templates)]
     return describe_configs_batch(list(items), configs, cache_dir=cache_dir, progress=progress,
-                                  on_error=on_error, desc=f"describe ({mapping})")
+                                  on_error=on_error, desc=f"describe ({mapping})", workers=workers)

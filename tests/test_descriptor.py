@@ -96,3 +96,13 @@ def test_describe_many_with_cache(tmp_path, sphere_T):
     assert second.cached == 3
     np.testing.assert_array_equal(first.descriptors, second.descriptors)
     np.testing.assert_allclose(first.descriptors[0], describe(load_mesh(paths[0]), sphere_T), rtol=1e-12)
+
+
+def test_workers_give_identical_results(sphere_T):
+    from template_descriptor.datasets import Dataset
+
+    paths = Dataset.sample().paths[:4]
+    one = describe_many(paths, [sphere_T, "hand"], progress=False)
+    two = describe_many(paths, [sphere_T, "hand"], progress=False, workers=2)
+    np.testing.assert_array_equal(one.descriptors, two.descriptors)
+    assert one.names == two.names
