@@ -288,8 +288,10 @@ def _compute_blocks(item, configs) -> tuple[bool, list[np.ndarray] | str]:
 def _worker_init() -> None:
     """Each worker process computes one model at a time on one thread (no oversubscription)."""
     import numba
+    from threadpoolctl import threadpool_limits
 
     numba.set_num_threads(1)
+    threadpool_limits(1)  # BLAS/OpenMP too (the eigensolvers of the peers)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(name)s: %(message)s")
 
 

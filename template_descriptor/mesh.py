@@ -41,6 +41,7 @@ __all__ = [
     "save_mesh",
     "normalize",
     "normalization_transform",
+    "SIGN_RULES",
     "face_areas",
     "area_moments",
     "edge_manifold_report",
@@ -387,13 +388,21 @@ def _third_moments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 PCA_DEGENERACY_TOL = 1e-6
 
 
-def normalization_transform(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+#: Axis sign rules :func:`normalize` offers.
+SIGN_RULES = ("third-moment", "vranic")
+
+
+def normalization_transform(
+    V: np.ndarray, F: np.ndarray, sign_rule: str = "third-moment"
+) -> tuple[np.ndarray, np.ndarray, float]:
     """The translation, rotation and scale that :func:`normalize` applies.
 
     Parameters
     ----------
     V : (n, 3) float
     F : (m, 3) int
+    sign_rule : {"third-moment", "vranic"}
+        How each axis is oriented (see Notes).
 
     Returns
     -------
@@ -417,11 +426,15 @@ def normalization_transform(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, n
     closest (orthogonal Procrustes) to the coordinate axes that span it best.
     Hence :func:`normalize` is idempotent also for such meshes.
 
-    *Signs.* Each axis is oriented so the third moment (1/A)∫ x_k³ dA is
-    positive (the heavier tail points to +x_k).  Where that moment vanishes
-    (|m3| ≤ 1e-9 σ³, a symmetric shape) the axis keeps the sign that best
-    agrees with the current coordinate axis.
+    *Signs.* ``"third-moment"`` (default): each axis is oriented so the
+    third moment (1/A)∫ x_k³ dA is positive (the heavier tail points to
+    +x_k).  ``"vranic"``: the rule of Vranić, Saupe & Richter 2001, the sign
+    of Σ_t A_t sign(c_tk) c_tk² over the triangle centroids c_t.  Where the
+    chosen moment vanishes (≤ 1e-9 σ³, a symmetric shape) the axis keeps the
+    sign that best agrees with the current coordinate axis.
     """
+    if sign_rule not in SIGN_RULES:
+        raise ValueError(f"sign_rule must be one of {', '.join(SIGN_RULES)}, got {sign_rule!r}")
     V = np.asarray(V, np.float64)
     F = np.asarray(F, np.int64)
     _, centroid, C = area_moments(V, F)
@@ -450,7 +463,13 @@ def normalization_transform(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, n
 
     # Sign rule: positive third moment, else agreement with the current axis.
     sigma = np.sqrt(total)
-    m3 = _third_moments((V - centroid) @ axes, F)
+    W = (V - centroid) @ axes
+    if sign_rule == "third-moment":
+        m3 = _third_moments(W, F)
+    else:
+        A_t = face_areas(W, F)
+        c = W[F].mean(axis=1)
+        m3 = (A_t @ (np.sign(c) * c * c)) / A_t.sum()
     for k in range(3):
         if abs(m3[k]) > 1e-9 * sigma**3:
             flip = m3[k] < 0
@@ -461,13 +480,15 @@ def normalization_transform(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, n
     return centroid, axes, 1.0 / sigma
 
 
-def normalize(mesh: Mesh) -> Mesh:
+def normalize(mesh: Mesh, sign_rule: str = "third-moment") -> Mesh:
     """Normalize a mesh as the paper does: centre of mass, continuous PCA, unit variance.
 
     Parameters
     ----------
     mesh : Mesh
         Any mesh with positive area.
+    sign_rule : {"third-moment", "vranic"}, default "third-moment"
+        Orientation of the principal axes (see :func:`normalization_transform`).
 
     Returns
     -------
@@ -493,7 +514,7 @@ def normalize(mesh: Mesh) -> Mesh:
     >>> bool(np.allclose(normalize(S).vertices, S.vertices))
     True
     """
-    centroid, axes, scale = normalization_transform(mesh.vertices, mesh.faces)
+    centroid, axes, scale = normalization_transform(mesh.vertices, mesh.faces, sign_rule)
     V = ((mesh.vertices - centroid) @ axes) * scale
     F = mesh.faces
     if np.linalg.det(axes) < 0:

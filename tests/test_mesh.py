@@ -177,3 +177,14 @@ def test_third_moments_exact():
     down = np.stack([b1d, b2d, 1 - b1d - b2d], 1) @ T
     pts = np.vstack([up, down])
     np.testing.assert_allclose(_third_moments(T, np.array([[0, 1, 2]])), (pts**3).mean(axis=0), rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("rule", ["third-moment", "vranic"])
+def test_sign_rules_invariant_and_idempotent(rule, watertight):
+    S = load_mesh(watertight / "off" / "301.off")
+    ref = normalize(S, sign_rule=rule)
+    R = Rotation.random(random_state=11).as_matrix()
+    np.testing.assert_allclose(normalize(Mesh(S.V @ R.T, S.F), sign_rule=rule).vertices, ref.vertices, atol=1e-8)
+    np.testing.assert_allclose(normalize(ref, sign_rule=rule).vertices, ref.vertices, atol=1e-12)
+    with pytest.raises(ValueError, match="sign_rule"):
+        normalize(S, sign_rule="coin")
