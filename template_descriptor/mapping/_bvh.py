@@ -19,36 +19,50 @@ The coefficients follow from Φ(z + δ) |z + δ|² = 1 by the recurrence
     T_0 = 1/|z|²,   T_β = -(2 Σ_a z_a T_{β-e_a} + Σ_a T_{β-2e_a}) / |z|²,
 
 (a few flops each).  Moments are computed per leaf by a 7-point degree-5
-triangle rule and carried up the tree exactly by the binomial shift
-``M_β(c') = Σ_{γ<=β} C(β, γ) (c - c')^{β-γ} M_γ(c)``.
+triangle rule and carried up the tree exactly by the shift
+``M_β(c') = Σ_{γ<=β} C(β, γ) (c - c')^{β-γ} M_γ(c)`` (three one-axis shifts).
 
 Tree: the faces in Morton order split at the highest differing Morton bit
 (octree cells), leaves of at most :data:`LEAF_FACES` faces, nodes in preorder
 with ``skip`` pointers for a stackless traversal.  Node centre: the
 area-weighted centroid; radius r: largest distance to a vertex of the node.
+Leaves are always evaluated exactly (the compiled face kernel); accepted
+nodes are expanded in batches of :data:`EXPANSION_BATCH`, so that the
+recurrence for T_β runs across nodes in vector lanes.
 
-Error model.  For |δ| <= r < d = |z|, the Gegenbauer expansion of 1/|z + δ|³
-bounds the truncation error of the kernel after order P by
+Error model.  f_hat = f̄ + Σ w (f - f̄) / Σ w for any constant f̄, so with f̄
+close to f_hat(x) only the expansion of the centred density ρ' = f - f̄ must
+be accurate (plus, weakly, that of ρ = 1).  Each point is evaluated twice: a
+coarse pass (order :data:`COARSE_ORDER`, nodes with r/d <= :data:`COARSE_T`)
+gives W̃ ≈ Σ w and f̄ ≈ f_hat(x); the fine pass expands a node at order P when
+t = r/d <= :data:`T_MAX` and
 
-    E(t) = (P+1)(P+2)/2 · t^P / (1 - t)³ / d³,    t = r/d,
+    E = c_{P+1} max(μ_P r, μ_{P-1} r²) / (d^{P+3} (1 - t))
+      <= CALIBRATION · tol · s · |W̃| · (A_node / A)^BUDGET_EXPONENT,
 
-per unit area and unit density.  Each point is evaluated twice: a coarse pass
-(order :data:`COARSE_ORDER`, nodes with t <= :data:`COARSE_T`) gives
-W̃ ≈ Σ w and f̄ ≈ f_hat(x); then the fine pass, at order P, expands a node when
-t <= :data:`T_MAX` and
-
-    E(t) · A_node · (max_node |f - f̄| + COARSE_SLACK · s) <= tol · s · |W̃| · A_node / A,
-
-s = max(|f̄|, :data:`SCALE_FLOOR` · max|f|), A the model's area: every node
-gets its area's share of the budget for the centred numerator Σ w (f - f̄)
-(f_hat = f̄ + Σ w (f - f̄) / Σ w), so the error of f_hat is at most about
-tol · s.  The bound is a worst case (the measured errors are one to three
-orders of magnitude below it, see ``results/perf.md``); leaves are always
-evaluated exactly.
+with s = max(|f̄|, :data:`SCALE_FLOOR` · max|f|) and μ_k the Frobenius norm
+of the node's order-k moment tensor of ρ' (plus COARSE_SLACK · s times that
+of ρ = 1).  By Cauchy–Schwarz, |Σ_{|β|=k} T_β M_β| <= c_k μ_k / d^{k+2} with
+c_k = |∇^k Φ|_F / k! at unit distance (:func:`_tensor_norms`, checked to be
+attained to 1e-4); E extrapolates this bound to the first omitted order with
+the ratio r per order, and to the tail with 1/(1 - t).  Measured per node
+(model 305) the actual error is 1/30 of E at the median and at most 0.36 E;
+the budgets are spread over the nodes in quadrature (BUDGET_EXPONENT = 0.5:
+the nodes' errors have independent signs) and :data:`CALIBRATION` takes back
+the median slack.  Where the weights cancel (f_hat near 0 outside a
+non-convex model) the coarse pass can overestimate s·|W̃|; the fine pass is
+then repeated (at most twice, reusing its exact leaves) with the scale it
+found itself whenever that is below half the one it used.  Over 15 benchmark
+models (about 13,000 points: the sphere template's vertices, points 1e-2 ..
+1e-6 L off the surface, points at radius 3 and 10) the largest error found is
+1.5 × tol at tol = 1e-3, 1e-4 and 1e-6 (``results/perf.md``; without the
+repetition a chair, model 101, reached 23 × tol).
 """
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -58,30 +72,54 @@ from numba import njit, prange
 
 from . import _mvc_kernels as K
 
+log = logging.getLogger(__name__)
+
 __all__ = ["far_field", "order_for_tolerance", "LEAF_FACES"]
 
 _JIT = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 #: Faces per tree leaf (evaluated exactly when opened).
 LEAF_FACES = 32
-#: Expansion order and opening ratio of the coarse pass.
-COARSE_ORDER = 4
-COARSE_T = 0.35
+#: Expansion order and opening ratio of the coarse pass (which only needs f̄
+#: and W̃ to a few per cent: on model 305, order 3 at r/d <= 0.5 ran 25 % faster
+#: than order 4 at 0.35 with the same final errors).  COARSE_T <= T_MAX keeps
+#: the coarse pass's exact leaves a subset of the fine pass's (they are reused).
+COARSE_ORDER = 3
+COARSE_T = 0.5
 #: Largest r/d at which the fine pass expands a node.
 T_MAX = 0.5
 #: Relative floor of the error scale s (in units of max|f|).
 SCALE_FLOOR = 1e-3
 #: Allowance for the coarse pass's relative error of f̄.
 COARSE_SLACK = 0.1
+#: Node budgets scale with (A_node / A)^BUDGET_EXPONENT: 1 adds the nodes'
+#: error estimates as if they had one sign, 0.5 in quadrature (independent signs).
+BUDGET_EXPONENT = 0.5
+#: The per-node estimate (Cauchy–Schwarz bound of the first omitted order,
+#: extrapolated by r) is compared with CALIBRATION × its budget (see the
+#: module notes for how it was measured).
+CALIBRATION = 10.0
 
 
 def order_for_tolerance(tol: float) -> int:
-    """Expansion order P used for a tolerance (more terms for tighter tolerances)."""
+    """Expansion order P used for a tolerance.
+
+    A higher order expands nearer nodes (fewer exact leaves, faster
+    evaluation) but costs more to set up (moments O(P³) per face, shifts
+    O(P⁴) per node).  Chosen from the counts of expansions and exact leaves
+    on model 305 with the sphere's vertices and the measured unit costs,
+    minimizing the cold time (tree built in the call) and, where that is a
+    tie, the warm time: P = 4 at 1e-3, 5 at 1e-4, 6 at 1e-5, 7 at 1e-6.
+    """
     if tol >= 1e-3:
         return 4
+    if tol >= 1e-4:
+        return 5
     if tol >= 1e-5:
         return 6
     if tol >= 1e-7:
+        return 7
+    if tol >= 1e-9:
         return 8
     return 10
 
@@ -270,7 +308,7 @@ def build_tree(codes: np.ndarray, leaf_size: int):
     return lo[:n].copy(), hi[:n].copy(), skip, depth
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def node_geometry(V, F, order, lo, hi, fN, cen):
     """Area-weighted centroid c, radius r (max |v - c| over the node's corners) and area of each node.
 
@@ -297,7 +335,7 @@ def node_geometry(V, F, order, lo, hi, fN, cen):
     C = np.empty((nn, 3))
     R = np.empty(nn)
     A = np.empty(nn)
-    for i in prange(nn):
+    for i in range(nn):  # serial: cheap, and a parallel region costs milliseconds on a busy machine
         a0 = lo[i]
         a1 = hi[i]
         sa = pa[a1] - pa[a0]
@@ -327,32 +365,6 @@ def node_geometry(V, F, order, lo, hi, fN, cen):
         R[i] = math.sqrt(r2)
         A[i] = sa
     return C, R, A
-
-
-@njit(cache=True)
-def node_fbounds(f, F, order, lo, hi, skip, leaf_size):
-    """min and max of f over the vertices of each node's faces."""
-    nn = lo.shape[0]
-    fmin = np.empty(nn)
-    fmax = np.empty(nn)
-    for i in range(nn - 1, -1, -1):
-        if hi[i] - lo[i] <= leaf_size:
-            a = np.inf
-            b = -np.inf
-            for j in range(lo[i], hi[i]):
-                g = order[j]
-                for k in range(3):
-                    v = f[F[g, k]]
-                    a = min(a, v)
-                    b = max(b, v)
-            fmin[i] = a
-            fmax[i] = b
-        else:
-            left = i + 1
-            right = skip[i + 1]
-            fmin[i] = min(fmin[left], fmin[right])
-            fmax[i] = max(fmax[left], fmax[right])
-    return fmin, fmax
 
 
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract", "reassoc"})
@@ -457,29 +469,54 @@ def _shift_add(src1, srcf, dst1, dstf, tx, ty, tz, nb, P, sh_ptr, sh_src, sh_m, 
         dstf[k] += af[k]
 
 
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _upward_range(i0, i1, lo, hi, skip, C, leaf_size, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf):
+    """Moments of the inner nodes i1 - 1 .. i0 from their children (reverse preorder = children first)."""
+    a1 = np.empty(nb)
+    af = np.empty(nb)
+    b1 = np.empty(nb)
+    bf = np.empty(nb)
+    pw = np.empty(P + 1)
+    for i in range(i1 - 1, i0 - 1, -1):
+        if hi[i] - lo[i] <= leaf_size:
+            continue
+        for k in range(nb):
+            M1[i, k] = 0.0
+            Mf[i, k] = 0.0
+        for side in range(2):
+            c = i + 1 if side == 0 else skip[i + 1]
+            _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2],
+                       nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw)
+
+
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
 def upward_pass(lo, hi, skip, depth, C, leaf_size, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf):
-    """Moments of the inner nodes from their children (exact shifts), level by level from the deepest."""
+    """Moments of the inner nodes from their children (exact shifts), bottom-up.
+
+    The subtrees rooted at depth 4 (contiguous in preorder) are done in
+    parallel, one parallel region; then the few nodes above them.
+    """
     nn = lo.shape[0]
-    maxd = 0
-    for i in range(nn):
-        maxd = max(maxd, depth[i])
-    for lev in range(maxd, -1, -1):
-        for i in prange(nn):
-            if depth[i] != lev or hi[i] - lo[i] <= leaf_size:
-                continue
-            a1 = np.empty(nb)
-            af = np.empty(nb)
-            b1 = np.empty(nb)
-            bf = np.empty(nb)
-            pw = np.empty(P + 1)
-            for k in range(nb):
-                M1[i, k] = 0.0
-                Mf[i, k] = 0.0
-            for side in range(2):
-                c = i + 1 if side == 0 else skip[i + 1]
-                _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2],
-                           nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw)
+    roots = np.flatnonzero(depth == 4)
+    for q in prange(roots.shape[0]):
+        r = roots[q]
+        _upward_range(r, skip[r], lo, hi, skip, C, leaf_size, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf)
+    # nodes above depth 4 (their subtrees below depth 4 are done)
+    a1 = np.empty(nb)
+    af = np.empty(nb)
+    b1 = np.empty(nb)
+    bf = np.empty(nb)
+    pw = np.empty(P + 1)
+    for i in range(nn - 1, -1, -1):
+        if depth[i] >= 4 or hi[i] - lo[i] <= leaf_size:
+            continue
+        for k in range(nb):
+            M1[i, k] = 0.0
+            Mf[i, k] = 0.0
+        for side in range(2):
+            c = i + 1 if side == 0 else skip[i + 1]
+            _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2],
+                       nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw)
 
 
 # --------------------------------------------------------------- evaluation
@@ -500,13 +537,58 @@ def _expand(zx, zy, zz, nb, p1, p2, T, M1, Mf, i):
     return -0.5 * sn, -0.5 * sd
 
 
+#: Nodes whose expansions are evaluated together (the recurrence for T_β then
+#: runs across nodes in vector lanes).
+EXPANSION_BATCH = 16
+
+
+@njit(**_JIT)
+def _expand_batch(nbat, bz, bnode, nb, p1, p2, TB, M1, Mf):
+    """Σ over the nbat buffered nodes of (-½ Σ T_β Mf_β, -½ Σ T_β M1_β), in buffer order.
+
+    ``bz[:, l]`` is z = c - x of node ``bnode[l]``; ``TB`` (nb + 1, EXPANSION_BATCH)
+    scratch whose row nb holds zeros.
+    """
+    inv = np.empty(EXPANSION_BATCH)
+    for l in range(nbat):
+        inv[l] = 1.0 / (bz[0, l] * bz[0, l] + bz[1, l] * bz[1, l] + bz[2, l] * bz[2, l])
+        TB[0, l] = inv[l]
+    for b in range(1, nb):
+        q0 = p1[b, 0]
+        q1 = p1[b, 1]
+        q2 = p1[b, 2]
+        r0 = p2[b, 0]
+        r1 = p2[b, 1]
+        r2 = p2[b, 2]
+        for l in range(nbat):
+            TB[b, l] = -inv[l] * (2.0 * (bz[0, l] * TB[q0, l] + bz[1, l] * TB[q1, l] + bz[2, l] * TB[q2, l])
+                                  + TB[r0, l] + TB[r1, l] + TB[r2, l])
+    sn_tot = 0.0
+    sd_tot = 0.0
+    for l in range(nbat):
+        i = bnode[l]
+        sn = 0.0
+        sd = 0.0
+        for b in range(1, nb):
+            sn += TB[b, l] * Mf[i, b]
+            sd += TB[b, l] * M1[i, b]
+        sn_tot += -0.5 * sn
+        sd_tot += -0.5 * sd
+    return sn_tot, sd_tot
+
+
 @njit(parallel=True, **_JIT)
 def far_kernel(
-    points, C, R, A, skip, lo, hi, leaf_of, Q, c_next, M1, Mf, nb_fine, nb_coarse, P, p1, p2,
+    points, C, R, share, skip, leaf_of, Q, M1, Mf, nb_fine, nb_coarse, P, p1, p2,
     v_ptr, Pl, fvl, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fNl, n_leaves,
-    eps_vertex, eps_snap, tol, floor, A_tot, alpha, out, stats,
+    eps_vertex, eps_snap, tol, floor, t_coarse, t_max, slack, out, stats,
 ):
-    """Two-pass far-field evaluation (see the module notes); stats[p] = (expanded nodes, exact leaves)."""
+    """Two-pass far-field evaluation (see the module notes); stats[p] = (expanded nodes, exact leaves).
+
+    ``share[i]`` = (A_i / A)^BUDGET_EXPONENT / c_{P+1}; ``Q[i]`` holds the
+    squared moment norms (11, 1f, ff) of orders P - 1 and P, then the norms of
+    ρ = 1 at orders P - 1 and P.
+    """
     k = points.shape[0]
     nn = skip.shape[0]
     maxv, maxe, maxf = K.range_sizes(v_ptr, e_ptr, f_ptr)
@@ -515,9 +597,15 @@ def far_kernel(
         we = np.empty((9, maxe))
         wf = np.empty((21, maxf))
         T = np.zeros(max(nb_fine, nb_coarse) + 1)
+        TB = np.zeros((nb_fine + 1, EXPANSION_BATCH))
+        bz = np.empty((3, EXPANSION_BATCH))
+        bnode = np.empty(EXPANSION_BATCH, np.int64)
         cache_id = np.empty(n_leaves, np.int64)
         cache_n = np.empty(n_leaves)
         cache_w = np.empty(n_leaves)
+        new_id = np.empty(n_leaves, np.int64)
+        new_n = np.empty(n_leaves)
+        new_w = np.empty(n_leaves)
         x0 = points[p, 0]
         x1 = points[p, 1]
         x2 = points[p, 2]
@@ -528,23 +616,22 @@ def far_kernel(
         snapped = False
         val = 0.0
         i = 0
-        n_exp = 0
         while i < nn:
-            zx = C[i, 0] - x0
-            zy = C[i, 1] - x1
-            zz = C[i, 2] - x2
-            d = math.sqrt(zx * zx + zy * zy + zz * zz)
             li = leaf_of[i]
-            if li < 0 and R[i] <= 0.35 * d:
-                a, b = _expand(zx, zy, zz, nb_coarse, p1, p2, T, M1, Mf, i)
-                N += a
-                W += b
-                i = skip[i]
-            elif li >= 0:
-                st, a, b, v = K.range_contribution(
-                    x0, x1, x2, v_ptr[li], v_ptr[li + 1], e_ptr[li], e_ptr[li + 1], f_ptr[li], f_ptr[li + 1],
-                    Pl, fvl, e_a, e_b, fl_v, fl_e, fNl, wv, we, wf, eps_vertex, eps_snap,
-                )
+            if li < 0:
+                zx = C[i, 0] - x0
+                zy = C[i, 1] - x1
+                zz = C[i, 2] - x2
+                if R[i] * R[i] <= t_coarse * t_coarse * (zx * zx + zy * zy + zz * zz):
+                    a, b = _expand(zx, zy, zz, nb_coarse, p1, p2, T, M1, Mf, i)
+                    N += a
+                    W += b
+                    i = skip[i]
+                else:
+                    i += 1
+            else:
+                st, a, b, v = K.range_eval(x0, x1, x2, li, v_ptr, Pl, fvl, e_a, e_b, e_ptr, f_ptr, fl_v, fl_e, fNl,
+                                           wv, we, wf, eps_vertex, eps_snap)
                 if st == K.SNAP:
                     snapped = True
                     val = v
@@ -556,65 +643,109 @@ def far_kernel(
                 N += a
                 W += b
                 i = skip[i]
-            else:
-                i += 1
         if snapped:
             out[p] = val
             stats[p, 0] = 0
             stats[p, 1] = nc
             continue
+        # ---- fine pass(es).  The error scale s·|W̃| comes from the coarse pass; where
+        # the weights cancel (f_hat near 0 outside a non-convex model) that pass can
+        # overestimate it, so the fine pass is repeated (at most twice) with the
+        # scale it found itself when that is less than half the one it used.
         fbar = N / W
         s = max(abs(fbar), floor)
-        budget = tol * s * abs(W)
-        # ---- fine pass
-        N = 0.0
-        W = 0.0
-        ci = 0
+        Wt = abs(W)
+        n_exp = 0
         n_leaf = 0
-        i = 0
-        while i < nn:
-            li = leaf_of[i]
-            if li >= 0:
-                if ci < nc and cache_id[ci] == li:
-                    a = cache_n[ci]
-                    b = cache_w[ci]
-                    ci += 1
+        for rep in range(3):
+            budget = tol * s * Wt
+            N = 0.0
+            W = 0.0
+            ci = 0
+            n2 = 0
+            n_exp = 0
+            n_leaf = 0
+            nbat = 0
+            i = 0
+            while i < nn:
+                li = leaf_of[i]
+                if li >= 0:
+                    while ci < nc and cache_id[ci] < li:  # leaf ids increase in preorder
+                        ci += 1
+                    if ci < nc and cache_id[ci] == li:
+                        a = cache_n[ci]
+                        b = cache_w[ci]
+                        ci += 1
+                    else:
+                        st, a, b, v = K.range_eval(x0, x1, x2, li, v_ptr, Pl, fvl, e_a, e_b, e_ptr, f_ptr, fl_v,
+                                                   fl_e, fNl, wv, we, wf, eps_vertex, eps_snap)
+                        if st == K.SNAP:
+                            snapped = True
+                            val = v
+                            break
+                    new_id[n2] = li
+                    new_n[n2] = a
+                    new_w[n2] = b
+                    n2 += 1
+                    n_leaf += 1
+                    N += a
+                    W += b
+                    i = skip[i]
+                    continue
+                zx = C[i, 0] - x0
+                zy = C[i, 1] - x1
+                zz = C[i, 2] - x2
+                d2 = zx * zx + zy * zy + zz * zz
+                r = R[i]
+                ok = False
+                if r * r <= t_max * t_max * d2:
+                    d = math.sqrt(d2)
+                    # |order-k terms| <= c_k mu_k / d^(k+2); next order extrapolated by r
+                    mp = math.sqrt(max(Q[i, 5] - 2.0 * fbar * Q[i, 4] + fbar * fbar * Q[i, 3], 0.0))
+                    mq = math.sqrt(max(Q[i, 2] - 2.0 * fbar * Q[i, 1] + fbar * fbar * Q[i, 0], 0.0))
+                    ep = max(mp * r, mq * r * r) + slack * s * max(Q[i, 7] * r, Q[i, 6] * r * r)
+                    dp = d2 * d  # d^(P+3) by squaring
+                    base = d
+                    e = P
+                    while e > 0:
+                        if e & 1:
+                            dp *= base
+                        base *= base
+                        e >>= 1
+                    ok = ep <= budget * share[i] * dp * (1.0 - r / d)
+                if ok:
+                    bz[0, nbat] = zx
+                    bz[1, nbat] = zy
+                    bz[2, nbat] = zz
+                    bnode[nbat] = i
+                    nbat += 1
+                    if nbat == EXPANSION_BATCH:
+                        a, b = _expand_batch(nbat, bz, bnode, nb_fine, p1, p2, TB, M1, Mf)
+                        N += a
+                        W += b
+                        nbat = 0
+                    n_exp += 1
+                    i = skip[i]
                 else:
-                    st, a, b, v = K.range_contribution(
-                        x0, x1, x2, v_ptr[li], v_ptr[li + 1], e_ptr[li], e_ptr[li + 1], f_ptr[li], f_ptr[li + 1],
-                        Pl, fvl, e_a, e_b, fl_v, fl_e, fNl, wv, we, wf, eps_vertex, eps_snap,
-                    )
-                    if st == K.SNAP:
-                        snapped = True
-                        val = v
-                        break
-                n_leaf += 1
+                    i += 1
+            if snapped:
+                break
+            if nbat > 0:
+                a, b = _expand_batch(nbat, bz, bnode, nb_fine, p1, p2, TB, M1, Mf)
                 N += a
                 W += b
-                i = skip[i]
-                continue
-            zx = C[i, 0] - x0
-            zy = C[i, 1] - x1
-            zz = C[i, 2] - x2
-            d = math.sqrt(zx * zx + zy * zy + zz * zz)
-            r = R[i]
-            t = r / d
-            ok = False
-            if t <= 0.5:
-                # |order-k terms| <= c_k mu_k / d^(k+2); next order extrapolated by r
-                mp = math.sqrt(max(Q[i, 5] - 2.0 * fbar * Q[i, 4] + fbar * fbar * Q[i, 3], 0.0))
-                mq = math.sqrt(max(Q[i, 2] - 2.0 * fbar * Q[i, 1] + fbar * fbar * Q[i, 0], 0.0))
-                ep = max(mp * r, mq * r * r) + 0.1 * s * max(math.sqrt(Q[i, 3]) * r, math.sqrt(Q[i, 0]) * r * r)
-                err = c_next * ep / (d ** (P + 3) * (1.0 - t))
-                ok = err <= budget * (A[i] / A_tot) ** alpha
-            if ok:
-                a, b = _expand(zx, zy, zz, nb_fine, p1, p2, T, M1, Mf, i)
-                n_exp += 1
-                N += a
-                W += b
-                i = skip[i]
-            else:
-                i += 1
+            s_new = max(abs(N / W), floor)
+            if s_new * abs(W) >= 0.5 * s * Wt:
+                break
+            # rescale, re-centre and reuse this pass's leaves
+            fbar = N / W
+            s = s_new
+            Wt = abs(W)
+            for q in range(n2):
+                cache_id[q] = new_id[q]
+                cache_n[q] = new_n[q]
+                cache_w[q] = new_w[q]
+            nc = n2
         stats[p, 0] = n_exp
         stats[p, 1] = n_leaf
         out[p] = val if snapped else N / W
@@ -639,7 +770,9 @@ class _Tree:
 
 
 def _tree(prep) -> _Tree:
+    """The tree over prep's faces (built once per mesh)."""
     if prep.tree is None:
+        log.debug("far field: tree over %d faces", prep.F.shape[0])
         lo, hi, skip, depth = build_tree(prep.codes, LEAF_FACES)
         is_leaf = (hi - lo) <= LEAF_FACES
         leaves = np.flatnonzero(is_leaf)
@@ -656,10 +789,12 @@ def _tree(prep) -> _Tree:
 
 
 def _moments(prep, tree: _Tree, f: np.ndarray, P: int):
-    key = (P, f.tobytes())
+    """Moments M1 (ρ = 1), Mf (ρ = f) of every node at order P and their norms Q (cached, 3 entries)."""
+    key = (P, hashlib.blake2b(f.tobytes(), digest_size=16).digest())
     got = tree.moments.get(key)
     if got is not None:
         return got
+    log.debug("far field: moments of order %d for %d nodes", P, tree.lo.shape[0])
     tb = tables(P)
     nn = tree.lo.shape[0]
     M1 = np.zeros((nn, tb["nb"]))
@@ -669,22 +804,58 @@ def _moments(prep, tree: _Tree, f: np.ndarray, P: int):
                  tb["nb"], tb["ng"], tb["mono_parent"], tb["mono_axis"], tb["cidx"], tb["ccoef"], M1, Mf)
     upward_pass(tree.lo, tree.hi, tree.skip, tree.depth, tree.C, LEAF_FACES, tb["nb"], P, tb["sh_ptr"], tb["sh_src"],
                 tb["sh_m"], tb["sh_c"], M1, Mf)
-    # squared Frobenius norms of the order P-1 and P moment blocks: (11, 1f, ff) each
-    Q = np.zeros((nn, 6))
+    # squared Frobenius norms of the order P-1 and P moment blocks: (11, 1f, ff) each,
+    # then the norms (not squared) of ρ = 1 at orders P-1 and P
+    Q = np.zeros((nn, 8))
     for slot, k in enumerate((P - 1, P)):
         sl = slice(math.comb(k + 2, 3), math.comb(k + 3, 3))
         w = tb["mult"][sl]
         Q[:, 3 * slot + 0] = (M1[:, sl] ** 2 * w).sum(1)
         Q[:, 3 * slot + 1] = (M1[:, sl] * Mf[:, sl] * w).sum(1)
         Q[:, 3 * slot + 2] = (Mf[:, sl] ** 2 * w).sum(1)
+    Q[:, 6] = np.sqrt(Q[:, 0])
+    Q[:, 7] = np.sqrt(Q[:, 3])
     got = (M1, Mf, Q)
-    tree.moments.clear()  # keep one f per mesh
+    while len(tree.moments) >= 3:
+        tree.moments.pop(next(iter(tree.moments)))
     tree.moments[key] = got
     return got
 
 
-def far_field(prep, f: np.ndarray, points: np.ndarray, tol: float, *, return_stats: bool = False, P: int | None = None, cal: float = 1.0, alpha: float = 1.0):
-    """f_hat at points in far-field mode (``tol`` > 0); see the module notes."""
+def far_field(
+    prep,
+    f: np.ndarray,
+    points: np.ndarray,
+    tol: float,
+    *,
+    return_stats: bool = False,
+    P: int | None = None,
+    cal: float | None = None,
+    alpha: float | None = None,
+):
+    """f_hat at points in far-field mode (``tol`` > 0); see the module notes.
+
+    Parameters
+    ----------
+    prep : mean_value._Prepared
+        The mesh structures (the tree and moments are cached on it).
+    f : (n,) float64
+        Vertex values.
+    points : (k, 3) float64
+        Query points x.
+    tol : float
+        Tolerance, relative to max(|f_hat(x)|, SCALE_FLOOR max|f|).
+    return_stats : bool
+        Also return (k, 2) counts of expanded nodes and exact leaves per point
+        (of the last fine pass).
+    P, cal, alpha : optional
+        Override :func:`order_for_tolerance`, :data:`CALIBRATION` and
+        :data:`BUDGET_EXPONENT` (for tuning and benchmarks).
+
+    Returns
+    -------
+    (k,) float64, and the stats when asked.
+    """
     from .mean_value import EPS_SNAP, EPS_VERTEX
 
     tree = _tree(prep)
@@ -697,11 +868,14 @@ def far_field(prep, f: np.ndarray, points: np.ndarray, tol: float, *, return_sta
     stats = np.zeros((points.shape[0], 2), np.int64)
     floor = SCALE_FLOOR * float(np.abs(f).max()) if f.size else 0.0
     floor = max(floor, np.finfo(float).tiny)
+    alpha = BUDGET_EXPONENT if alpha is None else alpha
+    share = (np.maximum(tree.A, 0.0) / tree.A[0]) ** alpha / float(tb["ck"][P + 1])
     far_kernel(
-        points, tree.C, tree.R, tree.A, tree.skip, tree.lo, tree.hi, tree.leaf_of, Q, float(tb["ck"][P + 1]), M1, Mf,
+        points, tree.C, tree.R, share, tree.skip, tree.leaf_of, Q, M1, Mf,
         tb["nb"], nb_coarse, P,
         tb["p1"], tb["p2"], rg.v_ptr, rg.P, f[rg.v_gid], rg.e_ptr, rg.e_a, rg.e_b, rg.f_ptr, rg.fl_v, rg.fl_e, rg.fN,
-        tree.leaves.size, EPS_VERTEX * prep.L, EPS_SNAP * prep.L, tol * cal, floor, float(tree.A[0]), alpha, out, stats,
+        tree.leaves.size, EPS_VERTEX * prep.L, EPS_SNAP * prep.L, tol * (CALIBRATION if cal is None else cal), floor,
+        COARSE_T, T_MAX, COARSE_SLACK, out, stats,
     )
     if return_stats:
         return out, stats

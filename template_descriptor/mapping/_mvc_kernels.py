@@ -32,10 +32,17 @@ are recomputed by :func:`near_plane_face`, a cancellation-free planar form.
 
 Layout: faces are ordered along a Morton curve and cut into *ranges* (cache
 sized chunks in exact mode, tree leaves in far-field mode).  Each range owns
-private copies of its vertices and edges.  Results are summed per point in a
-fixed order, so they do not depend on the number of threads.  All kernels use
-``error_model='numpy'`` (no Python zero-division checks, which would block
-vectorization) and no fast-math except FMA contraction.
+private copies of its vertices and edges.  Per range the work is a few
+contiguous loops that the compiler vectorizes (AVX2 here), each indexed
+gather split into its own loop (a loop that gathers and stores cannot be
+vectorized: numba cannot tell the compiler that the arrays do not alias).
+
+Floating point: ``error_model='numpy'`` (no Python zero-division checks, which
+also block vectorization); FMA contraction everywhere; reassociation only in
+the per-range sum of the face terms (:func:`_sum2`), which changes the order
+of that sum, not its accuracy.  The order is fixed for a compiled kernel and
+each point is summed by one thread, so results are bit-identical across runs
+and thread counts (tested).
 """
 
 from __future__ import annotations
@@ -55,6 +62,7 @@ __all__ = [
     "atan2pos",
     "near_plane_face",
     "range_contribution",
+    "range_eval",
     "exact_kernel",
 ]
 
@@ -661,6 +669,15 @@ def range_contribution(x0, x1, x2, vb, ve, eb, ee, fb, fe_, P, fv, e_a, e_b, fl_
     return 0, N, W, 0.0
 
 
+@njit(**_JIT)
+def range_eval(x0, x1, x2, r, v_ptr, P, fv, e_a, e_b, e_ptr, f_ptr, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap):
+    """:func:`range_contribution` of range r (one compiled copy shared by the exact and far-field kernels)."""
+    return range_contribution(
+        x0, x1, x2, v_ptr[r], v_ptr[r + 1], e_ptr[r], e_ptr[r + 1], f_ptr[r], f_ptr[r + 1],
+        P, fv, e_a, e_b, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap,
+    )
+
+
 @njit(inline="always", **_JIT)
 def _padded(n):
     """A row length >= n whose byte stride is an odd multiple of 64 (rows of the
@@ -708,10 +725,9 @@ def exact_kernel(points, v_ptr, P, fv, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fN, e
                 q = p - p0
                 if done[q]:
                     continue
-                st, n_r, w_r, v_r = range_contribution(
-                    points[p, 0], points[p, 1], points[p, 2],
-                    v_ptr[r], v_ptr[r + 1], e_ptr[r], e_ptr[r + 1], f_ptr[r], f_ptr[r + 1],
-                    P, fv, e_a, e_b, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap,
+                st, n_r, w_r, v_r = range_eval(
+                    points[p, 0], points[p, 1], points[p, 2], r, v_ptr, P, fv, e_a, e_b, e_ptr, f_ptr, fl_v, fl_e, fN,
+                    wv, we, wf, eps_vertex, eps_snap,
                 )
                 if st == SNAP:
                     done[q] = True

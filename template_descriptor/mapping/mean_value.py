@@ -22,9 +22,12 @@ Three implementations:
   pseudocode (arcsin / sin chain), vectorized over points × triangles; the
   cross-check reference.
 * :func:`mean_value_interpolation` with ``tolerance=0`` (default) -- compiled
-  (numba, parallel over points) vector form of Floater, Kós, Reimers 2005: unit
-  vectors once per (point, vertex), one atan2 per (point, edge), shared by the
-  edge's two faces; edge-on faces through a cancellation-free planar form.
+  (numba, parallel over points) vector form of Floater, Kós, Reimers 2005,
+  written with scalars per edge (Binet–Cauchy): unit vectors once per (point,
+  vertex), one arctangent per (point, edge), shared by the edge's two faces,
+  cache-sized chunks of faces along a Morton curve; faces seen edge-on go
+  through a cancellation-free planar form.  See
+  :mod:`template_descriptor.mapping._mvc_kernels`.
 * :func:`mean_value_interpolation` with ``tolerance > 0`` -- far-field mode:
   a tree over the triangles with per-node Cartesian multipole moments of the
   numerator and denominator integrals (the idea of Barill et al. 2018, fast
@@ -47,9 +50,10 @@ box of the model's vertices):
   contributes nothing (model 351 of the benchmark has 20 such faces); points
   on it lie on its neighbours' edges, which handle them.
 
-Points close to the surface but not snapped get finite values: the compiled
-kernel keeps full accuracy down to about 1e-9 from the surface (relative to
-L), the reference loses accuracy there (its own accuracy is stated in
+Points close to the surface but not snapped get finite values.  The compiled
+kernel stays accurate to about 1e-9 max|f| down to 1e-9 L from the surface;
+the reference snaps points within about 1e-6 of a triangle's size to it and
+is good to about 1e-6 max|f| there (both measured in
 ``tests/test_mean_value.py``).
 """
 
@@ -85,9 +89,14 @@ EPS_VERTEX = 1e-12
 #: interpolant (compiled path).
 EPS_SNAP = 1e-12
 
-#: Faces with doubled area at most ``EPS_DEGENERATE * (longest edge)²``
-#: (collinear vertices up to rounding) are zero-area faces and are skipped.
-EPS_DEGENERATE = 1e-14
+#: Faces with doubled area |(v_2 - v_1) × (v_3 - v_1)| at most
+#: ``EPS_DEGENERATE * (longest edge)²`` (collinear vertices, up to rounding)
+#: are zero-area faces and are skipped.  Rounding alone makes that ratio about
+#: 1e-14 on a collinear triple of model 351; a face just above the threshold
+#: contributes at most about 1e-10 of the total weight even for a point next
+#: to it, so skipping it is harmless, while keeping rounding-noise faces gave
+#: them a random plane (an error of 3e-4 on 351, found by the cross-check).
+EPS_DEGENERATE = 1e-10
 
 #: Ju et al.'s ε in the reference: on the face when π - h < ε, on its plane
 #: outside it when some |s_i| <= ε.
@@ -103,8 +112,10 @@ _CACHE_SIZE = 4
 
 
 def _check_inputs(V, F, f, points, tolerance) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    # Writable C-contiguous copies: the kernels then see one array type whatever
+    # the caller passed (read-only Mesh arrays would compile a second version).
     try:
-        V = np.ascontiguousarray(V, dtype=np.float64)
+        V = np.array(V, dtype=np.float64, order="C", copy=True)
     except (TypeError, ValueError) as exc:
         raise MeshError(f"mean-value interpolation: vertices V are not numeric ({exc})") from None
     if V.ndim != 2 or V.shape[1] != 3 or V.shape[0] < 3:
@@ -117,14 +128,14 @@ def _check_inputs(V, F, f, points, tolerance) -> tuple[np.ndarray, np.ndarray, n
     if not np.issubdtype(F_in.dtype, np.integer):
         if not (np.isfinite(F_in).all() and np.all(np.mod(F_in, 1) == 0)):
             raise MeshError("mean-value interpolation: face indices F must be integers")
-    F = np.ascontiguousarray(F_in, dtype=np.int64)
+    F = np.array(F_in, dtype=np.int64, order="C", copy=True)
     if F.min() < 0 or F.max() >= V.shape[0]:
         raise MeshError(
             f"mean-value interpolation: face indices must lie in [0, {V.shape[0] - 1}], "
             f"found [{int(F.min())}, {int(F.max())}]"
         )
     try:
-        f = np.ascontiguousarray(f, dtype=np.float64)
+        f = np.array(f, dtype=np.float64, order="C", copy=True)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"mean-value interpolation: values f are not numeric ({exc})") from None
     if f.ndim != 1 or f.shape[0] != V.shape[0]:
@@ -134,11 +145,11 @@ def _check_inputs(V, F, f, points, tolerance) -> tuple[np.ndarray, np.ndarray, n
     if not np.isfinite(f).all():
         raise ValueError("mean-value interpolation: f holds NaN or infinite values")
     try:
-        points = np.ascontiguousarray(points, dtype=np.float64)
+        points = np.array(points, dtype=np.float64, order="C", copy=True)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"mean-value interpolation: points are not numeric ({exc})") from None
     if points.ndim == 1 and points.shape[0] == 3:
-        points = points[None, :]
+        points = points[None, :].copy()
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"mean-value interpolation: points must have shape (k, 3), got {points.shape}")
     if not np.isfinite(points).all():
@@ -220,9 +231,13 @@ _cache_lock = threading.Lock()
 
 
 def _prepare(V: np.ndarray, F: np.ndarray) -> _Prepared:
-    """Mesh structures shared by all calls on the same (V, F) (small LRU cache)."""
+    """Mesh structures shared by all calls on the same (V, F) (small LRU cache).
+
+    ``V`` and ``F`` must be the private copies made by :func:`_check_inputs`
+    (they are kept).
+    """
     h = hashlib.blake2b(digest_size=16)
-    h.update(np.asarray(V.shape, np.int64).tobytes())
+    h.update(np.asarray(V.shape + F.shape, np.int64).tobytes())
     h.update(V.tobytes())
     h.update(F.tobytes())
     key = h.digest()
@@ -234,9 +249,15 @@ def _prepare(V: np.ndarray, F: np.ndarray) -> _Prepared:
     from . import _mvc_kernels as K
 
     codes, fN, ok, cen = K.face_data(V, F, EPS_DEGENERATE)
+    if not ok.any():
+        raise MeshError(
+            f"mean-value interpolation: all {F.shape[0]} faces have zero area (collinear vertices); "
+            "the surface is degenerate"
+        )
+    log.debug("mean value: preparing a mesh of %d faces (%d of zero area)", F.shape[0], int((~ok).sum()))
     order = np.argsort(codes, kind="stable")
     edges, fe = K.face_edges(F, V.shape[0])
-    prep = _Prepared(V=V.copy(), F=F.copy(), L=_scale(V), order=order, codes=codes[order], edges=edges, fe=fe,
+    prep = _Prepared(V=V, F=F, L=_scale(V), order=order, codes=codes[order], edges=edges, fe=fe,
                      ok=ok, fN=np.ascontiguousarray(fN[order].T), centroids=np.ascontiguousarray(cen[order]))
     with _cache_lock:
         _cache[key] = prep
@@ -271,16 +292,17 @@ def mean_value_interpolation(
     V : (n, 3) array_like of float
         Vertices v_j of the (normalized) model S.
     F : (m, 3) array_like of int
-        Triangles, counter-clockwise seen from outside (the orientation only
-        matters for points outside a non-convex mesh... it fixes the sign of
-        every weight, which cancels in the ratio).
+        Triangles of a closed mesh, counter-clockwise seen from outside (a
+        consistently reversed orientation flips the sign of every weight and
+        gives the same f_hat).
     f : (n,) array_like of float
         Feature values f_j = f(v_j).
     points : (k, 3) array_like of float
         Points x (e.g. the template's vertices) where f_hat is wanted.
     tolerance : float, default 0
-        0: exact evaluation (compiled kernel).  > 0: far-field mode, every
-        value within about ``tolerance`` relative of the exact one (see Notes).
+        0: exact evaluation (compiled kernel).  > 0: far-field mode, each value
+        within about ``tolerance`` of the exact one, relative to
+        s(x) = max(|f_hat(x)|, 1e-3 max_j |f_j|) (see Notes).
 
     Returns
     -------
@@ -298,18 +320,29 @@ def mean_value_interpolation(
     Notes
     -----
     Exact mode equals :func:`mean_value_reference` to about 1e-12 relative at
-    points farther than 1e-6 L from the surface; it is deterministic (same
-    bits for any number of numba threads: each point is summed serially in a
-    fixed order).  Special positions (vertex, face, plane, zero-area faces)
-    follow the module notes.
+    points farther than 1e-6 L from the surface (L: bounding-box diagonal),
+    and to the reference's own accuracy nearer (``tests/test_mean_value.py``);
+    where the weights cancel (f_hat near 0 outside a non-convex model) both
+    lose digits in proportion to Σ|w_j| / |Σ w_j|.  Results are deterministic:
+    the same bits for any number of numba threads (each point is summed
+    serially, in a fixed order).  Special positions (vertex, face, plane,
+    zero-area faces) follow the module notes.  The mesh structures (and, in
+    far-field mode, the tree and moments for the last f) are cached for the
+    four most recent meshes, keyed by a hash of (V, F).
 
-    Far-field mode (``tolerance > 0``) replaces distant clusters of triangles by
-    multipole expansions of the numerator Σ w_j f_j and denominator Σ w_j; a
-    cluster is expanded only when the estimated truncation error of its
-    expansion is below its share (by area) of ``tolerance × |Σ w_j| × s(x)``,
-    s(x) = max(|f_hat(x)|, 1e-3 max|f|), with Σ w_j and f_hat(x) from a coarse
-    first pass.  The error of f_hat is then about ``tolerance`` relative (the
-    tests check that it stays below 10 × tolerance).
+    Far-field mode (``tolerance > 0``) evaluates clusters of triangles (nodes
+    of a tree, centre c, radius r, at distance d) far enough away by a
+    multipole expansion of order P of the numerator Σ w_j f_j and denominator
+    Σ w_j.  A node is expanded when r <= d/2 and the estimate of its
+    truncation error (a Cauchy–Schwarz bound of the first omitted order from
+    the norms of its top moments) is within ``10 × tolerance × s(x) × |W̃| ×
+    sqrt(A_node / A)``, where a coarse first pass gives W̃ ≈ Σ w_j and f̄ ≈
+    f_hat(x) (the numerator is expanded for the centred density f - f̄).  The
+    error model and its calibration are in
+    :mod:`template_descriptor.mapping._bvh`; over 15 benchmark models, at the
+    sphere template's vertices, at points 1e-2 .. 1e-6 L off the surface and
+    far away, the largest error measured is 1.5 × tolerance (tolerance 1e-3,
+    1e-4, 1e-6; the tests assert 10 ×).
 
     Examples
     --------
@@ -461,8 +494,8 @@ def _reference(V, F, f, points, dtype=np.float64, block: int = 100_000) -> np.nd
             Fi = F[f0 : f0 + mc]
             w, onface, wb, min_s = _ju_triangles(U[:, Fi], d[:, Fi], eps, pi)
             if dtype != ld:
-                pi_, fi_ = np.nonzero((min_s < REF_EXTENDED_S) & ~done[:, None])
-                if pi_.size:  # recompute edge-on triangles in extended precision
+                pi_, fi_ = np.nonzero((min_s < REF_EXTENDED_S) & ~onface & ~done[:, None])
+                if pi_.size:  # recompute edge-on triangles in extended precision (keeping float64's on-face calls)
                     El = Vl[Fi[fi_]] - points[p0 + pi_].astype(ld)[:, None, :]
                     dl = np.sqrt((El * El).sum(-1))
                     wl, ol, wbl, _ = _ju_triangles(El / dl[..., None], dl, ld(REF_EPS_ANGLE), pi_l)
@@ -476,6 +509,7 @@ def _reference(V, F, f, points, dtype=np.float64, block: int = 100_000) -> np.nd
                 j = int(np.flatnonzero(onface[r])[0])
                 res[r] = (wb[r, j] * fF[f0 + j]).sum() / wb[r, j].sum()
                 done[r] = True
-        val = np.where(done, res, totF / np.where(done, 1, totW))
+        with np.errstate(divide="ignore", invalid="ignore"):  # 0/0 only when every face was skipped
+            val = np.where(done, res, totF / np.where(done, 1, totW))
         out[p0 : p0 + kk] = val.astype(np.float64)
     return out
