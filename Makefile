@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test benchmark templates sample perf eigenfunctions notebooks clean
+.PHONY: demo test benchmark far-field templates sample perf eigenfunctions notebooks clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,7 +37,14 @@ notebooks: $(STAMP)
 	$(BIN)/python scripts/run_notebooks.py
 
 benchmark: $(STAMP)
-	$(BIN)/template-descriptor benchmark --data ../shared/data/watertight --out results/
+	$(BIN)/template-descriptor benchmark --data ../shared/data/watertight --out results/ --workers 2
+	$(BIN)/python scripts/investigate.py --out results/
+
+## far-field runs of the benchmark (clean caches), compared with the exact results/benchmark.json
+far-field: $(STAMP)
+	for t in 1e-4 1e-6; do $(BIN)/template-descriptor benchmark --data ../shared/data/watertight \
+	    --out results/far-field-$$t --cache .cache/benchmark-ff-$$t --clean-cache --no-peers --workers 2 --tolerance $$t; done
+	$(BIN)/python scripts/compare_far_field.py results/far-field-1e-4 results/far-field-1e-6
 
 clean:
 	rm -rf $(VENV) .pytest_cache .cache build *.egg-info

@@ -10,6 +10,9 @@ choices kept, and the leave-one-out statistics are recomputed:
 * the Shepard sample count (20,000 vs 50,000);
 * the ray resolution of projection (500 vs 2,000 rays).
 
+The findings are written to results/investigation.md and appended to
+results/tables.md (replacing an earlier copy of the section).
+
     python scripts/investigate.py [--data ../shared/data/watertight] [--out results/]
 
 Descriptors come from (and go to) the benchmark's cache, so after
@@ -157,8 +160,16 @@ def main() -> None:
     ]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "investigation.md").write_text("\n".join(L))
-    print("\n".join(L))
+    text = "\n".join(L)
+    (out / "investigation.md").write_text(text)
+    # Put the findings into tables.md too (replacing an earlier copy), as issue 4 asks.
+    tables = out / "tables.md"
+    if tables.is_file():
+        marker = "## Differences from the paper, investigated"
+        body = tables.read_text().split(marker)[0].rstrip() + "\n\n"
+        section = text.replace("# Differences from the paper, investigated", marker, 1)
+        tables.write_text(body + section + "\n")
+    print(text)
 
 
 if __name__ == "__main__":

@@ -231,8 +231,9 @@ def _stats(X: np.ndarray, labels) -> dict:
 
 
 def _rounded(obj):
+    """Statistics to 3 decimals (metadata such as the tolerance is kept exact)."""
     if isinstance(obj, dict):
-        return {k: _rounded(v) for k, v in obj.items()}
+        return {k: (v if k == "meta" else _rounded(v)) for k, v in obj.items()}
     if isinstance(obj, float):
         return round(obj, 3)
     return obj
@@ -354,7 +355,8 @@ def _figure2(per_class_adr: dict, path: Path) -> None:
         ax.bar(x + (i - (len(keys) - 1) / 2) * w, [per_class_adr[k][c] for c in classes], w, label=k)
     ax.set_xticks(x, classes, rotation=45, ha="right")
     ax.set_ylabel("ADR (%)")
-    ax.set_ylim(0, 100)
+    ax.set_ylim(0, 112)  # room for the legend above the bars
+    ax.set_yticks(range(0, 101, 20))
     ax.set_title("Average dynamic recall per class, by template (mean-value)")
     ax.legend(ncol=len(keys), fontsize=8, loc="upper center")
     fig.tight_layout()
