@@ -169,9 +169,9 @@ def run_benchmark(
     rows1 = {k: _stats(blocks[k], labels) for k in table1_cfg}
     desc2 = {k: blocks[f"mv-{k}"] for k in table2_cfg}
     desc2["combined"] = np.hstack([desc2[k] for k in table2_cfg])
-    rows2 = {k: _stats(v, labels) for k, v in desc2.items()}
-    per_class_adr = {k: {c: v["ADR"] for c, v in retrieval_stats(distance_matrix(d), labels, per_class=True)
-                         ["per_class"].items()} for k, d in desc2.items()}
+    full2 = {k: retrieval_stats(distance_matrix(v), labels, per_class=True) for k, v in desc2.items()}
+    rows2 = {k: {s: float(r[s]) for s in STAT_NAMES} for k, r in full2.items()}
+    per_class_adr = {k: {c: v["ADR"] for c, v in r["per_class"].items()} for k, r in full2.items()}
     # Leave-one-template-out: is every template useful in the combination?
     loo = {}
     for k in table2_cfg:

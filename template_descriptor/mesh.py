@@ -39,6 +39,7 @@ __all__ = [
     "warn_if_several_pieces",
     "load_mesh",
     "save_mesh",
+    "remove_unreferenced_vertices",
     "normalize",
     "normalization_transform",
     "SIGN_RULES",
@@ -216,7 +217,9 @@ def load_mesh(path: str | os.PathLike, *, drop_unreferenced: bool = True) -> Mes
     if V.ndim != 2 or V.shape[0] == 0 or F.ndim != 2 or F.shape[0] == 0:
         raise MeshFormatError(f"{p}: no triangles were read (empty or truncated file)")
     if drop_unreferenced:
-        V, F = _drop_unreferenced(V, F, str(p))
+        V, F, n_drop = remove_unreferenced_vertices(V, F)
+        if n_drop:
+            log.warning("%s: dropped %d unreferenced vertices", p, n_drop)
     mesh = Mesh(V, F, name=p.stem)
     if not (mesh.face_areas() > 0).any():
         raise MeshError(f"{p}: every face has zero area (all triangles are degenerate); nothing to describe")
@@ -286,16 +289,19 @@ def _check_off_header(p: Path) -> None:
         raise MeshFormatError(f"{p}: truncated: the header announces {nv} vertices and {nf} faces but the file is too short")
 
 
-def _drop_unreferenced(V: np.ndarray, F: np.ndarray, label: str) -> tuple[np.ndarray, np.ndarray]:
+def remove_unreferenced_vertices(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Remove vertices no face uses, reindexing the faces.
+
+    Returns ``(V, F, n_dropped)``; with out-of-range indices nothing is
+    changed, so that validation reports them.
+    """
     used = np.zeros(V.shape[0], dtype=bool)
     Fc = F[(F >= 0).all(axis=1) & (F < V.shape[0]).all(axis=1)]
     used[Fc.ravel()] = True
     if used.all() or Fc.shape[0] != F.shape[0]:
-        return V, F  # nothing to drop (or bad indices: left for validation to report)
-    n_drop = int((~used).sum())
-    log.warning("%s: dropped %d unreferenced vertices", label, n_drop)
+        return V, F, 0
     remap = np.cumsum(used) - 1
-    return V[used], remap[F]
+    return V[used], remap[F], int((~used).sum())
 
 
 def save_mesh(path: str | os.PathLike, mesh: Mesh | tuple[np.ndarray, np.ndarray]) -> Path:

@@ -35,6 +35,7 @@ from .storage import file_sha256
 from .mesh import (
     Mesh,
     connected_components,
+    remove_unreferenced_vertices,
     edge_manifold_report,
     face_areas,
     load_mesh,
@@ -255,15 +256,6 @@ def template_problems(
 # --------------------------------------------------------------- decimation
 
 
-def _drop_unreferenced(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    used = np.zeros(V.shape[0], dtype=bool)
-    used[F.ravel()] = True
-    if used.all():
-        return V, F
-    remap = np.cumsum(used) - 1
-    return V[used], remap[F]
-
-
 def decimate(V: np.ndarray, F: np.ndarray, target_faces: int, *, agg: float = 7.0) -> tuple[np.ndarray, np.ndarray]:
     """Quadric edge-collapse decimation (fast-simplification) to ``target_faces`` triangles.
 
@@ -292,7 +284,7 @@ def decimate(V: np.ndarray, F: np.ndarray, target_faces: int, *, agg: float = 7.
     P, T = fast_simplification.simplify(V, F, target_count=int(target_faces), agg=agg)
     P = np.asarray(P, dtype=np.float64)
     T = np.asarray(T, dtype=np.int64).reshape(-1, 3)
-    return _drop_unreferenced(P, T)
+    return remove_unreferenced_vertices(P, T)[:2]
 
 
 def _euler_characteristic(F: np.ndarray, n_vertices: int) -> int:

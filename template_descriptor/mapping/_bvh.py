@@ -470,6 +470,18 @@ def _shift_add(src1, srcf, dst1, dstf, tx, ty, tz, nb, P, sh_ptr, sh_src, sh_m, 
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _combine_children(i, skip, C, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf, a1, af, b1, bf, pw):
+    """Moments of inner node i: its two children's moments shifted to its centre and added."""
+    for k in range(nb):
+        M1[i, k] = 0.0
+        Mf[i, k] = 0.0
+    for side in range(2):
+        c = i + 1 if side == 0 else skip[i + 1]
+        _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2],
+                   nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _upward_range(i0, i1, lo, hi, skip, C, leaf_size, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf):
     """Moments of the inner nodes i1 - 1 .. i0 from their children (reverse preorder = children first)."""
     a1 = np.empty(nb)
@@ -480,13 +492,7 @@ def _upward_range(i0, i1, lo, hi, skip, C, leaf_size, nb, P, sh_ptr, sh_src, sh_
     for i in range(i1 - 1, i0 - 1, -1):
         if hi[i] - lo[i] <= leaf_size:
             continue
-        for k in range(nb):
-            M1[i, k] = 0.0
-            Mf[i, k] = 0.0
-        for side in range(2):
-            c = i + 1 if side == 0 else skip[i + 1]
-            _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2],
-                       nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw)
+        _combine_children(i, skip, C, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf, a1, af, b1, bf, pw)
 
 
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
@@ -510,13 +516,7 @@ def upward_pass(lo, hi, skip, depth, C, leaf_size, nb, P, sh_ptr, sh_src, sh_m, 
     for i in range(nn - 1, -1, -1):
         if depth[i] >= 4 or hi[i] - lo[i] <= leaf_size:
             continue
-        for k in range(nb):
-            M1[i, k] = 0.0
-            Mf[i, k] = 0.0
-        for side in range(2):
-            c = i + 1 if side == 0 else skip[i + 1]
-            _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2],
-                       nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw)
+        _combine_children(i, skip, C, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf, a1, af, b1, bf, pw)
 
 
 # --------------------------------------------------------------- evaluation
