@@ -30,7 +30,8 @@ from tqdm import tqdm
 
 from template_descriptor.benchmark import PAPER_TABLE1
 from template_descriptor.datasets import Dataset
-from template_descriptor.descriptor import Config, describe_configs, describe_configs_batch
+from template_descriptor.batch import describe_blocks_batch
+from template_descriptor.descriptor import TemplateBlock, describe_blocks
 from template_descriptor.mesh import load_mesh, normalize, sphere_mesh
 from template_descriptor.retrieval import STAT_NAMES, distance_matrix, query_stats, retrieval_stats
 from template_descriptor.template import Template
@@ -95,20 +96,20 @@ def main() -> None:
     T = Template.load("sphere")
     T2000 = Template(normalize(sphere_mesh(2000)), "sphere-2000")
     cfgs = {
-        "projection": Config(T, "projection"),
-        "mean-value": Config(T, "mean-value"),
-        "shepard-2": Config(T, "shepard", alpha=2.0),
-        "shepard-2, 50,000 samples": Config(T, "shepard", alpha=2.0, n_samples=50_000),
-        "projection, 2,000 rays": Config(T2000, "projection"),
+        "projection": TemplateBlock(T, "projection"),
+        "mean-value": TemplateBlock(T, "mean-value"),
+        "shepard-2": TemplateBlock(T, "shepard", alpha=2.0),
+        "shepard-2, 50,000 samples": TemplateBlock(T, "shepard", alpha=2.0, samples=50_000),
+        "projection, 2,000 rays": TemplateBlock(T2000, "projection"),
     }
-    res = describe_configs_batch(ds.paths, list(cfgs.values()), cache_dir=args.cache, on_error="raise",
+    res = describe_blocks_batch(ds.paths, list(cfgs.values()), cache_dir=args.cache, on_error="raise",
                                  desc="descriptors", workers=args.workers)
     X, start = {}, 0
     for k, c in cfgs.items():
         X[k] = res.descriptors[:, start:start + c.width]
         start += c.width
     # the Vranić–Saupe sign rule: not cached (the cache key assumes the default normalization)
-    vr = np.vstack([describe_configs(normalize(load_mesh(p), sign_rule="vranic"), [cfgs["mean-value"]])[0]
+    vr = np.vstack([describe_blocks(normalize(load_mesh(p), sign_rule="vranic"), [cfgs["mean-value"]])[0]
                     for p in tqdm(ds.paths, desc="vranic sign rule", leave=False)])
     X["mean-value, Vranić sign rule"] = vr
     S = {k: stats(v, labels) for k, v in X.items()}

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from template_descriptor.datasets import Dataset
-from template_descriptor.descriptor import describe_many
+from template_descriptor import TemplateDescriptor
 
 #: (label, templates, mapping): the configurations whose output is pinned.
 CASES = (
@@ -31,8 +31,7 @@ def main() -> None:
     ds = Dataset.sample()
     arrays = {"names": np.array([p.stem for p in ds.paths])}
     for label, templates, mapping in CASES:
-        res = describe_many(ds.paths, templates, mapping, progress=False, on_error="raise")
-        arrays[label] = res.descriptors
+        arrays[label] = TemplateDescriptor(templates=templates, mapping=mapping, verbose=False).transform(ds.paths)
     np.savez(args.out, **arrays)
     print(f"wrote {args.out}: {', '.join(k for k in arrays if k != 'names')}")
 

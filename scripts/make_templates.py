@@ -20,7 +20,7 @@ teddy      161   the first teddy, typical seated pose
 fish       236   the paper's Figure 1 number that lies in the fish class
 hand       200   open hand with spread fingers and wrist; 181, the first
                  hand, passes 0.035 from its centre, where g = f̂ / f_T is
-                 ill-conditioned (DESIGN.md), 200 keeps 0.19 away
+                 ill-conditioned (docs/DESIGN.md), 200 keeps 0.19 away
 =========  ====  ===========================================================
 
 Run from the repository root (or anywhere)::

@@ -38,7 +38,7 @@ def __getattr__(name: str):  # lazy re-exports keep `import template_descriptor`
     lazy = {
         "Template": ("template", "Template"),
         "describe": ("descriptor", "describe"),
-        "describe_many": ("descriptor", "describe_many"),
+        "TemplateDescriptor": ("params", "TemplateDescriptor"),
         "mean_value_interpolation": ("mapping", "mean_value_interpolation"),
         "shepard_interpolation": ("mapping", "shepard_interpolation"),
         "ray_projection": ("mapping", "ray_projection"),

@@ -30,14 +30,15 @@ import numpy as np
 
 from . import __version__
 from .datasets import Dataset
-from .descriptor import DEFAULT_SHEPARD_SAMPLES, Config, describe_configs_batch
-from .mesh import Mesh
+from .batch import describe_blocks_batch
+from .descriptor import PeerBlock, TemplateBlock
+from .params import TemplateDescriptor
 from .retrieval import STAT_NAMES, distance_matrix, precision_recall, retrieval_stats
 from .template import Template
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_TEMPLATES", "run_benchmark", "PeerConfig"]
+__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_TEMPLATES", "run_benchmark"]
 
 
 def _row(*v: float) -> dict:
@@ -68,30 +69,6 @@ PAPER_TABLE2 = {
 TABLE2_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
 
 
-@dataclass(frozen=True)
-class PeerConfig:
-    """A peer descriptor as a block of :func:`describe_configs_batch` (Shape-DNA, D2)."""
-
-    name: str
-    width: int
-
-    @property
-    def tag(self) -> str:
-        return f"peer:{self.name}"
-
-    def params(self) -> dict:
-        return {"peer": self.name, "width": self.width}
-
-    def compute(self, S: Mesh) -> np.ndarray:
-        from .peers import d2_histogram, shape_dna
-
-        if self.name == "shape-dna":
-            return shape_dna(S, n=self.width)
-        if self.name == "d2":
-            return d2_histogram(S, bins=self.width, seed=0)
-        raise ValueError(f"unknown peer {self.name!r}")
-
-
 def _peak_rss_mib() -> float:
     """Peak resident memory of this process and of its largest finished worker (MiB)."""
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -103,13 +80,10 @@ def run_benchmark(
     data: str | os.PathLike | None = None,
     out: str | os.PathLike = "results",
     *,
+    params: TemplateDescriptor | None = None,
     cache_dir: str | os.PathLike | None = ".cache/benchmark",
-    tolerance: float = 0.0,
-    shepard_samples: int = DEFAULT_SHEPARD_SAMPLES,
     peers: bool = True,
-    progress: bool = True,
     limit: int | None = None,
-    workers: int = 1,
 ) -> dict:
     """Run the paper's experiments and write the result files.
 
@@ -120,18 +94,16 @@ def run_benchmark(
         Watertight models beside the repository).
     out : path, default "results"
         Output folder.
+    params : TemplateDescriptor, optional
+        Supplies the parameters the paper leaves open: ``tolerance`` (mean-value far field, 0 = exact),
+        ``samples`` (Shepard), ``random_state``, ``n_jobs`` (processes; results do not depend on it)
+        and ``verbose``.  Templates and mappings are the paper's.
     cache_dir : path or None, default ".cache/benchmark"
         Descriptor cache (None: no cache).
-    tolerance : float, default 0
-        Mean-value far-field tolerance (0 = exact).
-    shepard_samples : int
-        Area-uniform samples per model for Shepard interpolation.
     peers : bool, default True
         Also compute Shape-DNA and D2.
     limit : int, optional
         Use only the first ``limit`` models (smoke tests).
-    workers : int, default 1
-        Processes for the per-model work (results do not depend on it).
 
     Returns
     -------
@@ -146,22 +118,25 @@ def run_benchmark(
     labels = list(ds.labels)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    templates = {name: Template.load(name) for name in TABLE2_TEMPLATES}
+    est = params or TemplateDescriptor()
+    tolerance, seed = est.tolerance, est.random_state
+    batch = dict(cache_dir=cache_dir, progress=est.verbose, on_error="raise", workers=est.n_jobs)
+    templates = {name: Template.load(name, n_harmonics=est.n_coefficients) for name in TABLE2_TEMPLATES}
     sphere = templates["sphere"]
 
     table1_cfg = {
-        "projection": Config(sphere, "projection"),
-        "mean-value": Config(sphere, "mean-value", tolerance=tolerance),
-        **{f"shepard-{a}": Config(sphere, "shepard", alpha=float(a), n_samples=shepard_samples) for a in (1, 2, 3)},
+        "projection": TemplateBlock(sphere, "projection"),
+        "mean-value": TemplateBlock(sphere, "mean-value", tolerance=tolerance),
+        **{f"shepard-{a}": TemplateBlock(sphere, "shepard", alpha=float(a), samples=est.samples, random_state=seed)
+           for a in (1, 2, 3)},
     }
-    table2_cfg = {name: Config(T, "mean-value", tolerance=tolerance) for name, T in templates.items()}
+    table2_cfg = {name: TemplateBlock(T, "mean-value", tolerance=tolerance) for name, T in templates.items()}
     configs = list(table1_cfg.values()) + [c for n, c in table2_cfg.items() if n != "sphere"]
     names = list(table1_cfg) + [f"mv-{n}" for n in table2_cfg if n != "sphere"]
 
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    res = describe_configs_batch(ds.paths, configs, cache_dir=cache_dir, progress=progress, on_error="raise",
-                                 desc="tables 1-2", workers=workers)
+    res = describe_blocks_batch(ds.paths, configs, desc="tables 1-2", **batch)
     timings["tables_s"] = time.perf_counter() - t0
     blocks = _split(res.descriptors, configs, names)
     blocks["mv-sphere"] = blocks["mean-value"]
@@ -181,12 +156,11 @@ def run_benchmark(
     peer_rows: dict[str, dict] = {}
     peer_desc: dict[str, np.ndarray] = {}
     if peers:
-        pcfg = [PeerConfig("shape-dna", 20), PeerConfig("d2", 64)]
+        pcfg = [PeerBlock("shape-dna", est.n_eigenvalues), PeerBlock("d2", est.d2_bins, seed)]
         t1 = time.perf_counter()
-        pres = describe_configs_batch(ds.paths, pcfg, cache_dir=cache_dir, progress=progress, on_error="raise",
-                                      desc="peers", workers=workers)
+        pres = describe_blocks_batch(ds.paths, pcfg, desc="peers", **batch)
         timings["peers_s"] = time.perf_counter() - t1
-        peer_desc = _split(pres.descriptors, pcfg, [c.name for c in pcfg])
+        peer_desc = _split(pres.descriptors, pcfg, [c.family for c in pcfg])
         peer_rows = {k: _stats(v, labels) for k, v in peer_desc.items()}
     timings["total_s"] = time.perf_counter() - t0
 
@@ -195,7 +169,8 @@ def run_benchmark(
         "classes": len(set(labels)),
         "data": str(ds.root) if getattr(ds, "root", None) else str(data),
         "tolerance": tolerance,
-        "shepard_samples": shepard_samples,
+        "shepard_samples": est.samples,
+        "random_state": seed,
         "projection_rays": sphere.n_vertices,
         "N": sphere.n_harmonics,
         "version": __version__,
@@ -203,7 +178,7 @@ def run_benchmark(
         "timings": {k: round(v, 2) for k, v in timings.items()},
         "peak_rss_mib": round(_peak_rss_mib(), 1),
         "cpu_count": os.cpu_count(),
-        "workers": workers,
+        "workers": est.n_jobs,
         "python": platform.python_version(),
     }
     result = {"table1": rows1, "table2": rows2, "peers": peer_rows, "leave_one_template_out": loo,
@@ -310,7 +285,7 @@ def _tables_md(result: dict) -> str:
         "",
         f"**Set-up.** N = {m['N']} coefficients per template; Euclidean distance; leave-one-out queries. "
         f"Projection: {m['projection_rays']} rays (the sphere template's vertices), a missed ray gets 0 "
-        f"(Saupe–Vranić). Shepard: {m['shepard_samples']} area-uniform samples per model (seed 0). "
+        f"(Saupe–Vranić). Shepard: {m['shepard_samples']} area-uniform samples per model (seed {m['random_state']}). "
         f"Mean-value: {'exact' if not m['tolerance'] else 'far-field, tolerance ' + str(m['tolerance'])}.",
         "",
     ]

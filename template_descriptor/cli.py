@@ -13,21 +13,19 @@ failed writes the good ones and exits with status 1.
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import os
 import re
 import sys
 from pathlib import Path
 
-from . import __version__
+from . import __version__, cli_benchmark, cli_templates
 from .errors import TemplateDescriptorError
+from .params import TemplateDescriptor
 
 log = logging.getLogger("template_descriptor")
 
 __all__ = ["main", "build_parser", "collect_mesh_paths"]
-
-_SUBCOMMAND_MODULES = ("cli_templates", "cli_benchmark")
 
 
 def _natural_key(p: Path):
@@ -55,54 +53,17 @@ def collect_mesh_paths(inputs: list[str]) -> list[Path]:
     return out
 
 
-def _split_templates(values: list[str] | None) -> list[str]:
-    names: list[str] = []
-    for v in values or ["sphere"]:
-        names.extend(s for s in v.split(",") if s)
-    return names
-
-
-def add_mapping_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared by the commands that compute descriptors."""
-    from .descriptor import DEFAULT_SHEPARD_SAMPLES, MAPPINGS
-
-    p.add_argument("--template", "-t", action="append", metavar="NAME_OR_FILE",
-                   help="template name or mesh file; repeat or comma-separate for several (default: sphere)")
-    p.add_argument("--mapping", "-m", choices=MAPPINGS, default="mean-value", help="mapping scheme (default: mean-value)")
-    p.add_argument("--alpha", type=float, default=2.0, help="Shepard exponent α (default: 2)")
-    p.add_argument("--samples", type=int, default=DEFAULT_SHEPARD_SAMPLES,
-                   help=f"Shepard surface samples per model (default: {DEFAULT_SHEPARD_SAMPLES})")
-    p.add_argument("--seed", type=int, default=0, help="seed of the Shepard samples (default: 0)")
-    p.add_argument("--tolerance", type=float, default=0.0,
-                   help="mean-value far-field tolerance, relative; 0 = exact (default: 0)")
-    p.add_argument("--harmonics", "-N", type=int, default=20, help="coefficients per template, N (default: 20)")
-
-
-def _templates_from_args(args):
-    from .template import Template
-
-    return [Template.load(t, n_harmonics=args.harmonics) for t in _split_templates(args.template)]
-
-
 def _cmd_describe(args) -> int:
-    from .descriptor import describe_many
-    from .storage import save_descriptors
+    from .storage import default_cache_dir, save_descriptors
 
-    if args.tolerance < 0:
-        raise TemplateDescriptorError(f"--tolerance must be >= 0, got {args.tolerance}")
-    templates = _templates_from_args(args)
+    est = TemplateDescriptor.from_args(args)  # every value checked before any work
+    est.template_objects()  # a template that cannot be loaded fails now, not after the batch
     paths = collect_mesh_paths(args.inputs)
     if not paths:
         raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
-    from .storage import default_cache_dir
-
     cache = None if args.no_cache else (args.cache or default_cache_dir() / "descriptors")
-    res = describe_many(paths, templates, args.mapping, alpha=args.alpha, n_samples=args.samples, seed=args.seed,
-                        tolerance=args.tolerance, cache_dir=cache, progress=not args.no_progress,
-                        workers=args.workers)
-    params = dict(alpha=args.alpha, n_samples=args.samples, seed=args.seed, tolerance=args.tolerance)
-    save_descriptors(args.out, res.descriptors, res.names, templates=[t.name for t in templates],
-                     mapping=args.mapping, N=args.harmonics, failures=res.failures, params=params)
+    res = est.describe_batch(paths, cache_dir=cache)
+    save_descriptors(args.out, res, est)
     for name, reason in res.failures:
         print(f"error: {name}: {reason}", file=sys.stderr)
     print(f"wrote {len(res.names)} descriptors ({res.descriptors.shape[1]} values each) to {args.out}"
@@ -113,7 +74,7 @@ def _cmd_describe(args) -> int:
 def _cmd_demo(args) -> int:
     from .demo import run_demo
 
-    return run_demo(templates=_split_templates(args.template), mapping=args.mapping, progress=not args.no_progress)
+    return run_demo(TemplateDescriptor.from_args(args))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,31 +88,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("describe", help="compute descriptors of meshes or folders of meshes")
     p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
-    add_mapping_arguments(p)
+    TemplateDescriptor.add_arguments(p)
     p.add_argument("--out", "-o", required=True, help="output .npz file")
     p.add_argument("--cache", metavar="DIR",
                    help="per-model cache folder, so an interrupted run resumes and reruns skip finished models "
                         "(default: $TEMPLATE_DESCRIPTOR_CACHE or ~/.cache/template-descriptor/descriptors)")
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
-    p.add_argument("--workers", "-j", type=int, default=1,
-                   help="processes, one model each (default 1: one model at a time on all cores)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_describe)
 
     p = sub.add_parser("demo", help="describe the bundled sample and print a leave-one-out nearest-neighbour table")
-    p.add_argument("--template", "-t", action="append", metavar="NAME_OR_FILE")
-    p.add_argument("--mapping", "-m", default="mean-value")
-    p.add_argument("--no-progress", action="store_true")
+    TemplateDescriptor.add_arguments(p, only=("templates", "mapping", "tolerance", "verbose"))
     p.set_defaults(func=_cmd_demo)
 
-    for mod in _SUBCOMMAND_MODULES:
-        try:
-            m = importlib.import_module(f".{mod}", __package__)
-        except ModuleNotFoundError as exc:
-            if exc.name != f"{__package__}.{mod}":
-                raise
-            continue
-        m.register(sub)
+    for module in (cli_templates, cli_benchmark):
+        module.register(sub)
     return parser
 
 

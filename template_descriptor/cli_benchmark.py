@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+from .params import TemplateDescriptor
+
 __all__ = ["register"]
 
 
@@ -14,9 +16,8 @@ def _cmd_benchmark(args) -> int:
         import shutil
 
         shutil.rmtree(args.cache, ignore_errors=True)
-    res = run_benchmark(args.data, args.out, cache_dir=None if args.no_cache else args.cache,
-                        tolerance=args.tolerance, shepard_samples=args.samples, peers=not args.no_peers,
-                        progress=not args.no_progress, limit=args.limit, workers=args.workers)
+    res = run_benchmark(args.data, args.out, params=TemplateDescriptor.from_args(args),
+                        cache_dir=None if args.no_cache else args.cache, peers=not args.no_peers, limit=args.limit)
     sys.stdout.write((__import__("pathlib").Path(args.out) / "tables.md").read_text())
     t = res["meta"]["timings"]
     print(f"\nwrote {args.out}/benchmark.json, tables.md, figure2.png, precision_recall.png "
@@ -25,8 +26,6 @@ def _cmd_benchmark(args) -> int:
 
 
 def register(sub) -> None:
-    from .descriptor import DEFAULT_SHEPARD_SAMPLES
-
     p = sub.add_parser("benchmark", help="reproduce the paper's Tables 1-2 and Figure 2, with peers")
     p.add_argument("--data", default=None,
                    help="benchmark folder (meshes + .cla); default ../shared/data/watertight or $TEMPLATE_DESCRIPTOR_DATA")
@@ -34,11 +33,7 @@ def register(sub) -> None:
     p.add_argument("--cache", default=".cache/benchmark", help="descriptor cache folder (default: .cache/benchmark)")
     p.add_argument("--no-cache", action="store_true", help="compute everything, cache nothing")
     p.add_argument("--clean-cache", action="store_true", help="empty the cache first (a run from a clean cache)")
-    p.add_argument("--tolerance", type=float, default=0.0, help="mean-value far-field tolerance (0 = exact)")
-    p.add_argument("--samples", type=int, default=DEFAULT_SHEPARD_SAMPLES, help="Shepard samples per model")
+    TemplateDescriptor.add_arguments(p, only=("tolerance", "samples", "n_jobs", "verbose"))
     p.add_argument("--no-peers", action="store_true", help="skip Shape-DNA and D2")
     p.add_argument("--limit", type=int, default=None, help="first LIMIT models only (smoke test)")
-    p.add_argument("--workers", "-j", type=int, default=1,
-                   help="processes, one model each (default 1: one model at a time on all cores)")
-    p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_benchmark)

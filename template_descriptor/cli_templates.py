@@ -16,6 +16,7 @@ import argparse
 import sys
 
 from .errors import TemplateDescriptorError
+from .params import TemplateDescriptor
 
 __all__ = ["register"]
 
@@ -43,7 +44,8 @@ def _need_out_or_display(args, what: str) -> bool:
 def _cmd_make(args) -> int:
     from .template_make import make_template, save_template
 
-    T, info = make_template(args.model, vertices=args.vertices, name=args.name, rotate=args.rotate, seed=args.seed)
+    T, info = make_template(args.model, vertices=args.vertices, name=args.name, rotate=args.rotate,
+                             seed=args.random_state)
     off = save_template(args.out, T, info)
     n_try = len(info["attempts"])
     print(f"wrote {off} and {off.with_suffix('.json').name}: {T.n_vertices} vertices, {T.n_faces} faces "
@@ -79,7 +81,7 @@ def _cmd_show(args) -> int:
     from .template import Template
 
     idx = parse_indices(args.eigenfunctions) if args.eigenfunctions else []
-    n = max([args.harmonics, *idx])
+    n = max([args.n_coefficients, *idx])
     T = Template.load(args.name, n_harmonics=n)
     rep = edge_manifold_report(T.faces)
     defects = ", ".join(f"{v} {k}" for k, v in rep.items() if v) or "none"
@@ -91,7 +93,7 @@ def _cmd_show(args) -> int:
         f"mesh       {T.n_vertices} vertices, {T.faces.shape[0]} faces; closed-manifold defects: {defects}",
         f"rotation   {info.get('rotation') or 'none'}",
         f"min |v|    {float(np.linalg.norm(T.vertices, axis=1).min()):.4f}  (where f_T is smallest)",
-        f"lambda     " + " ".join(f"{x:.4f}" for x in T.eigenvalues[: args.harmonics]),
+        f"lambda     " + " ".join(f"{x:.4f}" for x in T.eigenvalues[: args.n_coefficients]),
     ]
     print("\n".join(lines))
     if idx:
@@ -109,13 +111,13 @@ def _cmd_show(args) -> int:
 def _cmd_render(args) -> int:
     from .render import render_mapping
 
+    est = TemplateDescriptor.from_args(args)
+    if len(est.templates) != 1:
+        raise TemplateDescriptorError(f"render draws one template; got {len(est.templates)} ({', '.join(est.templates)})")
     interactive = _need_out_or_display(args, "view")
-    opts = {}
-    if args.mapping == "shepard":
-        opts = dict(alpha=args.alpha, n_samples=args.samples, seed=args.seed)
-    elif args.mapping == "mean-value":
-        opts = dict(tolerance=args.tolerance)
-    res = render_mapping(args.mesh, args.template, args.mapping, out=args.out, interactive=interactive, **opts)
+    opts = {k: getattr(est, k) for k in ("alpha", "samples", "random_state", "tolerance")}
+    res = render_mapping(args.mesh, est.template_objects()[0], est.mapping, out=args.out, interactive=interactive,
+                         **opts)
     if interactive:
         res.show()
     else:
@@ -128,7 +130,6 @@ def _cmd_render(args) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``template`` and ``render`` subcommands to the main parser."""
-    from .descriptor import DEFAULT_SHEPARD_SAMPLES, MAPPINGS
     from .template_make import DEFAULT_VERTICES
 
     tp = subparsers.add_parser("template", help="make, list and inspect templates")
@@ -146,7 +147,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", "-o", default=".", help="output folder (default: current folder)")
     p.add_argument("--rotate", metavar="AXIS:DEGREES",
                    help="rotation after normalization, e.g. x:90 or x:90,z:-30 (default: none)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the perturbed retries (default: 0)")
+    TemplateDescriptor.add_arguments(p, only=("random_state",))  # seeds the perturbed retries
     p.set_defaults(func=_cmd_make)
 
     p = tsub.add_parser("list", help="the bundled templates: name, source, vertex count")
@@ -159,17 +160,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--eigenfunctions", "-e", metavar="RANGE",
                    help="draw these eigenfunctions (1-based), e.g. 1-8 or 2,5,9")
     p.add_argument("--out", "-o", help="PNG file (default: an interactive window, where there is a display)")
-    p.add_argument("--harmonics", "-N", type=int, default=20, help="eigenvalues to print (default: 20)")
+    TemplateDescriptor.add_arguments(p, only=("n_coefficients",))
     p.set_defaults(func=_cmd_show)
 
     p = subparsers.add_parser("render", help="picture of a model's f, and f_hat and g = f_hat / f_T on a template")
     p.add_argument("mesh", metavar="MESH", help="model mesh file (it is normalized first)")
-    p.add_argument("--template", "-t", default="sphere", metavar="NAME_OR_FILE", help="template (default: sphere)")
-    p.add_argument("--mapping", "-m", choices=MAPPINGS, default="mean-value", help="mapping scheme (default: mean-value)")
+    TemplateDescriptor.add_arguments(p, only=("templates", "mapping", "alpha", "samples", "random_state", "tolerance"))
     p.add_argument("--out", "-o", help="PNG file (default: an interactive window, where there is a display)")
-    p.add_argument("--alpha", type=float, default=2.0, help="Shepard exponent (default: 2)")
-    p.add_argument("--samples", type=int, default=DEFAULT_SHEPARD_SAMPLES,
-                   help=f"Shepard samples (default: {DEFAULT_SHEPARD_SAMPLES})")
-    p.add_argument("--seed", type=int, default=0, help="Shepard sample seed (default: 0)")
-    p.add_argument("--tolerance", type=float, default=0.0, help="mean-value far-field tolerance (default: 0 = exact)")
     p.set_defaults(func=_cmd_render)

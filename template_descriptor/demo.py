@@ -7,23 +7,30 @@ import time
 
 import numpy as np
 
+from .params import TemplateDescriptor
+
 __all__ = ["run_demo"]
 
 
-def run_demo(templates: list[str] | None = None, mapping: str = "mean-value", progress: bool = True,
-             out=sys.stdout) -> int:
+def run_demo(est: TemplateDescriptor | None = None, out=sys.stdout) -> int:
     """Describe the bundled sample (2 models per Watertight class) and print LOO retrieval.
+
+    Parameters
+    ----------
+    est : TemplateDescriptor, optional
+        The descriptor's parameters (default: the sphere template, mean-value).
+    out : text stream
 
     Returns 0 (the exit status of ``template-descriptor demo``).
     """
     from .datasets import Dataset
-    from .descriptor import describe_many
     from .retrieval import distance_matrix, retrieval_stats
 
-    templates = templates or ["sphere"]
+    est = est or TemplateDescriptor()
+    templates, mapping = [t.name for t in est.template_objects()], est.mapping
     ds = Dataset.sample()
     t0 = time.perf_counter()
-    res = describe_many(ds.paths, templates, mapping, progress=progress, on_error="raise")
+    res = est.describe_batch(ds.paths, on_error="raise")
     dt = time.perf_counter() - t0
     labels = list(ds.labels)
     D = distance_matrix(res.descriptors)

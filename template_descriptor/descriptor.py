@@ -1,4 +1,4 @@
-"""The descriptor: selection → mapping → expansion, for one template or several.
+"""The descriptor: selection → mapping → expansion, for one template or several, and the peer families.
 
 For a model S and a template T (paper §2):
 
@@ -11,50 +11,31 @@ For a model S and a template T (paper §2):
    g ≡ 1 gives (1, 0, …, 0) (signal processing).
 
 Descriptors for several templates are concatenated in the given order; the
-per-template scale makes their blocks comparable.
+per-template scale makes their blocks comparable.  Each template (or peer
+family: Shape-DNA, D2) is one *block*: an object with ``family``, ``tag``,
+``width``, ``params()`` and ``compute(S)``, built from a
+:class:`~template_descriptor.params.TemplateDescriptor` by :func:`family_blocks`.
+Batches (cache, workers, failures) are in :mod:`template_descriptor.batch`.
 """
 
 from __future__ import annotations
 
 import logging
-import os
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Iterable, Sequence
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from .errors import TemplateDescriptorError
 from .features import get_feature
-from .mesh import Mesh, load_mesh, normalize, require_closed_manifold, warn_if_several_pieces
+from .mesh import Mesh, require_closed_manifold
+from .params import MAPPINGS, TemplateDescriptor, block_params, param
 from .template import Template
 
 log = logging.getLogger(__name__)
 
-__all__ = [
-    "MAPPINGS",
-    "DEFAULT_SHEPARD_SAMPLES",
-    "map_feature",
-    "describe",
-    "describe_many",
-    "resolve_templates",
-    "Config",
-    "describe_configs",
-    "describe_configs_batch",
-    "BatchResult",
-]
-
-#: The mapping schemes, by the names used in the API and the CLI.
-MAPPINGS = ("mean-value", "shepard", "projection")
-
-#: Area-uniform samples per model for Shepard interpolation (seeded).
-DEFAULT_SHEPARD_SAMPLES = 20_000
-
-
-def _check_mapping(mapping: str) -> str:
-    if mapping not in MAPPINGS:
-        raise ValueError(f"unknown mapping {mapping!r}; choose one of {', '.join(MAPPINGS)}")
-    return mapping
+__all__ = ["MAPPINGS", "map_feature", "describe", "TemplateBlock", "PeerBlock", "family_blocks", "family_columns",
+           "describe_blocks"]
 
 
 def map_feature(
@@ -62,10 +43,10 @@ def map_feature(
     template: Template,
     mapping: str = "mean-value",
     *,
-    alpha: float = 2.0,
-    n_samples: int = DEFAULT_SHEPARD_SAMPLES,
-    seed: int = 0,
-    tolerance: float = 0.0,
+    alpha: float = param("alpha").default,
+    samples: int = param("samples").default,
+    random_state: int = param("random_state").default,
+    tolerance: float = param("tolerance").default,
     feature: str = "distance",
 ) -> np.ndarray:
     """The mapped feature f̂ on the template's vertices.
@@ -78,17 +59,13 @@ def map_feature(
     mapping : {"mean-value", "shepard", "projection"}
         ``"mean-value"``: f at S's vertices, mean-value interpolated at T's
         vertices (S must be closed and edge-manifold).
-        ``"shepard"``: f at ``n_samples`` area-uniform samples (seeded by
-        ``seed``), Shepard-interpolated with weights |p - p_i|^-alpha.
+        ``"shepard"``: f at ``samples`` area-uniform samples (seeded by
+        ``random_state``), Shepard-interpolated with weights |p - p_i|^-alpha.
         ``"projection"``: along the ray from the origin through each template
         vertex, the distance to the farthest intersection with S (0 where the
         ray misses S; Saupe–Vranić 2001).  Uses the feature |p| by definition.
-    alpha : float, default 2
-        Shepard exponent α.
-    n_samples, seed : int
-        Shepard sample count and seed.
-    tolerance : float, default 0
-        Mean-value far-field tolerance (0 = exact).
+    alpha, samples, random_state, tolerance
+        As in :class:`~template_descriptor.params.TemplateDescriptor`.
     feature : str, default "distance"
         Feature name in :data:`template_descriptor.features.FEATURES`.
 
@@ -98,42 +75,23 @@ def map_feature(
     """
     from . import mapping as mp
 
-    _check_mapping(mapping)
+    mapping = param("mapping").check(mapping)
     f = get_feature(feature)
     P = template.vertices
     if mapping == "mean-value":
         require_closed_manifold(S, purpose="mean-value interpolation")
         return mp.mean_value_interpolation(S.vertices, S.faces, f(S.vertices), P, tolerance=tolerance)
     if mapping == "shepard":
-        samples, _ = mp.sample_surface(S.vertices, S.faces, int(n_samples), seed=seed)
-        return mp.shepard_interpolation(samples, f(samples), P, alpha=alpha)
+        pts, _ = mp.sample_surface(S.vertices, S.faces, int(samples), seed=random_state)
+        return mp.shepard_interpolation(pts, f(pts), P, alpha=alpha)
     if feature != "distance":
         raise ValueError("mapping='projection' is defined for the distance feature only")
     return mp.ray_projection(S.vertices, S.faces, P)
 
 
-def resolve_templates(templates: Template | str | Sequence[Template | str]) -> list[Template]:
-    """Templates from names, paths or :class:`Template` objects (one or a list)."""
-    if isinstance(templates, (Template, str, os.PathLike)):
-        templates = [templates]
-    out = [t if isinstance(t, Template) else Template.load(t) for t in templates]
-    if not out:
-        raise ValueError("at least one template is needed")
-    return out
-
-
-def describe(
-    mesh: Mesh,
-    templates: Template | str | Sequence[Template | str] = "sphere",
-    mapping: str = "mean-value",
-    *,
-    alpha: float = 2.0,
-    n_samples: int = DEFAULT_SHEPARD_SAMPLES,
-    seed: int = 0,
-    tolerance: float = 0.0,
-    normalized: bool = False,
-) -> np.ndarray:
-    """The template based shape descriptor of a model.
+def describe(mesh: Mesh, templates: Any = "sphere", mapping: str = "mean-value", *, normalized: bool = False,
+             **params: Any) -> np.ndarray:
+    """The template based shape descriptor of a model: the one-call form of :class:`TemplateDescriptor`.
 
     Parameters
     ----------
@@ -142,16 +100,19 @@ def describe(
     templates : Template, name, path, or a list of them, default "sphere"
         One template gives N coefficients; k templates give their N-blocks
         concatenated in order.
-    mapping, alpha, n_samples, seed, tolerance
-        See :func:`map_feature`.
+    mapping : {"mean-value", "shepard", "projection"}
     normalized : bool, default False
         Skip normalization because ``mesh`` is already normalized.
+    **params
+        Any other parameter of :class:`~template_descriptor.params.TemplateDescriptor`
+        (``alpha``, ``samples``, ``tolerance``, ``random_state``, ``families``, …).
 
     Returns
     -------
-    FV : (N·k,) float64
-        For each template, scale · (gᵀ R φ_1, …, gᵀ R φ_N) with g = f̂ / f_T.
-        The template described against itself gives (1, 0, …, 0).
+    FV : (d,) float64
+        For each template, scale · (gᵀ R φ_1, …, gᵀ R φ_N) with g = f̂ / f_T
+        (then the other families, if asked for).  The template described
+        against itself gives (1, 0, …, 0).
 
     Notes
     -----
@@ -166,35 +127,34 @@ def describe(
     >>> bool(abs(FV[0] - 1) < 1e-9 and abs(FV[1:]).max() < 1e-9)
     True
     """
-    _check_mapping(mapping)
-    if not isinstance(mesh, Mesh):
-        raise TypeError(f"describe() needs a Mesh, got {type(mesh).__name__}; use load_mesh(path) or Mesh(V, F)")
-    warn_if_several_pieces(mesh)
-    S = mesh if normalized else normalize(mesh)
-    configs = [Config(T, mapping, alpha, n_samples, seed, tolerance) for T in resolve_templates(templates)]
-    return np.concatenate(describe_configs(S, configs))
+    est = TemplateDescriptor(templates=templates, mapping=mapping, verbose=False, **params)
+    return est.describe_one(mesh, normalized=normalized)
 
 
-# ---------------------------------------------------------------------- batches
+# ---------------------------------------------------------------------- blocks
 
 
 @dataclass(frozen=True)
-class Config:
-    """One descriptor block to compute: a template, a mapping and its parameters."""
+class TemplateBlock:
+    """One template's block of the descriptor: a template, a mapping and its parameters.
+
+    Mean-value blocks with the same tolerance are evaluated together by :func:`describe_blocks`
+    (``mean_value_tolerance`` says which can be); the others use :meth:`compute`.
+    """
 
     template: Template
     mapping: str = "mean-value"
-    alpha: float = 2.0
-    n_samples: int = DEFAULT_SHEPARD_SAMPLES
-    seed: int = 0
-    tolerance: float = 0.0
+    alpha: float = param("alpha").default
+    samples: int = param("samples").default
+    random_state: int = param("random_state").default
+    tolerance: float = param("tolerance").default
+
+    family = "template"
 
     def params(self) -> dict:
         """The parameters that identify this block in the cache."""
-        from .storage import cache_params
-
-        return cache_params(self.mapping, dict(alpha=self.alpha, n_samples=self.n_samples, seed=self.seed,
-                                               tolerance=self.tolerance))
+        return block_params(self.mapping, dict(alpha=self.alpha, samples=self.samples,
+                                               random_state=self.random_state, tolerance=self.tolerance))
 
     @property
     def tag(self) -> str:
@@ -204,230 +164,111 @@ class Config:
     def width(self) -> int:
         return self.template.n_harmonics
 
-    def compute(self, S: Mesh) -> np.ndarray:
-        """The block for a normalized model S: scale · (gᵀ R φ_i), g = f̂ / f_T."""
-        f_hat = map_feature(S, self.template, self.mapping, alpha=self.alpha, n_samples=self.n_samples,
-                            seed=self.seed, tolerance=self.tolerance)
+    @property
+    def mean_value_tolerance(self) -> float | None:
+        return self.tolerance if self.mapping == "mean-value" else None
+
+    def finish(self, f_hat: np.ndarray) -> np.ndarray:
+        """The block from f̂ on the template's vertices: scale · (gᵀ R φ_i), g = f̂ / f_T."""
         return self.template.expand(f_hat / self.template.f_T)
 
+    def compute(self, S: Mesh) -> np.ndarray:
+        """The block for a normalized model S."""
+        return self.finish(map_feature(S, self.template, self.mapping, alpha=self.alpha, samples=self.samples,
+                                       random_state=self.random_state, tolerance=self.tolerance))
 
-def describe_configs(S: Mesh, configs: Sequence[Config]) -> list[np.ndarray]:
-    """Descriptor blocks of a normalized model for several configurations.
 
-    Mean-value configurations with the same tolerance are evaluated in one
-    kernel call on the stacked vertices of their templates (the per-vertex
-    set-up of the model is then shared); the others go through
-    :func:`map_feature`.
+@dataclass(frozen=True)
+class PeerBlock:
+    """A peer family's block (Shape-DNA or D2, :mod:`template_descriptor.peers`), computed on the normalized model.
+
+    Both peers are invariant to similarity transforms, so normalizing first changes nothing but rounding.
+    """
+
+    family: str
+    width: int
+    random_state: int = param("random_state").default
+
+    mean_value_tolerance = None
+
+    @property
+    def tag(self) -> str:
+        return f"peer:{self.family}"
+
+    def params(self) -> dict:
+        width = {"shape-dna": "n_eigenvalues", "d2": "d2_bins"}[self.family]
+        return block_params(self.family, {width: self.width, "random_state": self.random_state})
+
+    def compute(self, S: Mesh) -> np.ndarray:
+        from .peers import d2_histogram, shape_dna
+
+        if self.family == "shape-dna":
+            return shape_dna(S, n=self.width)
+        return d2_histogram(S, bins=self.width, seed=self.random_state)
+
+
+def family_blocks(est: TemplateDescriptor) -> list:
+    """The blocks of a parameter object, family by family in ``est.families`` order."""
+    out: list = []
+    for fam in est.families:
+        if fam == "template":
+            out += [TemplateBlock(T, est.mapping, est.alpha, est.samples, est.random_state, est.tolerance)
+                    for T in est.template_objects()]
+        elif fam == "shape-dna":
+            out.append(PeerBlock("shape-dna", est.n_eigenvalues, est.random_state))
+        else:
+            out.append(PeerBlock("d2", est.d2_bins, est.random_state))
+    return out
+
+
+def family_columns(blocks: Sequence, families: Sequence[str] | None = None) -> dict[str, slice]:
+    """The columns of each family in a row that concatenates ``blocks`` (families in block order by default)."""
+    names = list(families) if families is not None else list(dict.fromkeys(b.family for b in blocks))
+    cols, start = {}, 0
+    for fam in names:
+        w = sum(b.width for b in blocks if b.family == fam)
+        cols[fam] = slice(start, start + w)
+        start += w
+    return cols
+
+
+def describe_blocks(S: Mesh, blocks: Sequence) -> list[np.ndarray]:
+    """The blocks of a normalized model.
+
+    Mean-value blocks with the same tolerance are evaluated in one kernel call on the stacked
+    vertices of their templates (the per-vertex set-up of the model is then shared); the others
+    go through their ``compute``.
 
     Parameters
     ----------
     S : Mesh
         The model, already normalized.
-    configs : sequence of Config
-        Or any objects with ``tag``, ``width``, ``params()`` and
-        ``compute(S)`` (e.g. the peers of the benchmark).
+    blocks : sequence
+        :class:`TemplateBlock`, :class:`PeerBlock`, or any object with ``tag``, ``width``,
+        ``params()``, ``compute(S)`` and ``mean_value_tolerance`` (None, or a tolerance together
+        with ``template`` and ``finish(f_hat)``).
 
     Returns
     -------
-    list of (N_j,) arrays, one per configuration, in order.
+    list of (width_j,) arrays, one per block, in order.
     """
     from . import mapping as mp
 
-    out: list[np.ndarray | None] = [None] * len(configs)
-    mv = [i for i, c in enumerate(configs) if isinstance(c, Config) and c.mapping == "mean-value"]
+    out: list[np.ndarray | None] = [None] * len(blocks)
+    mv = [i for i, b in enumerate(blocks) if b.mean_value_tolerance is not None]
     if mv:
         require_closed_manifold(S, purpose="mean-value interpolation")
         f = get_feature("distance")(S.vertices)
-        for tol in sorted({configs[i].tolerance for i in mv}):
-            idx = [i for i in mv if configs[i].tolerance == tol]
-            P = np.vstack([configs[i].template.vertices for i in idx])
+        for tol in sorted({blocks[i].mean_value_tolerance for i in mv}):
+            idx = [i for i in mv if blocks[i].mean_value_tolerance == tol]
+            P = np.vstack([blocks[i].template.vertices for i in idx])
             f_hat = mp.mean_value_interpolation(S.vertices, S.faces, f, P, tolerance=tol)
             start = 0
             for i in idx:
-                T = configs[i].template
-                out[i] = T.expand(f_hat[start:start + T.n_vertices] / T.f_T)
-                start += T.n_vertices
-    for i, c in enumerate(configs):
+                n = blocks[i].template.n_vertices
+                out[i] = blocks[i].finish(f_hat[start:start + n])
+                start += n
+    for i, b in enumerate(blocks):
         if out[i] is None:
-            out[i] = np.asarray(c.compute(S), dtype=np.float64)
+            out[i] = np.asarray(b.compute(S), dtype=np.float64)
     return out  # type: ignore[return-value]
-
-
-@dataclass
-class BatchResult:
-    """What :func:`describe_many` returns.
-
-    Attributes
-    ----------
-    descriptors : (n_ok, N·k) ndarray
-        One row per model that succeeded, in input order.
-    names : list of str
-        Their names (file stems, or ``mesh.name``).
-    failures : list of (name, reason)
-        Models that could not be described, with the error message.
-    cached : int
-        How many rows came entirely from the cache.
-    """
-
-    descriptors: np.ndarray
-    names: list[str]
-    failures: list[tuple[str, str]] = field(default_factory=list)
-    cached: int = 0
-
-
-def _compute_blocks(item, configs) -> tuple[bool, list[np.ndarray] | str]:
-    """Load, check and normalize one model and compute its blocks: (True, blocks) or (False, reason)."""
-    try:
-        M = item if isinstance(item, Mesh) else load_mesh(item)
-        warn_if_several_pieces(M)
-        return True, describe_configs(normalize(M), configs)
-    except TemplateDescriptorError as exc:
-        return False, str(exc)
-
-
-def _worker_init() -> None:
-    """Each worker process computes one model at a time on one thread (no oversubscription)."""
-    import numba
-    from threadpoolctl import threadpool_limits
-
-    numba.set_num_threads(1)
-    threadpool_limits(1)  # BLAS/OpenMP too (the eigensolvers of the peers)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(name)s: %(message)s")
-
-
-def describe_configs_batch(
-    items: Sequence[Mesh | str | os.PathLike],
-    configs: Sequence[Config],
-    *,
-    cache_dir: str | os.PathLike | None = None,
-    progress: bool = True,
-    on_error: str = "collect",
-    desc: str = "describe",
-    workers: int = 1,
-) -> BatchResult:
-    """:func:`describe_configs` over many models, with cache, progress bar and error collection.
-
-    Each row is the concatenation of the configurations' blocks.  A model is
-    loaded and normalized at most once, and not at all when every block is
-    in the cache.  See :func:`describe_many` for the other parameters.
-
-    Parameters
-    ----------
-    workers : int, default 1
-        1: models one after the other, each using every core in the compiled
-        kernels.  k > 1: k processes, one model each on one thread, which also
-        spreads loading and normalization over the cores.  Results are
-        bit-identical either way (every kernel sums in a fixed order).
-    """
-    from tqdm.auto import tqdm
-
-    from .storage import DescriptorCache
-
-    if on_error not in ("collect", "raise"):
-        raise ValueError(f"on_error must be 'collect' or 'raise', got {on_error!r}")
-    if int(workers) < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
-    items = list(items)
-    cache = DescriptorCache(cache_dir) if cache_dir is not None else None
-    n = len(items)
-    blocks: list[list[np.ndarray | None]] = [[None] * len(configs) for _ in range(n)]
-    keys: list[list[str | None]] = [[None] * len(configs) for _ in range(n)]
-    if cache is not None:
-        for i, item in enumerate(items):
-            if isinstance(item, Mesh) or not Path(item).is_file():
-                continue
-            for j, c in enumerate(configs):
-                keys[i][j] = cache.key(Path(item), c.tag, c.params())
-                blocks[i][j] = cache.get(keys[i][j], Path(item), c.width)
-    todo = {i: [j for j in range(len(configs)) if blocks[i][j] is None] for i in range(n)}
-    todo = {i: js for i, js in todo.items() if js}
-    n_cached = n - len(todo)
-    errors: dict[int, str] = {}
-
-    def store(i: int, result: tuple[bool, list[np.ndarray] | str]) -> None:
-        ok, value = result
-        if not ok:
-            name = items[i].name if isinstance(items[i], Mesh) else Path(items[i]).stem
-            if on_error == "raise":
-                raise TemplateDescriptorError(f"{name}: {value}")
-            log.warning("%s: %s", name, value)
-            errors[i] = value  # type: ignore[assignment]
-            return
-        for j, b in zip(todo[i], value):
-            blocks[i][j] = b
-            if keys[i][j] is not None:
-                cache.put(keys[i][j], b, Path(items[i]))
-
-    bar = tqdm(total=n, initial=n_cached, desc=desc, unit="model", disable=not progress, leave=False)
-    order = sorted(todo)
-    if int(workers) == 1 or len(order) < 2:
-        for i in order:
-            store(i, _compute_blocks(items[i], [configs[j] for j in todo[i]]))
-            bar.update()
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init) as pool:
-            futures = [pool.submit(_compute_blocks, items[i], [configs[j] for j in todo[i]]) for i in order]
-            for i, fut in zip(order, futures):
-                store(i, fut.result())
-                bar.update()
-    bar.close()
-
-    rows, names, failures = [], [], []
-    for i, item in enumerate(items):
-        name = item.name if isinstance(item, Mesh) else Path(item).stem
-        if i in errors:
-            failures.append((name, errors[i]))
-        else:
-            rows.append(np.concatenate(blocks[i]))
-            names.append(name)
-    width = sum(c.width for c in configs)
-    D = np.vstack(rows) if rows else np.zeros((0, width))
-    return BatchResult(D, names, failures, n_cached)
-
-
-def describe_many(
-    items: Iterable[Mesh | str | os.PathLike],
-    templates: Template | str | Sequence[Template | str] = "sphere",
-    mapping: str = "mean-value",
-    *,
-    alpha: float = 2.0,
-    n_samples: int = DEFAULT_SHEPARD_SAMPLES,
-    seed: int = 0,
-    tolerance: float = 0.0,
-    cache_dir: str | os.PathLike | None = None,
-    progress: bool = True,
-    on_error: str = "collect",
-    workers: int = 1,
-) -> BatchResult:
-    """Describe many models, with a progress bar, an optional per-model cache and error collection.
-
-    Parameters
-    ----------
-    items : iterable of Mesh or paths
-    templates, mapping, alpha, n_samples, seed, tolerance
-        As in :func:`describe`.
-    cache_dir : path, optional
-        Folder of per-(model, template, mapping, parameters, version) ``.npz``
-        files; models already there are not recomputed (an interrupted run
-        resumes).  Entries are checked before use.
-    progress : bool, default True
-        Show a tqdm progress bar.
-    on_error : {"collect", "raise"}
-        ``"collect"``: record a failing model in ``failures`` and go on;
-        ``"raise"``: raise a :class:`TemplateDescriptorError` naming it.
-    workers : int, default 1
-        Processes (see :func:`describe_configs_batch`); results do not depend on it.
-
-    Returns
-    -------
-    BatchResult
-        Rows equal ``describe(load_mesh(item), templates, mapping, ...)``.
-    """
-    _check_mapping(mapping)
-    configs = [Config(T, mapping, alpha, n_samples, seed, tolerance) for T in resolve_templates(templates)]
-    return describe_configs_batch(list(items), configs, cache_dir=cache_dir, progress=progress,
-                                  on_error=on_error, desc=f"describe ({mapping})", workers=workers)

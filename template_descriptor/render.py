@@ -498,7 +498,7 @@ def render_mapping(
     window_size : (w, h), optional
     off_screen, interactive : see :func:`render_function`.
     **mapping_options
-        Passed to ``map_feature`` (``alpha``, ``n_samples``, ``seed``, ``tolerance``).
+        Passed to ``map_feature`` (``alpha``, ``samples``, ``random_state``, ``tolerance``).
 
     Returns
     -------

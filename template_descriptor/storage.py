@@ -15,12 +15,16 @@ import logging
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import __version__
 from .errors import CacheError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .batch import BatchResult
+    from .params import TemplateDescriptor
 
 log = logging.getLogger(__name__)
 
@@ -29,9 +33,9 @@ __all__ = [
     "file_sha256",
     "default_cache_dir",
     "save_descriptors",
+    "family_key",
     "load_descriptors",
     "DescriptorCache",
-    "cache_params",
 ]
 
 
@@ -74,34 +78,33 @@ def atomic_savez(path: str | os.PathLike, **arrays: Any) -> Path:
     return p
 
 
-def save_descriptors(
-    path: str | os.PathLike,
-    descriptors: np.ndarray,
-    names: list[str],
-    *,
-    templates: list[str],
-    mapping: str,
-    N: int,
-    failures: list[tuple[str, str]] | None = None,
-    params: dict | None = None,
-) -> Path:
-    """Write a descriptor file readable with ``np.load(path, allow_pickle=False)``.
+def family_key(family: str) -> str:
+    """The ``.npz`` key of one family's descriptors: ``family_template``, ``family_shape_dna``, ``family_d2``."""
+    return "family_" + family.replace("-", "_")
 
-    Fields: ``descriptors`` (n × N·k float64), ``names`` (n, unicode),
-    ``templates`` (k, unicode), ``mapping`` (str), ``N`` (int),
-    ``version`` (str), ``params`` (JSON str), ``failed_names`` and
-    ``failed_reasons`` (unicode, possibly empty).
+
+def save_descriptors(path: str | os.PathLike, result: "BatchResult", est: "TemplateDescriptor") -> Path:
+    """Write a batch's descriptors, readable with ``np.load(path, allow_pickle=False)``.
+
+    Fields: ``descriptors`` (n × d float64, every family concatenated), one ``family_<name>`` array
+    per family (:func:`family_key`), ``families``, ``names`` (n, unicode), ``templates`` (k, unicode),
+    ``mapping`` (str), ``N`` (int), ``version`` (str), ``params`` (JSON str of
+    :meth:`TemplateDescriptor.identity`), ``failed_names`` and ``failed_reasons`` (unicode, possibly empty).
     """
-    failures = failures or []
+    failures = result.failures or []
+    families = {family_key(f): np.asarray(result.family(f), dtype=np.float64) for f in result.family_columns}
     return atomic_savez(
         path,
-        descriptors=np.asarray(descriptors, dtype=np.float64),
-        names=np.array(names, dtype=np.str_).reshape(-1),
-        templates=np.array(templates, dtype=np.str_),
-        mapping=np.array(mapping),
-        N=np.array(int(N)),
+        descriptors=np.asarray(result.descriptors, dtype=np.float64),
+        **families,
+        families=np.array(list(result.family_columns), dtype=np.str_),
+        names=np.array(result.names, dtype=np.str_).reshape(-1),
+        templates=np.array([t.name for t in est.template_objects()] if "template" in est.families else [],
+                           dtype=np.str_),
+        mapping=np.array(est.mapping),
+        N=np.array(int(est.n_coefficients)),
         version=np.array(__version__),
-        params=np.array(json.dumps(params or {}, sort_keys=True)),
+        params=np.array(json.dumps(est.identity(), sort_keys=True)),
         failed_names=np.array([f[0] for f in failures], dtype=np.str_).reshape(-1),
         failed_reasons=np.array([f[1] for f in failures], dtype=np.str_).reshape(-1),
     )
@@ -118,12 +121,6 @@ def load_descriptors(path: str | os.PathLike) -> dict:
         out["N"] = int(out["N"])
     out["names"] = [str(s) for s in out.get("names", [])]
     return out
-
-
-def cache_params(mapping: str, params: dict) -> dict:
-    """The parameters that matter for a mapping (others do not split the cache)."""
-    keep = {"mean-value": ("tolerance",), "shepard": ("alpha", "n_samples", "seed"), "projection": ()}[mapping]
-    return {"mapping": mapping, **{k: params[k] for k in keep}}
 
 
 class DescriptorCache:

@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from template_descriptor import Template, describe
-from template_descriptor.descriptor import Config, describe_configs, describe_many, map_feature
+from template_descriptor import TemplateDescriptor
+from template_descriptor.descriptor import TemplateBlock, describe_blocks, map_feature
 from template_descriptor.errors import MeshError
 from template_descriptor.mesh import Mesh, load_mesh, normalize, sphere_mesh
 
@@ -74,25 +75,26 @@ def test_unknown_mapping(model, sphere_T):
         describe(model, sphere_T, "nearest")
 
 
-def test_describe_configs_groups_mean_value(model, sphere_T):
+def test_describe_blocks_groups_mean_value(model, sphere_T):
     S = normalize(model)
     other = Template(normalize(sphere_mesh(300)), "s300", n_harmonics=6)
-    cfgs = [Config(sphere_T), Config(sphere_T, "shepard", alpha=1.0), Config(other)]
-    blocks = describe_configs(S, cfgs)
+    cfgs = [TemplateBlock(sphere_T), TemplateBlock(sphere_T, "shepard", alpha=1.0), TemplateBlock(other)]
+    blocks = describe_blocks(S, cfgs)
     for c, b in zip(cfgs, blocks):
         np.testing.assert_allclose(b, c.compute(S), rtol=1e-12, atol=1e-14)
 
 
-def test_describe_many_with_cache(tmp_path, sphere_T):
+def test_describe_batch_with_cache(tmp_path, sphere_T):
     from template_descriptor.datasets import Dataset
 
     paths = Dataset.sample().paths[:3]
     bad = tmp_path / "broken.off"
     bad.write_text("OFF\n3 1 0\n0 0 0\n")
-    first = describe_many([*paths, bad], sphere_T, cache_dir=tmp_path / "c", progress=False)
+    est = TemplateDescriptor(templates=sphere_T, verbose=False)
+    first = est.describe_batch([*paths, bad], cache_dir=tmp_path / "c")
     assert first.names == [p.stem for p in paths] and first.failures[0][0] == "broken"
     assert first.cached == 0
-    second = describe_many(paths, sphere_T, cache_dir=tmp_path / "c", progress=False)
+    second = est.describe_batch(paths, cache_dir=tmp_path / "c")
     assert second.cached == 3
     np.testing.assert_array_equal(first.descriptors, second.descriptors)
     np.testing.assert_allclose(first.descriptors[0], describe(load_mesh(paths[0]), sphere_T), rtol=1e-12)
@@ -102,7 +104,8 @@ def test_workers_give_identical_results(sphere_T):
     from template_descriptor.datasets import Dataset
 
     paths = Dataset.sample().paths[:4]
-    one = describe_many(paths, [sphere_T, "hand"], progress=False)
-    two = describe_many(paths, [sphere_T, "hand"], progress=False, workers=2)
+    est = TemplateDescriptor(templates=[sphere_T, "hand"], verbose=False)
+    one = est.describe_batch(paths)
+    two = est.set_params(n_jobs=2).describe_batch(paths)
     np.testing.assert_array_equal(one.descriptors, two.descriptors)
     assert one.names == two.names

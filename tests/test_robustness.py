@@ -161,16 +161,16 @@ def test_deterministic_across_runs_and_threads(tmp_path):
 
 
 def test_cache_entries_are_checked(tmp_path):
-    from template_descriptor.descriptor import describe_many
+    from template_descriptor import TemplateDescriptor
 
     paths = Dataset.sample().paths[:2]
     cache = tmp_path / "c"
-    first = describe_many(paths, "sphere", cache_dir=cache, progress=False)
+    first = TemplateDescriptor(verbose=False).describe_batch(paths, cache_dir=cache)
     entries = sorted(cache.glob("*.npz"))
     # corrupt one entry (wrong shape), make another a pickle: both must be ignored and recomputed
     np.savez(entries[0], descriptor=np.zeros(3), version=np.array("0.1.0"), source_sha256=np.array("x"))
     np.save(entries[1].with_suffix(".npy"), np.array([object()], dtype=object), allow_pickle=True)
     entries[1].write_bytes(entries[1].with_suffix(".npy").read_bytes())
-    again = describe_many(paths, "sphere", cache_dir=cache, progress=False)
+    again = TemplateDescriptor(verbose=False).describe_batch(paths, cache_dir=cache)
     assert again.cached == 0
     np.testing.assert_array_equal(first.descriptors, again.descriptors)

@@ -291,7 +291,7 @@ def test_small_source_is_used_as_is():
 
 
 def test_plier_201_needs_the_retry(watertight):
-    """DESIGN.md: fast-simplification leaves a duplicated face pair on 201.off near 1,000 faces."""
+    """docs/DESIGN.md: fast-simplification leaves a duplicated face pair on 201.off near 1,000 faces."""
     T, info = make_template(benchmark_model(watertight, 201), vertices=500, name="plier")
     assert info["attempts"][0]["problems"], "the default decimation of 201.off was expected to be defective"
     assert info["attempts"][-1]["problems"] == [] and template_problems(T.V, T.F, 400, 600) == []
