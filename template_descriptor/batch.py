@@ -21,7 +21,7 @@ from .mesh import Mesh, load_mesh, normalize, warn_if_several_pieces
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BatchResult", "describe_blocks_batch"]
+__all__ = ["BatchResult", "describe_blocks_batch", "model_names", "suspicious", "check_blocks"]
 
 
 @dataclass
@@ -40,6 +40,12 @@ class BatchResult:
         How many rows came entirely from the cache.
     family_columns : dict of str to slice
         The columns of each descriptor family in ``descriptors``.
+    paths : list of str
+        For each row, the model file's path relative to the inputs' common folder (``""`` for a Mesh).
+    warnings : list of (name, message)
+        Models described, but whose descriptor looks wrong (all zero or constant: a flat or degenerate model?).
+    root : str
+        The inputs' common folder, to which ``paths`` are relative.
     """
 
     descriptors: np.ndarray
@@ -47,6 +53,9 @@ class BatchResult:
     failures: list[tuple[str, str]] = field(default_factory=list)
     cached: int = 0
     family_columns: dict[str, slice] = field(default_factory=dict)
+    paths: list[str] = field(default_factory=list)
+    warnings: list[tuple[str, str]] = field(default_factory=list)
+    root: str = ""
 
     def family(self, name: str) -> np.ndarray:
         """The (n_ok, d_family) descriptors of one family."""
@@ -56,12 +65,47 @@ class BatchResult:
             raise KeyError(f"no family {name!r} in this batch; it has {', '.join(self.family_columns)}") from None
 
 
-def _name(item) -> str:
-    return item.name if isinstance(item, Mesh) else Path(item).stem
+def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], list[str], str]:
+    """Unique names and relative paths of a batch's models.
+
+    A file's name is its stem where that stem is unique in the batch, else its path relative to the
+    files' common folder (``a/1.off``, ``a/sub/1.off`` and ``a/sub/1.obj`` are ``1.off``, ``sub/1.off``
+    and ``sub/1.obj``); a Mesh is named by ``mesh.name`` (or ``mesh-i``), with ``#k`` added to repeats.
+
+    Returns
+    -------
+    names, paths : list of str
+        ``paths[i]`` is the relative path (POSIX), or ``""`` for a Mesh.
+    root : str
+        The common folder (absolute; ``""`` when there are no files).
+    """
+    files = [Path(it).absolute() for it in items if not isinstance(it, Mesh)]
+    root = Path(os.path.commonpath([str(f.parent) for f in files])) if files else Path()
+    stems = [f.stem for f in files]
+    names, paths = [], []
+    for i, it in enumerate(items):
+        if isinstance(it, Mesh):
+            names.append(it.name or f"mesh-{i}")
+            paths.append("")
+            continue
+        f = Path(it).absolute()
+        rel = f.relative_to(root).as_posix()
+        names.append(f.stem if stems.count(f.stem) == 1 else rel)
+        paths.append(rel)
+    seen: dict[str, int] = {}
+    for i, n in enumerate(names):  # the same file given twice, or Meshes with one name
+        seen[n] = seen.get(n, 0) + 1
+        if seen[n] > 1:
+            names[i] = f"{n}#{seen[n]}"
+    return names, paths, str(root) if files else ""
 
 
 def _compute_blocks(item, blocks) -> tuple[bool, list[np.ndarray] | str]:
-    """Load, check and normalize one model and compute its blocks: (True, blocks) or (False, reason)."""
+    """Load, check and normalize one model and compute its blocks: (True, blocks) or (False, reason).
+
+    Every exception is caught, including those of native code raised into Python (libigl's
+    ``MemoryError: std::bad_alloc`` on a malformed file), so one bad model never ends a batch.
+    """
     from .descriptor import describe_blocks
 
     try:
@@ -70,13 +114,63 @@ def _compute_blocks(item, blocks) -> tuple[bool, list[np.ndarray] | str]:
         return True, describe_blocks(normalize(M), blocks)
     except TemplateDescriptorError as exc:
         return False, str(exc)
+    except Exception as exc:  # noqa: BLE001 - reported per model, with its type
+        return False, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
 
 
-def _worker_init() -> None:
-    """Each worker process computes one model at a time on one thread (no oversubscription)."""
+def suspicious(block: np.ndarray) -> str | None:
+    """Why a descriptor block looks wrong (all zero, constant, not finite), or None."""
+    if not np.all(np.isfinite(block)):
+        return "has non-finite values"
+    if not np.any(block):
+        return "is all zero"
+    if block.size > 1 and np.ptp(block) == 0:
+        return "is constant"
+    return None
+
+
+def check_blocks(name: str, blocks: Sequence, values: Sequence[np.ndarray]) -> list[str]:
+    """Warn (and return the warnings) for each block of one model that looks wrong (see :func:`suspicious`)."""
+    out = []
+    for b, block in zip(blocks, values):
+        why = suspicious(block)
+        if why:
+            what = getattr(getattr(b, "template", None), "name", None) or b.family
+            out.append(f"its {what} descriptor {why} (a flat or degenerate model?)")
+            log.warning("%s: %s", name, out[-1])
+    return out
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker when the process that started it dies (even by SIGKILL)."""
+    import signal
+    import threading
+
+    try:  # Linux: the kernel sends SIGKILL when the parent exits
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        pass
+
+    def watch() -> None:  # elsewhere, and as a second line: poll the parent
+        import time
+
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
+def _worker_init(parent: int) -> None:
+    """Each worker process computes one model at a time on one thread, and ends with its parent."""
     import numba
     from threadpoolctl import threadpool_limits
 
+    _exit_with_parent(parent)
     numba.set_num_threads(1)
     threadpool_limits(1)  # BLAS/OpenMP too (the eigensolvers of the peers)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(name)s: %(message)s")
@@ -148,12 +242,14 @@ def describe_blocks_batch(
     n_cached = n - len(todo)
     errors: dict[int, str] = {}
 
+    names, rel_paths, root = model_names(items)
+
     def store(i: int, result: tuple[bool, list[np.ndarray] | str]) -> None:
         ok, value = result
         if not ok:
             if on_error == "raise":
-                raise TemplateDescriptorError(f"{_name(items[i])}: {value}")
-            log.warning("%s: %s", _name(items[i]), value)
+                raise TemplateDescriptorError(f"{names[i]}: {value}")
+            log.info("%s: %s", names[i], value)  # reported once, in BatchResult.failures
             errors[i] = value  # type: ignore[assignment]
             return
         for j, block in zip(todo[i], value):
@@ -172,21 +268,23 @@ def describe_blocks_batch(
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init) as pool:
+                                 initializer=_worker_init, initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(_compute_blocks, items[i], [blocks[j] for j in todo[i]]) for i in order]
             for i, fut in zip(order, futures):
                 store(i, fut.result())
                 bar.update()
     bar.close()
 
-    rows, names, failures = [], [], []
-    for i, item in enumerate(items):
+    rows, ok_names, ok_paths, failures, warnings = [], [], [], [], []
+    for i in range(n):
         if i in errors:
-            failures.append((_name(item), errors[i]))
-        else:
-            rows.append(np.concatenate(out[i]))
-            names.append(_name(item))
+            failures.append((names[i], errors[i]))
+            continue
+        rows.append(np.concatenate(out[i]))
+        ok_names.append(names[i])
+        ok_paths.append(rel_paths[i])
+        warnings += [(names[i], w) for w in check_blocks(names[i], blocks, out[i])]
     width = sum(b.width for b in blocks)
     D = np.vstack(rows) if rows else np.zeros((0, width))
-    return BatchResult(D, names, failures, n_cached, family_columns(blocks, families))
+    return BatchResult(D, ok_names, failures, n_cached, family_columns(blocks, families), ok_paths, warnings, root)
 

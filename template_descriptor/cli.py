@@ -54,18 +54,24 @@ def collect_mesh_paths(inputs: list[str]) -> list[Path]:
 
 
 def _cmd_describe(args) -> int:
-    from .storage import default_cache_dir, save_descriptors
+    from .storage import check_writable, default_cache_dir, save_descriptors
 
     est = TemplateDescriptor.from_args(args)  # every value checked before any work
     est.template_objects()  # a template that cannot be loaded fails now, not after the batch
+    check_writable(args.out)  # and so does an output that cannot be written
     paths = collect_mesh_paths(args.inputs)
     if not paths:
         raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
     cache = None if args.no_cache else (args.cache or default_cache_dir() / "descriptors")
     res = est.describe_batch(paths, cache_dir=cache)
-    save_descriptors(args.out, res, est)
+    if len(paths) == 1 and res.failures:  # a single input: its error, status 2, no file
+        raise TemplateDescriptorError(f"{res.failures[0][0]}: {res.failures[0][1]}")
     for name, reason in res.failures:
         print(f"error: {name}: {reason}", file=sys.stderr)
+    if not res.names:
+        print(f"error: none of the {len(paths)} models could be described; nothing written", file=sys.stderr)
+        return 2
+    save_descriptors(args.out, res, est)
     print(f"wrote {len(res.names)} descriptors ({res.descriptors.shape[1]} values each) to {args.out}"
           + (f"; {len(res.failures)} models failed" if res.failures else ""), file=sys.stderr)
     return 1 if res.failures else 0

@@ -358,6 +358,7 @@ class TemplateDescriptor:
 
     def describe_one(self, mesh: "Mesh", *, normalized: bool = False) -> np.ndarray:
         """The descriptor row of one model (normalized here unless ``normalized``)."""
+        from .batch import check_blocks
         from .descriptor import describe_blocks
         from .mesh import Mesh, normalize, warn_if_several_pieces
 
@@ -365,7 +366,10 @@ class TemplateDescriptor:
             raise TypeError(f"need a Mesh, got {type(mesh).__name__}; use load_mesh(path) or Mesh(V, F)")
         warn_if_several_pieces(mesh)
         S = mesh if normalized else normalize(mesh)
-        return np.concatenate(describe_blocks(S, self.blocks()))
+        blocks = self.blocks()
+        out = describe_blocks(S, blocks)
+        check_blocks(mesh.name or "mesh", blocks, out)
+        return np.concatenate(out)
 
     def describe_batch(
         self,

@@ -30,6 +30,8 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "atomic_savez",
+    "check_writable",
+    "current_umask",
     "file_sha256",
     "default_cache_dir",
     "save_descriptors",
@@ -58,12 +60,40 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+def current_umask() -> int:
+    """The process's umask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def check_writable(path: str | os.PathLike) -> Path:
+    """Fail now, before any computing, if a file cannot be written at ``path`` (its folder is created).
+
+    Raises
+    ------
+    OSError
+        Naming the folder and what to do.
+    """
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(prefix=f".{p.name}.", suffix=".probe", dir=p.parent):
+            pass
+    except OSError as exc:
+        raise OSError(f"cannot write {p} ({exc.strerror or exc}); choose another output path") from None
+    if p.is_dir():
+        raise OSError(f"{p} is a folder; give a file name such as {p / 'descriptors.npz'}")
+    return p
+
+
 def atomic_savez(path: str | os.PathLike, **arrays: Any) -> Path:
     """``np.savez`` to ``path`` atomically (temporary file + rename)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
     try:
+        os.fchmod(fd, 0o666 & ~current_umask())  # mkstemp makes 0600; the file gets the user's umask
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
             fh.flush()
@@ -87,7 +117,8 @@ def save_descriptors(path: str | os.PathLike, result: "BatchResult", est: "Templ
     """Write a batch's descriptors, readable with ``np.load(path, allow_pickle=False)``.
 
     Fields: ``descriptors`` (n × d float64, every family concatenated), one ``family_<name>`` array
-    per family (:func:`family_key`), ``families``, ``names`` (n, unicode), ``templates`` (k, unicode),
+    per family (:func:`family_key`), ``families``, ``names`` (n, unique, unicode), ``paths`` (n, relative to
+    ``root``, the inputs' common folder), ``templates`` (k, unicode),
     ``mapping`` (str), ``N`` (int), ``version`` (str), ``params`` (JSON str of
     :meth:`TemplateDescriptor.identity`), ``failed_names`` and ``failed_reasons`` (unicode, possibly empty).
     """
@@ -99,6 +130,8 @@ def save_descriptors(path: str | os.PathLike, result: "BatchResult", est: "Templ
         **families,
         families=np.array(list(result.family_columns), dtype=np.str_),
         names=np.array(result.names, dtype=np.str_).reshape(-1),
+        paths=np.array(result.paths, dtype=np.str_).reshape(-1),
+        root=np.array(result.root),
         templates=np.array([t.name for t in est.template_objects()] if "template" in est.families else [],
                            dtype=np.str_),
         mapping=np.array(est.mapping),
@@ -114,12 +147,13 @@ def load_descriptors(path: str | os.PathLike) -> dict:
     """Read a file written by :func:`save_descriptors` (no pickles)."""
     with np.load(path, allow_pickle=False) as z:
         out = {k: z[k] for k in z.files}
-    for k in ("mapping", "version", "params"):
+    for k in ("mapping", "version", "params", "root"):
         if k in out:
             out[k] = str(out[k])
     if "N" in out:
         out["N"] = int(out["N"])
     out["names"] = [str(s) for s in out.get("names", [])]
+    out["paths"] = [str(s) for s in out.get("paths", [])]
     return out
 
 
