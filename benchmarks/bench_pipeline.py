@@ -163,8 +163,8 @@ def main() -> None:
         ds = Dataset.watertight(args.data) if args.data is None else Dataset.from_folder(args.data)
         paths = ds.paths[:: args.every]
         templates = [Template.load(n) for n in SIX]
-        for T in templates:
-            T.eigenvectors  # the templates' bases are set-up, not per-model work
+        bases = [T.eigenvectors for T in templates]  # the templates' bases are set-up, not per-model work
+        del bases
         per: dict[str, list[float]] = {s: [] for s in STAGES}
         with tempfile.TemporaryDirectory() as tmp:
             time_model(paths[0], templates, Path(tmp))  # warm-up: compilation is measured by cold_costs

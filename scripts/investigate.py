@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from template_descriptor.batch import describe_blocks_batch
 from template_descriptor.benchmark import PAPER_TABLE1
 from template_descriptor.datasets import Dataset
-from template_descriptor.batch import describe_blocks_batch
 from template_descriptor.descriptor import TemplateBlock, describe_blocks
 from template_descriptor.mesh import load_mesh, normalize, sphere_mesh
 from template_descriptor.retrieval import STAT_NAMES, distance_matrix, query_stats, retrieval_stats

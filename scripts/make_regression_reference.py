@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from template_descriptor.datasets import Dataset
 from template_descriptor import TemplateDescriptor
+from template_descriptor.datasets import Dataset
 
 #: (label, templates, mapping): the configurations whose output is pinned.
 CASES = (
@@ -26,7 +26,8 @@ CASES = (
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "tests" / "data" / "sample_reference.npz"))
+    default = Path(__file__).resolve().parents[1] / "tests" / "data" / "sample_reference.npz"
+    ap.add_argument("--out", default=str(default))
     args = ap.parse_args()
     ds = Dataset.sample()
     arrays = {"names": np.array([p.stem for p in ds.paths])}

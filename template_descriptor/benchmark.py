@@ -23,14 +23,13 @@ import os
 import platform
 import resource
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .datasets import Dataset
 from .batch import describe_blocks_batch
+from .datasets import Dataset
 from .descriptor import PeerBlock, TemplateBlock
 from .params import TemplateDescriptor
 from .retrieval import STAT_NAMES, distance_matrix, precision_recall, retrieval_stats

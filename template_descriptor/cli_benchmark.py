@@ -28,7 +28,8 @@ def _cmd_benchmark(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("benchmark", help="reproduce the paper's Tables 1-2 and Figure 2, with peers")
     p.add_argument("--data", default=None,
-                   help="benchmark folder (meshes + .cla); default ../shared/data/watertight or $TEMPLATE_DESCRIPTOR_DATA")
+                   help="benchmark folder (meshes + .cla); "
+                        "default ../shared/data/watertight or $TEMPLATE_DESCRIPTOR_DATA")
     p.add_argument("--out", default="results", help="output folder (default: results)")
     p.add_argument("--cache", default=".cache/benchmark", help="descriptor cache folder (default: .cache/benchmark)")
     p.add_argument("--no-cache", action="store_true", help="compute everything, cache nothing")

@@ -93,7 +93,7 @@ def _cmd_show(args) -> int:
         f"mesh       {T.n_vertices} vertices, {T.faces.shape[0]} faces; closed-manifold defects: {defects}",
         f"rotation   {info.get('rotation') or 'none'}",
         f"min |v|    {float(np.linalg.norm(T.vertices, axis=1).min()):.4f}  (where f_T is smallest)",
-        f"lambda     " + " ".join(f"{x:.4f}" for x in T.eigenvalues[: args.n_coefficients]),
+        "lambda     " + " ".join(f"{x:.4f}" for x in T.eigenvalues[: args.n_coefficients]),
     ]
     print("\n".join(lines))
     if idx:
@@ -113,7 +113,8 @@ def _cmd_render(args) -> int:
 
     est = TemplateDescriptor.from_args(args)
     if len(est.templates) != 1:
-        raise TemplateDescriptorError(f"render draws one template; got {len(est.templates)} ({', '.join(est.templates)})")
+        names = ", ".join(map(str, est.templates))
+        raise TemplateDescriptorError(f"render draws one template; got {len(est.templates)} ({names})")
     interactive = _need_out_or_display(args, "view")
     opts = {k: getattr(est, k) for k in ("alpha", "samples", "random_state", "tolerance")}
     res = render_mapping(args.mesh, est.template_objects()[0], est.mapping, out=args.out, interactive=interactive,

@@ -276,7 +276,7 @@ class TemplateDescriptor:
         """The parameters, by name (as scikit-learn's ``get_params``)."""
         return {p.name: getattr(self, p.name) for p in PARAMS}
 
-    def set_params(self, **params: Any) -> "TemplateDescriptor":
+    def set_params(self, **params: Any) -> TemplateDescriptor:
         """Set parameters (checked); returns ``self``."""
         for k, v in params.items():
             setattr(self, k, param(k).check(v))
@@ -293,7 +293,7 @@ class TemplateDescriptor:
     __hash__ = None  # type: ignore[assignment]  # mutable
 
     # ---------------------------------------------------------- derived
-    def template_objects(self) -> list["Template"]:
+    def template_objects(self) -> list[Template]:
         """The templates: names and files loaded with N = ``n_coefficients``; a :class:`Template` object
         keeps its own N.  Cached until a parameter changes."""
         from .template import Template
@@ -338,7 +338,7 @@ class TemplateDescriptor:
         return block_params(kind, self.get_params())
 
     @classmethod
-    def from_identity(cls, identity: dict, **runtime: Any) -> "TemplateDescriptor":
+    def from_identity(cls, identity: dict, **runtime: Any) -> TemplateDescriptor:
         """The object whose :meth:`identity` is ``identity`` (templates by name; fingerprints are not checked)."""
         kw = {k: v for k, v in identity.items() if k in _BY_NAME}
         return cls(**kw, **runtime)
@@ -356,7 +356,7 @@ class TemplateDescriptor:
 
         return family_columns(self.blocks(), self.families)
 
-    def describe_one(self, mesh: "Mesh", *, normalized: bool = False) -> np.ndarray:
+    def describe_one(self, mesh: Mesh, *, normalized: bool = False) -> np.ndarray:
         """The descriptor row of one model (normalized here unless ``normalized``)."""
         from .batch import check_blocks
         from .descriptor import describe_blocks
@@ -373,12 +373,12 @@ class TemplateDescriptor:
 
     def describe_batch(
         self,
-        items: Iterable["Mesh | str | os.PathLike"],
+        items: Iterable[Mesh | str | os.PathLike],
         *,
         cache_dir: str | os.PathLike | None = None,
         on_error: str = "collect",
         desc: str | None = None,
-    ) -> "BatchResult":
+    ) -> BatchResult:
         """Describe many models with this object's parameters (cache, progress bar, failures collected).
 
         See :func:`template_descriptor.batch.describe_blocks_batch`.
@@ -389,11 +389,11 @@ class TemplateDescriptor:
                                      on_error=on_error, desc=desc or f"describe ({self.mapping})",
                                      workers=self.n_jobs, families=self.families)
 
-    def transform(self, meshes: Iterable["Mesh | str | os.PathLike"]) -> np.ndarray:
+    def transform(self, meshes: Iterable[Mesh | str | os.PathLike]) -> np.ndarray:
         """(n, d) descriptors of meshes or mesh files; raises on the first model that fails."""
         return self.describe_batch(meshes, on_error="raise").descriptors
 
-    def fit(self, meshes: Any = None, y: Any = None) -> "TemplateDescriptor":
+    def fit(self, meshes: Any = None, y: Any = None) -> TemplateDescriptor:
         """Nothing to learn (scikit-learn compatibility); returns ``self``."""
         return self
 
@@ -427,7 +427,7 @@ class TemplateDescriptor:
             parser.add_argument(*p.flags, **kw)
 
     @classmethod
-    def from_args(cls, args: argparse.Namespace, **overrides: Any) -> "TemplateDescriptor":
+    def from_args(cls, args: argparse.Namespace, **overrides: Any) -> TemplateDescriptor:
         """The object from parsed flags (those :meth:`add_arguments` added); invalid values raise ``ValueError``."""
         kw = {p.name: getattr(args, p.name) for p in PARAMS if getattr(args, p.name, None) is not None}
         kw.update(overrides)

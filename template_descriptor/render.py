@@ -24,9 +24,9 @@ import io
 import logging
 import os
 import sys
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -283,7 +283,7 @@ def _aspect(p) -> float:
 
 
 def _finish(p, out: str | os.PathLike | None, interactive: bool, meshes,
-            width_fraction: float = 1.0) -> "Rendering | object":
+            width_fraction: float = 1.0) -> Rendering | object:
     import pyvista as pv
 
     p.link_views()

@@ -113,7 +113,7 @@ def family_key(family: str) -> str:
     return "family_" + family.replace("-", "_")
 
 
-def save_descriptors(path: str | os.PathLike, result: "BatchResult", est: "TemplateDescriptor") -> Path:
+def save_descriptors(path: str | os.PathLike, result: BatchResult, est: TemplateDescriptor) -> Path:
     """Write a batch's descriptors, readable with ``np.load(path, allow_pickle=False)``.
 
     Fields: ``descriptors`` (n × d float64, every family concatenated), one ``family_<name>`` array

@@ -156,7 +156,7 @@ class Template:
             raise ValueError(f"g has {g.shape[0]} values; template {self.name!r} has {self.n_vertices} vertices")
         return self.scale * expand(g, self.eigenvectors, self.areas)
 
-    def with_harmonics(self, n_harmonics: int) -> "Template":
+    def with_harmonics(self, n_harmonics: int) -> Template:
         """The same template with another N (shares nothing mutable)."""
         return Template(self.mesh, self.name, n_harmonics, self.info, normalize_mesh=False)
 
@@ -175,7 +175,7 @@ class Template:
 
     # --------------------------------------------------------------- loading
     @classmethod
-    def load(cls, name_or_path: str | os.PathLike, n_harmonics: int = DEFAULT_N) -> "Template":
+    def load(cls, name_or_path: str | os.PathLike, n_harmonics: int = DEFAULT_N) -> Template:
         """A bundled template by name (``"sphere"``, ``"hand"``, …) or any closed mesh file.
 
         Parameters

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from template_descriptor import Mesh, TemplateDescriptor, save_mesh
+from template_descriptor import Mesh, TemplateDescriptor
 from template_descriptor.batch import model_names, suspicious
 from template_descriptor.cli import main
 from template_descriptor.datasets import Dataset
