@@ -11,8 +11,6 @@ from template_descriptor.datasets import DATA_ENV, ClassFile, Dataset, read_cla,
 from template_descriptor.errors import MeshFormatError
 from template_descriptor.mesh import Mesh, save_mesh
 
-WATERTIGHT = Path(__file__).resolve().parents[2] / "shared" / "data" / "watertight"
-
 TETRA = Mesh(
     np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float),
     np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]),
@@ -59,11 +57,18 @@ def test_cla_round_trip_text_and_labels(tmp_path):
     assert q.read_text().splitlines()[:4] == ["PSB 1", "2 4", "", "b 0 2"]
 
 
-@pytest.mark.skipif(not (WATERTIGHT / "watertight.cla").exists(), reason="needs ../shared/data/watertight")
-def test_watertight_cla_round_trip_is_identical(tmp_path):
-    src = WATERTIGHT / "watertight.cla"
+def _class_file_counts(path: Path) -> tuple[int, int, int]:
+    """(classes, models announced in the header, model-id lines), counted from the text without the parser."""
+    lines = [line.split() for line in path.read_text().splitlines() if line.strip()]
+    n_classes, n_models = map(int, lines[1])
+    return n_classes, n_models, sum(len(toks) == 1 for toks in lines[2:])
+
+
+def test_watertight_cla_round_trip_is_identical(tmp_path, watertight):
+    src = watertight / "watertight.cla"
+    n_classes, n_models, n_ids = _class_file_counts(src)
     cf = ClassFile.read(src)
-    assert len(cf.classes) == 19 and cf.n_models == 380
+    assert len(cf.classes) == n_classes and cf.n_models == n_models == n_ids
     out = cf.write(tmp_path / "w.cla")
     assert out.read_bytes() == src.read_bytes()
     assert read_cla(write_cla(tmp_path / "w2.cla", read_cla(src))) == read_cla(src)
@@ -162,14 +167,18 @@ def test_watertight_root_env(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not (WATERTIGHT / "watertight.cla").exists(), reason="needs ../shared/data/watertight")
-def test_watertight_dataset(monkeypatch):
-    monkeypatch.delenv(DATA_ENV, raising=False)
+def test_watertight_dataset(watertight, monkeypatch):
+    monkeypatch.setenv(DATA_ENV, str(watertight))
     ds = Dataset.watertight()
-    assert len(ds) == 380 and len(ds.classes) == 19
-    assert ds.names[:3] == ("1", "2", "3") and ds.names[-1] == "400" and "261" not in ds.names
-    assert ds.labels[0] == "Human" and ds.labels[ds.names.index("381")] == ds.labels[-1]
-    assert ds.paths[0] == WATERTIGHT / "off" / "1.off"
+    cf = ClassFile.read(watertight / "watertight.cla")
+    n_classes, n_models, _ = _class_file_counts(watertight / "watertight.cla")
+    n_files = len(list((watertight / "off").glob("*.off")))
+    assert len(ds) == n_models == n_files and len(ds.classes) == n_classes
+    assert [int(n) for n in ds.names] == sorted(int(p.stem) for p in (watertight / "off").glob("*.off"))
+    assert ds.names[:3] == ("1", "2", "3")
+    assert dict(zip(ds.names, ds.labels)) == cf.labels
+    assert set(ds.classes) == {c for c, ids in cf.classes.items() if ids}
+    assert ds.paths[0] == watertight / "off" / "1.off" and ds.cla == watertight / "watertight.cla"
 
 
 def test_sample_dataset():
