@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import benchmark_model
+from conftest import assert_harmonic_basis, benchmark_model
 from template_descriptor import template_make as tm
 from template_descriptor.cli import main
 from template_descriptor.errors import TemplateError
@@ -81,18 +81,8 @@ def test_bundled_is_closed_manifold_single_component(bundled, name):
 @pytest.mark.parametrize("name", BUNDLED)
 def test_bundled_spectrum(bundled, name):
     T = bundled[name]
-    lam, phi, R = T.eigenvalues, T.eigenvectors, T.areas
-    assert abs(lam[0]) < 1e-8
-    assert np.all(np.diff(lam) >= -1e-10), "eigenvalues must be non-decreasing"
-    assert lam[1] > 1e-3, "λ_2 > 0 on a connected surface"
-    G = phi.T @ (R[:, None] * phi)
-    np.testing.assert_allclose(G, np.eye(lam.size), atol=1e-8)
-    # φ_i are eigenvectors of the generalized problem M φ = λ R φ
-    from template_descriptor.harmonics import laplacian
-
-    M, _ = laplacian(T.vertices, T.faces)
-    resid = M @ phi - R[:, None] * phi * lam
-    assert np.abs(resid).max() < 1e-6 * max(1.0, lam.max())
+    assert T.eigenvalues.shape == (20,) and T.eigenvalues[1] > 1e-3, "λ_2 > 0 on a connected surface"
+    assert_harmonic_basis(T.vertices, T.faces, T.eigenvalues, T.eigenvectors, T.areas)
 
 
 @pytest.mark.parametrize("name", BUNDLED)
