@@ -116,7 +116,7 @@ def manifold_harmonics(
     >>> from template_descriptor.mesh import sphere_mesh
     >>> S = sphere_mesh(300)
     >>> lam, phi, R = manifold_harmonics(S.V, S.F, N=4)
-    >>> [round(x, 1) for x in lam]     # 0, then l(l+1) = 2 three times
+    >>> np.round(lam, 1).tolist()     # 0, then l(l+1) = 2 three times
     [0.0, 2.0, 2.0, 2.0]
     """
     n = int(np.asarray(V).shape[0])
