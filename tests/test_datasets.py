@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 
 from template_descriptor.datasets import DATA_ENV, ClassFile, Dataset, read_cla, watertight_root, write_cla
 from template_descriptor.errors import MeshFormatError
-from template_descriptor.mesh import Mesh, save_mesh
+from template_descriptor.mesh import Mesh, load_mesh, save_mesh
 
 TETRA = Mesh(
     np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float),
@@ -182,11 +183,16 @@ def test_watertight_dataset(watertight, monkeypatch):
 
 
 def test_sample_dataset():
-    try:
-        ds = Dataset.sample()
-    except MeshFormatError as exc:
-        assert "bundled sample" in str(exc)  # the lead has not bundled it yet
-        pytest.skip("no bundled sample yet")
-    assert len(ds) > 0 and all(p.suffix == ".off" for p in ds.paths)
-    if ds.labels is not None:
-        assert len(ds.labels) == len(ds)
+    """The bundled sample is part of the package: missing meshes or labels are a failure, not a skip."""
+    ds = Dataset.sample()
+    cla = ds.root / "sample.cla"
+    assert ds.cla == cla and cla.is_file()
+    cf = ClassFile.read(cla)
+    assert len(ds) == cf.n_models == len(list(ds.root.glob("*.off"))) and all(p.suffix == ".off" for p in ds.paths)
+    assert dict(zip(ds.names, ds.labels)) == cf.labels
+    # every model the manifest records is there, whole (scripts/make_sample.py writes sample.json)
+    manifest = json.loads((ds.root / "sample.json").read_text())["models"]
+    assert {m["id"]: m["class"] for m in manifest} == cf.labels
+    for m in manifest:
+        mesh = load_mesh(ds.root / f"{m['id']}.off")
+        assert (mesh.n_vertices, mesh.n_faces) == (m["vertices"], m["faces"]), m["id"]

@@ -142,7 +142,6 @@ def test_render_interactive_returns_plotter():
 
 
 def test_render_mapping_mean_value(tmp_path):
-    pytest.importorskip("template_descriptor.mapping.mean_value")
     S = normalize(load_mesh(SAMPLE_MODEL))
     res = render_mapping(S, "sphere", "mean-value", out=tmp_path / "mv.png", normalize_mesh=False)
     rgb = _assert_real_picture(res.path, res.size)
@@ -161,7 +160,6 @@ def test_cli_show_and_render(tmp_path, capsys):
 
 
 def test_cli_render(tmp_path, capsys):
-    pytest.importorskip("template_descriptor.mapping.mean_value")
     out = tmp_path / "f.png"
     assert main(["render", str(SAMPLE_MODEL), "--template", "sphere", "--out", str(out)]) == 0
     _assert_real_picture(out, Rendering(mpimg.imread(out)).size)

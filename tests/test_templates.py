@@ -44,8 +44,7 @@ def bundled() -> dict[str, Template]:
 def sample_model() -> Mesh:
     """A small benchmark-like model shipped with the package (a hand, about 1,000 vertices)."""
     path = SAMPLE / "181.off"
-    if not path.is_file():
-        pytest.skip(f"bundled sample model {path} not present")
+    assert path.is_file(), f"bundled sample model {path} is missing: it is part of the package"
     return load_mesh(path)
 
 
