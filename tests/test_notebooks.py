@@ -11,7 +11,6 @@ writing the outputs back (how the committed outputs are made).
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import pytest
@@ -74,7 +73,13 @@ def test_notebook_runs_headless_with_images(name, monkeypatch):
     reprs = [out for out in images if "text/plain" in out["data"] and "Rendering" in out["data"]["text/plain"]]
     assert reprs, f"{name}: no 3-D render among its images"
     json.dumps(nbformat.writes(nb))  # the executed notebook serializes
-    assert os.environ.get("TD_FULL") is None
+    if any("TD_FULL" in c.source for c in code):  # it ran on the bundled sample, not the full benchmark
+        from template_descriptor.datasets import Dataset
+
+        printed = "".join(out.get("text", "") for out in _outputs(nb, "stream"))
+        assert f"bundled sample: {len(Dataset.sample())} models" in printed, (
+            f"{name} did not report running on the bundled sample; its printed output: {printed[:300]!r}"
+        )
 
 
 # ------------------------------------------------- the grid renderer the notebooks use
