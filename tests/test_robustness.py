@@ -108,22 +108,43 @@ def test_batch_with_bad_files(tmp_path):
         assert all(len(s) > 5 for s in z["failed_reasons"])
 
 
+def _signal_when_cached(args: list[str], cache: Path, n_entries: int, sig: int) -> subprocess.Popen:
+    """Start ``args`` and send it ``sig`` once its cache holds ``n_entries`` finished entries.
+
+    The cache files are written atomically (temporary name, then rename), so a ``*.npz`` there is a finished
+    model: the signal arrives mid-run whatever the machine's speed.  The 300 s wait only guards against a hang.
+    """
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while len(list(cache.glob("*.npz"))) < n_entries:
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended (exit {proc.returncode}) before {n_entries} models were cached: "
+                        f"{proc.stderr.read()[-2000:]}")
+        if time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"no {n_entries} cache entries in {cache} after 300 s")
+        time.sleep(0.005)
+    proc.send_signal(sig)
+    return proc
+
+
+def _describe_args(folder: str, out: Path, cache: Path) -> list[str]:
+    return [sys.executable, "-m", "template_descriptor", "describe", folder, "--out", str(out),
+            "--cache", str(cache), "--no-progress"]
+
+
 def test_interrupted_run_resumes_bit_identical(tmp_path):
     folder = str(Path(Dataset.sample().root))
     ref = tmp_path / "ref.npz"
     assert _cli("describe", folder, "--out", str(ref), "--no-cache", "--no-progress").returncode == 0
     out, cache = tmp_path / "out.npz", tmp_path / "cache"
-    args = [sys.executable, "-m", "template_descriptor", "describe", folder, "--out", str(out),
-            "--cache", str(cache), "--no-progress"]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
-    while time.time() < deadline and len(list(cache.glob("*.npz"))) < 5:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    args = _describe_args(folder, out, cache)
+    proc = _signal_when_cached(args, cache, 5, signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
     assert not out.exists()  # nothing half-written
     done_before = len(list(cache.glob("*.npz")))
-    assert 0 < done_before < len(Dataset.sample())
+    assert 5 <= done_before < len(Dataset.sample())
     r = subprocess.run(args, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     with np.load(ref, allow_pickle=False) as a, np.load(out, allow_pickle=False) as b:
@@ -133,17 +154,15 @@ def test_interrupted_run_resumes_bit_identical(tmp_path):
 
 def test_ctrl_c_keeps_previous_output(tmp_path):
     folder = str(Path(Dataset.sample().root))
-    out = tmp_path / "out.npz"
+    out, cache = tmp_path / "out.npz", tmp_path / "cache"
     out.write_bytes(b"previous")
-    proc = subprocess.Popen([sys.executable, "-m", "template_descriptor", "describe", folder, "--out", str(out),
-                             "--no-cache", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
-    proc.send_signal(signal.SIGINT)
+    proc = _signal_when_cached(_describe_args(folder, out, cache), cache, 1, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode in (130, 0)
-    if proc.returncode == 130:
-        assert out.read_bytes() == b"previous"
-        assert "interrupted" in err
+    assert proc.returncode == 130, err
+    assert out.read_bytes() == b"previous"
+    assert err.strip().splitlines()[-1] == "error: interrupted" and "Traceback" not in err
+    assert len(list(cache.glob("*.npz"))) < len(Dataset.sample())  # it really stopped mid-run
+    assert not list(cache.glob(".*.tmp")) and not list(tmp_path.glob(".*.tmp"))  # no temporary files left
 
 
 def test_deterministic_across_runs_and_threads(tmp_path):
