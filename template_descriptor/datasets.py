@@ -29,7 +29,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import MeshFormatError
+from .errors import ClassFileError, MeshFormatError
 from .mesh import MESH_SUFFIXES, Mesh, load_mesh
 
 log = logging.getLogger(__name__)
@@ -44,6 +44,7 @@ __all__ = [
     "write_cla",
     "Dataset",
     "watertight_root",
+    "natural_key",
 ]
 
 
@@ -84,7 +85,7 @@ class ClassFile:
             for mid in ids:
                 _check_token(mid, f"model id in class {name!r}")
                 if mid in seen:
-                    raise ValueError(f"model {mid!r} is listed in class {seen[mid]!r} and again in {name!r}")
+                    raise ClassFileError(f"model {mid!r} is listed in class {seen[mid]!r} and again in {name!r}")
                 seen[mid] = name
 
     @classmethod
@@ -109,13 +110,13 @@ class ClassFile:
         """Parse a ``.cla`` file; see :func:`read_cla` for the errors raised."""
         p = Path(path)
         if not p.exists():
-            raise MeshFormatError(f"{p}: no such class file")
+            raise ClassFileError(f"{p}: no such class file")
         if p.is_dir():
-            raise MeshFormatError(f"{p}: is a folder, not a .cla class file")
+            raise ClassFileError(f"{p}: is a folder, not a .cla class file")
         try:
             text = p.read_text(encoding="utf-8")
         except UnicodeDecodeError:
-            raise MeshFormatError(f"{p}: not a text file; a .cla class file is plain text starting 'PSB 1'") from None
+            raise ClassFileError(f"{p}: not a text file; a .cla class file is plain text starting 'PSB 1'") from None
         return cls._parse(text, str(p))
 
     @classmethod
@@ -123,17 +124,17 @@ class ClassFile:
         lines = [(no, line.split()) for no, line in enumerate(text.splitlines(), 1)]
         lines = [(no, toks) for no, toks in lines if toks]
         if not lines:
-            raise MeshFormatError(f"{label}: the class file is empty; it must start with the header 'PSB 1'")
+            raise ClassFileError(f"{label}: the class file is empty; it must start with the header 'PSB 1'")
         no, head = lines[0]
         if len(head) != 2 or head[0] != "PSB":
-            raise MeshFormatError(
+            raise ClassFileError(
                 f"{label}, line {no}: header must be 'PSB 1', got {' '.join(head)[:40]!r}; "
                 "is this a Princeton .cla class file?"
             )
         if head[1] != "1":
-            raise MeshFormatError(f"{label}, line {no}: unsupported .cla version {head[1]!r}; only 'PSB 1' is read")
+            raise ClassFileError(f"{label}, line {no}: unsupported .cla version {head[1]!r}; only 'PSB 1' is read")
         if len(lines) < 2:
-            raise MeshFormatError(f"{label}: the line 'numClasses numModels' is missing after the header")
+            raise ClassFileError(f"{label}: the line 'numClasses numModels' is missing after the header")
         no, counts = lines[1]
         n_classes, n_models = _ints(counts, 2, label, no, "'numClasses numModels'")
         classes: dict[str, list[str]] = {}
@@ -148,14 +149,14 @@ class ClassFile:
                     if prev is not None and len(toks) == 1
                     else ""
                 )
-                raise MeshFormatError(
+                raise ClassFileError(
                     f"{label}, line {no}: expected a class line 'name parent count', "
                     f"got {' '.join(toks)[:60]!r}{after}"
                 )
             name, parent = toks[0], toks[1]
             (count,) = _ints(toks[2:], 1, label, no, f"the model count of class {name!r}")
             if name in classes:
-                raise MeshFormatError(f"{label}, line {no}: class {name!r} appears twice")
+                raise ClassFileError(f"{label}, line {no}: class {name!r} appears twice")
             ids = []
             for j in range(count):
                 if k + 1 + j >= len(lines) or len(lines[k + 1 + j][1]) != 1:
@@ -164,7 +165,7 @@ class ClassFile:
                         if k + 1 + j >= len(lines)
                         else f"line {lines[k + 1 + j][0]} is not a model id"
                     )
-                    raise MeshFormatError(
+                    raise ClassFileError(
                         f"{label}, line {no}: class {name!r} announces {count} models but lists only {j} "
                         f"({where}); fix the count or the list"
                     )
@@ -174,16 +175,16 @@ class ClassFile:
             prev = name
             k += 1 + count
         if len(classes) != n_classes:
-            raise MeshFormatError(
+            raise ClassFileError(
                 f"{label}: the header announces {n_classes} classes but the file defines {len(classes)}"
             )
         total = sum(len(v) for v in classes.values())
         if total != n_models:
-            raise MeshFormatError(f"{label}: the header announces {n_models} models but the classes list {total}")
+            raise ClassFileError(f"{label}: the header announces {n_models} models but the classes list {total}")
         try:
             cf = cls(classes, parents)
-        except ValueError as exc:
-            raise MeshFormatError(f"{label}: {exc}") from None
+        except ClassFileError as exc:
+            raise ClassFileError(f"{label}: {exc}") from None
         unknown = sorted({p for p in parents.values() if p != "0" and p not in classes})
         if unknown:
             log.warning("%s: parent classes %s are not defined in the file", label, ", ".join(unknown))
@@ -206,20 +207,20 @@ class ClassFile:
 
 def _check_token(value: str, what: str) -> None:
     if not value or any(ch.isspace() for ch in value):
-        raise ValueError(
+        raise ClassFileError(
             f"{what} {value!r} must be a non-empty word without spaces (the .cla format is whitespace separated)"
         )
 
 
 def _ints(tokens: list[str], k: int, label: str, no: int, what: str) -> list[int]:
     if len(tokens) != k:
-        raise MeshFormatError(f"{label}, line {no}: expected {what}, got {' '.join(tokens)[:60]!r}")
+        raise ClassFileError(f"{label}, line {no}: expected {what}, got {' '.join(tokens)[:60]!r}")
     try:
         values = [int(t) for t in tokens]
     except ValueError:
-        raise MeshFormatError(f"{label}, line {no}: {what} must be integers, got {' '.join(tokens)[:60]!r}") from None
+        raise ClassFileError(f"{label}, line {no}: {what} must be integers, got {' '.join(tokens)[:60]!r}") from None
     if any(v < 0 for v in values):
-        raise MeshFormatError(f"{label}, line {no}: {what} must not be negative, got {' '.join(tokens)!r}")
+        raise ClassFileError(f"{label}, line {no}: {what} must not be negative, got {' '.join(tokens)!r}")
     return values
 
 
@@ -239,9 +240,10 @@ def read_cla(path: str | os.PathLike) -> dict[str, str]:
 
     Raises
     ------
-    MeshFormatError
+    ClassFileError
         If the file is missing, is not ``PSB 1``, the counts do not match the
-        lists, a class appears twice or a model is in two classes.
+        lists, a class appears twice or a model is in two classes
+        (a :class:`~template_descriptor.errors.TemplateDescriptorError` and a ``ValueError``).
 
     Examples
     --------
@@ -279,9 +281,28 @@ def write_cla(path: str | os.PathLike, classes: Mapping[str, str] | ClassFile) -
 # --------------------------------------------------------------------- datasets
 
 
-def _sort_key(name: str) -> tuple:
-    """Numeric names first in numeric order (1, 2, 10), then the others alphabetically."""
-    return (0, int(name), name) if re.fullmatch(r"\d+", name) else (1, 0, name)
+def natural_key(name: str | os.PathLike) -> tuple:
+    """Sort key for "natural" order: runs of digits compare as numbers, the rest as text.
+
+    ``1 < 2 < 10``, ``m2 < m10``, ``off/9.off < off/10.off``; a name starting with
+    a digit sorts before one starting with a letter.  Names that only differ in
+    leading zeros (``01``, ``1``) are ordered by their text, so the order is total.
+    The one natural sort of the package: :class:`Dataset` orders model names by it,
+    and the CLI orders the files it finds in folders.
+
+    Parameters
+    ----------
+    name : str or path-like
+        Compared as ``str(name)``.
+
+    Examples
+    --------
+    >>> sorted(["10", "b", "2", "a10", "a2", "1"], key=natural_key)
+    ['1', '2', '10', 'a2', 'a10', 'b']
+    """
+    text = str(name)
+    parts = re.split(r"(\d+)", text)  # text, digits, text, ...: same types at the same positions
+    return tuple(int(t) if i % 2 else t for i, t in enumerate(parts)), text
 
 
 def _mesh_files(folder: Path) -> list[Path]:
@@ -297,7 +318,7 @@ class Dataset:
     root : Path
         The folder given to :meth:`from_folder`.
     paths : tuple of Path
-        Mesh files, sorted by numeric name where names are numeric.
+        Mesh files in :func:`natural_key` order of their names (1, 2, 10, ...).
     names : tuple of str
         File stems (the model ids of the ``.cla`` file).
     labels : tuple of str or None
@@ -309,7 +330,7 @@ class Dataset:
     --------
     >>> ds = Dataset.watertight()          # doctest: +SKIP
     >>> len(ds), ds.names[:3], ds.labels[0]  # doctest: +SKIP
-    (380, ('1', '2', '3'), 'Human')
+    (400, ('1', '2', '3'), 'Human')
     """
 
     root: Path
@@ -348,10 +369,11 @@ class Dataset:
         Raises
         ------
         MeshFormatError
-            If the folder is missing or holds no meshes, two files share a
-            name, the class file is malformed, several class files make the
-            choice ambiguous, or a mesh has no class in it.  Class-file ids
-            without a mesh file are only logged (a subset of a benchmark is fine).
+            If the folder is missing or holds no meshes, or two files share a name.
+        ClassFileError
+            If the class file is missing or malformed, several class files
+            make the choice ambiguous, or a mesh has no class in it.  Class-file
+            ids without a mesh file are only logged (a subset of a benchmark is fine).
         """
         root = Path(folder)
         if not root.is_dir():
@@ -363,7 +385,7 @@ class Dataset:
             raise MeshFormatError(
                 f"{root}: holds no mesh files ({', '.join(MESH_SUFFIXES)}), neither directly nor under off/"
             )
-        files.sort(key=lambda p: _sort_key(p.stem))
+        files.sort(key=lambda p: natural_key(p.stem))
         names = [p.stem for p in files]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
@@ -375,7 +397,7 @@ class Dataset:
         if cla is None:
             found = sorted(root.glob("*.cla"))
             if len(found) > 1:
-                raise MeshFormatError(
+                raise ClassFileError(
                     f"{root}: holds several class files ({', '.join(p.name for p in found)}); pass cla= to choose one"
                 )
             cla_path = found[0] if found else None
@@ -390,7 +412,7 @@ class Dataset:
             table = read_cla(cla_path)
             missing = [n for n in names if n not in table]
             if missing:
-                raise MeshFormatError(
+                raise ClassFileError(
                     f"{cla_path}: {len(missing)} of the {len(names)} meshes in {root} have no class "
                     f"(first: {', '.join(missing[:5])}); add them to the class file or remove the files"
                 )
@@ -403,7 +425,7 @@ class Dataset:
 
     @classmethod
     def watertight(cls, root: str | os.PathLike | None = None) -> "Dataset":
-        """The SHREC 2007 Watertight benchmark (380 models, 19 classes).
+        """The SHREC 2007 Watertight benchmark (400 models in 20 classes of 20 in the full set).
 
         Parameters
         ----------
@@ -481,7 +503,10 @@ class Dataset:
 
 
 def watertight_root() -> Path:
-    """Where the Watertight benchmark lies.
+    """Where the Watertight benchmark lies: the package's one data-path resolver.
+
+    :meth:`Dataset.watertight`, the ``benchmark`` command's default ``--data``
+    and the test suite all find the data here.
 
     Order: ``$TEMPLATE_DESCRIPTOR_DATA`` (the ``watertight`` folder itself, or a
     folder holding ``watertight/``), else ``shared/data/watertight`` beside the

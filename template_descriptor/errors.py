@@ -20,6 +20,10 @@ class MeshFormatError(MeshError):
     """A mesh file is missing, empty, truncated, of unknown format or holds junk."""
 
 
+class ClassFileError(TemplateDescriptorError, ValueError):
+    """A class file (Princeton ``.cla``) is missing, malformed, ambiguous or does not cover the meshes."""
+
+
 class TemplateError(TemplateDescriptorError, ValueError):
     """A template cannot be found, made or used."""
 

@@ -8,8 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from template_descriptor.datasets import DATA_ENV, ClassFile, Dataset, read_cla, watertight_root, write_cla
-from template_descriptor.errors import MeshFormatError
+from template_descriptor.datasets import (
+    DATA_ENV,
+    ClassFile,
+    Dataset,
+    natural_key,
+    read_cla,
+    watertight_root,
+    write_cla,
+)
+from template_descriptor.errors import ClassFileError, MeshError, MeshFormatError, TemplateDescriptorError
 from template_descriptor.mesh import Mesh, load_mesh, save_mesh
 
 TETRA = Mesh(
@@ -95,15 +103,21 @@ def test_watertight_cla_round_trip_is_identical(tmp_path, watertight):
 )
 def test_malformed_cla(tmp_path, text, match):
     p = _write(tmp_path, text)
-    with pytest.raises(MeshFormatError, match=match):
+    with pytest.raises(ClassFileError, match=match) as info:
         read_cla(p)
+    assert str(p) in str(info.value)  # the message names the file
 
 
 def test_cla_missing_file_and_bad_names(tmp_path):
-    with pytest.raises(MeshFormatError, match="no such class file"):
+    with pytest.raises(ClassFileError, match="no such class file"):
         read_cla(tmp_path / "nope.cla")
-    with pytest.raises(ValueError, match="without spaces"):
+    with pytest.raises(ClassFileError, match="without spaces"):
         write_cla(tmp_path / "z.cla", {"1": "two words"})
+
+
+def test_class_file_error_is_a_library_value_error_not_a_mesh_error():
+    assert issubclass(ClassFileError, TemplateDescriptorError) and issubclass(ClassFileError, ValueError)
+    assert not issubclass(ClassFileError, MeshError)
 
 
 def _make_folder(root: Path, names, suffix=".off") -> None:
@@ -127,6 +141,20 @@ def test_dataset_numeric_order_and_labels(tmp_path):
     assert Dataset.from_folder(tmp_path, cla=False).labels is None
 
 
+def test_natural_key_orders_digit_runs_as_numbers():
+    names = ["m10", "10", "b", "m2", "2", "a", "01", "1", "m1x", "m1"]
+    assert sorted(names, key=natural_key) == ["01", "1", "2", "10", "a", "b", "m1", "m1x", "m2", "m10"]
+    assert sorted(reversed(names), key=natural_key) == sorted(names, key=natural_key)  # a total order
+    paths = [Path("off/10.off"), Path("off/9.off"), Path("a/2/x.off"), Path("a/10/x.off")]
+    assert sorted(paths, key=natural_key) == [Path("a/2/x.off"), Path("a/10/x.off"), Path("off/9.off"),
+                                             Path("off/10.off")]
+
+
+def test_dataset_orders_mixed_names_naturally(tmp_path):
+    _make_folder(tmp_path, ["m10", "m2", "3", "m1"])
+    assert Dataset.from_folder(tmp_path, cla=False).names == ("3", "m1", "m2", "m10")
+
+
 def test_dataset_off_subfolder_like_watertight(tmp_path):
     _make_folder(tmp_path / "off", ["3", "1"])
     write_cla(tmp_path / "bench.cla", {"1": "a", "3": "b"})
@@ -147,10 +175,10 @@ def test_dataset_errors(tmp_path):
         Dataset.from_folder(empty)
     _make_folder(tmp_path / "m", ["1", "2"])
     write_cla(tmp_path / "m" / "c.cla", {"1": "a"})
-    with pytest.raises(MeshFormatError, match="have no class"):
+    with pytest.raises(ClassFileError, match="have no class"):
         Dataset.from_folder(tmp_path / "m")
     write_cla(tmp_path / "m" / "d.cla", {"1": "a", "2": "a"})
-    with pytest.raises(MeshFormatError, match="several class files"):
+    with pytest.raises(ClassFileError, match="several class files"):
         Dataset.from_folder(tmp_path / "m")
     assert Dataset.from_folder(tmp_path / "m", cla=tmp_path / "m" / "d.cla").labels == ("a", "a")
     _make_folder(tmp_path / "dup", ["1"])
