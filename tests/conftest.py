@@ -8,17 +8,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")  # before anything can import pyvista
 
-REPO = Path(__file__).resolve().parents[1]
-WATERTIGHT = Path(os.environ.get("TEMPLATE_DESCRIPTOR_DATA", REPO.parent / "shared" / "data" / "watertight"))
+from template_descriptor.datasets import watertight_root  # noqa: E402
+from template_descriptor.errors import MeshFormatError  # noqa: E402
 
 
 @pytest.fixture(scope="session")
 def watertight() -> Path:
-    if not (WATERTIGHT / "off").is_dir():
-        pytest.skip(f"benchmark data not found at {WATERTIGHT}")
-    return WATERTIGHT
+    """The Watertight benchmark folder, found by the package's resolver (``$TEMPLATE_DESCRIPTOR_DATA`` or
+    ``../shared/data/watertight``); tests that need it skip when it is absent (it is not part of the package)."""
+    try:
+        root = watertight_root()
+    except MeshFormatError as exc:
+        pytest.skip(str(exc))
+    if not (root / "off").is_dir():
+        pytest.skip(f"benchmark data not found: {root} holds no off/ folder")
+    return root
 
 
 def benchmark_model(watertight: Path, i: int) -> Path:
