@@ -134,7 +134,11 @@ def _describe_args(folder: str, out: Path, cache: Path) -> list[str]:
 
 
 def test_interrupted_run_resumes_bit_identical(tmp_path):
-    folder = str(Path(Dataset.sample().root))
+    sample = Dataset.sample().paths[:12]  # enough to be killed mid-run after 5, few enough to stay quick
+    (tmp_path / "in").mkdir()
+    for p in sample:
+        (tmp_path / "in" / p.name).write_bytes(p.read_bytes())
+    folder = str(tmp_path / "in")
     ref = tmp_path / "ref.npz"
     assert _cli("describe", folder, "--out", str(ref), "--no-cache", "--no-progress").returncode == 0
     out, cache = tmp_path / "out.npz", tmp_path / "cache"
@@ -144,7 +148,7 @@ def test_interrupted_run_resumes_bit_identical(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     assert not out.exists()  # nothing half-written
     done_before = len(list(cache.glob("*.npz")))
-    assert 5 <= done_before < len(Dataset.sample())
+    assert 5 <= done_before < len(sample)
     r = subprocess.run(args, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     with np.load(ref, allow_pickle=False) as a, np.load(out, allow_pickle=False) as b:
