@@ -42,10 +42,9 @@ def ellipsoid() -> Mesh:
     return normalize(Mesh(S.V * [1.0, 1.3, 1.7], S.F))
 
 
-@pytest.mark.parametrize("method", ["eigsh", "dense"])
-def test_basis_solves_the_eigenproblem(sphere, method):
+def test_basis_solves_the_eigenproblem(sphere):
     """Every column, φ_1 included, is an R-orthonormal eigenvector of M φ = λ R φ, in order."""
-    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, N=20, method=method)
+    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, N=20)
     assert_harmonic_basis(sphere.V, sphere.F, lam, phi, R)
 
 
@@ -81,6 +80,8 @@ def test_eigsh_matches_dense(ellipsoid):
     S = ellipsoid
     l1, p1, R = manifold_harmonics(S.V, S.F, N=10, method="eigsh")
     l2, p2, _ = manifold_harmonics(S.V, S.F, N=10, method="dense")
+    assert_harmonic_basis(S.V, S.F, l1, p1, R)
+    assert_harmonic_basis(S.V, S.F, l2, p2, R)
     np.testing.assert_allclose(l1, l2, rtol=1e-9, atol=1e-10)
     gaps = np.diff(l1) / l1[-1]
     assert gaps.min() > 1e-3, f"the test mesh needs simple eigenvalues, relative gaps {gaps}"
