@@ -89,7 +89,7 @@ class ClassFile:
                 seen[mid] = name
 
     @classmethod
-    def from_labels(cls, labels: Mapping[str, str], parents: Mapping[str, str] | None = None) -> "ClassFile":
+    def from_labels(cls, labels: Mapping[str, str], parents: Mapping[str, str] | None = None) -> ClassFile:
         """Build from model id -> class name; classes in order of first appearance."""
         classes: dict[str, list[str]] = {}
         for mid, name in labels.items():
@@ -106,7 +106,7 @@ class ClassFile:
         return sum(len(ids) for ids in self.classes.values())
 
     @classmethod
-    def read(cls, path: str | os.PathLike) -> "ClassFile":
+    def read(cls, path: str | os.PathLike) -> ClassFile:
         """Parse a ``.cla`` file; see :func:`read_cla` for the errors raised."""
         p = Path(path)
         if not p.exists():
@@ -120,7 +120,7 @@ class ClassFile:
         return cls._parse(text, str(p))
 
     @classmethod
-    def _parse(cls, text: str, label: str = "<string>") -> "ClassFile":
+    def _parse(cls, text: str, label: str = "<string>") -> ClassFile:
         lines = [(no, line.split()) for no, line in enumerate(text.splitlines(), 1)]
         lines = [(no, toks) for no, toks in lines if toks]
         if not lines:
@@ -348,7 +348,7 @@ class Dataset:
     # ---------------------------------------------------------- construction
 
     @classmethod
-    def from_folder(cls, folder: str | os.PathLike, cla: str | os.PathLike | bool | None = None) -> "Dataset":
+    def from_folder(cls, folder: str | os.PathLike, cla: str | os.PathLike | bool | None = None) -> Dataset:
         """List the meshes of a folder and their classes.
 
         Parameters
@@ -424,7 +424,7 @@ class Dataset:
         return cls(root, tuple(files), tuple(names), labels, cla_path)
 
     @classmethod
-    def watertight(cls, root: str | os.PathLike | None = None) -> "Dataset":
+    def watertight(cls, root: str | os.PathLike | None = None) -> Dataset:
         """The SHREC 2007 Watertight benchmark (400 models in 20 classes of 20 in the full set).
 
         Parameters
@@ -438,7 +438,7 @@ class Dataset:
         return cls.from_folder(base, cla if cla.exists() else None)
 
     @classmethod
-    def sample(cls) -> "Dataset":
+    def sample(cls) -> Dataset:
         """The small sample bundled with the package (``template_descriptor/sample``).
 
         Raises
@@ -480,7 +480,7 @@ class Dataset:
         for p in self.paths:
             yield load_mesh(p)
 
-    def subset(self, indices: Sequence[int]) -> "Dataset":
+    def subset(self, indices: Sequence[int]) -> Dataset:
         """A dataset of the models at ``indices`` (same root and class file)."""
         idx = [int(i) for i in indices]
         return Dataset(

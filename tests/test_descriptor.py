@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from template_descriptor import Template, describe
-from template_descriptor import TemplateDescriptor
+from template_descriptor import Template, TemplateDescriptor, describe
 from template_descriptor.descriptor import TemplateBlock, describe_blocks, map_feature
 from template_descriptor.errors import MeshError
 from template_descriptor.mesh import Mesh, load_mesh, normalize, sphere_mesh

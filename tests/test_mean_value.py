@@ -23,8 +23,6 @@ from template_descriptor.mapping import mean_value as mv
 from template_descriptor.mapping import mean_value_interpolation, mean_value_reference
 from template_descriptor.mesh import load_mesh, normalize
 
-
-
 # ------------------------------------------------------------------ meshes
 
 
@@ -80,7 +78,8 @@ def _bumpy_sphere(level=5, seed=0):
         m = F.shape[0]
         e01, e12, e20 = (inv.ravel()[k * m : (k + 1) * m] + V.shape[0] for k in range(3))
         V = np.vstack([V, mid])
-        F = np.concatenate([np.c_[F[:, 0], e01, e20], np.c_[F[:, 1], e12, e01], np.c_[F[:, 2], e20, e12], np.c_[e01, e12, e20]])
+        F = np.concatenate([np.c_[F[:, 0], e01, e20], np.c_[F[:, 1], e12, e01], np.c_[F[:, 2], e20, e12],
+                            np.c_[e01, e12, e20]])
     rng = np.random.default_rng(seed)
     k = rng.normal(size=(4, 3))
     r = 1 + 0.15 * np.sin(V @ k.T).sum(1) / 4
@@ -345,14 +344,14 @@ def test_compiled_matches_reference_on_benchmark_models(watertight):
     V, F, f = _model(watertight, 125)
     V2, F2, _ = _model(watertight, 305)
     V2, F2 = fast_simplification.simplify(np.array(V2), np.array(F2, np.int64), target_reduction=0.93)
-    for V, F, f in [(V, F, f), (V2, F2.astype(np.int64), np.linalg.norm(V2, axis=1))]:
+    for Vm, Fm, fm in [(V, F, f), (V2, F2.astype(np.int64), np.linalg.norm(V2, axis=1))]:
         X = _sphere_points(500) * 1.1
-        L = np.linalg.norm(V.max(0) - V.min(0))
-        far = _distance(V, F, X) > 1e-6 * L
-        got = mean_value_interpolation(V, F, f, X)
-        ref = mean_value_reference(V, F, f, X)
+        L = np.linalg.norm(Vm.max(0) - Vm.min(0))
+        far = _distance(Vm, Fm, X) > 1e-6 * L
+        got = mean_value_interpolation(Vm, Fm, fm, X)
+        ref = mean_value_reference(Vm, Fm, fm, X)
         assert far.sum() > 400
-        assert _rel(got, ref, f, floor=1.0)[far].max() <= 1e-10
+        assert _rel(got, ref, fm, floor=1.0)[far].max() <= 1e-10
 
 
 def test_zero_area_faces_of_model_351(watertight):
@@ -401,7 +400,8 @@ def test_points_near_the_surface():
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     fn = np.cross(b - a, c - a)
     fn /= np.linalg.norm(fn, axis=1)[:, None]
-    en = np.stack([fn[(np.sort(F[:, [0, 1]], 1) == np.sort(ee)).all(1) | (np.sort(F[:, [1, 2]], 1) == np.sort(ee)).all(1)
+    en = np.stack([fn[(np.sort(F[:, [0, 1]], 1) == np.sort(ee)).all(1)
+                      | (np.sort(F[:, [1, 2]], 1) == np.sort(ee)).all(1)
                       | (np.sort(F[:, [2, 0]], 1) == np.sort(ee)).all(1)].sum(0) for ee in e])
     en /= np.linalg.norm(en, axis=1)[:, None]
     vn = V[:6] / np.linalg.norm(V[:6], axis=1)[:, None]

@@ -13,8 +13,8 @@ from template_descriptor.mesh import (
     edge_manifold_report,
     is_closed_manifold,
     load_mesh,
-    normalize,
     normalization_transform,
+    normalize,
     save_mesh,
     sphere_mesh,
 )
@@ -71,7 +71,8 @@ def test_normalize_reflection_keeps_outward_orientation():
         assert (outward > 0).all()
 
 
-@pytest.mark.parametrize("make", [lambda: box(1, 2, 3), lambda: sphere_mesh(500), lambda: box(2, 2, 2), lambda: box(1, 3, 3)])
+@pytest.mark.parametrize("make", [lambda: box(1, 2, 3), lambda: sphere_mesh(500), lambda: box(2, 2, 2),
+                                  lambda: box(1, 3, 3)])
 def test_normalize_idempotent(make):
     """Also with two (box 1×3×3) or three (sphere, cube) equal variances, where the rule keeps the axes."""
     once = normalize(make())

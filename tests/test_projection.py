@@ -9,6 +9,7 @@ import pytest
 from template_descriptor.errors import MeshError
 from template_descriptor.mapping.projection import ray_projection
 
+
 def _icosphere(level=3, radius=1.0):
     t = (1 + 5**0.5) / 2
     V = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
@@ -152,7 +153,8 @@ def test_hits_behind_the_origin_do_not_count():
 
 def test_wide_triangles_around_the_origin():
     # triangles far wider than a hemisphere seen from the origin (no culling cone applies)
-    V = np.array([[-100, -100, 0.5], [100, -100, 0.5], [0, 100, 0.5], [-100, -100, -0.25], [0, 100, -0.25], [100, -100, -0.25]])
+    V = np.array([[-100, -100, 0.5], [100, -100, 0.5], [0, 100, 0.5],
+                  [-100, -100, -0.25], [0, 100, -0.25], [100, -100, -0.25]])
     F = np.array([[0, 1, 2], [3, 4, 5]])
     U = _unit(np.array([[0.3, 0.2, 1.0], [-0.1, 0.4, -1.0], [0.0, 1.0, 0.0]]))
     np.testing.assert_allclose(ray_projection(V, F, U), [0.5 / U[0, 2], -0.25 / U[1, 2], 0.0], rtol=1e-14)

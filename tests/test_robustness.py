@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from template_descriptor import Template, describe
-from template_descriptor.cli import main
 from template_descriptor.datasets import Dataset
 from template_descriptor.errors import MeshError, MeshFormatError
 from template_descriptor.mesh import Mesh, load_mesh, sphere_mesh
@@ -32,8 +31,10 @@ OFF_CASES = {
     "junk": ("this is not a mesh\n1 2 3\n", MeshFormatError, "OFF"),
     "non-numeric": ("OFF\n3 1 0\n0 0 a\n1 0 0\n0 1 0\n3 0 1 2\n", MeshFormatError, "cannot be read as OFF"),
     "nan": ("OFF\n4 4 0\n0 0 nan\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n", MeshError, "NaN"),
-    "inf": ("OFF\n4 4 0\n0 0 inf\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n", MeshError, "NaN or infinite"),
-    "index": ("OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 9\n3 1 2 3\n", MeshError, "face indices"),
+    "inf": ("OFF\n4 4 0\n0 0 inf\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n", MeshError,
+            "NaN or infinite"),
+    "index": ("OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 9\n3 1 2 3\n", MeshError,
+              "face indices"),
     "zero-area": ("OFF\n3 2 0\n0 0 0\n1 0 0\n2 0 0\n3 0 1 2\n3 0 2 1\n", MeshError, "zero area"),
     "huge": ("OFF\n900000000 900000000 0\n0 0 0\n", MeshFormatError, "limit"),
 }

@@ -48,7 +48,8 @@ def _barycentric(P, V, F, face_index):
 @pytest.mark.parametrize("alpha", ALPHAS)
 def test_matches_the_formula(alpha):
     S, f, P = _cloud()
-    np.testing.assert_allclose(shepard_interpolation(S, f, P, alpha), _shepard_direct(S, f, P, alpha), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(shepard_interpolation(S, f, P, alpha), _shepard_direct(S, f, P, alpha),
+                               rtol=1e-12, atol=1e-14)
 
 
 def test_docstring_value():
