@@ -18,7 +18,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from .errors import MeshError, MeshFormatError, TemplateDescriptorError, TemplateError  # noqa: E402
+from .errors import ClassFileError, MeshError, MeshFormatError, TemplateDescriptorError, TemplateError  # noqa: E402
 from .mesh import Mesh, load_mesh, normalize, save_mesh  # noqa: E402
 
 __all__ = [
@@ -29,6 +29,7 @@ __all__ = [
     "normalize",
     "MeshError",
     "MeshFormatError",
+    "ClassFileError",
     "TemplateError",
     "TemplateDescriptorError",
 ]

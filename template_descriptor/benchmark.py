@@ -276,11 +276,9 @@ def _tables_md(result: dict) -> str:
         f"Produced by `template-descriptor benchmark --data ../shared/data/watertight --out results/` "
         f"(version {m['version']}); every number below comes from `benchmark.json`.",
         "",
-        f"**Data.** {m['models']} models in {m['classes']} classes: the SHREC 2007 Watertight models as "
-        "redistributed with the Princeton Segmentation Benchmark, which leave out the Spring class. The paper "
-        "used all 400 models in 20 classes, so the figures are not strictly comparable: every class here has "
-        "20 models as in the paper (C = 19 for every query), but each query ranks one class fewer of "
-        "distractors. Cells marked **!** differ from the paper by more than 5 points.",
+        f"**Data.** {m['models']} models in {m['classes']} classes ({m['data']}). The paper used the 400 "
+        "models in 20 classes of the SHREC 2007 Watertight track; where the data here is that set, every "
+        "cell compares like with like. Cells marked **!** differ from the paper by more than 5 points.",
         "",
         f"**Set-up.** N = {m['N']} coefficients per template; Euclidean distance; leave-one-out queries. "
         f"Projection: {m['projection_rays']} rays (the sphere template's vertices), a missed ray gets 0 "

@@ -15,21 +15,17 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import re
 import sys
 from pathlib import Path
 
 from . import __version__, cli_benchmark, cli_templates
+from .datasets import natural_key
 from .errors import TemplateDescriptorError
 from .params import TemplateDescriptor
 
 log = logging.getLogger("template_descriptor")
 
 __all__ = ["main", "build_parser", "collect_mesh_paths"]
-
-
-def _natural_key(p: Path):
-    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(p))]
 
 
 def collect_mesh_paths(inputs: list[str]) -> list[Path]:
@@ -44,7 +40,7 @@ def collect_mesh_paths(inputs: list[str]) -> list[Path]:
         p = Path(item)
         if p.is_dir():
             found = sorted((q for q in p.rglob("*") if q.suffix.lower() in MESH_SUFFIXES and q.is_file()),
-                           key=_natural_key)
+                           key=natural_key)
             if not found:
                 log.warning("%s: no mesh files (%s) in this folder", p, ", ".join(MESH_SUFFIXES))
             out.extend(found)

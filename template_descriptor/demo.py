@@ -12,17 +12,18 @@ from .params import TemplateDescriptor
 __all__ = ["run_demo"]
 
 
-def run_demo(est: TemplateDescriptor | None = None, out=sys.stdout) -> int:
+def run_demo(est: TemplateDescriptor | None = None, out=None) -> int:
     """Describe the bundled sample (2 models per Watertight class) and print LOO retrieval.
 
     Parameters
     ----------
     est : TemplateDescriptor, optional
         The descriptor's parameters (default: the sphere template, mean-value).
-    out : text stream
+    out : text stream, default sys.stdout
 
     Returns 0 (the exit status of ``template-descriptor demo``).
     """
+    out = sys.stdout if out is None else out
     from .datasets import Dataset
     from .retrieval import distance_matrix, retrieval_stats
 
