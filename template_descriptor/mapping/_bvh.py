@@ -71,6 +71,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import _mvc_kernels as K
+from ._prepared import EPS_SNAP, EPS_VERTEX, Prepared, Ranges, make_ranges
 
 log = logging.getLogger(__name__)
 
@@ -765,11 +766,11 @@ class _Tree:
     C: np.ndarray
     R: np.ndarray
     A: np.ndarray
-    ranges: object
+    ranges: Ranges
     moments: dict
 
 
-def _tree(prep) -> _Tree:
+def _tree(prep: Prepared) -> _Tree:
     """The tree over prep's faces (built once per mesh)."""
     if prep.tree is None:
         log.debug("far field: tree over %d faces", prep.F.shape[0])
@@ -781,14 +782,12 @@ def _tree(prep) -> _Tree:
         C, R, A = node_geometry(prep.V, prep.F, prep.order, lo, hi, prep.fN, prep.centroids)
         f_ptr = np.r_[lo[leaves], prep.F.shape[0]].astype(np.int64)
         # leaves in preorder are consecutive ranges of the Morton order
-        from .mean_value import _make_ranges
-
         prep.tree = _Tree(lo=lo, hi=hi, skip=skip, depth=depth, leaf_of=leaf_of, leaves=leaves, C=C, R=R, A=A,
-                          ranges=_make_ranges(prep, f_ptr), moments={})
+                          ranges=make_ranges(prep, f_ptr), moments={})
     return prep.tree
 
 
-def _moments(prep, tree: _Tree, f: np.ndarray, P: int):
+def _moments(prep: Prepared, tree: _Tree, f: np.ndarray, P: int):
     """Moments M1 (ρ = 1), Mf (ρ = f) of every node at order P and their norms Q (cached, 3 entries)."""
     key = (P, hashlib.blake2b(f.tobytes(), digest_size=16).digest())
     got = tree.moments.get(key)
@@ -823,7 +822,7 @@ def _moments(prep, tree: _Tree, f: np.ndarray, P: int):
 
 
 def far_field(
-    prep,
+    prep: Prepared,
     f: np.ndarray,
     points: np.ndarray,
     tol: float,
@@ -837,7 +836,7 @@ def far_field(
 
     Parameters
     ----------
-    prep : mean_value._Prepared
+    prep : _prepared.Prepared
         The mesh structures (the tree and moments are cached on it).
     f : (n,) float64
         Vertex values.
@@ -856,8 +855,6 @@ def far_field(
     -------
     (k,) float64, and the stats when asked.
     """
-    from .mean_value import EPS_SNAP, EPS_VERTEX
-
     tree = _tree(prep)
     P = order_for_tolerance(tol) if P is None else P
     M1, Mf, Q = _moments(prep, tree, f, P)

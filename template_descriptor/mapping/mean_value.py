@@ -59,17 +59,14 @@ is good to about 1e-6 max|f| there (both measured in
 
 from __future__ import annotations
 
-import hashlib
-import logging
-import threading
-from collections import OrderedDict
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..errors import MeshError
-
-log = logging.getLogger(__name__)
+from . import _bvh
+from . import _mvc_kernels as K
+from ._prepared import EPS_DEGENERATE, EPS_SNAP, EPS_VERTEX, EXACT_CHUNK_FACES, exact_ranges, prepare
+from ._prepared import _cache  # noqa: F401  (the mesh cache, cleared by tests and benchmarks)
+from ._prepared import scale as _scale
 
 __all__ = [
     "mean_value_interpolation",
@@ -81,31 +78,9 @@ __all__ = [
     "EXACT_CHUNK_FACES",
 ]
 
-#: A point within ``EPS_VERTEX * L`` of a vertex (L: bounding-box diagonal of
-#: the model) takes that vertex's value (Lagrange property).
-EPS_VERTEX = 1e-12
-
-#: A point within ``EPS_SNAP * L`` of a face takes the face's linear
-#: interpolant (compiled path).
-EPS_SNAP = 1e-12
-
-#: Faces with doubled area |(v_2 - v_1) × (v_3 - v_1)| at most
-#: ``EPS_DEGENERATE * (longest edge)²`` (collinear vertices, up to rounding)
-#: are zero-area faces and are skipped.  Rounding alone makes that ratio about
-#: 1e-14 on a collinear triple of model 351; a face just above the threshold
-#: contributes at most about 1e-10 of the total weight even for a point next
-#: to it, so skipping it is harmless, while keeping rounding-noise faces gave
-#: them a random plane (an error of 3e-4 on 351, found by the cross-check).
-EPS_DEGENERATE = 1e-10
-
 #: Ju et al.'s ε in the reference: on the face when π - h < ε, on its plane
 #: outside it when some |s_i| <= ε.
 REF_EPS_ANGLE = 1e-12
-
-#: Faces per cache-sized chunk in exact mode (consecutive along a Morton curve).
-EXACT_CHUNK_FACES = 384
-
-_CACHE_SIZE = 4
 
 
 # --------------------------------------------------------------------- checks
@@ -163,115 +138,12 @@ def _check_inputs(V, F, f, points, tolerance) -> tuple[np.ndarray, np.ndarray, n
     return V, F, f, points, tolerance
 
 
-def _scale(V: np.ndarray) -> float:
-    """Diagonal L of the bounding box of the vertices (> 0 for a real mesh)."""
-    L = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-    if not L > 0.0:
-        raise MeshError("mean-value interpolation: all vertices coincide; the mesh has no extent")
-    return L
-
-
 def _nondegenerate(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """True for faces of positive area (see :data:`EPS_DEGENERATE`)."""
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     n2 = (np.cross(b - a, c - a) ** 2).sum(1)
     l2 = np.maximum(np.maximum(((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1)), ((a - c) ** 2).sum(1))
     return n2 > EPS_DEGENERATE**2 * l2 * l2
-
-
-# ---------------------------------------------------------------- preparation
-
-
-@dataclass(frozen=True)
-class _Ranges:
-    """Faces cut into ranges, each with private vertex and edge lists."""
-
-    f_ptr: np.ndarray  # (R+1,) face ranges in ``order``
-    v_ptr: np.ndarray
-    v_gid: np.ndarray
-    e_ptr: np.ndarray
-    e_a: np.ndarray
-    e_b: np.ndarray
-    fl_v: np.ndarray
-    fl_e: np.ndarray
-    fN: np.ndarray  # (3, m) in ``order``: Ñ = (v2 - v1) x (v3 - v1), zero for zero-area faces
-    P: np.ndarray  # (3, Σ range vertices) coordinates, copied per range
-
-
-@dataclass
-class _Prepared:
-    V: np.ndarray
-    F: np.ndarray
-    L: float
-    order: np.ndarray
-    codes: np.ndarray
-    edges: np.ndarray
-    fe: np.ndarray
-    ok: np.ndarray
-    fN: np.ndarray  # (3, m) in ``order``: Ñ = (v2 - v1) x (v3 - v1), zero for zero-area faces
-    centroids: np.ndarray  # (m, 3) in ``order``
-    exact: _Ranges | None = None
-    tree: object | None = None
-
-
-def _make_ranges(prep: _Prepared, f_ptr: np.ndarray) -> _Ranges:
-    from . import _mvc_kernels as K
-
-    v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e = K.build_ranges(
-        prep.F, prep.order, f_ptr, prep.edges, prep.fe, prep.V.shape[0]
-    )
-    return _Ranges(
-        f_ptr=f_ptr, v_ptr=v_ptr, v_gid=v_gid, e_ptr=e_ptr, e_a=e_a, e_b=e_b, fl_v=fl_v, fl_e=fl_e,
-        fN=prep.fN, P=np.ascontiguousarray(prep.V[v_gid].T),
-    )
-
-
-_cache: OrderedDict[bytes, _Prepared] = OrderedDict()
-_cache_lock = threading.Lock()
-
-
-def _prepare(V: np.ndarray, F: np.ndarray) -> _Prepared:
-    """Mesh structures shared by all calls on the same (V, F) (small LRU cache).
-
-    ``V`` and ``F`` must be the private copies made by :func:`_check_inputs`
-    (they are kept).
-    """
-    h = hashlib.blake2b(digest_size=16)
-    h.update(np.asarray(V.shape + F.shape, np.int64).tobytes())
-    h.update(V.tobytes())
-    h.update(F.tobytes())
-    key = h.digest()
-    with _cache_lock:
-        prep = _cache.get(key)
-        if prep is not None:
-            _cache.move_to_end(key)
-            return prep
-    from . import _mvc_kernels as K
-
-    codes, fN, ok, cen = K.face_data(V, F, EPS_DEGENERATE)
-    if not ok.any():
-        raise MeshError(
-            f"mean-value interpolation: all {F.shape[0]} faces have zero area (collinear vertices); "
-            "the surface is degenerate"
-        )
-    log.debug("mean value: preparing a mesh of %d faces (%d of zero area)", F.shape[0], int((~ok).sum()))
-    order = np.argsort(codes, kind="stable")
-    edges, fe = K.face_edges(F, V.shape[0])
-    prep = _Prepared(V=V, F=F, L=_scale(V), order=order, codes=codes[order], edges=edges, fe=fe,
-                     ok=ok, fN=np.ascontiguousarray(fN[order].T), centroids=np.ascontiguousarray(cen[order]))
-    with _cache_lock:
-        _cache[key] = prep
-        while len(_cache) > _CACHE_SIZE:
-            _cache.popitem(last=False)
-    return prep
-
-
-def _exact_ranges(prep: _Prepared) -> _Ranges:
-    if prep.exact is None:
-        m = prep.F.shape[0]
-        f_ptr = np.unique(np.r_[np.arange(0, m, EXACT_CHUNK_FACES), m]).astype(np.int64)
-        prep.exact = _make_ranges(prep, f_ptr)
-    return prep.exact
 
 
 # ------------------------------------------------------------------- public
@@ -358,14 +230,10 @@ def mean_value_interpolation(
     out = np.empty(points.shape[0], dtype=np.float64)
     if points.shape[0] == 0:
         return out
-    prep = _prepare(V, F)
+    prep = prepare(V, F)
     if tolerance > 0.0:
-        from . import _bvh
-
         return _bvh.far_field(prep, f, points, tolerance)
-    from . import _mvc_kernels as K
-
-    rg = _exact_ranges(prep)
+    rg = exact_ranges(prep)
     K.exact_kernel(
         points, rg.v_ptr, rg.P, f[rg.v_gid], rg.e_ptr, rg.e_a, rg.e_b, rg.f_ptr, rg.fl_v, rg.fl_e, rg.fN,
         EPS_VERTEX * prep.L, EPS_SNAP * prep.L, out,
