@@ -10,8 +10,9 @@ the template T is the inverse-distance-weighted mean
     w_i(p) = |p - p_i|^{-\\alpha}, \\quad \\alpha > 0,
 
 evaluated at the template's vertices (:func:`shepard_interpolation`).  The
-paper uses α = 1, 2, 3 but does not state how many samples it drew;
-:data:`DEFAULT_N_SAMPLES` is our choice (see its note).
+paper uses α = 1, 2, 3 but does not state how many samples it drew; the
+number is the caller's (a measurement of the sampling error against the
+count is in ``docs/mapping.md``).
 """
 
 from __future__ import annotations
@@ -28,23 +29,10 @@ from ..mesh import Mesh, face_areas
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "DEFAULT_N_SAMPLES",
     "COINCIDENCE_RTOL",
     "sample_surface",
     "shepard_interpolation",
 ]
-
-#: Number of area-uniform surface samples p_i recommended for Shepard
-#: interpolation of a model (the paper does not state its count).  Measured on
-#: 12 benchmark models (from 12 classes) with f(p) = |p| and a 642-vertex
-#: unit icosphere as T: at 50,000 samples f̂ differs from a 400,000-sample
-#: reference by 0.14-0.24 % RMS (median over models, α = 1, 2, 3; at most
-#: 0.3 %), against a 6-12 % RMS spread of f̂ between models; 20,000 samples give
-#: 0.2-0.4 % (at most 0.6 %).  The error decays roughly like n^-1/2.  One
-#: interpolation of 500 template vertices from 50,000 samples takes about
-#: 0.1 s on two cores (α = 1, 2, 3), so the sample noise is kept more than an
-#: order of magnitude below the differences between models at small cost.
-DEFAULT_N_SAMPLES = 50_000
 
 #: A point closer to a sample than ``COINCIDENCE_RTOL`` times the diagonal of
 #: the samples' bounding box is taken to coincide with it: f̂ there is the
