@@ -57,7 +57,6 @@ __all__ = [
     "SNAP",
     "NEAR_PLANE_RATIO",
     "POINT_BLOCK",
-    "face_edges",
     "build_ranges",
     "atan2pos",
     "near_plane_face",
@@ -154,55 +153,6 @@ def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
             code |= _spread3(q) << np.uint64(k)
         codes[f] = code
     return codes, N, ok, Cn
-
-
-@njit(cache=True)
-def face_edges(F: np.ndarray, n: int):
-    """Undirected edges of a triangle list and, per face corner, its opposite edge.
-
-    Returns ``(edges, fe)``: ``edges`` (E, 2) int64 with ``edges[:, 0] <
-    edges[:, 1]``; ``fe[f, i]`` the edge opposite corner i of face f (between
-    ``F[f, i+1]`` and ``F[f, i+2]``).  Open addressing hash, O(m).
-    """
-    m = F.shape[0]
-    size = 16
-    while size < 8 * m:
-        size *= 2
-    mask = np.uint64(size - 1)
-    keys = np.full(size, -1, np.int64)
-    ids = np.empty(size, np.int64)
-    ea = np.empty(3 * m, np.int64)
-    eb = np.empty(3 * m, np.int64)
-    fe = np.empty((m, 3), np.int64)
-    ne = 0
-    for f in range(m):
-        for i in range(3):
-            a = F[f, (i + 1) % 3]
-            b = F[f, (i + 2) % 3]
-            lo = min(a, b)
-            hi = max(a, b)
-            key = lo * n + hi
-            h = (np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(17)
-            slot = np.int64(h & mask)
-            while True:
-                k = keys[slot]
-                if k == key:
-                    e = ids[slot]
-                    break
-                if k == -1:
-                    keys[slot] = key
-                    ids[slot] = ne
-                    ea[ne] = lo
-                    eb[ne] = hi
-                    e = ne
-                    ne += 1
-                    break
-                slot = (slot + 1) & (size - 1)
-            fe[f, i] = e
-    edges = np.empty((ne, 2), np.int64)
-    edges[:, 0] = ea[:ne]
-    edges[:, 1] = eb[:ne]
-    return edges, fe
 
 
 @njit(cache=True)

@@ -32,6 +32,7 @@ __all__ = [
     "Ranges",
     "Prepared",
     "scale",
+    "face_edges",
     "prepare",
     "make_ranges",
     "exact_ranges",
@@ -67,6 +68,34 @@ def scale(V: np.ndarray) -> float:
     if not L > 0.0:
         raise MeshError("mean-value interpolation: all vertices coincide; the mesh has no extent")
     return L
+
+
+def face_edges(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Undirected edges of a triangle list and, per face corner, its opposite edge.
+
+    Parameters
+    ----------
+    F : (m, 3) int64
+        Triangles over ``n`` vertices.
+    n : int
+        Number of vertices.
+
+    Returns
+    -------
+    edges : (E, 2) int64
+        The distinct edges, ``edges[:, 0] < edges[:, 1]``, sorted.
+    fe : (m, 3) int64
+        ``fe[f, i]``: the edge opposite corner i of face f (between
+        ``F[f, i+1]`` and ``F[f, i+2]``).
+    """
+    a = F[:, [1, 2, 0]]
+    b = F[:, [2, 0, 1]]
+    key = np.minimum(a, b) * n + np.maximum(a, b)  # one int64 per undirected edge (n² < 2⁶³)
+    uniq, inv = np.unique(key.ravel(), return_inverse=True)
+    edges = np.empty((uniq.shape[0], 2), np.int64)
+    edges[:, 0] = uniq // n
+    edges[:, 1] = uniq % n
+    return edges, inv.reshape(F.shape).astype(np.int64, copy=False)
 
 
 @dataclass(frozen=True)
@@ -142,7 +171,7 @@ def prepare(V: np.ndarray, F: np.ndarray) -> Prepared:
         )
     log.debug("mean value: preparing a mesh of %d faces (%d of zero area)", F.shape[0], int((~ok).sum()))
     order = np.argsort(codes, kind="stable")
-    edges, fe = K.face_edges(F, V.shape[0])
+    edges, fe = face_edges(F, V.shape[0])
     prep = Prepared(V=V, F=F, L=scale(V), order=order, codes=codes[order], edges=edges, fe=fe,
                     ok=ok, fN=np.ascontiguousarray(fN[order].T), centroids=np.ascontiguousarray(cen[order]))
     with _cache_lock:
