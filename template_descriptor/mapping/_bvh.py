@@ -66,6 +66,7 @@ import logging
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -156,8 +157,28 @@ def _tensor_norms(P: int) -> np.ndarray:
     return np.sqrt(ck)
 
 
+class Tables(NamedTuple):
+    """Index tables of the multi-indices β (|β| <= P, graded order) for order P (see :func:`tables`)."""
+
+    P: int  # expansion order
+    nb: int  # number of β with |β| <= P
+    ng: int  # number of γ with |γ| <= P - 1 (monomials of the leaf rule)
+    mult: np.ndarray  # (nb,) multinomials |β|! / β!
+    ck: np.ndarray  # (P + 2,) c_k = |∇^k Φ|_F / k! at unit distance, k = 0..P+1
+    p1: np.ndarray  # (nb, 3) index of β - e_a (nb where β_a = 0: a slot holding 0)
+    p2: np.ndarray  # (nb, 3) index of β - 2 e_a (nb where β_a < 2)
+    cidx: np.ndarray  # (nb, 3) index of β - e_a (0 where β_a = 0)
+    ccoef: np.ndarray  # (nb, 3) β_a
+    mono_parent: np.ndarray  # (ng,) monomial δ^γ = δ^parent · δ_axis
+    mono_axis: np.ndarray  # (ng,)
+    sh_ptr: np.ndarray  # (3, nb + 1) one-axis shift along axis a: terms sh_ptr[a, k]:sh_ptr[a, k+1] of β_k
+    sh_src: np.ndarray  # source index β - m e_a
+    sh_m: np.ndarray  # power m of t_a
+    sh_c: np.ndarray  # binomial C(β_a, m)
+
+
 @lru_cache(maxsize=None)
-def tables(P: int) -> dict[str, np.ndarray]:
+def tables(P: int) -> Tables:
     """Index tables of the multi-indices β (|β| <= P, graded order) for order P."""
     exps = []
     for n in range(P + 1):
@@ -188,19 +209,6 @@ def tables(P: int) -> dict[str, np.ndarray]:
         a = next(b for b in range(3) if e[b] > 0)
         mono_parent[k] = index[tuple(e[b] - unit[a][b] for b in range(3))]
         mono_axis[k] = a
-    pb, pg, pc, pt = [], [], [], []
-    for k, e in enumerate(exps):
-        if k == 0:
-            continue
-        for i in range(e[0] + 1):
-            for j in range(e[1] + 1):
-                for l in range(e[2] + 1):
-                    if i + j + l == 0:
-                        continue
-                    pb.append(k)
-                    pg.append(index[(i, j, l)])
-                    pc.append(math.comb(e[0], i) * math.comb(e[1], j) * math.comb(e[2], l))
-                    pt.append(index[(e[0] - i, e[1] - j, e[2] - l)])
     mult = np.array([math.factorial(sum(e)) / (math.factorial(e[0]) * math.factorial(e[1]) * math.factorial(e[2])) for e in exps])
     ck = _tensor_norms(P + 1)
     # the shift M(c') = exp((c - c')·∇) M(c) factorizes into three one-axis shifts:
@@ -217,14 +225,11 @@ def tables(P: int) -> dict[str, np.ndarray]:
                 sh_m.append(mm)
                 sh_c.append(math.comb(e[a], mm))
             sh_ptr[a, k + 1] = len(sh_src)
-    return {
-        "sh_ptr": sh_ptr, "sh_src": np.array(sh_src, np.int64), "sh_m": np.array(sh_m, np.int64),
-        "sh_c": np.array(sh_c, np.float64),
-        "exps": np.array(exps, np.int64), "nb": nb, "ng": ng, "mult": mult, "ck": ck, "p1": p1, "p2": p2, "cidx": cidx, "ccoef": ccoef,
-        "mono_parent": mono_parent, "mono_axis": mono_axis,
-        "pb": np.array(pb, np.int64), "pg": np.array(pg, np.int64), "pc": np.array(pc, np.float64),
-        "pt": np.array(pt, np.int64),
-    }
+    return Tables(
+        P=P, nb=nb, ng=ng, mult=mult, ck=ck, p1=p1, p2=p2, cidx=cidx, ccoef=ccoef,
+        mono_parent=mono_parent, mono_axis=mono_axis, sh_ptr=sh_ptr, sh_src=np.array(sh_src, np.int64),
+        sh_m=np.array(sh_m, np.int64), sh_c=np.array(sh_c, np.float64),
+    )
 
 
 def _radon7() -> tuple[np.ndarray, np.ndarray]:
@@ -369,12 +374,25 @@ def node_geometry(V, F, order, lo, hi, fN, cen):
 
 
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract", "reassoc"})
-def leaf_moments(V, F, f, order, lo, hi, leaves, C, fN, lam, qw, nb, ng, mono_parent, mono_axis, cidx, ccoef, M1, Mf):
-    """Moments M_β (ρ = 1 into M1, ρ = f into Mf) of every leaf, by the 7-point rule per triangle.
+def leaf_moments(V, F, f, order, fN, nodes, lam, qw, tb, M1, Mf):
+    """Moments M_β (ρ = 1 into M1, ρ = f into Mf) of every leaf of ``nodes``, by the 7-point rule per triangle.
 
-    Per face S_γ = Σ_q ω_q ρ(p_q) δ_q^γ (|γ| <= P - 1), U^a_γ = Σ_faces (Ñ_a/2) S_γ,
-    M_β = Σ_a β_a U^a_{β - e_a}; loops run over the leaf's faces (vectorized).
+    ``fN`` (3, m): Ñ per face in Morton order ``order``; ``nodes``: the
+    :class:`Nodes`; ``lam``, ``qw``: the rule's barycentrics and weights;
+    ``tb``: the :class:`Tables` of the order.  Per face S_γ = Σ_q ω_q ρ(p_q)
+    δ_q^γ (|γ| <= P - 1), U^a_γ = Σ_faces (Ñ_a/2) S_γ, M_β = Σ_a β_a
+    U^a_{β - e_a}; loops run over the leaf's faces (vectorized).
     """
+    lo = nodes.lo
+    hi = nodes.hi
+    leaves = nodes.leaves
+    C = nodes.C
+    nb = tb.nb
+    ng = tb.ng
+    mono_parent = tb.mono_parent
+    mono_axis = tb.mono_axis
+    cidx = tb.cidx
+    ccoef = tb.ccoef
     nq = qw.shape[0]
     for li in prange(leaves.shape[0]):
         i = leaves[li]
@@ -443,8 +461,21 @@ def leaf_moments(V, F, f, order, lo, hi, leaves, C, fN, lam, qw, nb, ng, mono_pa
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _shift_add(src1, srcf, dst1, dstf, tx, ty, tz, nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw):
-    """dst += exp(t·∇) src (three one-axis binomial shifts)."""
+def _shift_add(src1, srcf, dst1, dstf, tx, ty, tz, tb, work, pw):
+    """dst += exp(t·∇) src (three one-axis binomial shifts).
+
+    ``work`` (4, >= nb) and ``pw`` (P + 1,) are scratch.
+    """
+    nb = tb.nb
+    P = tb.P
+    sh_ptr = tb.sh_ptr
+    sh_src = tb.sh_src
+    sh_m = tb.sh_m
+    sh_c = tb.sh_c
+    a1 = work[0]
+    af = work[1]
+    b1 = work[2]
+    bf = work[3]
     for k in range(nb):
         a1[k] = src1[k]
         af[k] = srcf[k]
@@ -471,53 +502,52 @@ def _shift_add(src1, srcf, dst1, dstf, tx, ty, tz, nb, P, sh_ptr, sh_src, sh_m, 
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _combine_children(i, skip, C, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf, a1, af, b1, bf, pw):
+def _combine_children(i, skip, C, tb, M1, Mf, work, pw):
     """Moments of inner node i: its two children's moments shifted to its centre and added."""
-    for k in range(nb):
+    for k in range(tb.nb):
         M1[i, k] = 0.0
         Mf[i, k] = 0.0
     for side in range(2):
         c = i + 1 if side == 0 else skip[i + 1]
-        _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2],
-                   nb, P, sh_ptr, sh_src, sh_m, sh_c, a1, af, b1, bf, pw)
+        _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2], tb, work, pw)
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _upward_range(i0, i1, lo, hi, skip, C, leaf_size, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf):
+def _upward_range(i0, i1, nodes, leaf_size, tb, M1, Mf):
     """Moments of the inner nodes i1 - 1 .. i0 from their children (reverse preorder = children first)."""
-    a1 = np.empty(nb)
-    af = np.empty(nb)
-    b1 = np.empty(nb)
-    bf = np.empty(nb)
-    pw = np.empty(P + 1)
+    lo = nodes.lo
+    hi = nodes.hi
+    work = np.empty((4, tb.nb))
+    pw = np.empty(tb.P + 1)
     for i in range(i1 - 1, i0 - 1, -1):
         if hi[i] - lo[i] <= leaf_size:
             continue
-        _combine_children(i, skip, C, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf, a1, af, b1, bf, pw)
+        _combine_children(i, nodes.skip, nodes.C, tb, M1, Mf, work, pw)
 
 
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
-def upward_pass(lo, hi, skip, depth, C, leaf_size, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf):
+def upward_pass(nodes, leaf_size, tb, M1, Mf):
     """Moments of the inner nodes from their children (exact shifts), bottom-up.
 
     The subtrees rooted at depth 4 (contiguous in preorder) are done in
     parallel, one parallel region; then the few nodes above them.
     """
+    lo = nodes.lo
+    hi = nodes.hi
+    skip = nodes.skip
+    depth = nodes.depth
     nn = lo.shape[0]
     roots = np.flatnonzero(depth == 4)
     for q in prange(roots.shape[0]):
         r = roots[q]
-        _upward_range(r, skip[r], lo, hi, skip, C, leaf_size, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf)
+        _upward_range(r, skip[r], nodes, leaf_size, tb, M1, Mf)
     # nodes above depth 4 (their subtrees below depth 4 are done)
-    a1 = np.empty(nb)
-    af = np.empty(nb)
-    b1 = np.empty(nb)
-    bf = np.empty(nb)
-    pw = np.empty(P + 1)
+    work = np.empty((4, tb.nb))
+    pw = np.empty(tb.P + 1)
     for i in range(nn - 1, -1, -1):
         if depth[i] >= 4 or hi[i] - lo[i] <= leaf_size:
             continue
-        _combine_children(i, skip, C, nb, P, sh_ptr, sh_src, sh_m, sh_c, M1, Mf, a1, af, b1, bf, pw)
+        _combine_children(i, skip, nodes.C, tb, M1, Mf, work, pw)
 
 
 # --------------------------------------------------------------- evaluation
@@ -579,20 +609,37 @@ def _expand_batch(nbat, bz, bnode, nb, p1, p2, TB, M1, Mf):
 
 
 @njit(parallel=True, **_JIT)
-def far_kernel(
-    points, C, R, share, skip, leaf_of, Q, M1, Mf, nb_fine, nb_coarse, P, p1, p2,
-    v_ptr, Pl, fvl, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fNl, n_leaves,
-    eps_vertex, eps_snap, tol, floor, t_coarse, t_max, slack, out, stats,
-):
-    """Two-pass far-field evaluation (see the module notes); stats[p] = (expanded nodes, exact leaves).
+def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stats):
+    """Two-pass far-field evaluation (see the module notes) into ``out``; stats[p] = (expanded nodes, exact leaves).
 
-    ``share[i]`` = (A_i / A)^BUDGET_EXPONENT / c_{P+1}; ``Q[i]`` holds the
-    squared moment norms (11, 1f, ff) of orders P - 1 and P, then the norms of
-    ρ = 1 at orders P - 1 and P.
+    ``nodes``: the :class:`Nodes`; ``share[i]`` = (A_i / A)^BUDGET_EXPONENT /
+    c_{P+1}; ``mom``: the :class:`Moments` of f at order ``tb.P`` (``tb``: its
+    :class:`Tables`), the coarse pass using their first ``nb_coarse`` terms;
+    ``rg``: the leaves as :class:`~template_descriptor.mapping._prepared.Ranges`,
+    ``fvl`` = ``f[rg.v_gid]``; ``prm``: the :class:`FarParams`.
     """
+    C = nodes.C
+    R = nodes.R
+    skip = nodes.skip
+    leaf_of = nodes.leaf_of
+    n_leaves = nodes.leaves.shape[0]
+    Q = mom.Q
+    M1 = mom.M1
+    Mf = mom.Mf
+    nb_fine = tb.nb
+    P = tb.P
+    p1 = tb.p1
+    p2 = tb.p2
+    eps_vertex = prm.eps_vertex
+    eps_snap = prm.eps_snap
+    tol = prm.tol
+    floor = prm.floor
+    t_coarse = prm.t_coarse
+    t_max = prm.t_max
+    slack = prm.slack
     k = points.shape[0]
     nn = skip.shape[0]
-    maxv, maxe, maxf = K.range_sizes(v_ptr, e_ptr, f_ptr)
+    maxv, maxe, maxf = K.range_sizes(rg)
     for p in prange(k):
         wv = np.empty((4, maxv))
         we = np.empty((9, maxe))
@@ -631,8 +678,7 @@ def far_kernel(
                 else:
                     i += 1
             else:
-                st, a, b, v = K.range_eval(x0, x1, x2, li, v_ptr, Pl, fvl, e_a, e_b, e_ptr, f_ptr, fl_v, fl_e, fNl,
-                                           wv, we, wf, eps_vertex, eps_snap)
+                st, a, b, v = K.range_eval(x0, x1, x2, li, rg, fvl, wv, we, wf, eps_vertex, eps_snap)
                 if st == K.SNAP:
                     snapped = True
                     val = v
@@ -678,8 +724,7 @@ def far_kernel(
                         b = cache_w[ci]
                         ci += 1
                     else:
-                        st, a, b, v = K.range_eval(x0, x1, x2, li, v_ptr, Pl, fvl, e_a, e_b, e_ptr, f_ptr, fl_v,
-                                                   fl_e, fNl, wv, we, wf, eps_vertex, eps_snap)
+                        st, a, b, v = K.range_eval(x0, x1, x2, li, rg, fvl, wv, we, wf, eps_vertex, eps_snap)
                         if st == K.SNAP:
                             snapped = True
                             val = v
@@ -755,17 +800,45 @@ def far_kernel(
 # ------------------------------------------------------------------- driver
 
 
+class Nodes(NamedTuple):
+    """The tree's nodes in preorder (see :func:`build_tree`, :func:`node_geometry`); passed whole to the kernels."""
+
+    lo: np.ndarray  # (nn,) node i covers the sorted faces lo[i]:hi[i]
+    hi: np.ndarray
+    skip: np.ndarray  # (nn,) end of node i's subtree
+    depth: np.ndarray  # (nn,)
+    leaf_of: np.ndarray  # (nn,) leaf number of node i, -1 for inner nodes
+    leaves: np.ndarray  # (n_leaves,) node ids of the leaves
+    C: np.ndarray  # (nn, 3) centres
+    R: np.ndarray  # (nn,) radii
+    A: np.ndarray  # (nn,) areas
+
+
+class Moments(NamedTuple):
+    """Moments of every node at one order P, for one f (see :func:`_moments`)."""
+
+    M1: np.ndarray  # (nn, nb) ρ = 1
+    Mf: np.ndarray  # (nn, nb) ρ = f
+    Q: np.ndarray  # (nn, 8) squared norms (11, 1f, ff) of orders P - 1 and P, then |M1| at orders P - 1 and P
+
+
+class FarParams(NamedTuple):
+    """Scalar parameters of :func:`far_kernel`."""
+
+    eps_vertex: float  # absolute snapping distance to a vertex
+    eps_snap: float  # absolute snapping distance to a face
+    tol: float  # tolerance × CALIBRATION
+    floor: float  # SCALE_FLOOR × max|f|
+    t_coarse: float  # COARSE_T
+    t_max: float  # T_MAX
+    slack: float  # COARSE_SLACK
+
+
 @dataclass
 class _Tree:
-    lo: np.ndarray
-    hi: np.ndarray
-    skip: np.ndarray
-    depth: np.ndarray
-    leaf_of: np.ndarray
-    leaves: np.ndarray
-    C: np.ndarray
-    R: np.ndarray
-    A: np.ndarray
+    """Per-mesh far-field state: the nodes, the leaves as ranges, and cached moments."""
+
+    nodes: Nodes
     ranges: Ranges
     moments: dict
 
@@ -782,39 +855,38 @@ def _tree(prep: Prepared) -> _Tree:
         C, R, A = node_geometry(prep.V, prep.F, prep.order, lo, hi, prep.fN, prep.centroids)
         f_ptr = np.r_[lo[leaves], prep.F.shape[0]].astype(np.int64)
         # leaves in preorder are consecutive ranges of the Morton order
-        prep.tree = _Tree(lo=lo, hi=hi, skip=skip, depth=depth, leaf_of=leaf_of, leaves=leaves, C=C, R=R, A=A,
-                          ranges=make_ranges(prep, f_ptr), moments={})
+        nodes = Nodes(lo=lo, hi=hi, skip=skip, depth=depth, leaf_of=leaf_of, leaves=leaves, C=C, R=R, A=A)
+        prep.tree = _Tree(nodes=nodes, ranges=make_ranges(prep, f_ptr), moments={})
     return prep.tree
 
 
-def _moments(prep: Prepared, tree: _Tree, f: np.ndarray, P: int):
+def _moments(prep: Prepared, tree: _Tree, f: np.ndarray, P: int) -> Moments:
     """Moments M1 (ρ = 1), Mf (ρ = f) of every node at order P and their norms Q (cached, 3 entries)."""
     key = (P, hashlib.blake2b(f.tobytes(), digest_size=16).digest())
     got = tree.moments.get(key)
     if got is not None:
         return got
-    log.debug("far field: moments of order %d for %d nodes", P, tree.lo.shape[0])
+    nodes = tree.nodes
+    nn = nodes.lo.shape[0]
+    log.debug("far field: moments of order %d for %d nodes", P, nn)
     tb = tables(P)
-    nn = tree.lo.shape[0]
-    M1 = np.zeros((nn, tb["nb"]))
-    Mf = np.zeros((nn, tb["nb"]))
+    M1 = np.zeros((nn, tb.nb))
+    Mf = np.zeros((nn, tb.nb))
     lam, qw = _radon7()
-    leaf_moments(prep.V, prep.F, f, prep.order, tree.lo, tree.hi, tree.leaves, tree.C, prep.fN, lam, qw,
-                 tb["nb"], tb["ng"], tb["mono_parent"], tb["mono_axis"], tb["cidx"], tb["ccoef"], M1, Mf)
-    upward_pass(tree.lo, tree.hi, tree.skip, tree.depth, tree.C, LEAF_FACES, tb["nb"], P, tb["sh_ptr"], tb["sh_src"],
-                tb["sh_m"], tb["sh_c"], M1, Mf)
+    leaf_moments(prep.V, prep.F, f, prep.order, prep.fN, nodes, lam, qw, tb, M1, Mf)
+    upward_pass(nodes, LEAF_FACES, tb, M1, Mf)
     # squared Frobenius norms of the order P-1 and P moment blocks: (11, 1f, ff) each,
     # then the norms (not squared) of ρ = 1 at orders P-1 and P
     Q = np.zeros((nn, 8))
     for slot, k in enumerate((P - 1, P)):
         sl = slice(math.comb(k + 2, 3), math.comb(k + 3, 3))
-        w = tb["mult"][sl]
+        w = tb.mult[sl]
         Q[:, 3 * slot + 0] = (M1[:, sl] ** 2 * w).sum(1)
         Q[:, 3 * slot + 1] = (M1[:, sl] * Mf[:, sl] * w).sum(1)
         Q[:, 3 * slot + 2] = (Mf[:, sl] ** 2 * w).sum(1)
     Q[:, 6] = np.sqrt(Q[:, 0])
     Q[:, 7] = np.sqrt(Q[:, 3])
-    got = (M1, Mf, Q)
+    got = Moments(M1=M1, Mf=Mf, Q=Q)
     while len(tree.moments) >= 3:
         tree.moments.pop(next(iter(tree.moments)))
     tree.moments[key] = got
@@ -857,7 +929,7 @@ def far_field(
     """
     tree = _tree(prep)
     P = order_for_tolerance(tol) if P is None else P
-    M1, Mf, Q = _moments(prep, tree, f, P)
+    mom = _moments(prep, tree, f, P)
     tb = tables(P)
     nb_coarse = math.comb(min(COARSE_ORDER, P) + 3, 3)
     rg = tree.ranges
@@ -866,14 +938,13 @@ def far_field(
     floor = SCALE_FLOOR * float(np.abs(f).max()) if f.size else 0.0
     floor = max(floor, np.finfo(float).tiny)
     alpha = BUDGET_EXPONENT if alpha is None else alpha
-    share = (np.maximum(tree.A, 0.0) / tree.A[0]) ** alpha / float(tb["ck"][P + 1])
-    far_kernel(
-        points, tree.C, tree.R, share, tree.skip, tree.leaf_of, Q, M1, Mf,
-        tb["nb"], nb_coarse, P,
-        tb["p1"], tb["p2"], rg.v_ptr, rg.P, f[rg.v_gid], rg.e_ptr, rg.e_a, rg.e_b, rg.f_ptr, rg.fl_v, rg.fl_e, rg.fN,
-        tree.leaves.size, EPS_VERTEX * prep.L, EPS_SNAP * prep.L, tol * (CALIBRATION if cal is None else cal), floor,
-        COARSE_T, T_MAX, COARSE_SLACK, out, stats,
+    A = tree.nodes.A
+    share = (np.maximum(A, 0.0) / A[0]) ** alpha / float(tb.ck[P + 1])
+    prm = FarParams(
+        eps_vertex=EPS_VERTEX * prep.L, eps_snap=EPS_SNAP * prep.L, tol=tol * (CALIBRATION if cal is None else cal),
+        floor=floor, t_coarse=COARSE_T, t_max=T_MAX, slack=COARSE_SLACK,
     )
+    far_kernel(points, tree.nodes, share, mom, tb, nb_coarse, rg, f[rg.v_gid], prm, out, stats)
     if return_stats:
         return out, stats
     return out

@@ -469,21 +469,34 @@ def _sum2(a, b, n):
 
 
 @njit(inline="always", **_JIT)
-def range_contribution(x0, x1, x2, vb, ve, eb, ee, fb, fe_, P, fv, e_a, e_b, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap):
-    """Σ_i w_i f_i and Σ_i w_i over the faces fb..fe_ of one range, for point x.
+def range_contribution(x0, x1, x2, r, rg, fv, wv, we, wf, eps_vertex, eps_snap):
+    """Σ_i w_i f_i and Σ_i w_i over the faces of range r, for point x.
 
-    ``P[:, vb:ve]``, ``fv[vb:ve]`` are the range's vertices and values; edges
-    ``eb:ee`` index into them; ``fN[:, j]`` is face j's Ñ (zero for zero-area
-    faces).  ``wv``, ``we``, ``wf`` are scratch arrays of shapes (4, >= vertices),
-    (9, >= edges), (21, >= faces) of the range.  Returns ``(status, N, W,
-    value)``; status :data:`SNAP` when x is within ``eps_vertex`` of a vertex
-    or ``eps_snap`` of a face (``value`` is then f_hat(x)).
+    ``rg`` is a :class:`~template_descriptor.mapping._prepared.Ranges`; ``fv``
+    the values ``f[rg.v_gid]``; ``rg.fN[:, j]`` is face j's Ñ (zero for
+    zero-area faces).  ``wv``, ``we``, ``wf`` are scratch arrays of shapes
+    (4, >= vertices), (9, >= edges), (21, >= faces) of the range.  Returns
+    ``(status, N, W, value)``; status :data:`SNAP` when x is within
+    ``eps_vertex`` of a vertex or ``eps_snap`` of a face (``value`` is then
+    f_hat(x)).
 
     Each stage is a gather loop (indexed loads into contiguous rows) followed
     by a contiguous arithmetic loop, which the compiler vectorizes (a loop
     mixing gathers with stores does not vectorize: the aliasing cannot be
     checked).
     """
+    vb = rg.v_ptr[r]
+    ve = rg.v_ptr[r + 1]
+    eb = rg.e_ptr[r]
+    ee = rg.e_ptr[r + 1]
+    fb = rg.f_ptr[r]
+    fe_ = rg.f_ptr[r + 1]
+    P = rg.P
+    e_a = rg.e_a
+    e_b = rg.e_b
+    fl_v = rg.fl_v
+    fl_e = rg.fl_e
+    fN = rg.fN
     nv = ve - vb
     for j in range(nv):  # unit vectors and distances, once per (point, vertex)
         ex = P[0, vb + j] - x0
@@ -620,12 +633,9 @@ def range_contribution(x0, x1, x2, vb, ve, eb, ee, fb, fe_, P, fv, e_a, e_b, fl_
 
 
 @njit(**_JIT)
-def range_eval(x0, x1, x2, r, v_ptr, P, fv, e_a, e_b, e_ptr, f_ptr, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap):
+def range_eval(x0, x1, x2, r, rg, fv, wv, we, wf, eps_vertex, eps_snap):
     """:func:`range_contribution` of range r (one compiled copy shared by the exact and far-field kernels)."""
-    return range_contribution(
-        x0, x1, x2, v_ptr[r], v_ptr[r + 1], e_ptr[r], e_ptr[r + 1], f_ptr[r], f_ptr[r + 1],
-        P, fv, e_a, e_b, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap,
-    )
+    return range_contribution(x0, x1, x2, r, rg, fv, wv, we, wf, eps_vertex, eps_snap)
 
 
 @njit(inline="always", **_JIT)
@@ -640,8 +650,11 @@ def _padded(n):
 
 
 @njit(inline="always", **_JIT)
-def range_sizes(v_ptr, e_ptr, f_ptr):
-    """Scratch row lengths: largest vertex, edge and face counts over the ranges, padded."""
+def range_sizes(rg):
+    """Scratch row lengths: largest vertex, edge and face counts over the ranges of ``rg``, padded."""
+    v_ptr = rg.v_ptr
+    e_ptr = rg.e_ptr
+    f_ptr = rg.f_ptr
     maxv = 1
     maxe = 1
     maxf = 1
@@ -653,11 +666,14 @@ def range_sizes(v_ptr, e_ptr, f_ptr):
 
 
 @njit(parallel=True, **_JIT)
-def exact_kernel(points, v_ptr, P, fv, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fN, eps_vertex, eps_snap, out):
-    """f_hat at every point, summing all ranges (parallel over blocks of points)."""
+def exact_kernel(points, rg, fv, eps_vertex, eps_snap, out):
+    """f_hat at every point into ``out``, summing all ranges of ``rg`` (parallel over blocks of points).
+
+    ``fv`` = ``f[rg.v_gid]``; ``eps_vertex``, ``eps_snap``: absolute snapping distances.
+    """
     k = points.shape[0]
-    R = f_ptr.shape[0] - 1
-    maxv, maxe, maxf = range_sizes(v_ptr, e_ptr, f_ptr)
+    R = rg.f_ptr.shape[0] - 1
+    maxv, maxe, maxf = range_sizes(rg)
     B = POINT_BLOCK
     nblocks = (k + B - 1) // B
     for blk in prange(nblocks):
@@ -676,8 +692,7 @@ def exact_kernel(points, v_ptr, P, fv, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fN, e
                 if done[q]:
                     continue
                 st, n_r, w_r, v_r = range_eval(
-                    points[p, 0], points[p, 1], points[p, 2], r, v_ptr, P, fv, e_a, e_b, e_ptr, f_ptr, fl_v, fl_e, fN,
-                    wv, we, wf, eps_vertex, eps_snap,
+                    points[p, 0], points[p, 1], points[p, 2], r, rg, fv, wv, we, wf, eps_vertex, eps_snap,
                 )
                 if st == SNAP:
                     done[q] = True

@@ -16,6 +16,7 @@ import logging
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -98,18 +99,27 @@ def face_edges(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return edges, inv.reshape(F.shape).astype(np.int64, copy=False)
 
 
-@dataclass(frozen=True)
-class Ranges:
-    """Faces cut into ranges, each with private vertex and edge lists."""
+class Ranges(NamedTuple):
+    """Faces cut into ranges, each with private vertex and edge lists (passed whole to the kernels).
 
-    f_ptr: np.ndarray  # (R+1,) face ranges in ``order``
-    v_ptr: np.ndarray
-    v_gid: np.ndarray
-    e_ptr: np.ndarray
-    e_a: np.ndarray
-    e_b: np.ndarray
-    fl_v: np.ndarray
-    fl_e: np.ndarray
+    Range r holds the faces ``order[f_ptr[r]:f_ptr[r+1]]`` (``order``: the
+    Morton order of :class:`Prepared`), the local vertices
+    ``v_gid[v_ptr[r]:v_ptr[r+1]]`` (global ids; coordinates in the same
+    columns of ``P``) and the local edges ``e_ptr[r]:e_ptr[r+1]`` with end
+    points ``e_a``, ``e_b`` (indices into the range's vertex block).
+    ``fl_v[j]``, ``fl_e[j]``: corners and opposite edges of face ``order[j]``
+    as local indices.  The vertex values go to the kernels separately, as
+    ``f[v_gid]``.
+    """
+
+    f_ptr: np.ndarray  # (R+1,) int64
+    v_ptr: np.ndarray  # (R+1,) int64
+    v_gid: np.ndarray  # (Σ range vertices,) int64
+    e_ptr: np.ndarray  # (R+1,) int64
+    e_a: np.ndarray  # (Σ range edges,) int32
+    e_b: np.ndarray  # (Σ range edges,) int32
+    fl_v: np.ndarray  # (m, 3) int32
+    fl_e: np.ndarray  # (m, 3) int32
     fN: np.ndarray  # (3, m) in ``order``: Ñ = (v2 - v1) x (v3 - v1), zero for zero-area faces
     P: np.ndarray  # (3, Σ range vertices) coordinates, copied per range
 

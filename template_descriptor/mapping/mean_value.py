@@ -234,10 +234,7 @@ def mean_value_interpolation(
     if tolerance > 0.0:
         return _bvh.far_field(prep, f, points, tolerance)
     rg = exact_ranges(prep)
-    K.exact_kernel(
-        points, rg.v_ptr, rg.P, f[rg.v_gid], rg.e_ptr, rg.e_a, rg.e_b, rg.f_ptr, rg.fl_v, rg.fl_e, rg.fN,
-        EPS_VERTEX * prep.L, EPS_SNAP * prep.L, out,
-    )
+    K.exact_kernel(points, rg, f[rg.v_gid], EPS_VERTEX * prep.L, EPS_SNAP * prep.L, out)
     return out
 
 
