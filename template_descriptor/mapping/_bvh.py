@@ -43,20 +43,16 @@ t = r/d <= :data:`T_MAX` and
 with s = max(|f̄|, :data:`SCALE_FLOOR` · max|f|) and μ_k the Frobenius norm
 of the node's order-k moment tensor of ρ' (plus COARSE_SLACK · s times that
 of ρ = 1).  By Cauchy–Schwarz, |Σ_{|β|=k} T_β M_β| <= c_k μ_k / d^{k+2} with
-c_k = |∇^k Φ|_F / k! at unit distance (:func:`_tensor_norms`, checked to be
-attained to 1e-4); E extrapolates this bound to the first omitted order with
-the ratio r per order, and to the tail with 1/(1 - t).  Measured per node
-(model 305) the actual error is 1/30 of E at the median and at most 0.36 E;
-the budgets are spread over the nodes in quadrature (BUDGET_EXPONENT = 0.5:
-the nodes' errors have independent signs) and :data:`CALIBRATION` takes back
-the median slack.  Where the weights cancel (f_hat near 0 outside a
-non-convex model) the coarse pass can overestimate s·|W̃|; the fine pass is
-then repeated (at most twice, reusing its exact leaves) with the scale it
-found itself whenever that is below half the one it used.  Over 15 benchmark
-models (about 13,000 points: the sphere template's vertices, points 1e-2 ..
-1e-6 L off the surface, points at radius 3 and 10) the largest error found is
-1.5 × tol at tol = 1e-3, 1e-4 and 1e-6 (``results/perf.md``; without the
-repetition a chair, model 101, reached 23 × tol).
+c_k = |∇^k Φ|_F / k! at unit distance (:func:`_tensor_norms`); E
+extrapolates this bound to the first omitted order with the ratio r per
+order, and to the tail with 1/(1 - t).  The budgets are spread over the nodes
+in quadrature (BUDGET_EXPONENT = 0.5: the nodes' errors are taken to have
+independent signs) and :data:`CALIBRATION` takes back the bound's typical
+slack.  Where the weights cancel (f_hat near 0 outside a non-convex model)
+the coarse pass can overestimate s·|W̃|; the fine pass is then repeated (at
+most twice, reusing its exact leaves) with the scale it found itself
+whenever that is below half the one it used.  How the constants were
+calibrated and the errors measured over benchmark models: ``docs/mapping.md``.
 """
 
 from __future__ import annotations
@@ -83,9 +79,9 @@ _JIT = dict(cache=True, error_model="numpy", fastmath={"contract"})
 #: Faces per tree leaf (evaluated exactly when opened).
 LEAF_FACES = 32
 #: Expansion order and opening ratio of the coarse pass (which only needs f̄
-#: and W̃ to a few per cent: on model 305, order 3 at r/d <= 0.5 ran 25 % faster
-#: than order 4 at 0.35 with the same final errors).  COARSE_T <= T_MAX keeps
-#: the coarse pass's exact leaves a subset of the fine pass's (they are reused).
+#: and W̃ to a few per cent; the choice is measured in ``docs/mapping.md``).
+#: COARSE_T <= T_MAX keeps the coarse pass's exact leaves a subset of the fine
+#: pass's (they are reused).
 COARSE_ORDER = 3
 COARSE_T = 0.5
 #: Largest r/d at which the fine pass expands a node.
@@ -98,8 +94,8 @@ COARSE_SLACK = 0.1
 #: error estimates as if they had one sign, 0.5 in quadrature (independent signs).
 BUDGET_EXPONENT = 0.5
 #: The per-node estimate (Cauchy–Schwarz bound of the first omitted order,
-#: extrapolated by r) is compared with CALIBRATION × its budget (see the
-#: module notes for how it was measured).
+#: extrapolated by r) is compared with CALIBRATION × its budget (calibrated as
+#: described in ``docs/mapping.md``).
 CALIBRATION = 10.0
 
 
@@ -108,10 +104,8 @@ def order_for_tolerance(tol: float) -> int:
 
     A higher order expands nearer nodes (fewer exact leaves, faster
     evaluation) but costs more to set up (moments O(P³) per face, shifts
-    O(P⁴) per node).  Chosen from the counts of expansions and exact leaves
-    on model 305 with the sphere's vertices and the measured unit costs,
-    minimizing the cold time (tree built in the call) and, where that is a
-    tie, the warm time: P = 4 at 1e-3, 5 at 1e-4, 6 at 1e-5, 7 at 1e-6.
+    O(P⁴) per node); the table minimizes the measured cold time (see
+    ``docs/mapping.md``).
     """
     if tol >= 1e-3:
         return 4

@@ -71,9 +71,7 @@ SNAP = 1
 
 #: A face with |D| <= NEAR_PLANE_RATIO * (ν_1 + ν_2 + ν_3) (x within about
 #: 1e-3 of its plane, relative to its angular size) goes to
-#: :func:`near_plane_face`.  Measured on model 305 with 50 sphere points
-#: against an extended-precision reference: max relative error 1.5e-12 at
-#: 1e-4, 3.9e-13 at 1e-3, 1.7e-13 at 1e-2, for 0 %, 3 % and 15 % more time.
+#: :func:`near_plane_face` (the choice is measured in ``docs/mapping.md``).
 NEAR_PLANE_RATIO = 1e-3
 
 #: Points evaluated together against each range (the range's data is then

@@ -50,11 +50,9 @@ box of the model's vertices):
   contributes nothing (model 351 of the benchmark has 20 such faces); points
   on it lie on its neighbours' edges, which handle them.
 
-Points close to the surface but not snapped get finite values.  The compiled
-kernel stays accurate to about 1e-9 max|f| down to 1e-9 L from the surface;
-the reference snaps points within about 1e-6 of a triangle's size to it and
-is good to about 1e-6 max|f| there (both measured in
-``tests/test_mean_value.py``).
+Points close to the surface but not snapped get finite values (the measured
+accuracy near the surface, and the other measurements behind the kernels, are
+in ``docs/mapping.md``).
 """
 
 from __future__ import annotations
@@ -203,18 +201,10 @@ def mean_value_interpolation(
     four most recent meshes, keyed by a hash of (V, F).
 
     Far-field mode (``tolerance > 0``) evaluates clusters of triangles (nodes
-    of a tree, centre c, radius r, at distance d) far enough away by a
-    multipole expansion of order P of the numerator Σ w_j f_j and denominator
-    Σ w_j.  A node is expanded when r <= d/2 and the estimate of its
-    truncation error (a Cauchy–Schwarz bound of the first omitted order from
-    the norms of its top moments) is within ``10 × tolerance × s(x) × |W̃| ×
-    sqrt(A_node / A)``, where a coarse first pass gives W̃ ≈ Σ w_j and f̄ ≈
-    f_hat(x) (the numerator is expanded for the centred density f - f̄).  The
-    error model and its calibration are in
-    :mod:`template_descriptor.mapping._bvh`; over 15 benchmark models, at the
-    sphere template's vertices, at points 1e-2 .. 1e-6 L off the surface and
-    far away, the largest error measured is 1.5 × tolerance (tolerance 1e-3,
-    1e-4, 1e-6; the tests assert 10 ×).
+    of a tree) far enough away by a multipole expansion of the numerator
+    Σ w_j f_j and denominator Σ w_j, and nearer ones exactly; the opening
+    criterion is in :mod:`template_descriptor.mapping._bvh`, its calibration
+    and the errors measured over benchmark models in ``docs/mapping.md``.
 
     Examples
     --------
