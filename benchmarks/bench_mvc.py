@@ -41,10 +41,9 @@ from numba import njit, prange
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from template_descriptor.mapping import mean_value as mv  # noqa: E402
-from template_descriptor.mapping import _bvh  # noqa: E402
-from template_descriptor.mapping import mean_value_interpolation, mean_value_reference  # noqa: E402
-from template_descriptor.mesh import load_mesh, normalize  # noqa: E402
+from template_descriptor.mapping import _bvh, mean_value_interpolation, mean_value_reference
+from template_descriptor.mapping import mean_value as mv
+from template_descriptor.mesh import load_mesh, normalize
 
 DATA = Path(os.environ.get("TEMPLATE_DESCRIPTOR_DATA", REPO.parent / "shared" / "data" / "watertight"))
 
@@ -341,14 +340,14 @@ def run(quick: bool = False) -> list[str]:
         for tol in (0.0, 1e-4, 1e-6):
             mean_value_interpolation(Vr, Fr, fr, X, tolerance=tol)
 
-        def cold6():
+        def cold6(Vr=Vr, Fr=Fr, fr=fr):
             mv._cache.clear()
             mean_value_interpolation(Vr, Fr, fr, X, tolerance=1e-6)
 
         tr = interleaved({
-            "exact": lambda: mean_value_interpolation(Vr, Fr, fr, X),
-            "4": lambda: mean_value_interpolation(Vr, Fr, fr, X, tolerance=1e-4),
-            "6": lambda: mean_value_interpolation(Vr, Fr, fr, X, tolerance=1e-6),
+            "exact": lambda Vr=Vr, Fr=Fr, fr=fr: mean_value_interpolation(Vr, Fr, fr, X),
+            "4": lambda Vr=Vr, Fr=Fr, fr=fr: mean_value_interpolation(Vr, Fr, fr, X, tolerance=1e-4),
+            "6": lambda Vr=Vr, Fr=Fr, fr=fr: mean_value_interpolation(Vr, Fr, fr, X, tolerance=1e-6),
             "6c": cold6,
         }, 3 if not quick else 1)
         te, t4, t6, t6c = tr["exact"], tr["4"], tr["6"], tr["6c"]
@@ -363,9 +362,9 @@ def run(quick: bool = False) -> list[str]:
     for n in (100, 250, 500, 1000, 2000, 4000) if not quick else (100, 500):
         Xs = fibonacci_sphere(n)
         tp = interleaved({
-            "exact": lambda: mean_value_interpolation(V, F, f, Xs),
-            "4": lambda: mean_value_interpolation(V, F, f, Xs, tolerance=1e-4),
-            "6": lambda: mean_value_interpolation(V, F, f, Xs, tolerance=1e-6),
+            "exact": lambda Xs=Xs: mean_value_interpolation(V, F, f, Xs),
+            "4": lambda Xs=Xs: mean_value_interpolation(V, F, f, Xs, tolerance=1e-4),
+            "6": lambda Xs=Xs: mean_value_interpolation(V, F, f, Xs, tolerance=1e-6),
         }, 2)
         te, t4, t6 = tp["exact"], tp["4"], tp["6"]
         emit(f"| {n} | {te:.4f} | {n * m / te:.3g} | {t4:.4f} | {t6:.4f} |")
@@ -396,7 +395,8 @@ def run(quick: bool = False) -> list[str]:
         nrm /= np.linalg.norm(nrm, axis=1)[:, None]
         u = rng.normal(size=(40, 3))
         u /= np.linalg.norm(u, axis=1)[:, None]
-        parts = {"template": X, "near": np.concatenate([p + s_ * Lm * nrm for s_ in (1e-2, -1e-2, 1e-4, -1e-4, 1e-6, -1e-6)]),
+        offsets = (1e-2, -1e-2, 1e-4, -1e-4, 1e-6, -1e-6)
+        parts = {"template": X, "near": np.concatenate([p + s_ * Lm * nrm for s_ in offsets]),
                  "far": np.concatenate([3 * u, 10 * u])}
         Xa = np.concatenate(list(parts.values()))
         kinds = np.concatenate([[k_] * len(v) for k_, v in parts.items()])

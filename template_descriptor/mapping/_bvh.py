@@ -61,7 +61,7 @@ import hashlib
 import logging
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from typing import NamedTuple
 
 import numpy as np
@@ -171,7 +171,7 @@ class Tables(NamedTuple):
     sh_c: np.ndarray  # binomial C(β_a, m)
 
 
-@lru_cache(maxsize=None)
+@cache
 def tables(P: int) -> Tables:
     """Index tables of the multi-indices β (|β| <= P, graded order) for order P."""
     exps = []
@@ -203,7 +203,9 @@ def tables(P: int) -> Tables:
         a = next(b for b in range(3) if e[b] > 0)
         mono_parent[k] = index[tuple(e[b] - unit[a][b] for b in range(3))]
         mono_axis[k] = a
-    mult = np.array([math.factorial(sum(e)) / (math.factorial(e[0]) * math.factorial(e[1]) * math.factorial(e[2])) for e in exps])
+    mult = np.array(
+        [math.factorial(sum(e)) / (math.factorial(e[0]) * math.factorial(e[1]) * math.factorial(e[2])) for e in exps]
+    )
     ck = _tensor_norms(P + 1)
     # the shift M(c') = exp((c - c')·∇) M(c) factorizes into three one-axis shifts:
     # along axis a, M'_β = Σ_{m <= β_a} C(β_a, m) t_a^m M_{β - m e_a}
@@ -357,7 +359,8 @@ def node_geometry(V, F, order, lo, hi, fN, cen):
         r2 = 0.0
         for k in range(3):
             for j in range(a0, a1):
-                q = (corners[3 * k, j] - cx) ** 2 + (corners[3 * k + 1, j] - cy) ** 2 + (corners[3 * k + 2, j] - cz) ** 2
+                q = ((corners[3 * k, j] - cx) ** 2 + (corners[3 * k + 1, j] - cy) ** 2
+                     + (corners[3 * k + 2, j] - cz) ** 2)
                 r2 = q if q > r2 else r2
         C[i, 0] = cx
         C[i, 1] = cy
@@ -553,7 +556,8 @@ def _expand(zx, zy, zz, nb, p1, p2, T, M1, Mf, i):
     inv = 1.0 / (zx * zx + zy * zy + zz * zz)
     T[0] = inv
     for b in range(1, nb):
-        T[b] = -inv * (2.0 * (zx * T[p1[b, 0]] + zy * T[p1[b, 1]] + zz * T[p1[b, 2]]) + T[p2[b, 0]] + T[p2[b, 1]] + T[p2[b, 2]])
+        T[b] = -inv * (2.0 * (zx * T[p1[b, 0]] + zy * T[p1[b, 1]] + zz * T[p1[b, 2]])
+                       + T[p2[b, 0]] + T[p2[b, 1]] + T[p2[b, 2]])
     sn = 0.0
     sd = 0.0
     for b in range(1, nb):
@@ -698,7 +702,7 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
         Wt = abs(W)
         n_exp = 0
         n_leaf = 0
-        for rep in range(3):
+        for _rep in range(3):
             budget = tol * s * Wt
             N = 0.0
             W = 0.0

@@ -417,7 +417,8 @@ def near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, eps_snap):
         d = dl[j]
         ad = abs(d)
         r = math.sqrt(d * d + H2)
-        pab = (vx[p] + H * nx) * (vx[q] + H * nx) + (vy[p] + H * ny) * (vy[q] + H * ny) + (vz[p] + H * nz) * (vz[q] + H * nz)
+        pab = ((vx[p] + H * nx) * (vx[q] + H * nx) + (vy[p] + H * ny) * (vy[q] + H * ny)
+               + (vz[p] + H * nz) * (vz[q] + H * nz))
         th = math.atan2(L[j] * r, pab)  # |(a - x) × (b - x)| = L r exactly
         S1x += th * tx[j] / r
         S1y += th * ty[j] / r

@@ -63,7 +63,7 @@ from ..errors import MeshError
 from . import _bvh
 from . import _mvc_kernels as K
 from ._prepared import EPS_DEGENERATE, EPS_SNAP, EPS_VERTEX, EXACT_CHUNK_FACES, exact_ranges, prepare
-from ._prepared import _cache  # noqa: F401  (the mesh cache, cleared by tests and benchmarks)
+from ._prepared import _cache as _cache  # the mesh cache (re-exported: tests and benchmarks clear it)
 from ._prepared import scale as _scale
 
 __all__ = [
@@ -292,12 +292,14 @@ def _ju_triangles(u: np.ndarray, dd: np.ndarray, eps, pi):
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         wb = sin_t * np.roll(dd, 1, axis=-1) * np.roll(dd, -1, axis=-1)
         onface = ((pi - h) < eps) & (wb.sum(-1) > 0)
-        c = 2 * np.sin(h)[..., None] * np.sin(h[..., None] - theta) / (np.roll(sin_t, -1, axis=-1) * np.roll(sin_t, 1, axis=-1)) - 1
+        c = (2 * np.sin(h)[..., None] * np.sin(h[..., None] - theta)
+             / (np.roll(sin_t, -1, axis=-1) * np.roll(sin_t, 1, axis=-1)) - 1)
         det = (u[..., 0, :] * np.cross(u[..., 1, :], u[..., 2, :])).sum(-1)
         s = np.sign(det)[..., None] * np.sqrt(np.maximum(1 - c * c, 0))
         min_s = np.where(np.isfinite(c).all(-1), np.abs(s).min(-1), 0)
         skip = (min_s <= eps) | onface
-        w = (theta - np.roll(c, -1, axis=-1) * np.roll(theta, 1, axis=-1) - np.roll(c, 1, axis=-1) * np.roll(theta, -1, axis=-1)) / (
+        w = (theta - np.roll(c, -1, axis=-1) * np.roll(theta, 1, axis=-1)
+             - np.roll(c, 1, axis=-1) * np.roll(theta, -1, axis=-1)) / (
             dd * np.roll(sin_t, -1, axis=-1) * np.roll(s, 1, axis=-1)
         )
         w = np.where(skip[..., None], 0, w)
