@@ -57,7 +57,6 @@ __all__ = [
     "SNAP",
     "NEAR_PLANE_RATIO",
     "POINT_BLOCK",
-    "face_edges",
     "build_ranges",
     "atan2pos",
     "near_plane_face",
@@ -72,9 +71,7 @@ SNAP = 1
 
 #: A face with |D| <= NEAR_PLANE_RATIO * (ν_1 + ν_2 + ν_3) (x within about
 #: 1e-3 of its plane, relative to its angular size) goes to
-#: :func:`near_plane_face`.  Measured on model 305 with 50 sphere points
-#: against an extended-precision reference: max relative error 1.5e-12 at
-#: 1e-4, 3.9e-13 at 1e-3, 1.7e-13 at 1e-2, for 0 %, 3 % and 15 % more time.
+#: :func:`near_plane_face` (the choice is measured in ``docs/mapping.md``).
 NEAR_PLANE_RATIO = 1e-3
 
 #: Points evaluated together against each range (the range's data is then
@@ -154,55 +151,6 @@ def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
             code |= _spread3(q) << np.uint64(k)
         codes[f] = code
     return codes, N, ok, Cn
-
-
-@njit(cache=True)
-def face_edges(F: np.ndarray, n: int):
-    """Undirected edges of a triangle list and, per face corner, its opposite edge.
-
-    Returns ``(edges, fe)``: ``edges`` (E, 2) int64 with ``edges[:, 0] <
-    edges[:, 1]``; ``fe[f, i]`` the edge opposite corner i of face f (between
-    ``F[f, i+1]`` and ``F[f, i+2]``).  Open addressing hash, O(m).
-    """
-    m = F.shape[0]
-    size = 16
-    while size < 8 * m:
-        size *= 2
-    mask = np.uint64(size - 1)
-    keys = np.full(size, -1, np.int64)
-    ids = np.empty(size, np.int64)
-    ea = np.empty(3 * m, np.int64)
-    eb = np.empty(3 * m, np.int64)
-    fe = np.empty((m, 3), np.int64)
-    ne = 0
-    for f in range(m):
-        for i in range(3):
-            a = F[f, (i + 1) % 3]
-            b = F[f, (i + 2) % 3]
-            lo = min(a, b)
-            hi = max(a, b)
-            key = lo * n + hi
-            h = (np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(17)
-            slot = np.int64(h & mask)
-            while True:
-                k = keys[slot]
-                if k == key:
-                    e = ids[slot]
-                    break
-                if k == -1:
-                    keys[slot] = key
-                    ids[slot] = ne
-                    ea[ne] = lo
-                    eb[ne] = hi
-                    e = ne
-                    ne += 1
-                    break
-                slot = (slot + 1) & (size - 1)
-            fe[f, i] = e
-    edges = np.empty((ne, 2), np.int64)
-    edges[:, 0] = ea[:ne]
-    edges[:, 1] = eb[:ne]
-    return edges, fe
 
 
 @njit(cache=True)
@@ -469,7 +417,8 @@ def near_plane_face(x0, x1, x2, P, fv, i1, i2, i3, eps_snap):
         d = dl[j]
         ad = abs(d)
         r = math.sqrt(d * d + H2)
-        pab = (vx[p] + H * nx) * (vx[q] + H * nx) + (vy[p] + H * ny) * (vy[q] + H * ny) + (vz[p] + H * nz) * (vz[q] + H * nz)
+        pab = ((vx[p] + H * nx) * (vx[q] + H * nx) + (vy[p] + H * ny) * (vy[q] + H * ny)
+               + (vz[p] + H * nz) * (vz[q] + H * nz))
         th = math.atan2(L[j] * r, pab)  # |(a - x) × (b - x)| = L r exactly
         S1x += th * tx[j] / r
         S1y += th * ty[j] / r
@@ -519,21 +468,34 @@ def _sum2(a, b, n):
 
 
 @njit(inline="always", **_JIT)
-def range_contribution(x0, x1, x2, vb, ve, eb, ee, fb, fe_, P, fv, e_a, e_b, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap):
-    """Σ_i w_i f_i and Σ_i w_i over the faces fb..fe_ of one range, for point x.
+def range_contribution(x0, x1, x2, r, rg, fv, wv, we, wf, eps_vertex, eps_snap):
+    """Σ_i w_i f_i and Σ_i w_i over the faces of range r, for point x.
 
-    ``P[:, vb:ve]``, ``fv[vb:ve]`` are the range's vertices and values; edges
-    ``eb:ee`` index into them; ``fN[:, j]`` is face j's Ñ (zero for zero-area
-    faces).  ``wv``, ``we``, ``wf`` are scratch arrays of shapes (4, >= vertices),
-    (9, >= edges), (21, >= faces) of the range.  Returns ``(status, N, W,
-    value)``; status :data:`SNAP` when x is within ``eps_vertex`` of a vertex
-    or ``eps_snap`` of a face (``value`` is then f_hat(x)).
+    ``rg`` is a :class:`~template_descriptor.mapping._prepared.Ranges`; ``fv``
+    the values ``f[rg.v_gid]``; ``rg.fN[:, j]`` is face j's Ñ (zero for
+    zero-area faces).  ``wv``, ``we``, ``wf`` are scratch arrays of shapes
+    (4, >= vertices), (9, >= edges), (21, >= faces) of the range.  Returns
+    ``(status, N, W, value)``; status :data:`SNAP` when x is within
+    ``eps_vertex`` of a vertex or ``eps_snap`` of a face (``value`` is then
+    f_hat(x)).
 
     Each stage is a gather loop (indexed loads into contiguous rows) followed
     by a contiguous arithmetic loop, which the compiler vectorizes (a loop
     mixing gathers with stores does not vectorize: the aliasing cannot be
     checked).
     """
+    vb = rg.v_ptr[r]
+    ve = rg.v_ptr[r + 1]
+    eb = rg.e_ptr[r]
+    ee = rg.e_ptr[r + 1]
+    fb = rg.f_ptr[r]
+    fe_ = rg.f_ptr[r + 1]
+    P = rg.P
+    e_a = rg.e_a
+    e_b = rg.e_b
+    fl_v = rg.fl_v
+    fl_e = rg.fl_e
+    fN = rg.fN
     nv = ve - vb
     for j in range(nv):  # unit vectors and distances, once per (point, vertex)
         ex = P[0, vb + j] - x0
@@ -670,12 +632,9 @@ def range_contribution(x0, x1, x2, vb, ve, eb, ee, fb, fe_, P, fv, e_a, e_b, fl_
 
 
 @njit(**_JIT)
-def range_eval(x0, x1, x2, r, v_ptr, P, fv, e_a, e_b, e_ptr, f_ptr, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap):
+def range_eval(x0, x1, x2, r, rg, fv, wv, we, wf, eps_vertex, eps_snap):
     """:func:`range_contribution` of range r (one compiled copy shared by the exact and far-field kernels)."""
-    return range_contribution(
-        x0, x1, x2, v_ptr[r], v_ptr[r + 1], e_ptr[r], e_ptr[r + 1], f_ptr[r], f_ptr[r + 1],
-        P, fv, e_a, e_b, fl_v, fl_e, fN, wv, we, wf, eps_vertex, eps_snap,
-    )
+    return range_contribution(x0, x1, x2, r, rg, fv, wv, we, wf, eps_vertex, eps_snap)
 
 
 @njit(inline="always", **_JIT)
@@ -690,8 +649,11 @@ def _padded(n):
 
 
 @njit(inline="always", **_JIT)
-def range_sizes(v_ptr, e_ptr, f_ptr):
-    """Scratch row lengths: largest vertex, edge and face counts over the ranges, padded."""
+def range_sizes(rg):
+    """Scratch row lengths: largest vertex, edge and face counts over the ranges of ``rg``, padded."""
+    v_ptr = rg.v_ptr
+    e_ptr = rg.e_ptr
+    f_ptr = rg.f_ptr
     maxv = 1
     maxe = 1
     maxf = 1
@@ -703,11 +665,14 @@ def range_sizes(v_ptr, e_ptr, f_ptr):
 
 
 @njit(parallel=True, **_JIT)
-def exact_kernel(points, v_ptr, P, fv, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fN, eps_vertex, eps_snap, out):
-    """f_hat at every point, summing all ranges (parallel over blocks of points)."""
+def exact_kernel(points, rg, fv, eps_vertex, eps_snap, out):
+    """f_hat at every point into ``out``, summing all ranges of ``rg`` (parallel over blocks of points).
+
+    ``fv`` = ``f[rg.v_gid]``; ``eps_vertex``, ``eps_snap``: absolute snapping distances.
+    """
     k = points.shape[0]
-    R = f_ptr.shape[0] - 1
-    maxv, maxe, maxf = range_sizes(v_ptr, e_ptr, f_ptr)
+    R = rg.f_ptr.shape[0] - 1
+    maxv, maxe, maxf = range_sizes(rg)
     B = POINT_BLOCK
     nblocks = (k + B - 1) // B
     for blk in prange(nblocks):
@@ -726,8 +691,7 @@ def exact_kernel(points, v_ptr, P, fv, e_ptr, e_a, e_b, f_ptr, fl_v, fl_e, fN, e
                 if done[q]:
                     continue
                 st, n_r, w_r, v_r = range_eval(
-                    points[p, 0], points[p, 1], points[p, 2], r, v_ptr, P, fv, e_a, e_b, e_ptr, f_ptr, fl_v, fl_e, fN,
-                    wv, we, wf, eps_vertex, eps_snap,
+                    points[p, 0], points[p, 1], points[p, 2], r, rg, fv, wv, we, wf, eps_vertex, eps_snap,
                 )
                 if st == SNAP:
                     done[q] = True
