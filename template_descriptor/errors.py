@@ -30,3 +30,7 @@ class TemplateError(TemplateDescriptorError, ValueError):
 
 class CacheError(TemplateDescriptorError):
     """A cached file is stale, corrupt or of another version (it is then recomputed)."""
+
+
+class RetrievalError(TemplateDescriptorError, ValueError):
+    """Distances or parameters unsuitable for fusion or re-ranking (shapes, NaN, k, α, weights)."""

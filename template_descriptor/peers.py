@@ -8,9 +8,17 @@
   area-uniform surface points.
 
 Both are invariant to rotation, translation and uniform scaling by
-construction, so they need no pose normalization; compare them with
-:func:`template_descriptor.retrieval.distance_matrix` (Euclidean) like the
-template descriptor.
+construction, so they need no pose normalization.  Each family is compared as
+its authors recommend (:data:`METRICS`, used by
+:func:`template_descriptor.retrieval.family_distances`):
+
+* Shape-DNA: Euclidean distance between the *reweighted* spectra λ_i·A / i
+  (Reuter et al.; lapy's ``shapedna.reweight_ev``), which :func:`shape_dna`
+  returns by default (``weighting="index"``), so that the large, less stable
+  high eigenvalues do not swamp the distance;
+* D2: the L1 distance between the histograms (Osada et al. 2002 compared PDFs
+  and CDFs under several norms; the L1 norm of the PDFs is theirs);
+* the template descriptor: Euclidean (the paper, §3).
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ import numpy as np
 
 from .errors import MeshError
 from .mesh import Mesh, connected_components, face_areas
+from .retrieval import METRICS  # the distance each family is compared with
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +46,12 @@ D2_RANGE = 4.0
 #: Default number of random point pairs of :func:`d2_histogram` (Osada et al. used 1024², as here).
 D2_PAIRS = 1024 * 1024
 
-__all__ = ["shape_dna", "d2_histogram", "PEERS", "DEGENERATE_AREA", "SHIFT", "D2_RANGE", "D2_PAIRS"]
+#: Shape-DNA weightings of :func:`reweight_spectrum` (the first is the default).
+WEIGHTINGS = ("index", "raw", "log")
+
+
+__all__ = ["shape_dna", "reweight_spectrum", "d2_histogram", "PEERS", "METRICS", "WEIGHTINGS",
+           "DEGENERATE_AREA", "SHIFT", "D2_RANGE", "D2_PAIRS"]
 
 
 def _as_VF(mesh_or_VF) -> tuple[np.ndarray, np.ndarray, str]:
@@ -55,8 +69,10 @@ def _as_VF(mesh_or_VF) -> tuple[np.ndarray, np.ndarray, str]:
 # ------------------------------------------------------------------ Shape-DNA
 
 
-def shape_dna(mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray], n: int = 20) -> np.ndarray:
-    """Shape-DNA: the first n non-zero Laplace–Beltrami eigenvalues, times the surface area.
+def shape_dna(
+    mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray], n: int = 20, weighting: str = "index"
+) -> np.ndarray:
+    """Shape-DNA: the first n non-zero Laplace–Beltrami eigenvalues, times the surface area, reweighted.
 
     Parameters
     ----------
@@ -64,13 +80,18 @@ def shape_dna(mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray], n: int = 20) -> 
         A triangle mesh S, V (n_v, 3) float and F (m, 3) int.
     n : int, default 20
         Number of eigenvalues.
+    weighting : {"index", "raw", "log"}, default "index"
+        How the spectrum is weighted for comparison by Euclidean distance
+        (:func:`reweight_spectrum`): ``"index"`` λ_i·A / i, as Reuter et al.
+        recommend; ``"raw"`` λ_i·A; ``"log"`` log(λ_i·A).
 
     Returns
     -------
     lam : (n,) ndarray of float64
-        λ_1·A ≤ … ≤ λ_n·A, with A the surface area and λ_i the non-zero
-        eigenvalues of the generalized problem L φ = λ M φ.  Dimensionless,
-        hence invariant to scale (λ ∝ 1/s², A ∝ s²), rotation and translation.
+        The weighted λ_1·A ≤ … ≤ λ_n·A, with A the surface area and λ_i the
+        non-zero eigenvalues of the generalized problem L φ = λ M φ.
+        Dimensionless, hence invariant to scale (λ ∝ 1/s², A ∝ s²), rotation
+        and translation.
 
     Raises
     ------
@@ -94,6 +115,15 @@ def shape_dna(mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray], n: int = 20) -> 
       (slightly negative, so L − σM is positive definite) and a fixed start
       vector, so a rerun gives the same bits; meshes with too few vertices
       for ARPACK use a dense solver.
+    * Cross-checked against lapy (``TriaMesh``, ``Solver``) in
+      ``tests/test_peers.py``: on benchmark models lapy with a lumped mass
+      matrix agrees to 0.13 % (barycentric lumping there, Voronoi here), and
+      lapy's default consistent mass matrix gives eigenvalues up to about 2 %
+      larger (the first five within 0.4 %).  This implementation is kept as
+      the peer rather than lapy itself: it needs no extra dependency (lapy
+      brings nibabel, plotly, psutil), is reproducible to the bit (fixed
+      ARPACK start vector), and handles zero-area faces and several
+      components explicitly.
 
     Examples
     --------
@@ -113,6 +143,7 @@ def shape_dna(mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray], n: int = 20) -> 
     n = int(n)
     if n < 1:
         raise ValueError(f"n must be a positive number of eigenvalues, got {n}")
+    _check_weighting(weighting)
     A_t = face_areas(V, F)
     keep = A_t > DEGENERATE_AREA * A_t.mean()
     if not keep.all():
@@ -153,35 +184,51 @@ def shape_dna(mesh_or_VF: Mesh | tuple[np.ndarray, np.ndarray], n: int = 20) -> 
             "%s: the %d smallest eigenvalues (%s) are not clearly zero next to the first non-zero one (%g)",
             label, n_comp, np.array2string(lam[:n_comp], precision=3), gap,
         )
-    return lam[n_comp:k].copy()
+    return reweight_spectrum(lam[n_comp:k], weighting)
+
+
+def _check_weighting(weighting: str) -> None:
+    if weighting not in WEIGHTINGS:
+        raise ValueError(f"Shape-DNA weighting must be one of {', '.join(map(repr, WEIGHTINGS))}, got {weighting!r}")
+
+
+def reweight_spectrum(lam: np.ndarray, weighting: str = "index") -> np.ndarray:
+    """Weight an area-normalized spectrum λ_1·A ≤ … ≤ λ_n·A for Euclidean comparison.
+
+    Parameters
+    ----------
+    lam : (n,) or (m, n) array_like of float
+        Raw Shape-DNA (``shape_dna(..., weighting="raw")``), one spectrum per row.
+    weighting : {"index", "raw", "log"}, default "index"
+        * ``"index"``: λ_i·A / i, i = 1..n, Reuter et al.'s recommendation
+          (lapy's ``shapedna.reweight_ev``): eigenvalues grow about linearly
+          with i (Weyl's law, λ_i·A ≈ 4π i), so the division puts every index
+          on the same footing; without it the last few, least stable,
+          eigenvalues dominate the distance.
+        * ``"raw"``: λ_i·A unchanged (this project's Shape-DNA row before issue 10).
+        * ``"log"``: log(λ_i·A): differences become relative differences.
+
+    Returns
+    -------
+    (n,) or (m, n) ndarray of float64
+
+    Examples
+    --------
+    >>> reweight_spectrum([4.0, 8.0, 12.0]).tolist()
+    [4.0, 4.0, 4.0]
+    """
+    _check_weighting(weighting)
+    lam = np.array(lam, dtype=np.float64)
+    if weighting == "index":
+        return lam / np.arange(1, lam.shape[-1] + 1)
+    if weighting == "log":
+        if np.any(lam <= 0):
+            raise ValueError("log weighting needs positive eigenvalues; the spectrum holds a value <= 0")
+        return np.log(lam)
+    return lam
 
 
 # ------------------------------------------------------------------------ D2
-
-
-def _face_frames(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per face (a, b − a, c − a) as one (m, 9) row (one gather per sample) and the cumulative areas."""
-    T = V[F]
-    frames = np.ascontiguousarray(np.concatenate([T[:, 0], T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]], axis=1))
-    return frames, np.cumsum(face_areas(V, F))
-
-
-def _sample_surface(
-    frames: np.ndarray, cum: np.ndarray, n: int, rng: np.random.Generator, *, by_face: bool = False
-) -> np.ndarray:
-    """n area-uniform random points: a face with probability ∝ area, then uniform barycentrics.
-
-    With ``by_face`` the points come ordered by face (faster lookups); pair such a
-    batch only with an independent, unordered one, which leaves the pairs i.i.d.
-    """
-    u = rng.random(n) * cum[-1]
-    if by_face:
-        u.sort()
-    face = np.minimum(np.searchsorted(cum, u, side="right"), cum.size - 1)
-    g = frames[face]
-    s = np.sqrt(rng.random(n))
-    r2 = rng.random(n)
-    return g[:, 0:3] + (s * (1.0 - r2))[:, None] * g[:, 3:6] + (s * r2)[:, None] * g[:, 6:9]
 
 
 def d2_histogram(
@@ -217,11 +264,14 @@ def d2_histogram(
     Notes
     -----
     *Sampling.* Each point of a pair is drawn independently and area-uniformly
-    (a face with probability proportional to its area, then barycentrics
-    (1 − √r₁, √r₁(1 − r₂), √r₁ r₂)).  The first point of each batch of pairs
-    is drawn in face order (a sorted lookup, 3× faster) and the second
-    independently in random order; since the second points are i.i.d. and
-    independent of the first, the pairs are still i.i.d. area-uniform pairs.
+    by the project's one surface sampler,
+    :func:`template_descriptor.mapping.shepard.sample_surface` (a face with
+    probability proportional to its area, then barycentrics
+    (1 − √r₁, √r₁(1 − r₂), √r₁ r₂)), in batches of 2¹⁸ pairs from one
+    generator: first the batch's first points, then its second points.
+
+    *Comparison.* Osada et al. compare D2 histograms with the L1 norm of the
+    PDFs: use ``metric="cityblock"`` (:data:`METRICS`).
 
     *Scale.* Distances are divided by their mean over the ``n_pairs`` samples,
     Osada et al.'s "align by mean" normalization, so the histogram is scale
@@ -254,16 +304,17 @@ def d2_histogram(
         raise ValueError(f"n_pairs must be positive, got {n_pairs}")
     if not (np.isfinite(r_max) and r_max > 0):
         raise ValueError(f"r_max must be a positive number of mean distances, got {r_max}")
-    frames, cum = _face_frames(V, F)
-    if not cum[-1] > 0:
+    from .mapping.shepard import sample_surface
+
+    if not face_areas(V, F).sum() > 0:
         raise MeshError(f"{label}: the surface has zero area; D2 needs area to sample points on")
     rng = np.random.default_rng(seed)
     d = np.empty(n_pairs)
     chunk = 1 << 18
     for start in range(0, n_pairs, chunk):
         m = min(chunk, n_pairs - start)
-        p = _sample_surface(frames, cum, m, rng, by_face=True)
-        q = _sample_surface(frames, cum, m, rng)
+        p, _ = sample_surface(V, F, m, rng)
+        q, _ = sample_surface(V, F, m, rng)
         d[start : start + m] = np.sqrt(((p - q) ** 2).sum(axis=1))
     mean = d.mean()
     if not mean > 0:

@@ -9,7 +9,7 @@ import pytest
 
 from template_descriptor.errors import MeshError
 from template_descriptor.mesh import Mesh, normalize
-from template_descriptor.peers import d2_histogram, shape_dna
+from template_descriptor.peers import WEIGHTINGS, d2_histogram, reweight_spectrum, shape_dna
 
 
 def icosphere(level: int) -> Mesh:
@@ -58,7 +58,7 @@ def test_icosphere_is_closed_unit_sphere():
 
 
 def test_shape_dna_of_sphere_matches_spherical_harmonics():
-    lam = shape_dna(FINE_SPHERE, n=15)
+    lam = shape_dna(FINE_SPHERE, n=15, weighting="raw")
     assert lam.shape == (15,) and np.all(np.diff(lam) >= 0)
     # Unit sphere: λ = l(l+1), area 4π, so λ·A = 4π l(l+1) with multiplicity 2l + 1.
     # (Measured discretization error at this resolution: 0.5 % at l = 3; 2 % one level coarser.)
@@ -69,6 +69,45 @@ def test_shape_dna_of_sphere_matches_spherical_harmonics():
         group = lam[lo:hi]
         assert (group.max() - group.min()) / group.mean() < 0.003
     assert lam[3] / lam[2] > 2.5 and lam[8] / lam[7] > 1.6
+
+
+def test_shape_dna_weightings():
+    raw = shape_dna(SPHERE, n=12, weighting="raw")
+    np.testing.assert_allclose(shape_dna(SPHERE, n=12), raw / np.arange(1, 13), rtol=1e-12)  # default: λ·A / i
+    np.testing.assert_allclose(shape_dna(SPHERE, n=12, weighting="log"), np.log(raw), rtol=1e-12)
+    assert WEIGHTINGS[0] == "index"
+    # one row or many
+    np.testing.assert_allclose(reweight_spectrum(np.vstack([raw, 2 * raw]))[1], 2 * raw / np.arange(1, 13))
+    with pytest.raises(ValueError, match="weighting must be one of"):
+        shape_dna(SPHERE, weighting="sqrt")
+    with pytest.raises(ValueError, match="positive eigenvalues"):
+        reweight_spectrum([0.0, 1.0], "log")
+
+
+def test_index_weighting_is_lapys_reweight_ev():
+    shapedna = pytest.importorskip("lapy.shapedna")
+    raw = shape_dna(SPHERE, n=10, weighting="raw")
+    np.testing.assert_allclose(reweight_spectrum(raw, "index"), shapedna.reweight_ev(raw), rtol=1e-15)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", [1, 41, 201, 351])  # human, glasses, plier, bearing (20 zero-area faces)
+def test_shape_dna_agrees_with_lapy_on_benchmark_models(watertight, model):
+    lapy = pytest.importorskip("lapy")
+    from template_descriptor.mesh import load_mesh
+
+    m = load_mesh(watertight / "off" / f"{model}.off")
+    ours = shape_dna(m, n=20, weighting="raw")
+    T = lapy.TriaMesh(m.vertices, m.faces)
+    # lapy with a lumped (diagonal) mass matrix is the same discretization up to the lumping
+    # (barycentric there, Voronoi here). Measured on these four models: at most 0.13 % apart.
+    ev, _ = lapy.Solver(T, lump=True).eigs(k=21)
+    np.testing.assert_allclose(ours, ev[1:] * T.area(), rtol=3e-3)
+    # lapy's default, the consistent mass matrix, gives slightly larger eigenvalues, the more so the
+    # higher the index. Measured: at most 2.1 %, median at most 0.75 %, the first five within 0.4 %.
+    ev, _ = lapy.Solver(T).eigs(k=21)
+    rel = np.abs(ours - ev[1:] * T.area()) / (ev[1:] * T.area())
+    assert rel.max() < 0.03 and np.median(rel) < 0.01 and rel[:5].max() < 0.006
 
 
 def test_shape_dna_invariant_to_rotation_scale_translation():
