@@ -1,0 +1,262 @@
+"""Fusion and re-ranking study on a labelled benchmark (issue 10): writes results/fusion_study.md.
+
+Reads descriptors computed once (keep the files outside the repository)::
+
+    template-descriptor describe ../shared/data/watertight/off -t sphere,plier,fourleg,teddy,fish,hand \\
+        --workers 2 --out /work/plan/data/template6.npz
+    python scripts/describe_families.py ../shared/data/watertight/off --workers 2 --lapy \\
+        --out /work/plan/data/peers.npz
+    python scripts/fusion_study.py --template /work/plan/data/template6.npz --peers /work/plan/data/peers.npz \\
+        --cla ../shared/data/watertight/watertight.cla --out results/fusion_study.md
+
+Everything below is computed from those two files; no number is typed in.
+
+Rules fixed before looking at any result (the "stated in advance" part):
+
+* families compared as their authors recommend: template Euclidean, Shape-DNA λ_i·A / i Euclidean,
+  D2 L1 (``retrieval.METRICS``);
+* fusion: median scale, query-adaptive "excess" weights with k = 10 (``retrieval.fuse`` defaults); the
+  other rules are shown as alternatives, not chosen from;
+* re-ranking (k, α) from the grid k ∈ {5, 10, 15, 20} × α ∈ {0.7, 0.8, 0.9, 0.95, 0.99} by 2-fold
+  cross-validation over classes: the classes are split in two halves by a seeded permutation; on each
+  half, as a collection of its own, the grid point with the best FT of hybrid+rerank is picked and
+  reported on the *other* half.  The default is the pick of the two folds when they agree; otherwise the
+  grid point with the larger of the two halves' minimum FT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from template_descriptor.datasets import read_cla
+from template_descriptor.peers import reweight_spectrum
+from template_descriptor.retrieval import (
+    STAT_NAMES,
+    distance_matrix,
+    fuse,
+    fusion_weights,
+    rerank,
+    retrieval_stats,
+)
+
+GRID_K = (5, 10, 15, 20)
+GRID_ALPHA = (0.7, 0.8, 0.9, 0.95, 0.99)
+
+
+def load(template_npz: str, peers_npz: str, cla: str):
+    t = np.load(template_npz, allow_pickle=False)
+    p = np.load(peers_npz, allow_pickle=False)
+    names = [str(s) for s in t["names"]]
+    pnames = [str(s) for s in p["names"]]
+    pos = {n: i for i, n in enumerate(pnames)}
+    missing = [n for n in names if n not in pos]
+    if missing:
+        raise SystemExit(f"{len(missing)} models of {template_npz} are not in {peers_npz} (first {missing[0]})")
+    order = np.array([pos[n] for n in names])
+    lab = read_cla(cla)
+    labels = np.array([lab[n] for n in names])
+    fam = {"template": t["descriptors"], "sdna_raw": p["shape_dna_raw"][order], "d2": p["d2"][order]}
+    if "lapy_raw" in p.files:
+        fam["lapy_raw"] = p["lapy_raw"][order]
+    timing = {k[:-8]: float(p[k]) for k in p.files if k.endswith("_seconds")}
+    return names, labels, fam, timing
+
+
+def row(D, labels) -> dict:
+    s = retrieval_stats(D, labels)
+    return {k: s[k] for k in STAT_NAMES}
+
+
+def fmt_table(rows: dict, title: str, label: str = "descriptor") -> list[str]:
+    out = [f"### {title}", "", f"| {label} | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
+    for name, r in rows.items():
+        out.append(f"| {name} | " + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + " |")
+    return out + [""]
+
+
+def sub(D: dict, idx) -> dict:
+    return {k: v[np.ix_(idx, idx)] for k, v in D.items()}
+
+
+def hybrid(D: dict, families=("template", "shape-dna"), *, k=10, alpha=0.9, do_rerank=True, **fuse_kw):
+    F = fuse({f: D[f] for f in families}, **fuse_kw) if len(families) > 1 else D[families[0]]
+    return rerank(F, k=k, alpha=alpha) if do_rerank else F
+
+
+def grid_ft(D: dict, labels, families=("template", "shape-dna")) -> np.ndarray:
+    F = fuse({f: D[f] for f in families})
+    G = np.zeros((len(GRID_K), len(GRID_ALPHA)))
+    for i, k in enumerate(GRID_K):
+        for j, a in enumerate(GRID_ALPHA):
+            G[i, j] = retrieval_stats(rerank(F, k=k, alpha=a), labels)["FT"]
+    return G
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--template", required=True, help=".npz of template-descriptor describe (6 templates)")
+    ap.add_argument("--peers", required=True, help=".npz of scripts/describe_families.py")
+    ap.add_argument("--cla", required=True, help="class file")
+    ap.add_argument("--out", default="results/fusion_study.md")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the class split of the cross-validation")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    names, labels, fam, timing = load(args.template, args.peers, args.cla)
+    n = len(names)
+    classes = list(dict.fromkeys(labels.tolist()))
+    L = [f"# Fusion and re-ranking study ({n} models, {len(classes)} classes)", "",
+         "Produced by `python scripts/fusion_study.py --template T.npz --peers P.npz --cla watertight.cla "
+         "--out results/fusion_study.md` (see the script's docstring for how T.npz and P.npz are made); "
+         "every number below comes from that run. Statistics in percent, leave-one-out queries, "
+         "C = class size − 1.", ""]
+
+    # ------------------------------------------------------------- families
+    sd = {w: reweight_spectrum(fam["sdna_raw"], w) for w in ("index", "raw", "log")}
+    D = {"template": distance_matrix(fam["template"]), "shape-dna": distance_matrix(sd["index"]),
+         "d2": distance_matrix(fam["d2"], metric="cityblock")}
+    rows = {"template, 6 templates combined (Euclidean)": row(D["template"], labels)}
+    for w in ("index", "raw", "log"):
+        rows[f"Shape-DNA, weighting {w!r}" + (" (default)" if w == "index" else "")] = \
+            row(distance_matrix(sd[w]), labels)
+    rows["D2, L1 (default)"] = row(D["d2"], labels)
+    rows["D2, L2"] = row(distance_matrix(fam["d2"]), labels)
+    L += fmt_table(rows, "Single families and their comparison rules")
+    L += ["Shape-DNA 'index' is λ_i·A / i (Reuter et al.; lapy's `reweight_ev`), 'raw' λ_i·A (this project's "
+          "earlier peers row), 'log' log(λ_i·A). D2 L1 is the L1 distance of the 64-bin PDFs (Osada et al.).", ""]
+
+    if "lapy_raw" in fam:
+        lap = reweight_spectrum(fam["lapy_raw"], "index")
+        r_ours = row(D["shape-dna"], labels)
+        r_lapy = row(distance_matrix(lap), labels)
+        rel = np.abs(fam["sdna_raw"] - fam["lapy_raw"]) / fam["lapy_raw"]
+        diff = max(abs(r_ours[s] - r_lapy[s]) for s in STAT_NAMES)
+        L += fmt_table({"ours (cotangent / Voronoi mass), λ·A/i": r_ours,
+                        "lapy 1.7 (linear FEM, consistent mass), λ·A/i": r_lapy},
+                       "Shape-DNA cross-checked against lapy")
+        L += [f"Eigenvalues λ_i·A, i = 1..20, relative difference ours vs lapy over the {n} models: median "
+              f"{100 * np.median(rel):.2f} %, 95th percentile {100 * np.quantile(rel, 0.95):.2f} %, max "
+              f"{100 * rel.max():.2f} % (lapy's consistent mass matrix gives slightly larger eigenvalues than a "
+              f"lumped one). The retrieval statistics differ by at most {diff:.1f} points.", ""]
+        if timing:
+            L += ["Time for the whole collection (describe_families.py, 2 workers): "
+                  + ", ".join(f"{k} {v:.0f} s" for k, v in timing.items()) + ".", ""]
+
+    # --------------------------------------------------------------- fusion
+    fz = {
+        "hybrid = template + Shape-DNA, adaptive weights (default)": fuse({f: D[f] for f in ("template", "shape-dna")}),
+        "template + Shape-DNA, equal weights 1:1": fuse([D["template"], D["shape-dna"]], weights=[1, 1]),
+        "template + Shape-DNA, adaptive 'ratio'": fuse([D["template"], D["shape-dna"]], rule="ratio"),
+        "template + Shape-DNA, adaptive 'log'": fuse([D["template"], D["shape-dna"]], rule="log"),
+        "template + Shape-DNA, adaptive, mean scale": fuse([D["template"], D["shape-dna"]], scale="mean"),
+        "template + Shape-DNA + D2, adaptive": fuse([D["template"], D["shape-dna"], D["d2"]]),
+        "template + Shape-DNA + D2, equal weights": fuse([D["template"], D["shape-dna"], D["d2"]], weights=[1, 1, 1]),
+    }
+    L += fmt_table({k: row(v, labels) for k, v in fz.items()}, "Fusion without re-ranking", "fusion")
+
+    # ----------------------------------------------- cross-validated (k, α)
+    rng = np.random.default_rng(args.seed)
+    perm = rng.permutation(len(classes))
+    halves = [sorted(classes[i] for i in perm[: len(classes) // 2]), sorted(classes[i] for i in perm[len(classes) // 2:])]
+    idx = [np.flatnonzero(np.isin(labels, h)) for h in halves]
+    grids = [grid_ft(sub(D, ix), labels[ix]) for ix in idx]
+    picks = [np.unravel_index(np.argmax(G), G.shape) for G in grids]
+    if picks[0] == picks[1]:
+        pick = picks[0]
+        why = "both folds pick it"
+    else:
+        pick = max(picks, key=lambda p: min(grids[0][p], grids[1][p]))
+        why = "the folds differ; it has the larger minimum FT over the two halves"
+    k_def, a_def = GRID_K[pick[0]], GRID_ALPHA[pick[1]]
+    cv_rows = {}
+    for h in (0, 1):
+        o = 1 - h
+        p = picks[h]
+        k, a = GRID_K[p[0]], GRID_ALPHA[p[1]]
+        ix = idx[o]
+        cv_rows[f"chosen on half {h + 1} (k={k}, α={a}), reported on half {o + 1}"] = \
+            row(hybrid(sub(D, ix), k=k, alpha=a), labels[ix])
+        cv_rows[f"  Shape-DNA on half {o + 1}"] = row(sub(D, ix)["shape-dna"], labels[ix])
+    L += [f"## Re-ranking parameters by 2-fold cross-validation over classes (seed {args.seed})", "",
+          f"Half 1: {', '.join(halves[0])}.", f"Half 2: {', '.join(halves[1])}.", ""]
+    L += fmt_table(cv_rows, "Cross-validated hybrid + rerank (each half a collection of its own)", "fold")
+    L += [f"**Defaults: k = {k_def}, α = {a_def}** ({why}).", ""]
+
+    # ------------------------------------------------------- main table
+    main_rows = {
+        "combined (template, 6)": D["template"], "shape-dna": D["shape-dna"], "d2": D["d2"],
+        "hybrid": fz["hybrid = template + Shape-DNA, adaptive weights (default)"],
+    }
+    reranked = {
+        "combined+rerank": rerank(D["template"], k=k_def, alpha=a_def),
+        "shape-dna+rerank": rerank(D["shape-dna"], k=k_def, alpha=a_def),
+        "d2+rerank": rerank(D["d2"], k=k_def, alpha=a_def),
+        "hybrid+rerank": rerank(main_rows["hybrid"], k=k_def, alpha=a_def),
+        "hybrid+D2+rerank": rerank(fuse([D["template"], D["shape-dna"], D["d2"]]), k=k_def, alpha=a_def),
+        "equal-weight hybrid+rerank": rerank(fz["template + Shape-DNA, equal weights 1:1"], k=k_def, alpha=a_def),
+    }
+    T3 = {k: row(v, labels) for k, v in {**main_rows, **reranked}.items()}
+    L += fmt_table(T3, f"All {n} models, defaults (k = {k_def}, α = {a_def})")
+    hr, sdr = T3["hybrid+rerank"], T3["shape-dna"]
+    beats = all(hr[s] > sdr[s] for s in STAT_NAMES)
+    target = {"NN": 90, "FT": 68, "ST": 82, "DCG": 88}
+    meets = all(hr[s] >= v for s, v in target.items())
+    L += [f"hybrid+rerank beats Shape-DNA on every statistic: **{'yes' if beats else 'no'}**; reaches the "
+          f"targets NN ≥ 90, FT ≥ 68, ST ≥ 82, DCG ≥ 88: **{'yes' if meets else 'no'}**.", ""]
+
+    # ------------------------------------------------- sensitivity grid
+    Gall = grid_ft(D, labels)
+    L += [f"### Sensitivity: FT of hybrid+rerank on all {n} models", "",
+          "| k \\ α | " + " | ".join(str(a) for a in GRID_ALPHA) + " |", "|---|" + "---:|" * len(GRID_ALPHA)]
+    for i, k in enumerate(GRID_K):
+        L.append(f"| {k} | " + " | ".join(f"{Gall[i, j]:.1f}" for j in range(len(GRID_ALPHA))) + " |")
+    L += ["", f"Range {Gall.min():.1f}–{Gall.max():.1f}. The same grid on the cross-validation halves:", ""]
+    for h, G in enumerate(grids):
+        L += [f"Half {h + 1}: " + "; ".join(f"k={GRID_K[i]}: " + " ".join(f"{G[i, j]:.1f}" for j in range(G.shape[1]))
+                                           for i in range(G.shape[0])) + " (α = " + ", ".join(map(str, GRID_ALPHA)) + ")."]
+    L += [""]
+
+    # ------------------------------------------- random halves of classes
+    L += ["## Not an artefact of this class set: 10 seeded random choices of 10 of the 20 classes", "",
+          "Each subset is a collection of its own (scales, weights and graph recomputed on it), defaults.", "",
+          "| seed | classes | Shape-DNA FT | hybrid+rerank FT | Δ |", "|---:|---|---:|---:|---:|"]
+    wins = 0
+    for s in range(10):
+        r = np.random.default_rng(1000 + s)
+        chosen = sorted(r.choice(classes, size=len(classes) // 2, replace=False).tolist())
+        ix = np.flatnonzero(np.isin(labels, chosen))
+        Ds = sub(D, ix)
+        a = retrieval_stats(Ds["shape-dna"], labels[ix])["FT"]
+        b = retrieval_stats(hybrid(Ds, k=k_def, alpha=a_def), labels[ix])["FT"]
+        wins += b > a
+        L.append(f"| {1000 + s} | {', '.join(chosen)} | {a:.1f} | {b:.1f} | {b - a:+.1f} |")
+    L += ["", f"hybrid+rerank FT above Shape-DNA FT on **{wins} of 10** subsets.", ""]
+
+    # ------------------------------------------------- weights per class
+    W = fusion_weights({f: D[f] for f in ("template", "shape-dna", "d2")})
+    W2 = fusion_weights({f: D[f] for f in ("template", "shape-dna")})
+    pc_sd = retrieval_stats(D["shape-dna"], labels, per_class=True)["per_class"]
+    pc_t = retrieval_stats(D["template"], labels, per_class=True)["per_class"]
+    pc_h = retrieval_stats(reranked["hybrid+rerank"], labels, per_class=True)["per_class"]
+    L += ["## The adaptive weights per class", "",
+          "Mean over a class's queries of the per-query weights (`retrieval.fusion_weights`, no labels used), "
+          "for the default hybrid (template + Shape-DNA) and with D2 as a third family; FT per class beside them.", "",
+          "| class | hybrid: w template | w Shape-DNA | 3 families: w template | w Shape-DNA | w D2 | FT template "
+          "| FT Shape-DNA | FT hybrid+rerank |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for c in classes:
+        m = labels == c
+        L.append(f"| {c} | {W2[m, 0].mean():.2f} | {W2[m, 1].mean():.2f} | {W[m, 0].mean():.2f} | "
+                 f"{W[m, 1].mean():.2f} | {W[m, 2].mean():.2f} | {pc_t[c]['FT']:.1f} | {pc_sd[c]['FT']:.1f} | "
+                 f"{pc_h[c]['FT']:.1f} |")
+    L += ["", f"Run time {time.perf_counter() - t_start:.0f} s.", ""]
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text("\n".join(L))
+    print("\n".join(L))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
