@@ -74,6 +74,7 @@ __all__ = [
     "fuse",
     "Reranker",
     "rerank",
+    "knn_euclidean",
 ]
 
 #: Metrics :func:`distance_matrix` accepts (scipy.spatial.distance names).
@@ -999,3 +1000,92 @@ def rerank(D: np.ndarray, k: int = RERANK_K, alpha: float = RERANK_ALPHA, *, tol
     """
     D = _as_distances(D, "D")
     return Reranker(k, alpha, tol=tol).fit(D).transform(D)
+
+
+def knn_euclidean(X: np.ndarray, k: int, *, block: int = 512, dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
+    """Exact k nearest neighbours of every row of X among the other rows, by blocked matrix products.
+
+    Parameters
+    ----------
+    X : (n, d) array_like of float
+        Descriptors of a collection too large for an (n, n) distance matrix.
+    k : int
+        Neighbours per row, ``1 ≤ k < n``.
+    block : int, default 512
+        Rows per block: memory is about ``block · n`` values of ``dtype``.
+    dtype : numpy dtype, default float32
+        Precision of the products (BLAS ``sgemm`` by default); the returned
+        distances of the chosen neighbours are recomputed in float64.
+
+    Returns
+    -------
+    indices : (n, k) int64
+        Row i: the k nearest other rows, nearest first (input of
+        :meth:`Reranker.fit_neighbors`).
+    distances : (n, k) float64
+        Their Euclidean distances.
+
+    Notes
+    -----
+    ‖x − y‖² = ‖x‖² + ‖y‖² − 2 x·y per block (one ``X_b Xᵀ`` product), then
+    ``argpartition``; the float32 expansion only *selects* candidates, so a
+    neighbour whose distance differs from the k-th by less than float32
+    cancellation (~1e-7 of ‖x‖²) may be swapped with it.
+    """
+    X = _as_descriptors(X, "X")
+    n = X.shape[0]
+    k = _check_k(k, n)
+    Xc = X - X.mean(axis=0)  # centring keeps ‖x‖² small, so the expansion cancels less
+    Xt = np.ascontiguousarray(Xc, dtype=dtype)
+    sq = (Xt.astype(np.float64) ** 2).sum(axis=1).astype(dtype)
+    idx = np.empty((n, k), dtype=np.int64)
+    dist = np.empty((n, k))
+    topk = _topk_kernel()
+    for start in range(0, n, int(block)):
+        stop = min(start + int(block), n)
+        G = Xt[start:stop] @ Xt.T
+        part = topk(G, sq, start, k)
+        d = np.sqrt(((Xc[start:stop, None, :] - Xc[part]) ** 2).sum(axis=2))
+        o = np.lexsort((part, d), axis=1)
+        idx[start:stop] = np.take_along_axis(part, o, axis=1)
+        dist[start:stop] = np.take_along_axis(d, o, axis=1)
+    return idx, dist
+
+
+_TOPK = None
+
+
+def _topk_kernel():
+    """numba kernel: per row of a Gram block, the k columns of smallest ‖x_j‖² − 2 x_i·x_j (not the row itself)."""
+    global _TOPK
+    if _TOPK is None:
+        from numba import njit, prange
+
+        @njit(parallel=True, cache=True)
+        def topk(G, sq, offset, k):  # pragma: no cover - compiled
+            b, n = G.shape
+            out = np.empty((b, k), dtype=np.int64)
+            for r in prange(b):
+                best = np.full(k, np.inf)
+                arg = np.full(k, -1, dtype=np.int64)
+                worst = np.inf
+                self_col = offset + r
+                for j in range(n):
+                    if j == self_col:
+                        continue
+                    v = sq[j] - 2.0 * G[r, j]
+                    if v < worst or arg[k - 1] < 0:
+                        # insert v, keeping best ascending
+                        pos = k - 1
+                        while pos > 0 and (best[pos - 1] > v or arg[pos - 1] < 0):
+                            best[pos] = best[pos - 1]
+                            arg[pos] = arg[pos - 1]
+                            pos -= 1
+                        best[pos] = v
+                        arg[pos] = j
+                        worst = best[k - 1]
+                out[r] = arg
+            return out
+
+        _TOPK = topk
+    return _TOPK

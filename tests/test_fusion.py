@@ -218,3 +218,52 @@ def test_rerank_bad_distances():
         R.query(D[0], top=0)
     with pytest.raises(RetrievalError, match="NaN"):
         R.query(np.full(10, np.nan))
+
+
+# ------------------------------------------- a collection where one family suffices
+
+
+def _pose_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "make_pose_collection.py"
+    spec = importlib.util.spec_from_file_location("make_pose_collection", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_fusion_does_not_lose_where_shape_dna_suffices():
+    """ARAP poses of bundled sample models: Shape-DNA alone is near perfect, the template descriptor is not;
+    the adaptive hybrid + re-ranking must stay within 2 FT points of the best family (issue 10)."""
+    from template_descriptor.datasets import Dataset
+
+    mod = _pose_script()
+    ds = Dataset.sample()
+    pick = [p for p in ds.paths if p.stem in ("1", "81", "181", "381", "121")]
+    meshes, labels = mod.build_collection(pick, n_poses=5, seed=0)
+    assert len(meshes) == 30
+    desc = mod.describe_families(meshes, templates=("sphere", "hand"))
+    rows = mod.pipelines(desc, labels)
+    sd, tp, hr = rows["shape-dna"]["FT"], rows["template (combined)"]["FT"], rows["hybrid+rerank"]["FT"]
+    assert sd > 85 and tp < sd - 10  # the collection is what it claims: bending moves the template descriptor
+    assert hr >= max(sd, tp) - 2
+
+
+def test_knn_euclidean_matches_the_full_distance_matrix_and_feeds_the_reranker():
+    from template_descriptor.retrieval import knn_euclidean
+
+    labels, X = clusters(n_classes=5, per=12, dim=7, seed=11)
+    D = distance_matrix(X)
+    idx, dist = knn_euclidean(X, 6, block=7)  # several blocks, one ragged
+    A = D.copy()
+    np.fill_diagonal(A, np.inf)
+    np.testing.assert_array_equal(idx, np.argsort(A, axis=1, kind="stable")[:, :6])
+    np.testing.assert_allclose(dist, np.sort(A, axis=1)[:, :6], rtol=1e-12)
+    R1 = Reranker(k=6).fit(D)
+    R2 = Reranker(k=6).fit_neighbors(idx, dist)
+    np.testing.assert_allclose(R2.A_.toarray(), R1.A_.toarray(), atol=1e-12)
+    with pytest.raises(RetrievalError, match="own neighbours"):
+        Reranker(k=6).fit_neighbors(np.tile(np.arange(6), (60, 1)), dist)
