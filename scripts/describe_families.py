@@ -24,7 +24,7 @@ import numpy as np
 from template_descriptor.cli import collect_mesh_paths
 from template_descriptor.descriptor import describe_configs_batch
 from template_descriptor.mesh import Mesh
-from template_descriptor.peers import d2_histogram, shape_dna
+from template_descriptor.peers import D2_PAIRS, d2_histogram, shape_dna
 
 
 def lapy_shape_dna(V: np.ndarray, F: np.ndarray, n: int = 20) -> np.ndarray:
@@ -43,19 +43,20 @@ class Family:
 
     name: str
     width: int
+    pairs: int = D2_PAIRS
 
     @property
     def tag(self) -> str:
         return f"family:{self.name}:v2"
 
     def params(self) -> dict:
-        return {"family": self.name, "width": self.width, "v": 2}
+        return {"family": self.name, "width": self.width, "v": 2, **({"pairs": self.pairs} if self.name == "d2" else {})}
 
     def compute(self, S: Mesh) -> np.ndarray:
         if self.name == "shape-dna-raw":
             return shape_dna(S, n=self.width, weighting="raw")
         if self.name == "d2":
-            return d2_histogram(S, bins=self.width, seed=0)
+            return d2_histogram(S, bins=self.width, n_pairs=self.pairs, seed=0)
         if self.name == "lapy-raw":
             return lapy_shape_dna(S.vertices, S.faces, self.width)
         raise ValueError(self.name)
@@ -69,9 +70,10 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=None, help="descriptor cache folder (default: none)")
     ap.add_argument("--lapy", action="store_true", help="also lapy's Shape-DNA (needs lapy)")
     ap.add_argument("--limit", type=int, default=None)
+    ap.add_argument("--d2-pairs", type=int, default=D2_PAIRS, help="D2 point pairs per model (default 1024²)")
     args = ap.parse_args(argv)
     paths = collect_mesh_paths(args.inputs)[: args.limit]
-    fams = [Family("shape-dna-raw", 20), Family("d2", 64)] + ([Family("lapy-raw", 20)] if args.lapy else [])
+    fams = [Family("shape-dna-raw", 20), Family("d2", 64, args.d2_pairs)] + ([Family("lapy-raw", 20)] if args.lapy else [])
     out = {}
     for fam in fams:
         t0 = time.perf_counter()
@@ -82,7 +84,7 @@ def main(argv=None) -> int:
         out[fam.name.replace("-", "_") + "_seconds"] = np.array(dt)
         names = res.names
         print(f"{fam.name}: {res.descriptors.shape} in {dt:.0f} s ({args.workers} workers)", flush=True)
-    np.savez(args.out, names=np.array(names), **out)
+    np.savez(args.out, names=np.array(names), d2_pairs=np.array(args.d2_pairs), **out)
     print(f"wrote {args.out}")
     return 0
 

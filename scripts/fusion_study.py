@@ -89,8 +89,10 @@ def hybrid(D: dict, families=("template", "shape-dna"), *, k=10, alpha=0.9, do_r
 
 def grid_ft(D: dict, labels, families=("template", "shape-dna")) -> np.ndarray:
     F = fuse({f: D[f] for f in families})
-    G = np.zeros((len(GRID_K), len(GRID_ALPHA)))
+    G = np.full((len(GRID_K), len(GRID_ALPHA)), np.nan)
     for i, k in enumerate(GRID_K):
+        if k >= len(labels):  # a small collection (smoke tests): no such graph
+            continue
         for j, a in enumerate(GRID_ALPHA):
             G[i, j] = retrieval_stats(rerank(F, k=k, alpha=a), labels)["FT"]
     return G
@@ -163,7 +165,7 @@ def main(argv=None) -> int:
     halves = [sorted(classes[i] for i in perm[: len(classes) // 2]), sorted(classes[i] for i in perm[len(classes) // 2:])]
     idx = [np.flatnonzero(np.isin(labels, h)) for h in halves]
     grids = [grid_ft(sub(D, ix), labels[ix]) for ix in idx]
-    picks = [np.unravel_index(np.argmax(G), G.shape) for G in grids]
+    picks = [np.unravel_index(np.nanargmax(G), G.shape) for G in grids]
     if picks[0] == picks[1]:
         pick = picks[0]
         why = "both folds pick it"
@@ -213,7 +215,7 @@ def main(argv=None) -> int:
           "| k \\ α | " + " | ".join(str(a) for a in GRID_ALPHA) + " |", "|---|" + "---:|" * len(GRID_ALPHA)]
     for i, k in enumerate(GRID_K):
         L.append(f"| {k} | " + " | ".join(f"{Gall[i, j]:.1f}" for j in range(len(GRID_ALPHA))) + " |")
-    L += ["", f"Range {Gall.min():.1f}–{Gall.max():.1f}. The same grid on the cross-validation halves:", ""]
+    L += ["", f"Range {np.nanmin(Gall):.1f}–{np.nanmax(Gall):.1f}. The same grid on the cross-validation halves:", ""]
     for h, G in enumerate(grids):
         L += [f"Half {h + 1}: " + "; ".join(f"k={GRID_K[i]}: " + " ".join(f"{G[i, j]:.1f}" for j in range(G.shape[1]))
                                            for i in range(G.shape[0])) + " (α = " + ", ".join(map(str, GRID_ALPHA)) + ")."]
