@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from template_descriptor.cli import collect_mesh_paths
-from template_descriptor.descriptor import describe_configs_batch
+from template_descriptor.batch import describe_blocks_batch
 from template_descriptor.mesh import Mesh
 from template_descriptor.peers import D2_PAIRS, d2_histogram, shape_dna
 
@@ -39,11 +39,17 @@ def lapy_shape_dna(V: np.ndarray, F: np.ndarray, n: int = 20) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Family:
-    """A peer family as a block of :func:`describe_configs_batch` (cached per model)."""
+    """A peer family as a block of :func:`describe_blocks_batch` (cached per model)."""
 
     name: str
     width: int
     pairs: int = D2_PAIRS
+
+    mean_value_tolerance = None
+
+    @property
+    def family(self) -> str:
+        return self.name
 
     @property
     def tag(self) -> str:
@@ -77,7 +83,7 @@ def main(argv=None) -> int:
     out = {}
     for fam in fams:
         t0 = time.perf_counter()
-        res = describe_configs_batch(paths, [fam], cache_dir=args.cache, on_error="raise", desc=fam.name,
+        res = describe_blocks_batch(paths, [fam], cache_dir=args.cache, on_error="raise", desc=fam.name,
                                      workers=args.workers, progress=False)
         dt = time.perf_counter() - t0
         out[fam.name.replace("-", "_")] = res.descriptors

@@ -132,13 +132,12 @@ def build_collection(paths, n_poses: int, seed: int = 0, **kw):
 
 def describe_families(meshes, templates=("sphere", "plier", "fourleg", "teddy", "fish", "hand"), workers: int = 1):
     """Descriptors of every family: template (concatenated templates), Shape-DNA (λ·A/i) and D2."""
-    from template_descriptor.descriptor import describe_many
-    from template_descriptor.peers import d2_histogram, shape_dna
+    from template_descriptor.params import TemplateDescriptor
 
-    res = describe_many(meshes, list(templates), "mean-value", progress=False, on_error="raise", workers=workers)
-    sd = np.array([shape_dna(m) for m in meshes])
-    d2 = np.array([d2_histogram(m) for m in meshes])
-    return {"template": res.descriptors, "shape-dna": sd, "d2": d2}
+    est = TemplateDescriptor(templates=tuple(templates), families=("template", "shape-dna", "d2"), n_jobs=workers,
+                             verbose=False)
+    res = est.describe_batch(meshes, on_error="raise")
+    return {f: res.family(f) for f in ("template", "shape-dna", "d2")}
 
 
 def pipelines(desc: dict, labels) -> dict:

@@ -188,22 +188,25 @@ class PeerBlock:
     family: str
     width: int
     random_state: int = param("random_state").default
+    weighting: str = param("shape_dna_weighting").default
 
     mean_value_tolerance = None
 
     @property
     def tag(self) -> str:
-        return f"peer:{self.family}"
+        # D2 points are drawn by mapping.shepard.sample_surface since issue 10 (other samples than before)
+        return "peer:d2:sample_surface" if self.family == "d2" else f"peer:{self.family}"
 
     def params(self) -> dict:
         width = {"shape-dna": "n_eigenvalues", "d2": "d2_bins"}[self.family]
-        return block_params(self.family, {width: self.width, "random_state": self.random_state})
+        return block_params(self.family, {width: self.width, "random_state": self.random_state,
+                                          "shape_dna_weighting": self.weighting})
 
     def compute(self, S: Mesh) -> np.ndarray:
         from .peers import d2_histogram, shape_dna
 
         if self.family == "shape-dna":
-            return shape_dna(S, n=self.width)
+            return shape_dna(S, n=self.width, weighting=self.weighting)
         return d2_histogram(S, bins=self.width, seed=self.random_state)
 
 
@@ -215,7 +218,7 @@ def family_blocks(est: TemplateDescriptor) -> list:
             out += [TemplateBlock(T, est.mapping, est.alpha, est.samples, est.random_state, est.tolerance)
                     for T in est.template_objects()]
         elif fam == "shape-dna":
-            out.append(PeerBlock("shape-dna", est.n_eigenvalues, est.random_state))
+            out.append(PeerBlock("shape-dna", est.n_eigenvalues, est.random_state, est.shape_dna_weighting))
         else:
             out.append(PeerBlock("d2", est.d2_bins, est.random_state))
     return out

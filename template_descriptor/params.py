@@ -46,6 +46,9 @@ MAPPINGS = ("mean-value", "shepard", "projection")
 #: Descriptor families a model can be described by at once: the paper's template descriptor and the peers.
 FAMILIES = ("template", "shape-dna", "d2")
 
+#: Shape-DNA weightings (:func:`template_descriptor.peers.reweight_spectrum`), the default first.
+SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
+
 
 # ------------------------------------------------------------------ checks
 
@@ -193,6 +196,9 @@ PARAMS: tuple[Param, ...] = (
           ("--family",), (*_ALL,), cli_list=True, metavar="FAMILY"),
     Param("n_eigenvalues", 20, _integer("n_eigenvalues", 1), "Shape-DNA: non-zero eigenvalues kept",
           ("--n-eigenvalues",), ("shape-dna",), cli_type=int, metavar="K"),
+    Param("shape_dna_weighting", "index", _choice("shape_dna_weighting", SHAPE_DNA_WEIGHTINGS),
+          "Shape-DNA: weighting of λ_i·A for the Euclidean distance: index (λ_i·A / i, Reuter et al.), raw, log",
+          ("--shape-dna-weighting",), ("shape-dna",), choices=SHAPE_DNA_WEIGHTINGS),
     Param("d2_bins", 64, _integer("d2_bins", 2), "D2: histogram bins", ("--d2-bins",), ("d2",), cli_type=int),
     Param("n_jobs", 1, _integer("n_jobs", 1),
           "worker processes, one model each (1: one model at a time, all cores in the compiled kernels)",

@@ -99,7 +99,8 @@ def test_transform_equals_describe_and_families_concatenate():
     res = est.describe_batch(paths)
     assert np.array_equal(res.family("d2"), X[:, cols["d2"]])
     np.testing.assert_allclose(res.family("d2").sum(axis=1), 1.0, rtol=1e-12)  # D2 is a histogram
-    assert np.all(np.diff(res.family("shape-dna"), axis=1) >= 0)  # sorted eigenvalues
+    # sorted eigenvalues, stored as λ_i·A / i (the default Shape-DNA weighting)
+    assert np.all(np.diff(res.family("shape-dna") * np.arange(1, 21), axis=1) >= 0)
 
 
 # ---------------------------------------------------------------- the CLI

@@ -193,3 +193,16 @@ def test_d2_overflow_goes_to_last_bin_and_errors():
         d2_histogram(SPHERE, r_max=-1.0)
     with pytest.raises(MeshError, match="Mesh or a"):
         d2_histogram(np.zeros((3, 3)))
+
+
+def test_shape_dna_weighting_is_a_parameter_of_the_descriptor():
+    from template_descriptor.params import SHAPE_DNA_WEIGHTINGS, TemplateDescriptor
+
+    assert SHAPE_DNA_WEIGHTINGS == WEIGHTINGS
+    raw = TemplateDescriptor(families=["shape-dna"], shape_dna_weighting="raw", verbose=False)
+    default = TemplateDescriptor(families=["shape-dna"], verbose=False)
+    assert default.shape_dna_weighting == "index"
+    assert raw.identity() != default.identity()  # part of the cache key and of the .npz params
+    np.testing.assert_allclose(default.describe_one(SPHERE), raw.describe_one(SPHERE) / np.arange(1, 21), rtol=1e-12)
+    with pytest.raises(ValueError, match="shape_dna_weighting"):
+        TemplateDescriptor(shape_dna_weighting="sqrt")
