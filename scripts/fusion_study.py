@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from template_descriptor.benchmark import GRID_ALPHA, GRID_K, cross_validate_rerank, rerank_grid
 from template_descriptor.datasets import read_cla
 from template_descriptor.peers import reweight_spectrum
 from template_descriptor.retrieval import (
@@ -43,8 +44,6 @@ from template_descriptor.retrieval import (
     retrieval_stats,
 )
 
-GRID_K = (5, 10, 15, 20)
-GRID_ALPHA = (0.7, 0.8, 0.9, 0.95, 0.99)
 
 
 def load(template_npz: str, peers_npz: str, cla: str):
@@ -85,17 +84,6 @@ def sub(D: dict, idx) -> dict:
 def hybrid(D: dict, families=("template", "shape-dna"), *, k=10, alpha=0.9, do_rerank=True, **fuse_kw):
     F = fuse({f: D[f] for f in families}, **fuse_kw) if len(families) > 1 else D[families[0]]
     return rerank(F, k=k, alpha=alpha) if do_rerank else F
-
-
-def grid_ft(D: dict, labels, families=("template", "shape-dna")) -> np.ndarray:
-    F = fuse({f: D[f] for f in families})
-    G = np.full((len(GRID_K), len(GRID_ALPHA)), np.nan)
-    for i, k in enumerate(GRID_K):
-        if k >= len(labels):  # a small collection (smoke tests): no such graph
-            continue
-        for j, a in enumerate(GRID_ALPHA):
-            G[i, j] = retrieval_stats(rerank(F, k=k, alpha=a), labels)["FT"]
-    return G
 
 
 def main(argv=None) -> int:
@@ -160,28 +148,16 @@ def main(argv=None) -> int:
     L += fmt_table({k: row(v, labels) for k, v in fz.items()}, "Fusion without re-ranking", "fusion")
 
     # ----------------------------------------------- cross-validated (k, α)
-    rng = np.random.default_rng(args.seed)
-    perm = rng.permutation(len(classes))
-    halves = [sorted(classes[i] for i in perm[: len(classes) // 2]), sorted(classes[i] for i in perm[len(classes) // 2:])]
-    idx = [np.flatnonzero(np.isin(labels, h)) for h in halves]
-    grids = [grid_ft(sub(D, ix), labels[ix]) for ix in idx]
-    picks = [np.unravel_index(np.nanargmax(G), G.shape) for G in grids]
-    if picks[0] == picks[1]:
-        pick = picks[0]
-        why = "both folds pick it"
-    else:
-        pick = max(picks, key=lambda p: min(grids[0][p], grids[1][p]))
-        why = "the folds differ; it has the larger minimum FT over the two halves"
-    k_def, a_def = GRID_K[pick[0]], GRID_ALPHA[pick[1]]
+    cv = cross_validate_rerank(D, labels, seed=args.seed)
+    halves, grids = cv["halves"], [np.array(G, dtype=float) for G in cv["grids"]]
+    k_def, a_def = cv["default"]
+    why = "both folds pick it" if cv["picks"][0] == cv["picks"][1] else \
+        "the folds differ; it has the larger minimum FT over the two halves"
     cv_rows = {}
-    for h in (0, 1):
-        o = 1 - h
-        p = picks[h]
-        k, a = GRID_K[p[0]], GRID_ALPHA[p[1]]
-        ix = idx[o]
-        cv_rows[f"chosen on half {h + 1} (k={k}, α={a}), reported on half {o + 1}"] = \
-            row(hybrid(sub(D, ix), k=k, alpha=a), labels[ix])
-        cv_rows[f"  Shape-DNA on half {o + 1}"] = row(sub(D, ix)["shape-dna"], labels[ix])
+    for f in cv["folds"]:
+        cv_rows[f"chosen on half {f['chosen_on']} (k={f['k']}, α={f['alpha']}), reported on half {f['reported_on']}"] \
+            = f["hybrid+rerank"]
+        cv_rows[f"  Shape-DNA on half {f['reported_on']}"] = f["shape-dna"]
     L += [f"## Re-ranking parameters by 2-fold cross-validation over classes (seed {args.seed})", "",
           f"Half 1: {', '.join(halves[0])}.", f"Half 2: {', '.join(halves[1])}.", ""]
     L += fmt_table(cv_rows, "Cross-validated hybrid + rerank (each half a collection of its own)", "fold")
@@ -210,7 +186,7 @@ def main(argv=None) -> int:
           f"targets NN ≥ 90, FT ≥ 68, ST ≥ 82, DCG ≥ 88: **{'yes' if meets else 'no'}**.", ""]
 
     # ------------------------------------------------- sensitivity grid
-    Gall = grid_ft(D, labels)
+    Gall = rerank_grid(D, labels)
     L += [f"### Sensitivity: FT of hybrid+rerank on all {n} models", "",
           "| k \\ α | " + " | ".join(str(a) for a in GRID_ALPHA) + " |", "|---|" + "---:|" * len(GRID_ALPHA)]
     for i, k in enumerate(GRID_K):

@@ -4,10 +4,11 @@
 models by default) under every configuration the paper reports, computes the
 leave-one-out statistics, and writes
 
-* ``benchmark.json`` -- ``{"table1": {...}, "table2": {...}, "peers": {...}, "meta": {...}}``,
+* ``benchmark.json`` -- ``{"table1": {...}, "table2": {...}, "peers": {...}, "table3": {...}, "meta": {...}}``,
   each row ``{NN, FT, ST, DCG, ADR}`` in percent;
 * ``tables.md`` -- both tables beside the paper's numbers, the difference per
-  cell, the peers, and the checks of the paper's claims;
+  cell, the peers, Table 3 (fusion and re-ranking, issue 10) and the checks of
+  the paper's claims;
 * ``figure2.png`` -- per-class ADR by template (the paper's Figure 2);
 * ``precision_recall.png``.
 
@@ -32,12 +33,24 @@ from .batch import describe_blocks_batch
 from .datasets import Dataset
 from .descriptor import PeerBlock, TemplateBlock
 from .params import TemplateDescriptor
-from .retrieval import STAT_NAMES, distance_matrix, precision_recall, retrieval_stats
+from .retrieval import (
+    METRICS,
+    RERANK_ALPHA,
+    RERANK_K,
+    STAT_NAMES,
+    distance_matrix,
+    fuse,
+    fusion_weights,
+    precision_recall,
+    rerank,
+    retrieval_stats,
+)
 from .template import Template
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_TEMPLATES", "run_benchmark"]
+__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "TABLE2_TEMPLATES", "GRID_K", "GRID_ALPHA", "run_benchmark", "table3",
+           "rerank_grid", "cross_validate_rerank"]
 
 
 def _row(*v: float) -> dict:
@@ -66,6 +79,123 @@ PAPER_TABLE2 = {
 
 #: The bundled templates of Table 2, in the paper's order.
 TABLE2_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
+
+
+#: Sensitivity grid of the re-ranking parameters (issue 10).
+GRID_K = (5, 10, 15, 20)
+GRID_ALPHA = (0.7, 0.8, 0.9, 0.95, 0.99)
+
+#: The families fused into the hybrid of Table 3.
+HYBRID = ("template", "shape-dna")
+
+
+def _stat_row(D: np.ndarray, labels) -> dict:
+    s = retrieval_stats(D, labels)
+    return {k: float(s[k]) for k in STAT_NAMES}
+
+
+def _sub(D: dict, idx: np.ndarray) -> dict:
+    return {k: v[np.ix_(idx, idx)] for k, v in D.items()}
+
+
+def rerank_grid(distances: dict, labels, families=HYBRID, grid_k=GRID_K, grid_alpha=GRID_ALPHA) -> np.ndarray:
+    """FT of the re-ranked adaptive fusion of ``families`` for every (k, α) of the grid (NaN where k ≥ n)."""
+    F = fuse({f: distances[f] for f in families})
+    G = np.full((len(grid_k), len(grid_alpha)), np.nan)
+    for i, k in enumerate(grid_k):
+        if k >= len(labels):
+            continue
+        for j, a in enumerate(grid_alpha):
+            G[i, j] = retrieval_stats(rerank(F, k=k, alpha=a), labels)["FT"]
+    return G
+
+
+def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HYBRID) -> dict:
+    """2-fold cross-validation of (k, α) over classes.
+
+    The classes are split in two halves by a seeded permutation; each half is a collection of its
+    own (fusion scales, weights and graph recomputed on it).  On each half the grid point with the
+    best FT of the re-ranked hybrid is picked, and the statistics of that pick are reported on the
+    *other* half, beside Shape-DNA's there.  The rule for a default: the two folds' pick when they
+    agree, otherwise the grid point with the larger of the two halves' minimum FT.
+
+    Returns
+    -------
+    dict
+        ``halves`` (two lists of classes), ``grids`` (two FT arrays), ``picks`` (two (k, α)),
+        ``folds`` (per fold: chosen on, reported on, k, alpha, hybrid+rerank row, shape-dna row),
+        ``default`` ((k, α) by the rule above).
+    """
+    labels = np.asarray(labels)
+    classes = list(dict.fromkeys(labels.tolist()))
+    perm = np.random.default_rng(seed).permutation(len(classes))
+    h = len(classes) // 2
+    halves = [sorted(classes[i] for i in perm[:h]), sorted(classes[i] for i in perm[h:])]
+    idx = [np.flatnonzero(np.isin(labels, half)) for half in halves]
+    grids = [rerank_grid(_sub(distances, ix), labels[ix], families) for ix in idx]
+    picks = [np.unravel_index(np.nanargmax(G), G.shape) for G in grids]
+    if picks[0] == picks[1]:
+        best = picks[0]
+    else:
+        best = max(picks, key=lambda p: min(grids[0][p], grids[1][p]))
+    folds = []
+    for a in (0, 1):
+        b = 1 - a
+        k, alpha = GRID_K[picks[a][0]], GRID_ALPHA[picks[a][1]]
+        Ds = _sub(distances, idx[b])
+        folds.append({"chosen_on": a + 1, "reported_on": b + 1, "k": k, "alpha": alpha,
+                      "hybrid+rerank": _stat_row(rerank(fuse({f: Ds[f] for f in families}), k=k, alpha=alpha),
+                                                 labels[idx[b]]),
+                      "shape-dna": _stat_row(Ds["shape-dna"], labels[idx[b]])})
+    return {"seed": seed, "halves": halves, "grids": [G.tolist() for G in grids],
+            "picks": [(GRID_K[p[0]], GRID_ALPHA[p[1]]) for p in picks], "folds": folds,
+            "default": (GRID_K[best[0]], GRID_ALPHA[best[1]])}
+
+
+def table3(descriptors: dict, labels, *, k: int = RERANK_K, alpha: float = RERANK_ALPHA, seed: int = 0) -> dict:
+    """Table 3 (issue 10): each family, the adaptive hybrid, and their re-ranked forms.
+
+    Parameters
+    ----------
+    descriptors : dict
+        ``{"template": (n, 120), "shape-dna": (n, 20), "d2": (n, 64)}``: the 6-template combined
+        descriptor and the peers, compared by :data:`~template_descriptor.retrieval.METRICS`.
+    labels : sequence of n class labels
+    k, alpha : re-ranking parameters (the library defaults).
+    seed : seed of the class split of :func:`cross_validate_rerank`.
+
+    Returns
+    -------
+    dict
+        ``rows`` (name -> statistics), ``distances`` (name -> (n, n), not written to JSON),
+        ``grid`` (FT over GRID_K × GRID_ALPHA), ``cv`` (:func:`cross_validate_rerank`),
+        ``weights`` (class -> mean adaptive weight per hybrid family), ``k``, ``alpha``.
+    """
+    D = {f: distance_matrix(X, metric=METRICS.get(f, "euclidean")) for f, X in descriptors.items()}
+    H = fuse({f: D[f] for f in HYBRID})
+    dists = {"combined": D["template"], "shape-dna": D["shape-dna"], "d2": D["d2"], "hybrid": H,
+             "combined+rerank": rerank(D["template"], k=k, alpha=alpha),
+             "shape-dna+rerank": rerank(D["shape-dna"], k=k, alpha=alpha),
+             "hybrid+rerank": rerank(H, k=k, alpha=alpha)}
+    rows = {name: _stat_row(M, labels) for name, M in dists.items()}
+    W = fusion_weights({f: D[f] for f in HYBRID})
+    lab = np.asarray(labels)
+    weights = {c: {f: float(W[lab == c, i].mean()) for i, f in enumerate(HYBRID)} for c in dict.fromkeys(lab.tolist())}
+    return {"rows": rows, "distances": dists, "grid": rerank_grid(D, labels).tolist(),
+            "cv": cross_validate_rerank(D, labels, seed=seed), "weights": weights, "k": k, "alpha": alpha}
+
+
+def _family_seconds(paths, est: TemplateDescriptor, n: int = 10) -> dict:
+    """Wall seconds per model of each family, on ``n`` models spread over the benchmark, one process, no cache."""
+    pick = [paths[i] for i in np.linspace(0, len(paths) - 1, min(n, len(paths))).round().astype(int)]
+    out = {}
+    for fam in ("template", "shape-dna", "d2"):
+        e = TemplateDescriptor(**{**est.get_params(), "templates": TABLE2_TEMPLATES, "mapping": "mean-value",
+                                  "families": (fam,), "n_jobs": 1, "verbose": False})
+        t = time.perf_counter()
+        e.describe_batch(pick, cache_dir=None, on_error="raise")
+        out[fam] = (time.perf_counter() - t) / len(pick)
+    return out
 
 
 def _peak_rss_mib() -> float:
@@ -155,12 +285,24 @@ def run_benchmark(
     peer_rows: dict[str, dict] = {}
     peer_desc: dict[str, np.ndarray] = {}
     if peers:
-        pcfg = [PeerBlock("shape-dna", est.n_eigenvalues), PeerBlock("d2", est.d2_bins, seed)]
+        pcfg = [PeerBlock("shape-dna", est.n_eigenvalues, seed, est.shape_dna_weighting),
+                PeerBlock("d2", est.d2_bins, seed)]
         t1 = time.perf_counter()
         pres = describe_blocks_batch(ds.paths, pcfg, desc="peers", **batch)
         timings["peers_s"] = time.perf_counter() - t1
         peer_desc = _split(pres.descriptors, pcfg, [c.family for c in pcfg])
-        peer_rows = {k: _stats(v, labels) for k, v in peer_desc.items()}
+        peer_rows = {k: _stats(v, labels, METRICS.get(k, "euclidean")) for k, v in peer_desc.items()}
+        if est.shape_dna_weighting == "index":  # the comparison this project used before issue 10
+            raw = peer_desc["shape-dna"] * np.arange(1, est.n_eigenvalues + 1)
+            peer_rows["shape-dna (raw λ·A)"] = _stats(raw, labels)
+        peer_rows["d2 (L2)"] = _stats(peer_desc["d2"], labels)
+    t3: dict = {}
+    if peers:
+        t2 = time.perf_counter()
+        t3 = table3({"template": desc2["combined"], **peer_desc}, labels, seed=seed)
+        timings["table3_s"] = time.perf_counter() - t2
+        t3["seconds_per_model"] = _family_seconds(ds.paths, est)
+        t3["seconds_fuse_rerank"] = timings["table3_s"]
     timings["total_s"] = time.perf_counter() - t0
 
     meta = {
@@ -182,12 +324,16 @@ def run_benchmark(
     }
     result = {"table1": rows1, "table2": rows2, "peers": peer_rows, "leave_one_template_out": loo,
               "per_class_adr": per_class_adr, "meta": meta}
+    if t3:
+        result["table3"] = {k: v for k, v in t3.items() if k != "distances"}
     (out / "benchmark.json").write_text(json.dumps(_rounded(result), indent=1) + "\n")
     (out / "tables.md").write_text(_tables_md(result))
     _figure2(per_class_adr, out / "figure2.png")
-    _pr_figure({**{f"T1 {k}": blocks[k] for k in table1_cfg},
-                **{f"T2 {k}": v for k, v in desc2.items() if k != "sphere"},
-                **{f"peer {k}": v for k, v in peer_desc.items()}}, labels, out / "precision_recall.png")
+    curves = {**{f"T1 {k}": distance_matrix(blocks[k]) for k in table1_cfg},
+              **{f"T2 {k}": distance_matrix(v) for k, v in desc2.items() if k != "sphere"}}
+    if t3:  # the peers and the fused / re-ranked rows of Table 3
+        curves.update({f"T3 {k}": v for k, v in t3["distances"].items() if k != "combined"})
+    _pr_figure(curves, labels, out / "precision_recall.png")
     return result
 
 
@@ -199,17 +345,19 @@ def _split(D: np.ndarray, configs, names) -> dict[str, np.ndarray]:
     return out
 
 
-def _stats(X: np.ndarray, labels) -> dict:
-    s = retrieval_stats(distance_matrix(X), labels)
+def _stats(X: np.ndarray, labels, metric: str = "euclidean") -> dict:
+    s = retrieval_stats(distance_matrix(X, metric=metric), labels)
     return {k: float(s[k]) for k in STAT_NAMES}
 
 
 def _rounded(obj):
-    """Statistics to 3 decimals (metadata such as the tolerance is kept exact)."""
+    """Statistics to 3 decimals (metadata such as the tolerance, and the grid's α, are kept exact)."""
     if isinstance(obj, dict):
-        return {k: (v if k == "meta" else _rounded(v)) for k, v in obj.items()}
+        return {k: (v if k in ("meta", "picks", "default", "alpha") else _rounded(v)) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_rounded(v) for v in obj]
     if isinstance(obj, float):
-        return round(obj, 3)
+        return round(obj, 3) if np.isfinite(obj) else None
     return obj
 
 
@@ -290,9 +438,14 @@ def _tables_md(result: dict) -> str:
     lines += _table(result["table2"], PAPER_TABLE2, "Table 2: templates, mean-value", "template")
     if result["peers"]:
         lines += _table(result["peers"], {}, "Peers on the same models and statistics", "descriptor")
-        lines += ["Shape-DNA: the first 20 non-zero Laplace–Beltrami eigenvalues of the model (cotangent/Voronoi, "
-                  "scaled by the surface area). D2: Osada et al. 2002 shape distribution, 64-bin histogram of "
-                  "distances between seeded random surface point pairs.", ""]
+        lines += ["Shape-DNA: the first 20 non-zero Laplace–Beltrami eigenvalues λ_i of the model (cotangent/Voronoi), "
+                  "times the surface area A, compared as Reuter et al. recommend: Euclidean distance of λ_i·A / i "
+                  "(lapy's `reweight_ev`); 'raw λ·A' is the unweighted spectrum, this project's row before. "
+                  "D2: Osada et al. 2002 shape distribution, 64-bin histogram of distances between seeded random "
+                  "surface point pairs, compared by the L1 distance of the histograms as Osada et al. do "
+                  "('L2': Euclidean).", ""]
+    if result.get("table3"):
+        lines += _table3_md(result["table3"])
     loo = result["leave_one_template_out"]
     lines += ["### Combination without one template", "",
               "| left out | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
@@ -310,6 +463,52 @@ def _tables_md(result: dict) -> str:
     if notes.is_file():
         lines += [notes.read_text()]
     return "\n".join(lines)
+
+
+def _table3_md(t3: dict) -> list[str]:
+    rows, cv = t3["rows"], t3["cv"]
+    hr, sd = rows["hybrid+rerank"], rows["shape-dna"]
+    beats = all(hr[s] > sd[s] for s in STAT_NAMES)
+    lines = ["### Table 3: fusion and re-ranking (issue 10)", "",
+             "combined: the six templates' descriptor (Table 2); hybrid: combined and Shape-DNA fused by "
+             "`retrieval.fuse` (each distance matrix divided by the median of its off-diagonal entries; per-query "
+             "weights from how sharply the query's 10 nearest neighbours stand out in each family, no labels); "
+             f"+rerank: `retrieval.rerank`, diffusion on the symmetric k-NN graph, k = {t3['k']}, α = {t3['alpha']} "
+             "(the library defaults, chosen by the cross-validation below in scripts/fusion_study.py).", "",
+             "| descriptor | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
+    for name, r in rows.items():
+        lines.append(f"| {name} | " + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + " |")
+    lines += ["", f"hybrid+rerank against Shape-DNA: " + ", ".join(f"{s} {hr[s] - sd[s]:+.1f}" for s in STAT_NAMES)
+              + f" (beats it on every statistic: {'yes' if beats else '**no**'}).", ""]
+    lines += [f"**Sensitivity** (FT of hybrid+rerank):", "",
+              "| k \\ α | " + " | ".join(str(a) for a in GRID_ALPHA) + " |", "|---|" + "---:|" * len(GRID_ALPHA)]
+    for k, g in zip(GRID_K, t3["grid"]):
+        lines.append(f"| {k} | " + " | ".join("–" if v is None or not np.isfinite(v) else f"{v:.1f}" for v in g)
+                     + " |")
+    lines += ["", f"**2-fold cross-validation over classes** (seed {cv['seed']}; each half a collection of its own; "
+              "(k, α) picked by FT on one half, reported on the other). Half 1: " + ", ".join(cv["halves"][0])
+              + ". Half 2: " + ", ".join(cv["halves"][1]) + ".", "",
+              "| fold | k | α | " + " | ".join(f"{s} hybrid+rerank" for s in STAT_NAMES) + " | FT Shape-DNA |",
+              "|---|---:|---:|" + "---:|" * (len(STAT_NAMES) + 1)]
+    for f in cv["folds"]:
+        r = f["hybrid+rerank"]
+        lines.append(f"| chosen on {f['chosen_on']}, reported on {f['reported_on']} | {f['k']} | {f['alpha']} | "
+                     + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + f" | {f['shape-dna']['FT']:.1f} |")
+    dk, da = cv["default"]
+    lines += ["", f"The rule (the folds' common pick, else the larger minimum over the halves) gives k = {dk}, "
+              f"α = {da}; this run used k = {t3['k']}, α = {t3['alpha']}.", ""]
+    w = t3["weights"]
+    lines += ["**Adaptive weights per class** (mean over the class's queries):", "",
+              "| class | " + " | ".join(f"w {f}" for f in HYBRID) + " |", "|---|" + "---:|" * len(HYBRID)]
+    for c, ws in w.items():
+        lines.append(f"| {c} | " + " | ".join(f"{ws[f]:.2f}" for f in HYBRID) + " |")
+    sec = t3.get("seconds_per_model", {})
+    if sec:
+        lines += ["", "**Time per model** (one process, no cache, 10 models spread over the benchmark): "
+                  + ", ".join(f"{f} {v:.2f} s" for f, v in sec.items())
+                  + " (template: six templates, mean-value exact); fusion and re-ranking of the whole collection, "
+                  f"with the grid and the cross-validation: {t3['seconds_fuse_rerank']:.0f} s."]
+    return lines + [""]
 
 
 def _figure2(per_class_adr: dict, path: Path) -> None:
@@ -336,16 +535,19 @@ def _figure2(per_class_adr: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def _pr_figure(descs: dict, labels, path: Path) -> None:
+def _pr_figure(dists: dict, labels, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 5.5))
-    for k, X in descs.items():
-        r, p = precision_recall(distance_matrix(X), labels)
-        ax.plot(r, p, label=k, lw=1.8 if "combined" in k else 1.0, ls="--" if k.startswith("peer") else "-")
+    fig, ax = plt.subplots(figsize=(8, 6))
+    for k, D in dists.items():
+        r, p = precision_recall(D, labels)
+        t3 = k.startswith("T3")
+        ax.plot(r, p, label=k, lw=2.2 if k.endswith("hybrid+rerank") else 1.8 if "combined" in k else 1.0,
+                ls="--" if t3 and "rerank" not in k else ":" if t3 and "hybrid" not in k else "-",
+                color="black" if k.endswith("hybrid+rerank") else None)
     ax.set_xlabel("recall")
     ax.set_ylabel("precision")
     ax.set_xlim(0, 1)
