@@ -101,7 +101,7 @@ def main(argv=None) -> int:
     sigma = args.noise * np.median(D.min(axis=1)) / np.sqrt(d)
     times, t_dist, own_before, own_after = [], [], [], []
     R.query(np.linalg.norm(X - X[0], axis=1), top=100)  # warm-up
-    for q in range(args.queries):
+    for _ in range(args.queries):
         c = int(rng.integers(len(centres)))
         x = centres[c] + sigma * rng.standard_normal(d)
         t0 = time.perf_counter()
@@ -118,7 +118,7 @@ def main(argv=None) -> int:
     say()
     say(f"Produced by `python benchmarks/bench_rerank.py --n {args.n}"
         + (" --template T.npz --peers P.npz" if args.template else "") + f" --out {args.out}` on "
-        f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; {os.cpu_count()} CPUs, load average "
+        f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC; {os.cpu_count()} CPUs, load average "
         f"{os.getloadavg()[0]:.1f} at the end (the machine may be shared); Python {platform.python_version()}.")
     say()
     say(f"Collection: {n:,} vectors of dimension {d}, {source}; {per} copies per centre (noise {args.noise}). "

@@ -17,12 +17,11 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from template_descriptor.cli import collect_mesh_paths
 from template_descriptor.batch import describe_blocks_batch
+from template_descriptor.cli import collect_mesh_paths
 from template_descriptor.mesh import Mesh
 from template_descriptor.peers import D2_PAIRS, d2_histogram, shape_dna
 
@@ -56,7 +55,8 @@ class Family:
         return f"family:{self.name}:v2"
 
     def params(self) -> dict:
-        return {"family": self.name, "width": self.width, "v": 2, **({"pairs": self.pairs} if self.name == "d2" else {})}
+        extra = {"pairs": self.pairs} if self.name == "d2" else {}
+        return {"family": self.name, "width": self.width, "v": 2, **extra}
 
     def compute(self, S: Mesh) -> np.ndarray:
         if self.name == "shape-dna-raw":
@@ -79,7 +79,8 @@ def main(argv=None) -> int:
     ap.add_argument("--d2-pairs", type=int, default=D2_PAIRS, help="D2 point pairs per model (default 1024²)")
     args = ap.parse_args(argv)
     paths = collect_mesh_paths(args.inputs)[: args.limit]
-    fams = [Family("shape-dna-raw", 20), Family("d2", 64, args.d2_pairs)] + ([Family("lapy-raw", 20)] if args.lapy else [])
+    fams = [Family("shape-dna-raw", 20), Family("d2", 64, args.d2_pairs)]
+    fams += [Family("lapy-raw", 20)] if args.lapy else []
     out = {}
     for fam in fams:
         t0 = time.perf_counter()

@@ -19,9 +19,14 @@ Rules fixed before looking at any result (the "stated in advance" part):
   other rules are shown as alternatives, not chosen from;
 * re-ranking (k, α) from the grid k ∈ {5, 10, 15, 20} × α ∈ {0.7, 0.8, 0.9, 0.95, 0.99} by 2-fold
   cross-validation over classes: the classes are split in two halves by a seeded permutation; on each
-  half, as a collection of its own, the grid point with the best FT of hybrid+rerank is picked and
-  reported on the *other* half.  The default is the pick of the two folds when they agree; otherwise the
-  grid point with the larger of the two halves' minimum FT.
+  half, as a collection of its own, the grid point with the best criterion of hybrid+rerank is picked
+  and reported on the *other* half.  The default is the pick of the two folds when they agree; otherwise
+  the grid point with the larger of the two halves' minimum criterion.
+
+One change was made after seeing a result, and the report says so: the criterion was first FT alone;
+that rule picked α = 0.99, where diffusion trades NN away (NN 87 on the 400).  The criterion is now the
+mean of NN, FT, ST and DCG, the four statistics the issue's targets name (``benchmark.CRITERIA``).  Both
+rules' picks and their held-out figures are reported, so the cost of that change can be read off.
 """
 
 from __future__ import annotations
@@ -43,7 +48,6 @@ from template_descriptor.retrieval import (
     rerank,
     retrieval_stats,
 )
-
 
 
 def load(template_npz: str, peers_npz: str, cla: str):
@@ -148,20 +152,31 @@ def main(argv=None) -> int:
     L += fmt_table({k: row(v, labels) for k, v in fz.items()}, "Fusion without re-ranking", "fusion")
 
     # ----------------------------------------------- cross-validated (k, α)
-    cv = cross_validate_rerank(D, labels, seed=args.seed)
-    halves, grids = cv["halves"], [np.array(G, dtype=float) for G in cv["grids"]]
+    L += [f"## Re-ranking parameters by 2-fold cross-validation over classes (seed {args.seed})", ""]
+    cvs = {c: cross_validate_rerank(D, labels, seed=args.seed, criterion=c) for c in ("FT", "mean4")}
+    halves = cvs["mean4"]["halves"]
+    L += [f"Half 1: {', '.join(halves[0])}.", f"Half 2: {', '.join(halves[1])}.", ""]
+    for c, cv in cvs.items():
+        name = {"FT": "FT alone (the first rule)", "mean4": "mean of NN, FT, ST, DCG (the rule used)"}[c]
+        why = "both folds pick it" if cv["picks"][0] == cv["picks"][1] else \
+            "the folds differ; it has the larger minimum criterion over the two halves"
+        cv_rows = {}
+        for f in cv["folds"]:
+            cv_rows[f"chosen on half {f['chosen_on']} (k={f['k']}, α={f['alpha']}), reported on half "
+                    f"{f['reported_on']}"] = f["hybrid+rerank"]
+            cv_rows[f"  Shape-DNA on half {f['reported_on']}"] = f["shape-dna"]
+        L += fmt_table(cv_rows, f"Criterion: {name}", "fold")
+        L += [f"Rule's pick: k = {cv['default'][0]}, α = {cv['default'][1]} ({why}).", ""]
+        for st in ("NN", "FT"):
+            for h, G in enumerate(cv["grids"]):
+                A = np.array(G[st], dtype=float)
+                L.append(f"{st} on half {h + 1}: " + "; ".join(
+                    f"k={GRID_K[i]}: " + " ".join(f"{A[i, j]:.1f}" for j in range(A.shape[1]))
+                    for i in range(A.shape[0])) + " (α = " + ", ".join(map(str, GRID_ALPHA)) + ").")
+        L += [""]
+    cv = cvs["mean4"]
     k_def, a_def = cv["default"]
-    why = "both folds pick it" if cv["picks"][0] == cv["picks"][1] else \
-        "the folds differ; it has the larger minimum FT over the two halves"
-    cv_rows = {}
-    for f in cv["folds"]:
-        cv_rows[f"chosen on half {f['chosen_on']} (k={f['k']}, α={f['alpha']}), reported on half {f['reported_on']}"] \
-            = f["hybrid+rerank"]
-        cv_rows[f"  Shape-DNA on half {f['reported_on']}"] = f["shape-dna"]
-    L += [f"## Re-ranking parameters by 2-fold cross-validation over classes (seed {args.seed})", "",
-          f"Half 1: {', '.join(halves[0])}.", f"Half 2: {', '.join(halves[1])}.", ""]
-    L += fmt_table(cv_rows, "Cross-validated hybrid + rerank (each half a collection of its own)", "fold")
-    L += [f"**Defaults: k = {k_def}, α = {a_def}** ({why}).", ""]
+    L += [f"**Defaults: k = {k_def}, α = {a_def}** (`retrieval.RERANK_K`, `retrieval.RERANK_ALPHA`).", ""]
 
     # ------------------------------------------------------- main table
     main_rows = {
@@ -182,20 +197,20 @@ def main(argv=None) -> int:
     beats = all(hr[s] > sdr[s] for s in STAT_NAMES)
     target = {"NN": 90, "FT": 68, "ST": 82, "DCG": 88}
     meets = all(hr[s] >= v for s, v in target.items())
+    missed = [f"{s} {hr[s]:.1f} < {v}" for s, v in target.items() if hr[s] < v]
     L += [f"hybrid+rerank beats Shape-DNA on every statistic: **{'yes' if beats else 'no'}**; reaches the "
-          f"targets NN ≥ 90, FT ≥ 68, ST ≥ 82, DCG ≥ 88: **{'yes' if meets else 'no'}**.", ""]
+          f"targets NN ≥ 90, FT ≥ 68, ST ≥ 82, DCG ≥ 88: **{'yes' if meets else 'no'}**"
+          + (f" (missed: {', '.join(missed)})" if missed else "") + ".", ""]
 
     # ------------------------------------------------- sensitivity grid
     Gall = rerank_grid(D, labels)
-    L += [f"### Sensitivity: FT of hybrid+rerank on all {n} models", "",
+    L += [f"### Sensitivity: NN / FT / ST / DCG of hybrid+rerank on all {n} models", "",
           "| k \\ α | " + " | ".join(str(a) for a in GRID_ALPHA) + " |", "|---|" + "---:|" * len(GRID_ALPHA)]
     for i, k in enumerate(GRID_K):
-        L.append(f"| {k} | " + " | ".join(f"{Gall[i, j]:.1f}" for j in range(len(GRID_ALPHA))) + " |")
-    L += ["", f"Range {np.nanmin(Gall):.1f}–{np.nanmax(Gall):.1f}. The same grid on the cross-validation halves:", ""]
-    for h, G in enumerate(grids):
-        L += [f"Half {h + 1}: " + "; ".join(f"k={GRID_K[i]}: " + " ".join(f"{G[i, j]:.1f}" for j in range(G.shape[1]))
-                                           for i in range(G.shape[0])) + " (α = " + ", ".join(map(str, GRID_ALPHA)) + ")."]
-    L += [""]
+        L.append(f"| {k} | " + " | ".join(" / ".join(f"{Gall[st][i, j]:.1f}" for st in ("NN", "FT", "ST", "DCG"))
+                                           for j in range(len(GRID_ALPHA))) + " |")
+    L += ["", f"FT range {np.nanmin(Gall['FT']):.1f}–{np.nanmax(Gall['FT']):.1f}, "
+          f"NN range {np.nanmin(Gall['NN']):.1f}–{np.nanmax(Gall['NN']):.1f}.", ""]
 
     # ------------------------------------------- random halves of classes
     L += ["## Not an artefact of this class set: 10 seeded random choices of 10 of the 20 classes", "",

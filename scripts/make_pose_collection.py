@@ -158,12 +158,15 @@ def pipelines(desc: dict, labels) -> dict:
     H = fuse({f: D[f] for f in ("template", "shape-dna")})
     add("hybrid", H)
     add("hybrid+rerank", rerank(H))
-    add("equal-weight hybrid+rerank", rerank(fuse([D["template"], D["shape-dna"]], weights=[1, 1])))
+    E = fuse([D["template"], D["shape-dna"]], weights=[1, 1])
+    add("equal-weight hybrid", E)
+    add("equal-weight hybrid+rerank", rerank(E))
+    add("hybrid+rerank, k = 10", rerank(H, k=10))
     return rows
 
 
 def main(argv=None) -> int:
-    from template_descriptor.retrieval import RERANK_ALPHA, RERANK_K, STAT_NAMES, fusion_weights, family_distances
+    from template_descriptor.retrieval import RERANK_ALPHA, RERANK_K, STAT_NAMES, family_distances, fusion_weights
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", default="../shared/data/watertight/off", help="folder of the source models")
@@ -173,26 +176,39 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--out", default="results/pose_collection.md")
     ap.add_argument("--save", default=None, help="folder for the posed meshes (OFF)")
+    ap.add_argument("--descriptors", default=None,
+                    help=".npz of the collection's descriptors: read if it exists, else written (outside the repo)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     paths = [Path(args.data) / f"{m}.off" for m in args.models.split(",")]
-    meshes, labels = build_collection(paths, args.poses, seed=args.seed)
-    t_build = time.perf_counter() - t0
-    if args.save:
-        from template_descriptor.mesh import save_mesh
+    t_build = 0.0
+    if args.descriptors and Path(args.descriptors).is_file():
+        z = np.load(args.descriptors, allow_pickle=False)
+        desc = {f: z[f] for f in ("template", "shape-dna", "d2")}
+        labels = [str(s) for s in z["labels"]]
+        n_models = len(labels)
+    else:
+        meshes, labels = build_collection(paths, args.poses, seed=args.seed)
+        t_build = time.perf_counter() - t0
+        if args.save:
+            from template_descriptor.mesh import save_mesh
 
-        Path(args.save).mkdir(parents=True, exist_ok=True)
-        for m in meshes:
-            save_mesh(Path(args.save) / f"{m.name}.off", m)
-    desc = describe_families(meshes, workers=args.workers)
+            Path(args.save).mkdir(parents=True, exist_ok=True)
+            for m in meshes:
+                save_mesh(Path(args.save) / f"{m.name}.off", m)
+        desc = describe_families(meshes, workers=args.workers)
+        n_models = len(meshes)
+        if args.descriptors:
+            np.savez(args.descriptors, labels=np.array(labels), **desc)
     rows = pipelines(desc, labels)
     W = fusion_weights({f: family_distances(desc)[f] for f in ("template", "shape-dna")})
     best = max(rows[k]["FT"] for k in ("template (combined)", "shape-dna"))
     hr = rows["hybrid+rerank"]["FT"]
     L = ["# A collection where one family suffices: ARAP poses", "",
-         f"Produced by `python scripts/make_pose_collection.py --data {args.data} --out {args.out}` "
+         f"Produced by `python scripts/make_pose_collection.py --data {args.data} --out {args.out}"
+         + (f" --descriptors {Path(args.descriptors).name}" if args.descriptors else "") + "` "
          f"(models {args.models}, {args.poses} ARAP poses each besides the source, seed {args.seed}): "
-         f"{len(meshes)} models in {len(paths)} classes (a class = one source model). Library defaults: "
+         f"{n_models} models in {len(paths)} classes (a class = one source model). Library defaults: "
          f"adaptive fusion, re-ranking k = {RERANK_K}, α = {RERANK_ALPHA}.", "",
          "| descriptor | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
     for k, r in rows.items():
@@ -200,7 +216,9 @@ def main(argv=None) -> int:
     L += ["", f"Best single family FT {best:.1f}; hybrid+rerank FT {hr:.1f} ({hr - best:+.1f}): "
           f"{'within 2 points or above' if hr >= best - 2 else '**more than 2 points below**'}.",
           f"Mean adaptive weights over the queries: template {W[:, 0].mean():.2f}, Shape-DNA {W[:, 1].mean():.2f}.",
-          "", f"Poses built in {t_build:.0f} s; total {time.perf_counter() - t0:.0f} s.", ""]
+          "", (f"Poses built in {t_build:.0f} s; total {time.perf_counter() - t0:.0f} s." if t_build else
+               f"Descriptors read from {Path(args.descriptors).name}, written by an earlier run of the same command "
+               "(poses and descriptors are seeded, so a run without the file gives the same figures)."), ""]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(L))
     print("\n".join(L))

@@ -98,33 +98,52 @@ def _sub(D: dict, idx: np.ndarray) -> dict:
     return {k: v[np.ix_(idx, idx)] for k, v in D.items()}
 
 
-def rerank_grid(distances: dict, labels, families=HYBRID, grid_k=GRID_K, grid_alpha=GRID_ALPHA) -> np.ndarray:
-    """FT of the re-ranked adaptive fusion of ``families`` for every (k, α) of the grid (NaN where k ≥ n)."""
-    F = fuse({f: distances[f] for f in families})
-    G = np.full((len(grid_k), len(grid_alpha)), np.nan)
-    for i, k in enumerate(grid_k):
-        if k >= len(labels):
-            continue
-        for j, a in enumerate(grid_alpha):
-            G[i, j] = retrieval_stats(rerank(F, k=k, alpha=a), labels)["FT"]
-    return G
+#: Selection criteria of :func:`cross_validate_rerank`: FT alone, or the mean of the four statistics
+#: the issue's targets are stated in (NN, FT, ST, DCG); the second is the default.
+CRITERIA = {"mean4": ("NN", "FT", "ST", "DCG"), "FT": ("FT",)}
 
 
-def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HYBRID) -> dict:
-    """2-fold cross-validation of (k, α) over classes.
-
-    The classes are split in two halves by a seeded permutation; each half is a collection of its
-    own (fusion scales, weights and graph recomputed on it).  On each half the grid point with the
-    best FT of the re-ranked hybrid is picked, and the statistics of that pick are reported on the
-    *other* half, beside Shape-DNA's there.  The rule for a default: the two folds' pick when they
-    agree, otherwise the grid point with the larger of the two halves' minimum FT.
+def rerank_grid(distances: dict, labels, families=HYBRID, grid_k=GRID_K, grid_alpha=GRID_ALPHA) -> dict:
+    """Statistics of the re-ranked adaptive fusion of ``families`` for every (k, α) of the grid.
 
     Returns
     -------
     dict
-        ``halves`` (two lists of classes), ``grids`` (two FT arrays), ``picks`` (two (k, α)),
-        ``folds`` (per fold: chosen on, reported on, k, alpha, hybrid+rerank row, shape-dna row),
-        ``default`` ((k, α) by the rule above).
+        statistic name -> (len(grid_k), len(grid_alpha)) array (NaN where k ≥ the collection size).
+    """
+    F = fuse({f: distances[f] for f in families})
+    G = {s: np.full((len(grid_k), len(grid_alpha)), np.nan) for s in STAT_NAMES}
+    for i, k in enumerate(grid_k):
+        if k >= len(labels):
+            continue
+        for j, a in enumerate(grid_alpha):
+            r = retrieval_stats(rerank(F, k=k, alpha=a), labels)
+            for st in STAT_NAMES:
+                G[st][i, j] = r[st]
+    return G
+
+
+def _criterion(G: dict, criterion: str) -> np.ndarray:
+    return np.mean([G[s] for s in CRITERIA[criterion]], axis=0)
+
+
+def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HYBRID,
+                          criterion: str = "mean4") -> dict:
+    """2-fold cross-validation of (k, α) over classes.
+
+    The classes are split in two halves by a seeded permutation; each half is a collection of its
+    own (fusion scales, weights and graph recomputed on it).  On each half the grid point with the
+    best ``criterion`` (default: the mean of NN, FT, ST and DCG of the re-ranked hybrid) is picked, and
+    the statistics of that pick are reported on the *other* half, beside Shape-DNA's there.  The rule
+    for a default: the two folds' pick when they agree, otherwise the grid point with the larger of the
+    two halves' minimum criterion.
+
+    Returns
+    -------
+    dict
+        ``halves`` (two lists of classes), ``grids`` (per half, statistic -> array), ``picks`` (two
+        (k, α)), ``folds`` (per fold: chosen on, reported on, k, alpha, hybrid+rerank row, shape-dna
+        row), ``default`` ((k, α) by the rule above), ``criterion``.
     """
     labels = np.asarray(labels)
     classes = list(dict.fromkeys(labels.tolist()))
@@ -133,11 +152,12 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
     halves = [sorted(classes[i] for i in perm[:h]), sorted(classes[i] for i in perm[h:])]
     idx = [np.flatnonzero(np.isin(labels, half)) for half in halves]
     grids = [rerank_grid(_sub(distances, ix), labels[ix], families) for ix in idx]
-    picks = [np.unravel_index(np.nanargmax(G), G.shape) for G in grids]
+    crit = [_criterion(G, criterion) for G in grids]
+    picks = [np.unravel_index(np.nanargmax(C), C.shape) for C in crit]
     if picks[0] == picks[1]:
         best = picks[0]
     else:
-        best = max(picks, key=lambda p: min(grids[0][p], grids[1][p]))
+        best = max(picks, key=lambda p: min(crit[0][p], crit[1][p]))
     folds = []
     for a in (0, 1):
         b = 1 - a
@@ -147,7 +167,8 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
                       "hybrid+rerank": _stat_row(rerank(fuse({f: Ds[f] for f in families}), k=k, alpha=alpha),
                                                  labels[idx[b]]),
                       "shape-dna": _stat_row(Ds["shape-dna"], labels[idx[b]])})
-    return {"seed": seed, "halves": halves, "grids": [G.tolist() for G in grids],
+    return {"seed": seed, "criterion": criterion, "halves": halves,
+            "grids": [{st: G[st].tolist() for st in STAT_NAMES} for G in grids],
             "picks": [(GRID_K[p[0]], GRID_ALPHA[p[1]]) for p in picks], "folds": folds,
             "default": (GRID_K[best[0]], GRID_ALPHA[best[1]])}
 
@@ -181,7 +202,8 @@ def table3(descriptors: dict, labels, *, k: int = RERANK_K, alpha: float = RERAN
     W = fusion_weights({f: D[f] for f in HYBRID})
     lab = np.asarray(labels)
     weights = {c: {f: float(W[lab == c, i].mean()) for i, f in enumerate(HYBRID)} for c in dict.fromkeys(lab.tolist())}
-    return {"rows": rows, "distances": dists, "grid": rerank_grid(D, labels).tolist(),
+    grid = rerank_grid(D, labels)
+    return {"rows": rows, "distances": dists, "grid": {st: grid[st].tolist() for st in ("NN", "FT")},
             "cv": cross_validate_rerank(D, labels, seed=seed), "weights": weights, "k": k, "alpha": alpha}
 
 
@@ -478,15 +500,20 @@ def _table3_md(t3: dict) -> list[str]:
              "| descriptor | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
     for name, r in rows.items():
         lines.append(f"| {name} | " + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + " |")
-    lines += ["", f"hybrid+rerank against Shape-DNA: " + ", ".join(f"{s} {hr[s] - sd[s]:+.1f}" for s in STAT_NAMES)
+    lines += ["", "hybrid+rerank against Shape-DNA: " + ", ".join(f"{s} {hr[s] - sd[s]:+.1f}" for s in STAT_NAMES)
               + f" (beats it on every statistic: {'yes' if beats else '**no**'}).", ""]
-    lines += [f"**Sensitivity** (FT of hybrid+rerank):", "",
+    lines += ["**Sensitivity** (NN / FT of hybrid+rerank):", "",
               "| k \\ α | " + " | ".join(str(a) for a in GRID_ALPHA) + " |", "|---|" + "---:|" * len(GRID_ALPHA)]
-    for k, g in zip(GRID_K, t3["grid"]):
-        lines.append(f"| {k} | " + " | ".join("–" if v is None or not np.isfinite(v) else f"{v:.1f}" for v in g)
-                     + " |")
+    for i, k in enumerate(GRID_K):
+        cells = []
+        for j in range(len(GRID_ALPHA)):
+            nn, ft = t3["grid"]["NN"][i][j], t3["grid"]["FT"][i][j]
+            cells.append("–" if nn is None or ft is None else f"{nn:.1f} / {ft:.1f}")
+        lines.append(f"| {k} | " + " | ".join(cells) + " |")
+    crit = " + ".join(CRITERIA[cv["criterion"]])
     lines += ["", f"**2-fold cross-validation over classes** (seed {cv['seed']}; each half a collection of its own; "
-              "(k, α) picked by FT on one half, reported on the other). Half 1: " + ", ".join(cv["halves"][0])
+              f"(k, α) picked by the mean of {crit} on one half, reported on the other). Half 1: "
+              + ", ".join(cv["halves"][0])
               + ". Half 2: " + ", ".join(cv["halves"][1]) + ".", "",
               "| fold | k | α | " + " | ".join(f"{s} hybrid+rerank" for s in STAT_NAMES) + " | FT Shape-DNA |",
               "|---|---:|---:|" + "---:|" * (len(STAT_NAMES) + 1)]
@@ -495,7 +522,8 @@ def _table3_md(t3: dict) -> list[str]:
         lines.append(f"| chosen on {f['chosen_on']}, reported on {f['reported_on']} | {f['k']} | {f['alpha']} | "
                      + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + f" | {f['shape-dna']['FT']:.1f} |")
     dk, da = cv["default"]
-    lines += ["", f"The rule (the folds' common pick, else the larger minimum over the halves) gives k = {dk}, "
+    lines += ["", "The rule (the folds' common pick, else the larger minimum of the criterion over the halves) "
+              f"gives k = {dk}, "
               f"α = {da}; this run used k = {t3['k']}, α = {t3['alpha']}.", ""]
     w = t3["weights"]
     lines += ["**Adaptive weights per class** (mean over the class's queries):", "",

@@ -700,8 +700,9 @@ def fuse(
 
 # ---------------------------------------------------------------- re-ranking
 
-#: Defaults of :func:`rerank` / :class:`Reranker` (chosen in results/fusion_study.md).
-RERANK_K = 10
+#: Defaults of :func:`rerank` / :class:`Reranker`: chosen by 2-fold cross-validation over the Watertight classes
+#: (scripts/fusion_study.py, results/fusion_study.md).
+RERANK_K = 5
 RERANK_ALPHA = 0.9
 
 
@@ -814,7 +815,7 @@ class Reranker:
         self.n_: int | None = None
 
     # -- graph
-    def fit(self, D: np.ndarray) -> "Reranker":
+    def fit(self, D: np.ndarray) -> Reranker:
         """Build the graph of a collection from its (n, n) distance matrix D (row i: from model i)."""
         D = _as_distances(D, "D")
         n = D.shape[0]
@@ -822,7 +823,7 @@ class Reranker:
         idx, dist = _knn_rows(D, self.k, exclude_self=True)
         return self.fit_neighbors(idx, dist)
 
-    def fit_neighbors(self, indices: np.ndarray, distances: np.ndarray) -> "Reranker":
+    def fit_neighbors(self, indices: np.ndarray, distances: np.ndarray) -> Reranker:
         """Build the graph from precomputed k nearest neighbours (for collections too big for an (n, n) matrix).
 
         Parameters

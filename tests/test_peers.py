@@ -24,7 +24,7 @@ def icosphere(level: int) -> Mesh:
     for _ in range(level):
         mid: dict = {}
 
-        def midpoint(i, j):
+        def midpoint(i, j, mid=mid):
             key = (min(i, j), max(i, j))
             if key not in mid:
                 m = V[i] + V[j]
