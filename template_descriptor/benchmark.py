@@ -197,7 +197,9 @@ def table3(descriptors: dict, labels, *, k: int = RERANK_K, alpha: float = RERAN
     dists = {"combined": D["template"], "shape-dna": D["shape-dna"], "d2": D["d2"], "hybrid": H,
              "combined+rerank": rerank(D["template"], k=k, alpha=alpha),
              "shape-dna+rerank": rerank(D["shape-dna"], k=k, alpha=alpha),
-             "hybrid+rerank": rerank(H, k=k, alpha=alpha)}
+             "hybrid+rerank": rerank(H, k=k, alpha=alpha),
+             # all three families (not the default hybrid; shown for comparison)
+             "hybrid+d2+rerank": rerank(fuse({f: D[f] for f in (*HYBRID, "d2")}), k=k, alpha=alpha)}
     rows = {name: _stat_row(M, labels) for name, M in dists.items()}
     W = fusion_weights({f: D[f] for f in HYBRID})
     lab = np.asarray(labels)
@@ -496,7 +498,8 @@ def _table3_md(t3: dict) -> list[str]:
              "`retrieval.fuse` (each distance matrix divided by the median of its off-diagonal entries; per-query "
              "weights from how sharply the query's 10 nearest neighbours stand out in each family, no labels); "
              f"+rerank: `retrieval.rerank`, diffusion on the symmetric k-NN graph, k = {t3['k']}, α = {t3['alpha']} "
-             "(the library defaults, chosen by the cross-validation below in scripts/fusion_study.py).", "",
+             "(the library defaults, chosen by the cross-validation below in scripts/fusion_study.py); "
+             "hybrid+d2: D2 fused as a third family, for comparison.", "",
              "| descriptor | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
     for name, r in rows.items():
         lines.append(f"| {name} | " + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + " |")

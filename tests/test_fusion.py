@@ -267,3 +267,22 @@ def test_knn_euclidean_matches_the_full_distance_matrix_and_feeds_the_reranker()
     np.testing.assert_allclose(R2.A_.toarray(), R1.A_.toarray(), atol=1e-12)
     with pytest.raises(RetrievalError, match="own neighbours"):
         Reranker(k=6).fit_neighbors(np.tile(np.arange(6), (60, 1)), dist)
+
+
+def test_table3_rows_grid_and_cross_validation():
+    from template_descriptor.benchmark import GRID_ALPHA, GRID_K, table3
+
+    labels, X = clusters(n_classes=8, per=12, dim=6, spread=0.6, seed=12)
+    rng = np.random.default_rng(13)
+    # two families that each see half of what tells the classes apart
+    desc = {"template": X[:, :3], "shape-dna": X[:, 3:] + 0.1 * rng.normal(size=(96, 3)), "d2": rng.random((96, 8))}
+    t3 = table3(desc, [str(c) for c in labels])
+    need = {"combined", "shape-dna", "d2", "hybrid", "combined+rerank", "shape-dna+rerank", "hybrid+rerank"}
+    assert need <= set(t3["rows"])
+    assert np.array(t3["grid"]["FT"]).shape == (len(GRID_K), len(GRID_ALPHA))
+    cv = t3["cv"]
+    assert sorted(cv["halves"][0] + cv["halves"][1]) == sorted({str(c) for c in labels})
+    assert not set(cv["halves"][0]) & set(cv["halves"][1])
+    assert [f["reported_on"] for f in cv["folds"]] == [2, 1] and cv["default"] in [tuple(p) for p in cv["picks"]]
+    # the hybrid sees what both families see: better than either alone here
+    assert t3["rows"]["hybrid"]["FT"] > max(t3["rows"]["combined"]["FT"], t3["rows"]["shape-dna"]["FT"])
