@@ -23,6 +23,8 @@ Rules fixed before looking at any result (the "stated in advance" part):
   and reported on the *other* half.  The default is the pick of the two folds when they agree; otherwise
   the grid point with the larger of the two halves' minimum criterion.
 
+The hybrid is template + Shape-DNA + D2, the three families issue 14 names as "the hybrid"; a first
+version of this study fused template and Shape-DNA alone (shown as a row), whose re-ranked NN was 89.8.
 One change was made after seeing a result, and the report says so: the criterion was first FT alone;
 that rule picked α = 0.99, where diffusion trades NN away (NN 87 on the 400).  The criterion is now the
 mean of NN, FT, ST and DCG, the four statistics the issue's targets name (``benchmark.CRITERIA``).  Both
@@ -37,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from template_descriptor.benchmark import GRID_ALPHA, GRID_K, cross_validate_rerank, rerank_grid
+from template_descriptor.benchmark import GRID_ALPHA, GRID_K, HYBRID, cross_validate_rerank, rerank_grid
 from template_descriptor.datasets import read_cla
 from template_descriptor.peers import reweight_spectrum
 from template_descriptor.retrieval import (
@@ -85,7 +87,7 @@ def sub(D: dict, idx) -> dict:
     return {k: v[np.ix_(idx, idx)] for k, v in D.items()}
 
 
-def hybrid(D: dict, families=("template", "shape-dna"), *, k=10, alpha=0.9, do_rerank=True, **fuse_kw):
+def hybrid(D: dict, families=HYBRID, *, k=10, alpha=0.9, do_rerank=True, **fuse_kw):
     F = fuse({f: D[f] for f in families}, **fuse_kw) if len(families) > 1 else D[families[0]]
     return rerank(F, k=k, alpha=alpha) if do_rerank else F
 
@@ -141,12 +143,12 @@ def main(argv=None) -> int:
 
     # --------------------------------------------------------------- fusion
     fz = {
-        "hybrid = template + Shape-DNA, adaptive weights (default)": fuse({f: D[f] for f in ("template", "shape-dna")}),
+        "hybrid = template + Shape-DNA + D2, adaptive weights (default)": fuse({f: D[f] for f in HYBRID}),
+        "template + Shape-DNA, adaptive": fuse({f: D[f] for f in ("template", "shape-dna")}),
         "template + Shape-DNA, equal weights 1:1": fuse([D["template"], D["shape-dna"]], weights=[1, 1]),
         "template + Shape-DNA, adaptive 'ratio'": fuse([D["template"], D["shape-dna"]], rule="ratio"),
         "template + Shape-DNA, adaptive 'log'": fuse([D["template"], D["shape-dna"]], rule="log"),
         "template + Shape-DNA, adaptive, mean scale": fuse([D["template"], D["shape-dna"]], scale="mean"),
-        "template + Shape-DNA + D2, adaptive": fuse([D["template"], D["shape-dna"], D["d2"]]),
         "template + Shape-DNA + D2, equal weights": fuse([D["template"], D["shape-dna"], D["d2"]], weights=[1, 1, 1]),
     }
     L += fmt_table({k: row(v, labels) for k, v in fz.items()}, "Fusion without re-ranking", "fusion")
@@ -181,15 +183,15 @@ def main(argv=None) -> int:
     # ------------------------------------------------------- main table
     main_rows = {
         "combined (template, 6)": D["template"], "shape-dna": D["shape-dna"], "d2": D["d2"],
-        "hybrid": fz["hybrid = template + Shape-DNA, adaptive weights (default)"],
+        "hybrid": fz["hybrid = template + Shape-DNA + D2, adaptive weights (default)"],
     }
     reranked = {
         "combined+rerank": rerank(D["template"], k=k_def, alpha=a_def),
         "shape-dna+rerank": rerank(D["shape-dna"], k=k_def, alpha=a_def),
         "d2+rerank": rerank(D["d2"], k=k_def, alpha=a_def),
         "hybrid+rerank": rerank(main_rows["hybrid"], k=k_def, alpha=a_def),
-        "hybrid+D2+rerank": rerank(fuse([D["template"], D["shape-dna"], D["d2"]]), k=k_def, alpha=a_def),
-        "equal-weight hybrid+rerank": rerank(fz["template + Shape-DNA, equal weights 1:1"], k=k_def, alpha=a_def),
+        "template+Shape-DNA+rerank (two families)": rerank(fz["template + Shape-DNA, adaptive"], k=k_def, alpha=a_def),
+        "equal-weight hybrid+rerank": rerank(fz["template + Shape-DNA + D2, equal weights"], k=k_def, alpha=a_def),
     }
     T3 = {k: row(v, labels) for k, v in {**main_rows, **reranked}.items()}
     L += fmt_table(T3, f"All {n} models, defaults (k = {k_def}, α = {a_def})")
@@ -236,7 +238,8 @@ def main(argv=None) -> int:
     pc_h = retrieval_stats(reranked["hybrid+rerank"], labels, per_class=True)["per_class"]
     L += ["## The adaptive weights per class", "",
           "Mean over a class's queries of the per-query weights (`retrieval.fusion_weights`, no labels used), "
-          "for the default hybrid (template + Shape-DNA) and with D2 as a third family; FT per class beside them.", "",
+          "for template + Shape-DNA and for the default hybrid (with D2 as a third family); FT per class beside them.",
+          "",
           "| class | hybrid: w template | w Shape-DNA | 3 families: w template | w Shape-DNA | w D2 | FT template "
           "| FT Shape-DNA | FT hybrid+rerank |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for c in classes:

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from template_descriptor.benchmark import HYBRID
+
 #: Source models of the default collection (Watertight ids): articulated classes and a few others.
 DEFAULT_MODELS = ("1", "81", "121", "181", "201", "221", "241", "381")
 
@@ -155,10 +157,10 @@ def pipelines(desc: dict, labels) -> dict:
     add("shape-dna", D["shape-dna"])
     add("d2", D["d2"])
     add("shape-dna+rerank", rerank(D["shape-dna"]))
-    H = fuse({f: D[f] for f in ("template", "shape-dna")})
+    H = fuse({f: D[f] for f in HYBRID})
     add("hybrid", H)
     add("hybrid+rerank", rerank(H))
-    E = fuse([D["template"], D["shape-dna"]], weights=[1, 1])
+    E = fuse([D[f] for f in HYBRID], weights=[1] * len(HYBRID))
     add("equal-weight hybrid", E)
     add("equal-weight hybrid+rerank", rerank(E))
     add("hybrid+rerank, k = 10", rerank(H, k=10))
@@ -201,7 +203,7 @@ def main(argv=None) -> int:
         if args.descriptors:
             np.savez(args.descriptors, labels=np.array(labels), **desc)
     rows = pipelines(desc, labels)
-    W = fusion_weights({f: family_distances(desc)[f] for f in ("template", "shape-dna")})
+    W = fusion_weights({f: family_distances(desc)[f] for f in HYBRID})
     best = max(rows[k]["FT"] for k in ("template (combined)", "shape-dna"))
     hr = rows["hybrid+rerank"]["FT"]
     L = ["# A collection where one family suffices: ARAP poses", "",
@@ -215,7 +217,8 @@ def main(argv=None) -> int:
         L.append(f"| {k} | " + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + " |")
     L += ["", f"Best single family FT {best:.1f}; hybrid+rerank FT {hr:.1f} ({hr - best:+.1f}): "
           f"{'within 2 points or above' if hr >= best - 2 else '**more than 2 points below**'}.",
-          f"Mean adaptive weights over the queries: template {W[:, 0].mean():.2f}, Shape-DNA {W[:, 1].mean():.2f}.",
+          "Mean adaptive weights over the queries: "
+          + ", ".join(f"{f} {W[:, i].mean():.2f}" for i, f in enumerate(HYBRID)) + ".",
           "", (f"Poses built in {t_build:.0f} s; total {time.perf_counter() - t0:.0f} s." if t_build else
                f"Descriptors read from {Path(args.descriptors).name}, written by an earlier run of the same command "
                "(poses and descriptors are seeded, so a run without the file gives the same figures)."), ""]

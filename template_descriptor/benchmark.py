@@ -86,7 +86,7 @@ GRID_K = (5, 10, 15, 20)
 GRID_ALPHA = (0.7, 0.8, 0.9, 0.95, 0.99)
 
 #: The families fused into the hybrid of Table 3.
-HYBRID = ("template", "shape-dna")
+HYBRID = ("template", "shape-dna", "d2")
 
 
 def _stat_row(D: np.ndarray, labels) -> dict:
