@@ -37,7 +37,7 @@ notebooks: $(STAMP)
 	$(BIN)/python scripts/run_notebooks.py
 
 benchmark: $(STAMP)
-	$(BIN)/template-descriptor benchmark --data ../shared/data/watertight --out results/ --workers 2
+	$(BIN)/template-descriptor benchmark --data ../shared/data/watertight --out results/ --workers 2 --tolerance 0
 	$(BIN)/python scripts/investigate.py --out results/
 
 ## far-field runs of the benchmark (clean caches), compared with the exact results/benchmark.json
