@@ -1,0 +1,47 @@
+"""Retrieval (paper §3, and past it): distances, leave-one-out statistics, fusion of families, re-ranking.
+
+* :mod:`.stats` -- distance matrices, ranked lists, NN / FT / ST / DCG / ADR, precision–recall;
+* :mod:`.fusion` -- each family's own metric, robust scales, query-adaptive fusion weights;
+* :mod:`.rerank` -- diffusion on the collection's k-nearest-neighbour graph, new queries included.
+
+Every public name is importable from here (``from template_descriptor.retrieval import fuse``).
+"""
+
+from __future__ import annotations
+
+from .fusion import FUSION_K, METRICS, SCALES, WEIGHT_RULES, family_distances, fuse, fusion_weights, robust_scale
+from .rerank import RERANK_ALPHA, RERANK_K, Reranker, knn_euclidean, rerank
+from .stats import (
+    DISTANCE_METRICS,
+    RECALL_LEVELS,
+    STAT_NAMES,
+    distance_matrix,
+    precision_recall,
+    query_stats,
+    ranked_lists,
+    retrieval_stats,
+)
+
+__all__ = [
+    "STAT_NAMES",
+    "RECALL_LEVELS",
+    "DISTANCE_METRICS",
+    "distance_matrix",
+    "ranked_lists",
+    "query_stats",
+    "retrieval_stats",
+    "precision_recall",
+    "METRICS",
+    "SCALES",
+    "WEIGHT_RULES",
+    "FUSION_K",
+    "family_distances",
+    "robust_scale",
+    "fusion_weights",
+    "fuse",
+    "RERANK_K",
+    "RERANK_ALPHA",
+    "Reranker",
+    "rerank",
+    "knn_euclidean",
+]

@@ -1,0 +1,326 @@
+"""Fusion of descriptor families: each family's own metric, robust scales, query-adaptive weights.
+
+Each family is compared as its authors recommend (:data:`METRICS`), each distance matrix is divided by a
+robust scale of its off-diagonal entries, and the families are summed with per-query weights that measure,
+without labels, how sharply a query's nearest neighbours stand out from the rest of its distances (in the
+spirit of Zheng et al., CVPR 2015, "Query-adaptive late fusion").
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from ..errors import RetrievalError
+from .stats import distance_matrix
+
+log = logging.getLogger(__name__)
+
+
+# ------------------------------------------------------------------ families
+
+#: The distance each descriptor family is compared with, as its authors recommend:
+#: the template descriptor and Shape-DNA (reweighted, see :func:`template_descriptor.peers.shape_dna`)
+#: by Euclidean distance, D2 histograms by the L1 distance of the PDFs (Osada et al. 2002).
+METRICS: dict[str, str] = {"template": "euclidean", "shape-dna": "euclidean", "d2": "cityblock"}
+
+
+def family_distances(descriptors: Mapping[str, np.ndarray], metrics: Mapping[str, str] | None = None
+                     ) -> dict[str, np.ndarray]:
+    """One distance matrix per descriptor family, each with the family's metric.
+
+    Parameters
+    ----------
+    descriptors : mapping name -> (n, d_f) array_like
+        The families' descriptors of the same n models, in the same order
+        (e.g. ``{"template": X, "shape-dna": Y, "d2": H}``).
+    metrics : mapping name -> metric, optional
+        Overrides of :data:`METRICS`; a name in neither is compared by
+        Euclidean distance.
+
+    Returns
+    -------
+    dict name -> (n, n) ndarray
+    """
+    table = {**METRICS, **(metrics or {})}
+    out: dict[str, np.ndarray] = {}
+    n = None
+    for name, X in descriptors.items():
+        D = distance_matrix(X, metric=table.get(name, "euclidean"))
+        if n is not None and D.shape[0] != n:
+            raise RetrievalError(f"family {name!r} describes {D.shape[0]} models but the first family {n}; "
+                                 "give every family the same models in the same order")
+        n = D.shape[0]
+        out[name] = D
+    return out
+
+
+# -------------------------------------------------------------------- fusion
+
+#: Scale rules of :func:`robust_scale`.
+SCALES = ("median", "mean")
+
+#: Per-query separation rules of :func:`fusion_weights`.
+WEIGHT_RULES = ("excess", "ratio", "log")
+
+#: Default neighbourhood size of the query-adaptive fusion weights.
+FUSION_K = 10
+
+
+def _as_distances(D, what: str, *, square: bool = True) -> np.ndarray:
+    try:
+        A = np.asarray(D, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise RetrievalError(f"{what} must be a numeric distance matrix ({exc})") from None
+    if A.ndim != 2 or (square and A.shape[0] != A.shape[1]):
+        raise RetrievalError(f"{what} must be a {'square (n, n)' if square else '2-D (m, n)'} distance matrix, "
+                             f"got shape {A.shape}")
+    if not np.isfinite(A).all():
+        i, j = np.argwhere(~np.isfinite(A))[0]
+        raise RetrievalError(f"{what} holds NaN or infinite distances (first at [{i}, {j}]); "
+                             "recompute the descriptors of the affected models or drop them")
+    if (A < 0).any():
+        raise RetrievalError(f"{what} holds negative distances (min {A.min():g}); give distances, not similarities")
+    return A
+
+
+def _off_diagonal(D: np.ndarray) -> np.ndarray:
+    n, m = D.shape
+    if n != m:
+        return D.ravel()
+    return D[~np.eye(n, dtype=bool)]
+
+
+def robust_scale(D: np.ndarray, rule: str = "median") -> float:
+    """A robust scale of a distance matrix: the median (or mean) of its off-diagonal entries.
+
+    Parameters
+    ----------
+    D : (n, n) array_like of float
+        A distance matrix (the diagonal, a model's distance to itself, is left out).
+        A rectangular (m, n) block is read as distances from m queries to n
+        models, all entries counted.
+    rule : {"median", "mean"}, default "median"
+
+    Returns
+    -------
+    float
+        Positive scale; dividing by it makes families with different units
+        (eigenvalues, harmonic coefficients, histogram fractions) comparable.
+
+    Raises
+    ------
+    RetrievalError
+        If every off-diagonal distance is zero (the scale would be 0).
+    """
+    D = _as_distances(D, "D", square=False)
+    if rule not in SCALES:
+        raise RetrievalError(f"scale rule must be one of {', '.join(SCALES)}, got {rule!r}")
+    off = _off_diagonal(D)
+    if off.size == 0:
+        raise RetrievalError("a distance matrix of one model has no off-diagonal entries to take a scale from")
+    s = float(np.median(off) if rule == "median" else off.mean())
+    if not s > 0:
+        s = float(off.max())  # more than half the distances are 0: fall back to the largest
+    if not s > 0:
+        raise RetrievalError("every distance is zero, so the matrix has no scale; are all models identical?")
+    return s
+
+
+def _stack(distances, square: bool) -> tuple[list[str], list[np.ndarray]]:
+    if isinstance(distances, Mapping):
+        names, mats = list(distances), list(distances.values())
+    else:
+        mats = list(distances) if not isinstance(distances, np.ndarray) or distances.ndim == 3 else [distances]
+        names = [f"family {i}" for i in range(len(mats))]
+    if not mats:
+        raise RetrievalError("give at least one distance matrix to fuse")
+    out = [_as_distances(D, names[i] if isinstance(distances, Mapping) else f"distance matrix {i}",
+                         square=square) for i, D in enumerate(mats)]
+    shape = out[0].shape
+    for name, D in zip(names, out):
+        if D.shape != shape:
+            raise RetrievalError(f"the distance matrices differ in shape: {names[0]} is {shape}, {name} is {D.shape}; "
+                                 "fuse matrices of the same models in the same order")
+    return names, out
+
+
+def _separation(Dn: np.ndarray, k: int, rule: str, square: bool) -> np.ndarray:
+    """Per row: how far the k nearest stand out, median / mean(k nearest), mapped by ``rule``."""
+    n, m = Dn.shape
+    A = Dn.copy()
+    if square:
+        np.fill_diagonal(A, np.inf)
+        m_eff = m - 1
+    else:
+        m_eff = m
+    kk = min(k, m_eff)
+    near = np.partition(A, kk - 1, axis=1)[:, :kk].mean(axis=1)
+    if square:
+        np.fill_diagonal(A, np.nan)
+        med = np.nanmedian(A, axis=1)
+    else:
+        med = np.median(A, axis=1)
+    ratio = med / np.maximum(near, 1e-12 * np.maximum(med, 1e-300))
+    ratio = np.minimum(ratio, 1e12)
+    if rule == "ratio":
+        return ratio
+    if rule == "log":
+        return np.log(np.maximum(ratio, 1.0))
+    return np.maximum(ratio - 1.0, 0.0)
+
+
+def _check_k(k, n: int, what: str = "k") -> int:
+    try:
+        kk = int(k)
+    except (TypeError, ValueError):
+        raise RetrievalError(f"{what} must be a positive integer, got {k!r}") from None
+    if kk != k or kk < 1:
+        raise RetrievalError(f"{what} must be a positive integer, got {k!r}")
+    if kk >= n:
+        raise RetrievalError(f"{what} = {kk} neighbours need at least {kk + 1} models, got {n}; use a smaller {what}")
+    return kk
+
+
+def fusion_weights(
+    distances: Mapping[str, np.ndarray] | Sequence[np.ndarray],
+    *,
+    k: int = FUSION_K,
+    scale: str = "median",
+    rule: str = "excess",
+    scales: Sequence[float] | None = None,
+) -> np.ndarray:
+    """Unsupervised query-adaptive weights of the families, one row per query.
+
+    Parameters
+    ----------
+    distances : mapping name -> (n, n) array, or sequence of them
+        One distance matrix D_f per family f over the same n models; or, with
+        ``scales`` given, (m, n) blocks of distances from m new queries to the
+        n models of a collection.
+    k : int, default :data:`FUSION_K` = 10
+        How many nearest neighbours of a query define its "neighbourhood".
+    scale : {"median", "mean"}, default "median"
+        :func:`robust_scale` rule used to bring the families to one unit.
+    rule : {"excess", "ratio", "log"}, default "excess"
+        How the separation r_f(q) maps to an unnormalized weight (see Notes).
+    scales : sequence of float, optional
+        The families' scales s_f (default: ``robust_scale(D_f, scale)``); give
+        the collection's scales when the rows are new queries.
+
+    Returns
+    -------
+    w : (n, n_families) ndarray of float64
+        ``w[q, f] ≥ 0``, each row sums to 1.
+
+    Notes
+    -----
+    For query q and family f, with the scaled distances d = D_f[q, j] / s_f to
+    the other models j ≠ q,
+
+        r_f(q) = median_j d / mean(d of the k nearest j),
+
+    how many times farther the typical model lies than q's k nearest
+    neighbours.  A family in which q's nearest neighbours stand out sharply
+    from the rest of the collection (an "L-shaped" sorted distance curve) is
+    informative for q; a flat curve means the family cannot tell q's
+    neighbours from the crowd.  This is the distance form of the
+    query-adaptive late fusion of Zheng, Wang, Tian, He, Liu, Tian (CVPR
+    2015), who weigh each feature per query by the inverse area under its
+    normalized score curve.  The unnormalized weight is
+    ``"excess"``: max(r − 1, 0) (default), ``"ratio"``: r, or
+    ``"log"``: log r; the weights of q are then divided by their sum (equal
+    weights where every family has r ≤ 1).  No label is used.
+    """
+    if rule not in WEIGHT_RULES:
+        raise RetrievalError(f"weight rule must be one of {', '.join(WEIGHT_RULES)}, got {rule!r}")
+    square = scales is None
+    names, mats = _stack(distances, square=square)
+    n_models = mats[0].shape[1]
+    kk = _check_k(k, n_models if not square else n_models, "k")
+    if scales is None:
+        scales = [robust_scale(D, scale) for D in mats]
+    elif len(scales) != len(mats):
+        raise RetrievalError(f"got {len(scales)} scales for {len(mats)} families")
+    sep = np.stack([_separation(D / float(s), kk, rule, square) for D, s in zip(mats, scales)], axis=1)
+    total = sep.sum(axis=1, keepdims=True)
+    flat = ~(total[:, 0] > 0)
+    w = np.where(total > 0, sep / np.where(total > 0, total, 1.0), 0.0)
+    w[flat] = 1.0 / len(mats)
+    return w
+
+
+def fuse(
+    distances: Mapping[str, np.ndarray] | Sequence[np.ndarray],
+    weights: Sequence[float] | np.ndarray | None = None,
+    *,
+    k: int = FUSION_K,
+    scale: str = "median",
+    rule: str = "excess",
+    scales: Sequence[float] | None = None,
+) -> np.ndarray:
+    """Late fusion of several families' distance matrices into one.
+
+    Parameters
+    ----------
+    distances : mapping name -> (n, n) array, or sequence of them
+        One distance matrix D_f per family, the same n models in the same
+        order (e.g. :func:`family_distances`).  With ``scales``, (m, n) blocks
+        from m new queries to the n models of a collection.
+    weights : None, sequence of n_families floats, or (n, n_families) array
+        None (default): per-query adaptive weights from :func:`fusion_weights`
+        (unsupervised).  A sequence: the same fixed weights for every query
+        (e.g. ``[1, 1]`` for an equal-weight sum).  An array: given per-query
+        weights.  Weights must be non-negative and not all zero.
+    k, scale, rule, scales
+        See :func:`fusion_weights`.
+
+    Returns
+    -------
+    D : (n, n) ndarray of float64
+        ``D[q, j] = Σ_f w_f(q) · D_f[q, j] / s_f``, with s_f the robust scale
+        (:func:`robust_scale`, the median of D_f's off-diagonal entries by
+        default).  With adaptive weights row q uses q's own weights, so the
+        matrix is in general not symmetric; its diagonal is Σ_f w_f(q) D_f[q, q]
+        (0 for distance matrices).
+
+    Raises
+    ------
+    RetrievalError
+        Mismatched shapes, NaN or negative distances, bad weights.
+
+    Examples
+    --------
+    >>> A = np.array([[0, 1, 4], [1, 0, 4], [4, 4, 0]], float)
+    >>> B = np.array([[0, 2, 2], [2, 0, 2], [2, 2, 0]], float)
+    >>> fuse([A, B], weights=[1, 1], k=1).round(2).tolist()
+    [[0.0, 1.25, 2.0], [1.25, 0.0, 2.0], [2.0, 2.0, 0.0]]
+    """
+    square = scales is None
+    names, mats = _stack(distances, square=square)
+    if scales is None:
+        scales = [robust_scale(D, scale) for D in mats]
+    elif len(scales) != len(mats):
+        raise RetrievalError(f"got {len(scales)} scales for {len(mats)} families")
+    n_q = mats[0].shape[0]
+    if weights is None:
+        W = fusion_weights(mats, k=k, scale=scale, rule=rule, scales=None if square else scales)
+    else:
+        W = np.asarray(weights, dtype=np.float64)
+        if W.ndim == 1:
+            if W.shape[0] != len(mats):
+                raise RetrievalError(f"got {W.shape[0]} weights for {len(mats)} families ({', '.join(names)})")
+            W = np.broadcast_to(W, (n_q, len(mats)))
+        elif W.shape != (n_q, len(mats)):
+            raise RetrievalError(f"per-query weights must have shape {(n_q, len(mats))}, got {W.shape}")
+        if not np.isfinite(W).all() or (W < 0).any() or not (W.sum(axis=1) > 0).all():
+            raise RetrievalError("weights must be finite, non-negative and not all zero for any query")
+    out = np.zeros(mats[0].shape)
+    for f, (D, s) in enumerate(zip(mats, scales)):
+        out += W[:, f:f + 1] * (D / float(s))
+    return out
+
+
+# ---------------------------------------------------------------- re-ranking
