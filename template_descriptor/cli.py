@@ -18,7 +18,7 @@ import os
 import sys
 from pathlib import Path
 
-from . import __version__, cli_benchmark, cli_templates
+from . import __version__, cli_benchmark, cli_index, cli_templates
 from .datasets import natural_key
 from .errors import TemplateDescriptorError
 from .params import TemplateDescriptor
@@ -102,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     TemplateDescriptor.add_arguments(p, only=("templates", "mapping", "tolerance", "verbose"))
     p.set_defaults(func=_cmd_demo)
 
-    for module in (cli_templates, cli_benchmark):
+    for module in (cli_templates, cli_benchmark, cli_index):
         module.register(sub)
     return parser
 

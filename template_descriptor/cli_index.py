@@ -1,0 +1,271 @@
+"""``template-descriptor index build|add|info`` and ``template-descriptor query``.
+
+Registered by :func:`template_descriptor.cli.build_parser`::
+
+    template-descriptor index build MESH_OR_DIR... --out INDEX [--template NAME ...] [--workers N]
+    template-descriptor index add INDEX MESH_OR_DIR... [--workers N]
+    template-descriptor index info INDEX [--json]
+    template-descriptor query MESH... --index INDEX [--top 10] [--json] [--render hits.png]
+
+Library errors propagate; ``cli.main`` prints them as ``error: ...`` (exit 2),
+and nothing is written then.  A build or add in which some models failed
+writes the others and exits with status 1, like ``describe``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import TemplateDescriptorError
+
+__all__ = ["register"]
+
+#: Hits drawn per query by ``query --render`` (at most).
+RENDER_HITS = 7
+
+
+def _cache(args):
+    from .storage import default_cache_dir
+
+    return None if args.no_cache else (args.cache or default_cache_dir() / "descriptors")
+
+
+def _report_failures(failures, n_ok: int, what: str) -> None:
+    for name, reason in failures:
+        print(f"error: {name}: {reason}", file=sys.stderr)
+    print(f"{what} {n_ok} models" + (f"; {len(failures)} models failed" if failures else ""), file=sys.stderr)
+
+
+def _cmd_build(args) -> int:
+    from .cli import _split_templates, collect_mesh_paths
+    from .index import DescriptorParams, ShapeIndex
+
+    out = Path(args.out)
+    if (out / "index.json").exists() and not args.force:
+        raise TemplateDescriptorError(f"{out} is an index already; add models with `index add {out} ...`, "
+                                      "or give --force to replace it")
+    params = DescriptorParams(tuple(_split_templates(args.template)), args.mapping, args.harmonics, args.alpha,
+                              args.samples, args.seed, args.tolerance)
+    paths = collect_mesh_paths(args.inputs)
+    if not paths:
+        raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
+    idx = ShapeIndex.build(paths, params=params, workers=args.workers, cache_dir=_cache(args),
+                           progress=not args.no_progress, search=args.search)
+    if len(idx) == 0:
+        _report_failures(idx.failures, 0, "indexed")
+        raise TemplateDescriptorError("no model could be described; nothing was written")
+    idx.save(out)
+    _report_failures(idx.failures, len(idx), f"wrote {out}: indexed")
+    return 1 if idx.failures else 0
+
+
+def _cmd_add(args) -> int:
+    from .cli import collect_mesh_paths
+    from .index import ShapeIndex
+
+    idx = ShapeIndex.load(args.index)
+    idx.check_templates()
+    paths = collect_mesh_paths(args.inputs)
+    if not paths:
+        raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
+    n0 = len(idx)
+    added = idx.add(paths, workers=args.workers, cache_dir=_cache(args), progress=not args.no_progress)
+    if added:
+        idx.save(args.index)
+    _report_failures(idx.failures, len(added), f"{args.index}: {n0} + added")
+    return 1 if idx.failures else 0
+
+
+def _cmd_info(args) -> int:
+    from .index import ShapeIndex
+
+    idx = ShapeIndex.load(args.index, allow_other_version=True)
+    info = idx.info()
+    if args.json:
+        print(json.dumps(info, indent=1, sort_keys=True))
+        return 0
+    ident = info["identity"]
+    print(f"{args.index}: {info['n']} models, {info['dim']} values each "
+          f"(format {info['format_version']}, template-descriptor {info['package_version']})")
+    for k in sorted(ident):
+        print(f"  {k}: {ident[k]}")
+    print(f"  search: {info['search']} (used now: {info['search_used']})")
+    print(f"  created: {info['created']}")
+    return 0
+
+
+def _query_params(args) -> dict:
+    """The descriptor parameters given on the query's command line (to check against the index)."""
+    from .cli import _split_templates
+
+    out: dict = {}
+    if args.template:
+        out["templates"] = [Path(t).stem if Path(t).suffix else t for t in _split_templates(args.template)]
+    for flag, key in (("mapping", "mapping"), ("harmonics", "n_coefficients"), ("alpha", "alpha"),
+                      ("samples", "n_samples"), ("seed", "seed"), ("tolerance", "tolerance")):
+        v = getattr(args, flag)
+        if v is not None:
+            out[key] = v
+    return out
+
+
+def _npz_queries(path: Path) -> tuple[list[str], "object", dict]:
+    """Rows of a ``describe`` output file and the parameters recorded in it."""
+    from .storage import cache_params, load_descriptors
+
+    try:
+        z = load_descriptors(path)
+        params = json.loads(z.get("params", "{}") or "{}")
+        ident = {"templates": [str(t) for t in z["templates"]], "mapping": z["mapping"], "n_coefficients": z["N"]}
+        ident.update(cache_params(z["mapping"], {**dict(alpha=2.0, n_samples=20_000, seed=0, tolerance=0.0), **params}))
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's input error
+        raise TemplateDescriptorError(f"{path}: cannot be read as a descriptor file ({exc})") from None
+    return [f"{path}:{n}" for n in z["names"]], z["descriptors"], ident
+
+
+def _cmd_query(args) -> int:
+    from .index import IndexMismatchError, ShapeIndex, identity_differences
+
+    idx = ShapeIndex.load(args.index)
+    idx.check_templates()
+    if args.top < 1:
+        raise TemplateDescriptorError(f"--top must be at least 1, got {args.top}")
+    given = _query_params(args)
+    if given:  # refuse before describing anything
+        diff = identity_differences(idx.identity, given)
+        if diff:
+            raise IndexMismatchError("the query parameters differ from the index's (" + "; ".join(diff)
+                                     + "); leave them out to use the index's")
+    labels: list[str] = []
+    rows = []
+    meshes = []
+    for q in args.queries:
+        p = Path(q)
+        if p.suffix.lower() == ".npz":
+            names, D, ident = _npz_queries(p)
+            diff = identity_differences(idx.identity, ident)
+            if diff:
+                raise IndexMismatchError(f"{p} was described with other parameters than the index ("
+                                         + "; ".join(diff) + "); describe the meshes with the index's parameters "
+                                         "or query with the meshes themselves")
+            labels += names
+            rows += list(D)
+            meshes += [None] * len(names)
+        else:
+            from .mesh import load_mesh
+
+            M = load_mesh(p)  # unreadable → MeshFormatError (exit 2), before any output
+            labels.append(str(q))
+            rows.append(idx.describe(M))
+            meshes.append(M)
+    hits = idx.query_many(rows, args.top, search=args.search)
+    if args.render:
+        _render(args.render, labels, meshes, hits)
+    for label, hs in zip(labels, hits):
+        if args.json:
+            print(json.dumps({"query": label, "hits": [h.to_dict() for h in hs]}))
+        else:
+            print(f"{label}:")
+            for r, h in enumerate(hs, 1):
+                print(f"  {r:>3}. {h.name:<24} {h.distance:.6g}  {h.path}")
+    if args.render:
+        print(f"wrote {args.render}", file=sys.stderr)
+    return 0
+
+
+def _render(out: str, labels, meshes, hits) -> None:
+    """One row per query: the query, then its first hits, distances in the titles."""
+    from .mesh import load_mesh, sphere_mesh
+    from .render import render_meshes
+
+    if any(m is None for m in meshes):
+        raise TemplateDescriptorError("--render needs mesh queries (a descriptor file has no surface to draw)")
+    n_hits = min(RENDER_HITS, max(len(h) for h in hits))
+    panels, titles, colors = [], [], []
+    for label, M, hs in zip(labels, meshes, hits):
+        panels.append(M)
+        titles.append(f"query: {Path(label).name}")
+        colors.append("#d9a441")
+        for r in range(n_hits):
+            if r >= len(hs):
+                panels.append(sphere_mesh(20, 0.01))
+                titles.append("")
+            else:
+                h = hs[r]
+                try:
+                    panels.append(load_mesh(h.path))
+                    titles.append(f"{r + 1}. {h.name}  d = {h.distance:.3g}")
+                except TemplateDescriptorError:
+                    panels.append(sphere_mesh(20, 0.01))
+                    titles.append(f"{r + 1}. {h.name}  d = {h.distance:.3g} (file missing)")
+            colors.append("#9fb4c7")
+    render_meshes(panels, titles=titles, colors=colors, n_cols=n_hits + 1, link_views=False, out=out,
+                  off_screen=True)
+
+
+# ------------------------------------------------------------------ parser
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``index`` and ``query`` subcommands to the main parser."""
+    from .cli import add_mapping_arguments
+    from .descriptor import MAPPINGS
+
+    ip = subparsers.add_parser("index", help="build, grow and inspect a shape index (search a collection)")
+    isub = ip.add_subparsers(dest="index_command", metavar="ACTION")
+    ip.set_defaults(func=lambda args: (ip.print_help(sys.stderr), 2)[1])
+
+    def extraction(p):
+        p.add_argument("--workers", "-j", type=int, default=1,
+                       help="processes, one model each (default 1: one model at a time on all cores)")
+        p.add_argument("--cache", metavar="DIR",
+                       help="per-model cache folder, so an interrupted run resumes (default: as for describe)")
+        p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = isub.add_parser("build", help="describe meshes or folders of meshes and write an index",
+                        description="Describe every mesh (folders are searched recursively) and write an index "
+                        "directory (index.json + a data .npz; see template_descriptor.index).")
+    p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
+    p.add_argument("--out", "-o", required=True, metavar="INDEX", help="index directory to write")
+    add_mapping_arguments(p)
+    extraction(p)
+    p.add_argument("--search", choices=("auto", "exact", "faiss"), default="auto",
+                   help="search method stored in the index (default auto: FAISS for large indexes when installed)")
+    p.add_argument("--force", action="store_true", help="replace an existing index at --out")
+    p.set_defaults(func=_cmd_build)
+
+    p = isub.add_parser("add", help="describe more meshes with the index's parameters and add them")
+    p.add_argument("index", metavar="INDEX")
+    p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
+    extraction(p)
+    p.set_defaults(func=_cmd_add)
+
+    p = isub.add_parser("info", help="size and descriptor parameters of an index")
+    p.add_argument("index", metavar="INDEX")
+    p.add_argument("--json", action="store_true", help="print the information as JSON")
+    p.set_defaults(func=_cmd_info)
+
+    p = subparsers.add_parser("query", help="the models of an index nearest to each query mesh",
+                              description="Describe each query mesh with the index's parameters and print its "
+                              "nearest models. A .npz from `describe` can stand for its meshes.")
+    p.add_argument("queries", nargs="+", metavar="MESH")
+    p.add_argument("--index", "-i", required=True, metavar="INDEX")
+    p.add_argument("--top", "-k", type=int, default=10, help="hits per query (default: 10)")
+    p.add_argument("--json", action="store_true",
+                   help='one JSON object per query: {"query": ..., "hits": [{"name", "path", "distance"}, ...]}')
+    p.add_argument("--render", metavar="PNG", help=f"write a picture: each query and its first {RENDER_HITS} hits")
+    p.add_argument("--search", choices=("auto", "exact", "faiss"), default=None,
+                   help="override the index's search method")
+    g = p.add_argument_group("descriptor parameters (optional; refused unless they equal the index's)")
+    g.add_argument("--template", "-t", action="append", metavar="NAME_OR_FILE")
+    g.add_argument("--mapping", "-m", choices=MAPPINGS, default=None)
+    g.add_argument("--harmonics", "-N", type=int, default=None)
+    g.add_argument("--alpha", type=float, default=None)
+    g.add_argument("--samples", type=int, default=None)
+    g.add_argument("--seed", type=int, default=None)
+    g.add_argument("--tolerance", type=float, default=None)
+    p.set_defaults(func=_cmd_query)
