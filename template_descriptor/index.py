@@ -24,11 +24,15 @@ An index is a directory::
       index.json            the manifest (below); the single commit point
       data-<sha12>.npz      descriptors (n, d) float64, names (n,) str,
                             paths (n,) str, sha256 (n,) str (source file checksums)
+      faiss-<sha12>.bin     optional: the FAISS index (FAISS's own serialization,
+                            ``faiss.serialize_index``), for indexes searched with FAISS
+      .lock                 taken (flock) while a process writes the index
 
 ``index.json`` holds ``format`` (``"template-descriptor-index"``),
 ``format_version``, ``package_version``, ``identity`` (the JSON parameters that
 change descriptors: templates, mapping, N, …), ``n``, ``dim``, ``data`` (the
-data file's name) and ``data_sha256`` (its checksum), ``created`` and
+data file's name) and ``data_sha256`` (its checksum), ``faiss`` (null, or the
+FAISS file's name, checksum and configuration), ``search``, ``created`` and
 ``updated`` (ISO 8601 UTC).  Nothing is pickled: the ``.npz`` is read with
 ``allow_pickle=False``.
 
@@ -72,6 +76,9 @@ __all__ = [
 
 FORMAT = "template-descriptor-index"
 FORMAT_VERSION = 1
+
+#: The FAISS configuration of an index (measured: results/search.md).
+FAISS_PARAMS = dict(method="ivf", nprobe=16)
 
 #: Collections at least this large are searched with FAISS when it is installed
 #: and ``search="auto"`` (measured: results/search.md).
@@ -225,15 +232,24 @@ class FaissSearch:
 
     def __init__(self, X: np.ndarray, method: str = "ivf", *, nlist: int | None = None, nprobe: int = 16,
                  M: int = 32, ef_construction: int = 80, ef_search: int = 64, candidates: int | None = None,
-                 seed: int = 0, threads: int | None = None) -> None:
+                 seed: int = 0, threads: int | None = None, prebuilt: bytes | None = None) -> None:
         faiss = _import_faiss()
         if threads is not None:
             faiss.omp_set_num_threads(int(threads))
         self.X = np.ascontiguousarray(X, dtype=np.float64)
         n, d = self.X.shape
-        X32 = np.ascontiguousarray(self.X, dtype=np.float32)
         self.method = method
         self.candidates = candidates
+        if prebuilt is not None:
+            index = faiss.deserialize_index(np.frombuffer(prebuilt, dtype=np.uint8))
+            if index.ntotal != n or index.d != d:
+                raise ShapeIndexError(f"the stored FAISS index holds {index.ntotal} × {index.d} vectors, "
+                                      f"the descriptors {n} × {d}")
+            self.index = index
+            self.nlist = int(getattr(index, "nlist", 0))
+            self.set_search_params(nprobe=nprobe, ef_search=ef_search)
+            return
+        X32 = np.ascontiguousarray(self.X, dtype=np.float32)
         if method == "ivf":
             self.nlist = int(nlist or max(1, round(np.sqrt(n))))
             quantizer = faiss.IndexFlatL2(d)
@@ -255,6 +271,11 @@ class FaissSearch:
         else:
             raise ValueError(f"method must be 'ivf' or 'hnsw', got {method!r}")
         self.index = index
+
+    def to_bytes(self) -> bytes:
+        """FAISS's own serialization of the index (``faiss.serialize_index``; not a pickle)."""
+        faiss = _import_faiss()
+        return faiss.serialize_index(self.index).tobytes()
 
     def set_search_params(self, *, nprobe: int | None = None, ef_search: int | None = None) -> None:
         """Change the query-time effort (IVF ``nprobe`` or HNSW ``efSearch``)."""
@@ -465,6 +486,7 @@ class ShapeIndex:
         self.created = created or _now()
         self.failures: list[tuple[str, str]] = []
         self._searcher: Any = None
+        self._faiss_stored: tuple[Path, dict] | None = None  # (file, manifest entry) of a saved FAISS index
 
     # ------------------------------------------------------------ building
 
@@ -552,6 +574,7 @@ class ShapeIndex:
         self.paths += [paths[i] for i in sel]
         self.sha256 += [shas[i] for i in sel]
         self._searcher = None
+        self._faiss_stored = None
         return list(res.names)
 
     def _succeeded(self, items, res, cache_dir) -> list[int]:
@@ -596,11 +619,18 @@ class ShapeIndex:
     def _get_searcher(self, search: str | None = None):
         mode = _resolve_search(search or self.search, len(self))
         if self._searcher is None or self._searcher.name != mode:
-            self._searcher = ExactSearch(self.descriptors) if mode == "exact" else FaissSearch(self.descriptors, **self._faiss_params())
+            if mode == "exact":
+                self._searcher = ExactSearch(self.descriptors)
+            else:
+                prebuilt = None
+                if self._faiss_stored is not None:
+                    f, entry = self._faiss_stored
+                    if f.is_file() and _sha256_file(f) == entry.get("sha256"):
+                        prebuilt = f.read_bytes()
+                    else:
+                        log.warning("%s: the stored FAISS index is missing or corrupt; rebuilding it in memory", f)
+                self._searcher = FaissSearch(self.descriptors, prebuilt=prebuilt, **FAISS_PARAMS)
         return self._searcher
-
-    def _faiss_params(self) -> dict:
-        return dict(method="ivf", nprobe=16)
 
     def query(self, query, k: int = 10, *, rerank: bool = False, params: dict | DescriptorParams | None = None,
               search: str | None = None) -> list[Hit]:
@@ -703,11 +733,27 @@ class ShapeIndex:
             except BaseException:
                 Path(tmp).unlink(missing_ok=True)
                 raise
+            faiss_entry = None
+            if _resolve_search(self.search, len(self)) == "faiss":
+                blob = self._get_searcher("faiss").to_bytes()
+                fsha = hashlib.sha256(blob).hexdigest()
+                faiss_entry = {"file": f"faiss-{fsha[:12]}.bin", "sha256": fsha, **FAISS_PARAMS,
+                               "faiss_version": __import__("faiss").__version__}
+                fd, tmp = tempfile.mkstemp(prefix=".data.", suffix=".tmp", dir=p)
+                try:
+                    with os.fdopen(fd, "wb") as fh:
+                        fh.write(blob)
+                        fh.flush()
+                        os.fsync(fh.fileno())
+                    os.replace(tmp, p / faiss_entry["file"])
+                except BaseException:
+                    Path(tmp).unlink(missing_ok=True)
+                    raise
             manifest = {
                 "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
                 "identity": self.identity, "template_sources": list(self.params.templates),
                 "n": len(self), "dim": self.dim, "search": self.search,
-                "data": data, "data_sha256": sha, "created": self.created, "updated": _now(),
+                "data": data, "data_sha256": sha, "faiss": faiss_entry, "created": self.created, "updated": _now(),
             }
             fd, tmp = tempfile.mkstemp(prefix=".index.", suffix=".tmp", dir=p)
             try:
@@ -722,10 +768,14 @@ class ShapeIndex:
             except BaseException:
                 Path(tmp).unlink(missing_ok=True)
                 raise
+            keep = {data, faiss_entry["file"] if faiss_entry else None}
             for q in p.iterdir():  # data of earlier versions, leftovers of killed saves
-                if q.name != data and (q.name.startswith("data-") and q.suffix == ".npz"
-                                       or q.name.startswith((".data.", ".index.")) and q.suffix == ".tmp"):
+                if q.name not in keep and (q.name.startswith("data-") and q.suffix == ".npz"
+                                           or q.name.startswith("faiss-") and q.suffix == ".bin"
+                                           or q.name.startswith((".data.", ".index.")) and q.suffix == ".tmp"):
                     q.unlink(missing_ok=True)
+            if faiss_entry:
+                self._faiss_stored = (p / faiss_entry["file"], faiss_entry)
         return p
 
     @classmethod
@@ -788,6 +838,9 @@ class ShapeIndex:
             raise IndexFormatError(f"{p}: corrupt index ({type(exc).__name__}: {exc}); rebuild it with `index build`") from None
         idx = cls(D, names.tolist(), paths.tolist(), params, sha256=shas.tolist(), search=m.get("search", "auto"),
                   identity=ident, created=m.get("created"))
+        entry = m.get("faiss")
+        if isinstance(entry, dict) and Path(str(entry.get("file", ""))).name == entry.get("file"):
+            idx._faiss_stored = (p / entry["file"], entry)
         return idx
 
     def check_templates(self) -> None:

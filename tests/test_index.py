@@ -110,6 +110,25 @@ def test_faiss_exhaustive_equals_exact():
     np.testing.assert_allclose(d1, d0, rtol=0, atol=1e-12)  # re-scored in float64
 
 
+def test_faiss_index_is_saved_and_used_after_load(tmp_path):
+    pytest.importorskip("faiss")
+    from template_descriptor.index import DescriptorParams, FaissSearch
+
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(30, 20))[rng.integers(0, 30, 4000)] + 0.02 * rng.normal(size=(4000, 20))
+    idx = ShapeIndex(X, [f"m{i}" for i in range(4000)], [""] * 4000, DescriptorParams(), search="faiss")
+    idx.save(tmp_path / "f")
+    manifest = json.loads((tmp_path / "f" / "index.json").read_text())
+    assert manifest["faiss"]["method"] == "ivf" and (tmp_path / "f" / manifest["faiss"]["file"]).is_file()
+    loaded = ShapeIndex.load(tmp_path / "f")
+    Q = X[:40] + 1e-4
+    got = loaded.query_many(list(Q), 5)
+    assert isinstance(loaded._searcher, FaissSearch) and loaded._searcher.index.ntotal == 4000
+    exact = loaded.query_many(list(Q), 5, search="exact")
+    assert [h[0].name for h in got] == [f"m{i}" for i in range(40)]
+    assert np.mean([len({a.name for a in g} & {b.name for b in e}) / 5 for g, e in zip(got, exact)]) > 0.9
+
+
 # ------------------------------------------------------------------ library
 
 
