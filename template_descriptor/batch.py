@@ -186,6 +186,7 @@ def describe_blocks_batch(
     desc: str = "describe",
     workers: int = 1,
     families: Sequence[str] | None = None,
+    scheduler: str | None = None,
 ) -> BatchResult:
     """Blocks (:func:`~template_descriptor.descriptor.describe_blocks`) of many models.
 
@@ -211,6 +212,9 @@ def describe_blocks_batch(
         bit-identical either way.
     families : sequence of str, optional
         Family names in block order, for ``BatchResult.family_columns`` (default: from the blocks).
+    scheduler : str, optional
+        ``local:N`` or a Dask scheduler address: one task per model on a Dask cluster instead of
+        ``workers`` (:mod:`template_descriptor.cluster`); results are bit-identical.
 
     Returns
     -------
@@ -259,7 +263,16 @@ def describe_blocks_batch(
 
     bar = tqdm(total=n, initial=n_cached, desc=desc, unit="model", disable=not progress, leave=False)
     order = sorted(todo)
-    if int(workers) == 1 or len(order) < 2:
+    if scheduler and order:
+        from .cluster import DaskExecutor
+
+        with DaskExecutor(scheduler) as ex:
+            shared = ex.share(list(blocks))
+            futures = {ex.submit(_compute_blocks, items[i], shared, todo[i]): i for i in order}
+            for fut, result in ex.as_completed(futures):
+                store(futures[fut], result)
+                bar.update()
+    elif int(workers) == 1 or len(order) < 2:
         for i in order:
             store(i, _compute_blocks(items[i], [blocks[j] for j in todo[i]]))
             bar.update()

@@ -2,8 +2,9 @@
 
 Registered by :func:`template_descriptor.cli.build_parser`::
 
-    template-descriptor index build MESH_OR_DIR... --out INDEX [--template NAME ...] [--workers N]
-    template-descriptor index add INDEX MESH_OR_DIR... [--workers N]
+    template-descriptor index build MESH_OR_DIR... --out INDEX [--template NAME ...] [--family ...]
+                                    [--workers N | --scheduler local:N | --scheduler tcp://HOST:8786]
+    template-descriptor index add INDEX MESH_OR_DIR... [--workers N | --scheduler ADDRESS]
     template-descriptor index info INDEX [--json]
     template-descriptor query MESH... --index INDEX [--top 10] [--json] [--render hits.png]
 
@@ -20,6 +21,7 @@ import sys
 from pathlib import Path
 
 from .errors import TemplateDescriptorError
+from .params import PARAMS, TemplateDescriptor
 
 __all__ = ["register"]
 
@@ -40,20 +42,19 @@ def _report_failures(failures, n_ok: int, what: str) -> None:
 
 
 def _cmd_build(args) -> int:
-    from .cli import _split_templates, collect_mesh_paths
-    from .index import DescriptorParams, ShapeIndex
+    from .cli import collect_mesh_paths
+    from .index import ShapeIndex
 
     out = Path(args.out)
     if (out / "index.json").exists() and not args.force:
         raise TemplateDescriptorError(f"{out} is an index already; add models with `index add {out} ...`, "
                                       "or give --force to replace it")
-    params = DescriptorParams(tuple(_split_templates(args.template)), args.mapping, args.harmonics, args.alpha,
-                              args.samples, args.seed, args.tolerance)
+    est = TemplateDescriptor.from_args(args)  # every value checked before any work
+    est.template_objects()
     paths = collect_mesh_paths(args.inputs)
     if not paths:
         raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
-    idx = ShapeIndex.build(paths, params=params, workers=args.workers, cache_dir=_cache(args),
-                           progress=not args.no_progress, search=args.search)
+    idx = ShapeIndex.build(paths, estimator=est, cache_dir=_cache(args), search=args.search)
     if len(idx) == 0:
         _report_failures(idx.failures, 0, "indexed")
         raise TemplateDescriptorError("no model could be described; nothing was written")
@@ -72,7 +73,8 @@ def _cmd_add(args) -> int:
     if not paths:
         raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
     n0 = len(idx)
-    added = idx.add(paths, workers=args.workers, cache_dir=_cache(args), progress=not args.no_progress)
+    added = idx.add(paths, cache_dir=_cache(args), n_jobs=args.n_jobs, scheduler=args.scheduler,
+                    verbose=args.verbose)
     if added:
         idx.save(args.index)
     _report_failures(idx.failures, len(added), f"{args.index}: {n0} + added")
@@ -97,30 +99,24 @@ def _cmd_info(args) -> int:
     return 0
 
 
-def _query_params(args) -> dict:
-    """The descriptor parameters given on the query's command line (to check against the index)."""
-    from .cli import _split_templates
-
-    out: dict = {}
-    if args.template:
-        out["templates"] = [Path(t).stem if Path(t).suffix else t for t in _split_templates(args.template)]
-    for flag, key in (("mapping", "mapping"), ("harmonics", "n_coefficients"), ("alpha", "alpha"),
-                      ("samples", "n_samples"), ("seed", "seed"), ("tolerance", "tolerance")):
-        v = getattr(args, flag)
-        if v is not None:
-            out[key] = v
-    return out
+def _query_identity(args, idx) -> dict | None:
+    """The identity of the index's parameters with those given on the query's command line (None: none given)."""
+    given = {p.name: getattr(args, p.name) for p in PARAMS
+             if p.applies is not None and getattr(args, p.name, None) is not None}
+    if not given:
+        return None
+    return TemplateDescriptor(**{**idx.estimator.get_params(), **given}).identity()
 
 
 def _npz_queries(path: Path) -> tuple[list[str], "object", dict]:
-    """Rows of a ``describe`` output file and the parameters recorded in it."""
-    from .storage import cache_params, load_descriptors
+    """Rows of a ``describe`` output file and the parameters recorded in it (its ``params``: the identity)."""
+    from .storage import load_descriptors
 
     try:
         z = load_descriptors(path)
-        params = json.loads(z.get("params", "{}") or "{}")
-        ident = {"templates": [str(t) for t in z["templates"]], "mapping": z["mapping"], "n_coefficients": z["N"]}
-        ident.update(cache_params(z["mapping"], {**dict(alpha=2.0, n_samples=20_000, seed=0, tolerance=0.0), **params}))
+        ident = json.loads(z["params"])
+        if not isinstance(ident, dict):
+            raise ValueError("its params are not a JSON object")
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's input error
         raise TemplateDescriptorError(f"{path}: cannot be read as a descriptor file ({exc})") from None
     return [f"{path}:{n}" for n in z["names"]], z["descriptors"], ident
@@ -133,8 +129,8 @@ def _cmd_query(args) -> int:
     idx.check_templates()
     if args.top < 1:
         raise TemplateDescriptorError(f"--top must be at least 1, got {args.top}")
-    given = _query_params(args)
-    if given:  # refuse before describing anything
+    given = _query_identity(args, idx)
+    if given is not None:  # refuse before describing anything
         diff = identity_differences(idx.identity, given)
         if diff:
             raise IndexMismatchError("the query parameters differ from the index's (" + "; ".join(diff)
@@ -211,42 +207,43 @@ def _render(out: str, labels, meshes, hits) -> None:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``index`` and ``query`` subcommands to the main parser."""
-    from .cli import add_mapping_arguments
-    from .descriptor import MAPPINGS
-
     ip = subparsers.add_parser("index", help="build, grow and inspect a shape index (search a collection)")
     isub = ip.add_subparsers(dest="index_command", metavar="ACTION")
     ip.set_defaults(func=lambda args: (ip.print_help(sys.stderr), 2)[1])
 
-    def extraction(p):
-        p.add_argument("--workers", "-j", type=int, default=1,
-                       help="processes, one model each (default 1: one model at a time on all cores)")
+    def cache_flags(p):
         p.add_argument("--cache", metavar="DIR",
                        help="per-model cache folder, so an interrupted run resumes (default: as for describe)")
         p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
-        p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    def search_flag(p, default, help):
+        p.add_argument("--search", choices=("auto", "exact", "faiss"), default=default, help=help)
+
+    def json_flag(p, help):
+        p.add_argument("--json", action="store_true", help=help)
+
+    run_time = ("n_jobs", "scheduler", "verbose")
     p = isub.add_parser("build", help="describe meshes or folders of meshes and write an index",
                         description="Describe every mesh (folders are searched recursively) and write an index "
                         "directory (index.json + a data .npz; see template_descriptor.index).")
     p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
     p.add_argument("--out", "-o", required=True, metavar="INDEX", help="index directory to write")
-    add_mapping_arguments(p)
-    extraction(p)
-    p.add_argument("--search", choices=("auto", "exact", "faiss"), default="auto",
-                   help="search method stored in the index (default auto: FAISS for large indexes when installed)")
+    TemplateDescriptor.add_arguments(p)
+    cache_flags(p)
+    search_flag(p, "auto", "search method stored in the index (default auto: FAISS for large indexes when installed)")
     p.add_argument("--force", action="store_true", help="replace an existing index at --out")
     p.set_defaults(func=_cmd_build)
 
     p = isub.add_parser("add", help="describe more meshes with the index's parameters and add them")
     p.add_argument("index", metavar="INDEX")
     p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
-    extraction(p)
+    TemplateDescriptor.add_arguments(p, only=run_time)
+    cache_flags(p)
     p.set_defaults(func=_cmd_add)
 
     p = isub.add_parser("info", help="size and descriptor parameters of an index")
     p.add_argument("index", metavar="INDEX")
-    p.add_argument("--json", action="store_true", help="print the information as JSON")
+    json_flag(p, "print the information as JSON")
     p.set_defaults(func=_cmd_info)
 
     p = subparsers.add_parser("query", help="the models of an index nearest to each query mesh",
@@ -255,17 +252,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("queries", nargs="+", metavar="MESH")
     p.add_argument("--index", "-i", required=True, metavar="INDEX")
     p.add_argument("--top", "-k", type=int, default=10, help="hits per query (default: 10)")
-    p.add_argument("--json", action="store_true",
-                   help='one JSON object per query: {"query": ..., "hits": [{"name", "path", "distance"}, ...]}')
+    json_flag(p, 'one JSON object per query: {"query": ..., "hits": [{"name", "path", "distance"}, ...]}')
     p.add_argument("--render", metavar="PNG", help=f"write a picture: each query and its first {RENDER_HITS} hits")
-    p.add_argument("--search", choices=("auto", "exact", "faiss"), default=None,
-                   help="override the index's search method")
-    g = p.add_argument_group("descriptor parameters (optional; refused unless they equal the index's)")
-    g.add_argument("--template", "-t", action="append", metavar="NAME_OR_FILE")
-    g.add_argument("--mapping", "-m", choices=MAPPINGS, default=None)
-    g.add_argument("--harmonics", "-N", type=int, default=None)
-    g.add_argument("--alpha", type=float, default=None)
-    g.add_argument("--samples", type=int, default=None)
-    g.add_argument("--seed", type=int, default=None)
-    g.add_argument("--tolerance", type=float, default=None)
+    search_flag(p, None, "override the index's search method")
+    g = p.add_argument_group("descriptor parameters (optional: the index's are used; others are refused)")
+    descriptor = [q.name for q in PARAMS if q.applies is not None and q.flags]
+    TemplateDescriptor.add_arguments(g, only=descriptor, defaults={name: None for name in descriptor})
     p.set_defaults(func=_cmd_query)

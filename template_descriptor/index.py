@@ -58,6 +58,7 @@ import numpy as np
 
 from . import __version__
 from .errors import TemplateDescriptorError
+from .params import TemplateDescriptor
 
 log = logging.getLogger(__name__)
 
@@ -304,89 +305,14 @@ def _resolve_search(search: str, n: int) -> str:
 # --------------------------------------------------------------- parameters
 
 
-@dataclass(frozen=True)
-class DescriptorParams:
-    """The parameters that make an index's descriptors (a stand-in for the package's parameter object).
+def _runtime(est: TemplateDescriptor, **overrides: Any) -> TemplateDescriptor:
+    """A copy of ``est`` with other run-time settings (``n_jobs``, ``scheduler``, ``verbose``)."""
+    return TemplateDescriptor(**{**est.get_params(), **{k: v for k, v in overrides.items() if v is not None}})
 
-    Attributes
-    ----------
-    templates : tuple of str
-        Template names or mesh files, in block order (k templates give N·k values).
-    mapping : str
-        ``"mean-value"``, ``"shepard"`` or ``"projection"``.
-    n_coefficients : int
-        N, coefficients per template.
-    alpha, samples, seed, tolerance
-        As in :func:`template_descriptor.describe`.
-    families : tuple of str
-        Descriptor families, concatenated; only ``"template"`` (FV itself) for now.
-    """
 
-    templates: tuple[str, ...] = ("sphere",)
-    mapping: str = "mean-value"
-    n_coefficients: int = 20
-    alpha: float = 2.0
-    samples: int = 20_000
-    seed: int = 0
-    tolerance: float = 0.0
-    families: tuple[str, ...] = ("template",)
-
-    def __post_init__(self) -> None:
-        from .descriptor import MAPPINGS
-
-        if isinstance(self.templates, (str, os.PathLike)):
-            object.__setattr__(self, "templates", (str(self.templates),))
-        object.__setattr__(self, "templates", tuple(str(t) for t in self.templates))
-        object.__setattr__(self, "families", tuple(self.families))
-        if not self.templates:
-            raise ShapeIndexError("an index needs at least one template")
-        if self.mapping not in MAPPINGS:
-            raise ShapeIndexError(f"unknown mapping {self.mapping!r}; choose one of {', '.join(MAPPINGS)}")
-        if tuple(self.families) != ("template",):
-            raise ShapeIndexError(f"descriptor families {list(self.families)} are not available; use ('template',)")
-        if self.tolerance < 0:
-            raise ShapeIndexError(f"tolerance must be >= 0, got {self.tolerance}")
-
-    def load_templates(self):
-        from .template import Template
-
-        return [Template.load(t, n_harmonics=self.n_coefficients) for t in self.templates]
-
-    def identity(self) -> dict:
-        """The JSON-able parameters that change descriptors (those a query must share with the index)."""
-        from .storage import cache_params
-
-        Ts = self.load_templates()
-        ident = {
-            "templates": [T.name for T in Ts],
-            "template_fingerprints": [T.fingerprint() for T in Ts],
-            "families": list(self.families),
-            "n_coefficients": int(self.n_coefficients),
-        }
-        ident.update(cache_params(self.mapping, dict(alpha=float(self.alpha), n_samples=int(self.samples),
-                                                     seed=int(self.seed), tolerance=float(self.tolerance))))
-        return ident
-
-    @classmethod
-    def from_identity(cls, ident: dict, sources: Sequence[str] | None = None) -> "DescriptorParams":
-        """The parameters back from :meth:`identity` (``sources``: the template files or names as given)."""
-        known = {f for f in cls.__dataclass_fields__}
-        kw = {k: v for k, v in ident.items() if k in known}
-        if "n_samples" in ident:
-            kw["samples"] = ident["n_samples"]
-        kw["templates"] = tuple(sources or ident["templates"])
-        kw["families"] = tuple(ident.get("families", ("template",)))
-        return cls(**kw)
-
-    def describe_batch(self, items, *, cache_dir=None, workers: int = 1, progress: bool = True,
-                       on_error: str = "collect"):
-        """:func:`~template_descriptor.descriptor.describe_configs_batch` with these parameters."""
-        from .descriptor import Config, describe_configs_batch
-
-        configs = [Config(T, self.mapping, self.alpha, self.samples, self.seed, self.tolerance)
-                   for T in self.load_templates()]
-        return describe_configs_batch(list(items), configs, cache_dir=cache_dir, progress=progress,
-                                      on_error=on_error, desc="index", workers=workers)
+def _template_sources(est: TemplateDescriptor) -> list[str]:
+    """The templates as given (names or files), so that a loaded index finds them again."""
+    return [str(t) if isinstance(t, (str, os.PathLike)) else t.name for t in est.templates]
 
 
 def identity_differences(mine: dict, theirs: dict) -> list[str]:
@@ -449,7 +375,7 @@ class ShapeIndex:
         FV(S) of each model, one per row.
     names, paths : sequences of str
         Each model's name (file stem) and source path ("" for in-memory meshes).
-    params : DescriptorParams
+    estimator : TemplateDescriptor
         The parameters that made the descriptors.
     sha256 : sequence of str, optional
         Checksums of the source files ("" for in-memory meshes).
@@ -464,13 +390,13 @@ class ShapeIndex:
     >>> [h.name for h in ShapeIndex.load("shapes.index").query("chair.off", k=3)]  # doctest: +SKIP
     """
 
-    def __init__(self, descriptors, names: Sequence[str], paths: Sequence[str], params: DescriptorParams, *,
+    def __init__(self, descriptors, names: Sequence[str], paths: Sequence[str], estimator: TemplateDescriptor, *,
                  sha256: Sequence[str] | None = None, search: str = "auto", identity: dict | None = None,
                  created: str | None = None) -> None:
         D = np.asarray(descriptors, dtype=np.float64)
-        self.params = params
-        self.identity = identity if identity is not None else params.identity()
-        width = self.identity["n_coefficients"] * len(self.identity["templates"])
+        self.estimator = estimator
+        self.identity = identity if identity is not None else estimator.identity()
+        width = sum(b.width for b in estimator.blocks())
         if D.size == 0:
             D = D.reshape(0, width)
         if D.ndim != 2 or D.shape[1] != width:
@@ -513,20 +439,18 @@ class ShapeIndex:
         return paths, shas
 
     @classmethod
-    def build(cls, paths_or_meshes, templates: Sequence[str] | str = ("sphere",), families: Sequence[str] = ("template",),
-              *, mapping: str = "mean-value", n_coefficients: int = 20, alpha: float = 2.0, samples: int = 20_000,
-              seed: int = 0, tolerance: float = 0.0, params: DescriptorParams | None = None, workers: int = 1,
-              cache_dir: str | os.PathLike | None = None, progress: bool = True, on_error: str = "collect",
-              search: str = "auto") -> "ShapeIndex":
+    def build(cls, paths_or_meshes, templates: Any = ("sphere",), families: Sequence[str] = ("template",), *,
+              estimator: TemplateDescriptor | None = None, cache_dir: str | os.PathLike | None = None,
+              on_error: str = "collect", search: str = "auto", **params: Any) -> "ShapeIndex":
         """Describe a collection and index it.
 
         Parameters
         ----------
         paths_or_meshes : iterable of paths or Mesh
-        templates, families, mapping, n_coefficients, alpha, samples, seed, tolerance
-            The descriptor parameters (see :class:`DescriptorParams`), or give ``params``.
-        workers : int, default 1
-            Processes for the extraction (results do not depend on it).
+        templates, families, **params
+            The descriptor parameters (:class:`~template_descriptor.params.TemplateDescriptor`'s:
+            ``mapping``, ``n_coefficients``, ``tolerance``, …, and the run-time ``n_jobs``,
+            ``scheduler``, ``verbose``), or give ``estimator``.
         cache_dir : path, optional
             Per-model descriptor cache (a rerun resumes).
         on_error : {"collect", "raise"}
@@ -537,18 +461,26 @@ class ShapeIndex:
         -------
         ShapeIndex
         """
-        if params is None:
-            params = DescriptorParams(tuple([templates] if isinstance(templates, str) else templates), mapping,
-                                      n_coefficients, alpha, samples, seed, tolerance, tuple(families))
-        idx = cls(np.zeros((0, params.n_coefficients * len(params.templates))), [], [], params, search=search)
-        idx.add(paths_or_meshes, workers=workers, cache_dir=cache_dir, progress=progress, on_error=on_error)
+        if estimator is None:
+            estimator = TemplateDescriptor(templates=templates, families=families, **params)
+        elif params:
+            estimator = _runtime(estimator, **params)
+        idx = cls(np.zeros((0, sum(b.width for b in estimator.blocks()))), [], [], estimator, search=search)
+        idx.add(paths_or_meshes, cache_dir=cache_dir, on_error=on_error)
         return idx
 
-    def add(self, paths_or_meshes, *, workers: int = 1, cache_dir: str | os.PathLike | None = None,
-            progress: bool = True, on_error: str = "collect") -> list[str]:
+    def add(self, paths_or_meshes, *, cache_dir: str | os.PathLike | None = None, on_error: str = "collect",
+            n_jobs: int | None = None, scheduler: str | None = None, verbose: bool | None = None) -> list[str]:
         """Describe more models with the index's parameters and append them.
 
         Files already in the index (same path and checksum) are skipped.
+
+        Parameters
+        ----------
+        cache_dir, on_error
+            As in :meth:`build`.
+        n_jobs, scheduler, verbose : optional
+            Run-time settings for this call (default: the index's estimator's).
 
         Returns
         -------
@@ -557,6 +489,7 @@ class ShapeIndex:
         """
         from .mesh import Mesh
 
+        est = _runtime(self.estimator, n_jobs=n_jobs, scheduler=scheduler, verbose=verbose)
         items = list(paths_or_meshes)
         paths, shas = self._sources(items)
         have = set(zip(self.paths, self.sha256))
@@ -565,8 +498,7 @@ class ShapeIndex:
             log.info("%d models are already in the index and were skipped", len(items) - len(keep))
         items = [items[i] for i in keep]
         paths, shas = [paths[i] for i in keep], [shas[i] for i in keep]
-        res = self.params.describe_batch(items, cache_dir=cache_dir, workers=workers, progress=progress,
-                                         on_error=on_error)
+        res = est.describe_batch(items, cache_dir=cache_dir, on_error=on_error, desc="index")
         sel = self._succeeded(items, res, cache_dir)
         self.failures = list(res.failures)
         self.descriptors = np.vstack([self.descriptors, res.descriptors]) if sel else self.descriptors
@@ -595,7 +527,7 @@ class ShapeIndex:
             if nm not in failed:
                 sel.append(i)
             elif count[nm] > 1:
-                one = self.params.describe_batch([items[i]], cache_dir=cache_dir, progress=False)
+                one = _runtime(self.estimator, verbose=False).describe_batch([items[i]], cache_dir=cache_dir)
                 if not one.failures:
                     sel.append(i)
         if len(sel) != res.descriptors.shape[0]:
@@ -613,8 +545,8 @@ class ShapeIndex:
         TemplateDescriptorError
             If the model cannot be read or described.
         """
-        res = self.params.describe_batch([mesh_or_path], progress=False, on_error="raise")
-        return res.descriptors[0]
+        est = TemplateDescriptor(**{**self.estimator.get_params(), "n_jobs": 1, "scheduler": None, "verbose": False})
+        return est.describe_batch([mesh_or_path], on_error="raise").descriptors[0]
 
     def _get_searcher(self, search: str | None = None):
         mode = _resolve_search(search or self.search, len(self))
@@ -632,7 +564,7 @@ class ShapeIndex:
                 self._searcher = FaissSearch(self.descriptors, prebuilt=prebuilt, **FAISS_PARAMS)
         return self._searcher
 
-    def query(self, query, k: int = 10, *, rerank: bool = False, params: dict | DescriptorParams | None = None,
+    def query(self, query, k: int = 10, *, rerank: bool = False, params: dict | TemplateDescriptor | None = None,
               search: str | None = None) -> list[Hit]:
         """The k models nearest to a query model.
 
@@ -644,7 +576,7 @@ class ShapeIndex:
         rerank : bool, default False
             Re-rank the hits with the fusion/re-ranking of :mod:`template_descriptor.retrieval`
             (not available in this version: raises).
-        params : dict or DescriptorParams, optional
+        params : dict or TemplateDescriptor, optional
             The parameters a given descriptor was made with; refused when they differ from the index's.
         search : {"auto", "exact", "faiss"}, optional
             Override the index's search mode for this query.
@@ -665,14 +597,14 @@ class ShapeIndex:
         return self.query_many([query], k, rerank=rerank, params=params, search=search)[0]
 
     def query_many(self, queries: Sequence, k: int = 10, *, rerank: bool = False,
-                   params: dict | DescriptorParams | None = None, search: str | None = None) -> list[list[Hit]]:
+                   params: dict | TemplateDescriptor | None = None, search: str | None = None) -> list[list[Hit]]:
         """:meth:`query` for several queries (one batched search)."""
         from .mesh import Mesh
 
         if rerank:
             raise ShapeIndexError("re-ranking (rerank=True) needs retrieval.rerank, which this version does not have")
         if params is not None:
-            theirs = params.identity() if isinstance(params, DescriptorParams) else dict(params)
+            theirs = params.identity() if isinstance(params, TemplateDescriptor) else dict(params)
             diff = identity_differences(self.identity, theirs)
             if diff:
                 raise IndexMismatchError("the query was described with other parameters than the index ("
@@ -699,7 +631,7 @@ class ShapeIndex:
         return {
             "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
             "n": len(self), "dim": self.dim, "identity": self.identity,
-            "template_sources": list(self.params.templates),
+            "template_sources": _template_sources(self.estimator),
             "search": self.search, "search_used": _resolve_search(self.search, len(self)),
             "created": self.created,
         }
@@ -751,7 +683,7 @@ class ShapeIndex:
                     raise
             manifest = {
                 "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
-                "identity": self.identity, "template_sources": list(self.params.templates),
+                "identity": self.identity, "template_sources": _template_sources(self.estimator),
                 "n": len(self), "dim": self.dim, "search": self.search,
                 "data": data, "data_sha256": sha, "faiss": faiss_entry, "created": self.created, "updated": _now(),
             }
@@ -831,12 +763,12 @@ class ShapeIndex:
                 D, names, paths, shas = z["descriptors"], z["names"], z["paths"], z["sha256"]
             if D.dtype != np.float64 or D.shape != (n, dim) or not np.isfinite(D).all():
                 raise ValueError(f"descriptors of shape {D.shape}, dtype {D.dtype}, expected ({n}, {dim}) float64, finite")
-            params = DescriptorParams.from_identity(ident, m.get("template_sources"))
+            est = TemplateDescriptor.from_identity({**ident, "templates": m.get("template_sources") or ident["templates"]})
         except IndexFormatError:
             raise
         except (KeyError, TypeError, ValueError, OSError, TemplateDescriptorError) as exc:
             raise IndexFormatError(f"{p}: corrupt index ({type(exc).__name__}: {exc}); rebuild it with `index build`") from None
-        idx = cls(D, names.tolist(), paths.tolist(), params, sha256=shas.tolist(), search=m.get("search", "auto"),
+        idx = cls(D, names.tolist(), paths.tolist(), est, sha256=shas.tolist(), search=m.get("search", "auto"),
                   identity=ident, created=m.get("created"))
         entry = m.get("faiss")
         if isinstance(entry, dict) and Path(str(entry.get("file", ""))).name == entry.get("file"):
@@ -845,7 +777,7 @@ class ShapeIndex:
 
     def check_templates(self) -> None:
         """Raise :class:`IndexMismatchError` if a template now loads with other geometry than at build time."""
-        now = self.params.identity()
+        now = self.estimator.identity()
         diff = identity_differences(self.identity, now)
         if diff:
             raise IndexMismatchError(f"the index's templates changed since it was built ({'; '.join(diff)}); "

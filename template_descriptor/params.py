@@ -124,6 +124,12 @@ def _template_key(t: Any) -> str:
     return getattr(t, "name", None) or str(t)
 
 
+def _scheduler(v: Any) -> str | None:
+    from .cluster import check_scheduler
+
+    return check_scheduler(v)
+
+
 def _bool(v: Any) -> bool:
     if isinstance(v, (bool, np.bool_)) or v in (0, 1):
         return bool(v)
@@ -203,6 +209,9 @@ PARAMS: tuple[Param, ...] = (
     Param("n_jobs", 1, _integer("n_jobs", 1),
           "worker processes, one model each (1: one model at a time, all cores in the compiled kernels)",
           ("--workers", "-j", "--n-jobs"), None, cli_type=int, metavar="N"),
+    Param("scheduler", None, _scheduler, "Dask: local:N starts N worker processes here, tcp://HOST:8786 uses a "
+          "running cluster; one task per model (needs the extra [cluster])", ("--scheduler",), None,
+          metavar="ADDRESS"),
     Param("verbose", True, _bool, "progress bars on long work; the flag turns them off", ("--no-progress",)),
 )
 
@@ -259,6 +268,9 @@ class TemplateDescriptor:
         D2 histogram bins.
     n_jobs : int, default 1
         Worker processes for batches (results do not depend on it).
+    scheduler : str, optional
+        Run batches on Dask instead: ``local:N`` or a scheduler address (:mod:`template_descriptor.cluster`);
+        results do not depend on it.
     verbose : bool, default True
         Progress bars.
 
@@ -393,7 +405,7 @@ class TemplateDescriptor:
 
         return describe_blocks_batch(list(items), self.blocks(), cache_dir=cache_dir, progress=self.verbose,
                                      on_error=on_error, desc=desc or f"describe ({self.mapping})",
-                                     workers=self.n_jobs, families=self.families)
+                                     workers=self.n_jobs, families=self.families, scheduler=self.scheduler)
 
     def transform(self, meshes: Iterable[Mesh | str | os.PathLike]) -> np.ndarray:
         """(n, d) descriptors of meshes or mesh files; raises on the first model that fails."""

@@ -49,7 +49,7 @@ def cache(tmp_path_factory) -> Path:
 def built(tmp_path_factory, cache) -> Path:
     """The sample's 38 models, sphere template, saved once for the module."""
     out = tmp_path_factory.mktemp("idx") / "sample.index"
-    ShapeIndex.build(sample_paths(), templates=["sphere"], cache_dir=cache, progress=False).save(out)
+    ShapeIndex.build(sample_paths(), templates=["sphere"], cache_dir=cache, verbose=False).save(out)
     return out
 
 
@@ -112,11 +112,12 @@ def test_faiss_exhaustive_equals_exact():
 
 def test_faiss_index_is_saved_and_used_after_load(tmp_path):
     pytest.importorskip("faiss")
-    from template_descriptor.index import DescriptorParams, FaissSearch
+    from template_descriptor.index import FaissSearch
+    from template_descriptor.params import TemplateDescriptor
 
     rng = np.random.default_rng(1)
     X = rng.normal(size=(30, 20))[rng.integers(0, 30, 4000)] + 0.02 * rng.normal(size=(4000, 20))
-    idx = ShapeIndex(X, [f"m{i}" for i in range(4000)], [""] * 4000, DescriptorParams(), search="faiss")
+    idx = ShapeIndex(X, [f"m{i}" for i in range(4000)], [""] * 4000, TemplateDescriptor(), search="faiss")
     idx.save(tmp_path / "f")
     manifest = json.loads((tmp_path / "f" / "index.json").read_text())
     assert manifest["faiss"]["method"] == "ivf" and (tmp_path / "f" / manifest["faiss"]["file"]).is_file()
@@ -138,9 +139,9 @@ def test_build_save_load_round_trip(built):
     assert idx.names == [p.stem for p in sample_paths()]
     assert all(Path(p).is_file() for p in idx.paths)
     assert idx.identity["templates"] == ["sphere"] and idx.identity["n_coefficients"] == 20
-    from template_descriptor.descriptor import describe_many
+    from template_descriptor.params import TemplateDescriptor
 
-    ref = describe_many(sample_paths()[:3], "sphere", progress=False).descriptors
+    ref = TemplateDescriptor(verbose=False).transform(sample_paths()[:3])
     np.testing.assert_array_equal(idx.descriptors[:3], ref)
     manifest = json.loads((built / "index.json").read_text())
     assert manifest["format_version"] == FORMAT_VERSION and manifest["n"] == 38
@@ -178,8 +179,8 @@ def test_query_described_with_other_parameters_is_refused(built):
 
 def test_add_appends_and_skips_models_already_there(tmp_path, cache):
     paths = sample_paths()
-    idx = ShapeIndex.build(paths[:5], cache_dir=cache, progress=False)
-    assert idx.add(paths[3:8], cache_dir=cache, progress=False) == [p.stem for p in paths[5:8]]
+    idx = ShapeIndex.build(paths[:5], cache_dir=cache, verbose=False)
+    assert idx.add(paths[3:8], cache_dir=cache, verbose=False) == [p.stem for p in paths[5:8]]
     assert idx.names == [p.stem for p in paths[:8]]
     idx.save(tmp_path / "i")
     idx2 = ShapeIndex.load(tmp_path / "i")
@@ -189,7 +190,7 @@ def test_add_appends_and_skips_models_already_there(tmp_path, cache):
 def test_failed_models_are_listed_and_left_out(tmp_path, cache):
     bad = tmp_path / "broken.off"
     bad.write_text("OFF\n3 1 0\n0 0 0\n")
-    idx = ShapeIndex.build([SAMPLE / "1.off", bad, SAMPLE / "2.off"], cache_dir=cache, progress=False)
+    idx = ShapeIndex.build([SAMPLE / "1.off", bad, SAMPLE / "2.off"], cache_dir=cache, verbose=False)
     assert idx.names == ["1", "2"] and [n for n, _ in idx.failures] == ["broken"]
 
 
@@ -198,7 +199,7 @@ def test_same_name_in_two_folders_with_one_failure(tmp_path, cache):
     (tmp_path / "b").mkdir()
     shutil.copy(SAMPLE / "21.off", tmp_path / "a" / "x.off")
     (tmp_path / "b" / "x.off").write_text("OFF\nnot a mesh\n")
-    idx = ShapeIndex.build([tmp_path / "b" / "x.off", tmp_path / "a" / "x.off"], cache_dir=cache, progress=False)
+    idx = ShapeIndex.build([tmp_path / "b" / "x.off", tmp_path / "a" / "x.off"], cache_dir=cache, verbose=False)
     assert len(idx) == 1 and idx.paths == [str((tmp_path / "a" / "x.off").resolve())]
 
 
@@ -259,7 +260,7 @@ import os, sys, time
 from pathlib import Path
 from template_descriptor.index import ShapeIndex
 idx = ShapeIndex.load(sys.argv[1])
-idx.add([sys.argv[2]], cache_dir=sys.argv[3], progress=False)
+idx.add([sys.argv[2]], cache_dir=sys.argv[3], verbose=False)
 real_replace = os.replace
 def replace(src, dst):
     if Path(dst).name == "index.json":  # the new data file is written; the manifest is not yet replaced
@@ -297,7 +298,7 @@ def test_sigkill_between_data_and_manifest_leaves_the_previous_index(index_copy,
     assert set(before) < set(after)  # the killed save had written its (now orphaned) data file
     idx = ShapeIndex.load(index_copy)
     assert len(idx) == 38
-    idx.add([extra], cache_dir=cache, progress=False)
+    idx.add([extra], cache_dir=cache, verbose=False)
     idx.save(index_copy)  # the next save removes the orphan
     assert len(list(index_copy.glob("data-*.npz"))) == 1 and len(ShapeIndex.load(index_copy)) == 39
 
@@ -316,6 +317,35 @@ def test_sigkill_during_index_add_leaves_the_index_intact(index_copy, tmp_path):
     proc.wait()
     assert tree_digest(index_copy) == before
     assert len(ShapeIndex.load(index_copy)) == 38
+
+
+# ------------------------------------------------------------------ Dask
+
+
+def test_scheduler_local_2_is_bit_identical_resumes_and_reports_failures(built, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    bad = tmp_path / "broken.off"
+    bad.write_text("OFF\n3 1 0\n0 0 0\n")
+    out, cache = tmp_path / "dask.index", tmp_path / "dask-cache"
+    argv = ["index", "build", str(SAMPLE), str(bad), "--out", str(out), "--scheduler", "local:2",
+            "--cache", str(cache), "--no-progress"]
+    assert main(argv) == 1  # one model failed, the others are indexed
+    assert "broken" in capsys.readouterr().err
+    ref, got = ShapeIndex.load(built), ShapeIndex.load(out)
+    assert got.names == ref.names
+    assert np.array_equal(got.descriptors, ref.descriptors)  # bit-identical to one process (fresh cache)
+    assert len(list(cache.glob("*.npz"))) == 38  # every model cached: a rerun resumes
+    d1, d2 = tmp_path / "one.npz", tmp_path / "dask.npz"
+    five = [str(p) for p in sample_paths()[:5]]
+    assert main(["describe", *five, "--no-cache", "--no-progress", "--out", str(d1)]) == 0
+    assert main(["describe", *five, "--no-cache", "--no-progress", "--scheduler", "local:2", "--out", str(d2)]) == 0
+    with np.load(d1) as a, np.load(d2) as b:
+        assert np.array_equal(a["descriptors"], b["descriptors"])
+
+
+def test_bad_scheduler_address_is_refused_before_work(tmp_path, capsys):
+    assert main(["index", "build", str(SAMPLE), "--out", str(tmp_path / "i"), "--scheduler", "nowhere"]) == 2
+    assert "local:N" in capsys.readouterr().err and not (tmp_path / "i").exists()
 
 
 # ------------------------------------------------------------------ CLI
