@@ -499,7 +499,7 @@ class ShapeIndex:
         items = [items[i] for i in keep]
         paths, shas = [paths[i] for i in keep], [shas[i] for i in keep]
         res = est.describe_batch(items, cache_dir=cache_dir, on_error=on_error, desc="index")
-        sel = self._succeeded(items, res, cache_dir)
+        sel = self._succeeded(items, res)
         self.failures = list(res.failures)
         self.descriptors = np.vstack([self.descriptors, res.descriptors]) if sel else self.descriptors
         self.names += list(res.names)
@@ -509,27 +509,14 @@ class ShapeIndex:
         self._faiss_stored = None
         return list(res.names)
 
-    def _succeeded(self, items, res, cache_dir) -> list[int]:
-        """Positions of the items whose rows ``res`` holds (a batch returns rows of the successes in order).
+    @staticmethod
+    def _succeeded(items, res) -> list[int]:
+        """Positions of the items whose rows ``res`` holds (a batch returns the successes' rows in order,
+        under the unique names of :func:`~template_descriptor.batch.model_names`)."""
+        from .batch import model_names
 
-        Names tell them apart, except for a name that several items share and
-        one of them failed: those items are described again one by one (from the cache).
-        """
-        from .mesh import Mesh
-
-        names = [it.name if isinstance(it, Mesh) else Path(it).stem for it in items]
         failed = {name for name, _ in res.failures}
-        count: dict[str, int] = {}
-        for nm in names:
-            count[nm] = count.get(nm, 0) + 1
-        sel = []
-        for i, nm in enumerate(names):
-            if nm not in failed:
-                sel.append(i)
-            elif count[nm] > 1:
-                one = _runtime(self.estimator, verbose=False).describe_batch([items[i]], cache_dir=cache_dir)
-                if not one.failures:
-                    sel.append(i)
+        sel = [i for i, name in enumerate(model_names(items)[0]) if name not in failed]
         if len(sel) != res.descriptors.shape[0]:
             raise ShapeIndexError(f"internal: {len(sel)} models succeeded but the batch holds "
                                   f"{res.descriptors.shape[0]} rows")
