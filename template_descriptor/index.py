@@ -50,9 +50,10 @@ import logging
 import os
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -81,9 +82,10 @@ FORMAT_VERSION = 1
 #: The FAISS configuration of an index (measured: results/search.md).
 FAISS_PARAMS = dict(method="ivf", nprobe=16)
 
-#: Collections at least this large are searched with FAISS when it is installed
-#: and ``search="auto"`` (measured: results/search.md).
-FAISS_MIN_SIZE = 200_000
+#: Collections at least this large are searched with FAISS when it is installed and ``search="auto"``:
+#: exact single queries take more than 5 ms from about 3·10⁴ descriptors on, while IVF-Flat with 16 probes
+#: keeps recall@10 ≥ 0.99 up to 10⁶ (measured: results/search.md).
+FAISS_MIN_SIZE = 50_000
 
 
 class ShapeIndexError(TemplateDescriptorError):
@@ -179,7 +181,10 @@ class ExactSearch:
             np.matmul(Qb, X.T, out=G)  # ‖x‖² − 2 x·q, in place
             G *= -2.0
             G += self.sq
-            cand = np.argpartition(G, c - 1, axis=1)[:, :c] if c < n else np.broadcast_to(np.arange(n), (Qb.shape[0], n))
+            if c < n:
+                cand = np.argpartition(G, c - 1, axis=1)[:, :c]
+            else:
+                cand = np.broadcast_to(np.arange(n), (Qb.shape[0], n))
             d, i = _rescore(X, Qb, cand, k)
             dists.append(d)
             idxs.append(i)
@@ -441,7 +446,7 @@ class ShapeIndex:
     @classmethod
     def build(cls, paths_or_meshes, templates: Any = ("sphere",), families: Sequence[str] = ("template",), *,
               estimator: TemplateDescriptor | None = None, cache_dir: str | os.PathLike | None = None,
-              on_error: str = "collect", search: str = "auto", **params: Any) -> "ShapeIndex":
+              on_error: str = "collect", search: str = "auto", **params: Any) -> ShapeIndex:
         """Describe a collection and index it.
 
         Parameters
@@ -605,8 +610,8 @@ class ShapeIndex:
                 rows.append(self.describe(q))
             else:
                 rows.append(np.asarray(q, dtype=np.float64).reshape(-1))
-        Q = _as_queries(np.vstack([r[None, :] if r.ndim == 1 else r for r in rows]) if rows else np.zeros((0, self.dim)),
-                        self.dim)
+        stacked = np.vstack([r[None, :] if r.ndim == 1 else r for r in rows]) if rows else np.zeros((0, self.dim))
+        Q = _as_queries(stacked, self.dim)
         dist, idx = self._get_searcher(search).search(Q, min(int(k), len(self)))
         return [[Hit(self.names[j], self.paths[j], float(d), int(j)) for d, j in zip(dr, ir) if j >= 0]
                 for dr, ir in zip(dist, idx)]
@@ -698,7 +703,7 @@ class ShapeIndex:
         return p
 
     @classmethod
-    def load(cls, path: str | os.PathLike, *, allow_other_version: bool = False) -> "ShapeIndex":
+    def load(cls, path: str | os.PathLike, *, allow_other_version: bool = False) -> ShapeIndex:
         """Read an index written by :meth:`save`.
 
         Parameters
@@ -731,9 +736,11 @@ class ShapeIndex:
             raise IndexFormatError(f"{p}: not a template-descriptor index (format {m.get('format')!r})")
         if m.get("format_version") != FORMAT_VERSION:
             raise IndexFormatError(f"{p}: index format version {m.get('format_version')!r}, this template-descriptor "
-                                   f"{__version__} reads version {FORMAT_VERSION}; rebuild the index with `index build`")
+                                   f"{__version__} reads version {FORMAT_VERSION}; rebuild the index with "
+                                   "`index build`")
         if m.get("package_version") != __version__ and not allow_other_version:
-            raise IndexFormatError(f"{p}: built by template-descriptor {m.get('package_version')}, this is {__version__}, "
+            raise IndexFormatError(f"{p}: built by template-descriptor {m.get('package_version')}, "
+                                   f"this is {__version__}, "
                                    "whose descriptors may differ; rebuild the index with `index build` "
                                    "(the per-model cache is per version too)")
         try:
@@ -749,12 +756,15 @@ class ShapeIndex:
             with np.load(data, allow_pickle=False) as z:
                 D, names, paths, shas = z["descriptors"], z["names"], z["paths"], z["sha256"]
             if D.dtype != np.float64 or D.shape != (n, dim) or not np.isfinite(D).all():
-                raise ValueError(f"descriptors of shape {D.shape}, dtype {D.dtype}, expected ({n}, {dim}) float64, finite")
-            est = TemplateDescriptor.from_identity({**ident, "templates": m.get("template_sources") or ident["templates"]})
+                raise ValueError(f"descriptors of shape {D.shape}, dtype {D.dtype}, "
+                                 f"expected ({n}, {dim}) float64, finite")
+            sources = m.get("template_sources") or ident["templates"]
+            est = TemplateDescriptor.from_identity({**ident, "templates": sources})
         except IndexFormatError:
             raise
         except (KeyError, TypeError, ValueError, OSError, TemplateDescriptorError) as exc:
-            raise IndexFormatError(f"{p}: corrupt index ({type(exc).__name__}: {exc}); rebuild it with `index build`") from None
+            raise IndexFormatError(f"{p}: corrupt index ({type(exc).__name__}: {exc}); "
+                                   "rebuild it with `index build`") from None
         idx = cls(D, names.tolist(), paths.tolist(), est, sha256=shas.tolist(), search=m.get("search", "auto"),
                   identity=ident, created=m.get("created"))
         entry = m.get("faiss")
@@ -778,7 +788,7 @@ class _Lock:
         self.path = folder / ".lock"
         self.fh = None
 
-    def __enter__(self) -> "_Lock":
+    def __enter__(self) -> _Lock:
         import fcntl
 
         self.fh = open(self.path, "a+")
@@ -786,7 +796,8 @@ class _Lock:
             fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             self.fh.close()
-            raise ShapeIndexError(f"{self.path.parent}: another process is writing this index; try again when it ends") from None
+            raise ShapeIndexError(f"{self.path.parent}: another process is writing this index; "
+                                  "try again when it ends") from None
         return self
 
     def __exit__(self, *exc) -> None:
