@@ -49,6 +49,7 @@ def _cmd_build(args) -> int:
     if (out / "index.json").exists() and not args.force:
         raise TemplateDescriptorError(f"{out} is an index already; add models with `index add {out} ...`, "
                                       "or give --force to replace it")
+    ShapeIndex.check_target(out)
     est = TemplateDescriptor.from_args(args)  # every value checked before any work
     est.template_objects()
     paths = collect_mesh_paths(args.inputs)
@@ -108,7 +109,7 @@ def _query_identity(args, idx) -> dict | None:
     return TemplateDescriptor(**{**idx.estimator.get_params(), **given}).identity()
 
 
-def _npz_queries(path: Path) -> tuple[list[str], "object", dict]:
+def _npz_queries(path: Path) -> tuple[list[str], object, dict]:
     """Rows of a ``describe`` output file and the parameters recorded in it (its ``params``: the identity)."""
     from .storage import load_descriptors
 

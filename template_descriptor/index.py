@@ -628,6 +628,19 @@ class ShapeIndex:
             "created": self.created,
         }
 
+    @staticmethod
+    def check_target(path: str | os.PathLike) -> Path:
+        """Raise :class:`ShapeIndexError` unless an index can be written at ``path`` (checked before any work)."""
+        p = Path(path)
+        if p.exists() and not p.is_dir():
+            raise ShapeIndexError(f"{p} is a file; an index is a directory: give a new or empty folder")
+        if p.is_dir() and not (p / "index.json").is_file() and any(p.iterdir()):
+            raise ShapeIndexError(f"{p} is a folder that holds other files, not an index; give a new or empty folder")
+        parent = p if p.is_dir() else next((q for q in p.parents if q.exists()), Path("."))
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise ShapeIndexError(f"{parent} is not writable; choose another place for the index")
+        return p
+
     def save(self, path: str | os.PathLike) -> Path:
         """Write the index to a directory (see the module docstring), atomically.
 
@@ -635,11 +648,7 @@ class ShapeIndex:
         then ``index.json`` is replaced in one ``os.replace``; a save that is
         killed leaves the previous index readable.
         """
-        p = Path(path)
-        if p.exists() and not p.is_dir():
-            raise ShapeIndexError(f"{p} is a file; an index is a directory: give a new or empty folder")
-        if p.is_dir() and not (p / "index.json").is_file() and any(p.iterdir()):
-            raise ShapeIndexError(f"{p} is a folder that holds other files, not an index; give a new or empty folder")
+        p = self.check_target(path)
         p.mkdir(parents=True, exist_ok=True)
         with _Lock(p):
             fd, tmp = tempfile.mkstemp(prefix=".data.", suffix=".tmp", dir=p)

@@ -246,6 +246,19 @@ def test_changed_template_is_refused(index_copy):
         ShapeIndex.load(index_copy).check_templates()
 
 
+def test_unreadable_query_mesh_is_a_clear_error(built, tmp_path):
+    (tmp_path / "bad.off").write_text("OFF\n4 2 0\n0 0 0\n")
+    with pytest.raises(TemplateDescriptorError, match="bad"):
+        ShapeIndex.load(built).query(tmp_path / "bad.off")
+
+
+def test_build_checks_the_output_before_describing(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert main(["index", "build", str(SAMPLE / "1.off"), "--out", str(tmp_path / "file"), "--no-progress",
+                 "--cache", str(tmp_path / "c")]) == 2
+    assert "is a file" in capsys.readouterr().err and not (tmp_path / "c").exists()  # nothing was described
+
+
 def test_save_refuses_a_folder_of_other_files(tmp_path, built):
     (tmp_path / "notes.txt").write_text("mine")
     with pytest.raises(TemplateDescriptorError, match="not an index"):
