@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Iterable, Iterator
-from typing import Any, Callable
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
 
 from .errors import TemplateDescriptorError
 
@@ -101,7 +101,7 @@ class DaskExecutor:
             raise TemplateDescriptorError(f"cannot reach the Dask scheduler at {spec} ({exc}); "
                                           "is the cluster running, and is the address right?") from None
 
-    def __enter__(self) -> "DaskExecutor":
+    def __enter__(self) -> DaskExecutor:
         return self
 
     def __exit__(self, *exc) -> None:
