@@ -158,7 +158,7 @@ def _cmd_query(args) -> int:
             labels.append(str(q))
             rows.append(idx.describe(M))
             meshes.append(M)
-    hits = idx.query_many(rows, args.top, search=args.search)
+    hits = idx.query_many(rows, args.top, search=args.search, rerank=args.rerank)
     if args.render:
         _render(args.render, labels, meshes, hits)
     for label, hs in zip(labels, hits):
@@ -256,6 +256,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     json_flag(p, 'one JSON object per query: {"query": ..., "hits": [{"name", "path", "distance"}, ...]}')
     p.add_argument("--render", metavar="PNG", help=f"write a picture: each query and its first {RENDER_HITS} hits")
     search_flag(p, None, "override the index's search method")
+    p.add_argument("--rerank", action="store_true",
+                   help="re-rank by diffusion on the collection's k-NN graph (distances become re-ranked values)")
     g = p.add_argument_group("descriptor parameters (optional: the index's are used; others are refused)")
     descriptor = [q.name for q in PARAMS if q.applies is not None and q.flags]
     TemplateDescriptor.add_arguments(g, only=descriptor, defaults={name: None for name in descriptor})

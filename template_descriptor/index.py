@@ -417,6 +417,7 @@ class ShapeIndex:
         self.created = created or _now()
         self.failures: list[tuple[str, str]] = []
         self._searcher: Any = None
+        self._rr: Any = None  # the re-ranking graph, built on first use
         self._faiss_stored: tuple[Path, dict] | None = None  # (file, manifest entry) of a saved FAISS index
 
     # ------------------------------------------------------------ building
@@ -511,6 +512,7 @@ class ShapeIndex:
         self.paths += [paths[i] for i in sel]
         self.sha256 += [shas[i] for i in sel]
         self._searcher = None
+        self._rr = None
         self._faiss_stored = None
         return list(res.names)
 
@@ -566,8 +568,11 @@ class ShapeIndex:
             A model (described here with the index's parameters) or a descriptor.
         k : int, default 10
         rerank : bool, default False
-            Re-rank the hits with the fusion/re-ranking of :mod:`template_descriptor.retrieval`
-            (not available in this version: raises).
+            Re-rank by diffusion on the k-NN graph of the collection
+            (:class:`template_descriptor.retrieval.Reranker`, built on first use from the index's own
+            search).  The hits' ``distance`` is then the re-ranked distance-like value in [0, 2]
+            (smaller = more similar), not a Euclidean distance.  Raises
+            :class:`ShapeIndexError` where :mod:`~template_descriptor.retrieval` has no re-ranking.
         params : dict or TemplateDescriptor, optional
             The parameters a given descriptor was made with; refused when they differ from the index's.
         search : {"auto", "exact", "faiss"}, optional
@@ -593,8 +598,6 @@ class ShapeIndex:
         """:meth:`query` for several queries (one batched search)."""
         from .mesh import Mesh
 
-        if rerank:
-            raise ShapeIndexError("re-ranking (rerank=True) needs retrieval.rerank, which this version does not have")
         if params is not None:
             theirs = params.identity() if isinstance(params, TemplateDescriptor) else dict(params)
             diff = identity_differences(self.identity, theirs)
@@ -612,9 +615,37 @@ class ShapeIndex:
                 rows.append(np.asarray(q, dtype=np.float64).reshape(-1))
         stacked = np.vstack([r[None, :] if r.ndim == 1 else r for r in rows]) if rows else np.zeros((0, self.dim))
         Q = _as_queries(stacked, self.dim)
+        if rerank:
+            return [self._reranked(q, int(k), search) for q in Q]
         dist, idx = self._get_searcher(search).search(Q, min(int(k), len(self)))
         return [[Hit(self.names[j], self.paths[j], float(d), int(j)) for d, j in zip(dr, ir) if j >= 0]
                 for dr, ir in zip(dist, idx)]
+
+    def _reranker(self, search: str | None):
+        """The diffusion re-ranker on the collection's k-NN graph (built once, from the index's own search)."""
+        from . import retrieval
+
+        if not hasattr(retrieval, "Reranker"):
+            raise ShapeIndexError("rerank=True needs the diffusion re-ranking of template_descriptor.retrieval "
+                                  "(Reranker), which this version does not have; query without re-ranking")
+        if self._rr is None:
+            kk = min(int(retrieval.RERANK_K), len(self) - 1)
+            if kk < 1:
+                raise ShapeIndexError("re-ranking needs at least two models in the index")
+            dist, idx = self._get_searcher(search).search(self.descriptors, kk + 1)
+            keep = (idx != np.arange(len(self))[:, None]) & (idx >= 0)
+            order = np.argsort(~keep, axis=1, kind="stable")[:, :kk]  # each row's first kk others, in order
+            nb_idx, nb_dist = np.take_along_axis(idx, order, 1), np.take_along_axis(dist, order, 1)
+            if (nb_idx < 0).any():
+                raise ShapeIndexError("the search returned fewer neighbours than the re-ranking graph needs")
+            self._rr = retrieval.Reranker(kk, retrieval.RERANK_ALPHA).fit_neighbors(nb_idx, nb_dist)
+        return self._rr
+
+    def _reranked(self, q: np.ndarray, k: int, search: str | None) -> list[Hit]:
+        rr = self._reranker(search)
+        d = np.sqrt(np.einsum("ij,ij->i", self.descriptors - q, self.descriptors - q))  # to every model, exact
+        order, values = rr.query(d, top=min(k, len(self)))
+        return [Hit(self.names[j], self.paths[j], float(v), int(j)) for j, v in zip(order, values)]
 
     # ------------------------------------------------------------ files
 

@@ -177,6 +177,21 @@ def test_query_described_with_other_parameters_is_refused(built):
         idx.query(np.zeros(40))
 
 
+def test_rerank_keeps_a_copy_first_or_says_it_is_unavailable(built):
+    from template_descriptor import retrieval
+
+    idx = ShapeIndex.load(built)
+    q = transformed_copy(SAMPLE / "21.off", 1)
+    if not hasattr(retrieval, "Reranker"):
+        with pytest.raises(TemplateDescriptorError, match="re-ranking"):
+            idx.query(q, k=5, rerank=True)
+        return
+    hits = idx.query(q, k=5, rerank=True)
+    values = [h.distance for h in hits]
+    assert hits[0].name == "21" and values == sorted(values) and 0 <= values[0] and values[-1] <= 2
+    assert len({h.name for h in hits}) == 5
+
+
 def test_add_appends_and_skips_models_already_there(tmp_path, cache):
     paths = sample_paths()
     idx = ShapeIndex.build(paths[:5], cache_dir=cache, verbose=False)
