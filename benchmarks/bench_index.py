@@ -8,7 +8,7 @@
 
 Writes results/index_build.md and results/index_query.png::
 
-    nice -n 10 .venv/bin/python benchmarks/bench_index.py --data ../shared/data/watertight --workers 2 \\
+    nice -n 10 .venv/bin/python benchmarks/bench_index.py --data ../shared/data/watertight --workers 2 --rounds 2 \\
         --out results/index_build.md
 """
 
@@ -41,8 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "watertight"))
     ap.add_argument("--template", default="sphere")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--model", default="281", help="benchmark model to copy and query (default 281)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model", default="21", help="benchmark model to copy and query (default 21)")
+    ap.add_argument("--seed", type=int, default=0, help="first rotation seed tried for the copy (default 0)")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="builds of each kind, in alternating order (default 2: A B, then B A)")
     ap.add_argument("--out", default=None, help="Markdown report (default: print only)")
     args = ap.parse_args(argv)
 
@@ -56,33 +58,41 @@ def main(argv: list[str] | None = None) -> int:
     n_models = len(list(off.glob("*.off")))
     work = Path(tempfile.mkdtemp(prefix="bench-index-"))
     env = {**os.environ, "TEMPLATE_DESCRIPTOR_CACHE": str(work / "unused-cache")}
-    times, indexes = {}, {}
+    times: dict[str, list[float]] = {}
+    indexes = {}
+    identical = True
+    variants = [(f"--workers {args.workers}", ["--workers", str(args.workers)]),
+                (f"--scheduler local:{args.workers}", ["--scheduler", f"local:{args.workers}"])]
     try:
-        for label, extra in [(f"--workers {args.workers}", ["--workers", str(args.workers)]),
-                             (f"--scheduler local:{args.workers}", ["--scheduler", f"local:{args.workers}"])]:
-            out = work / label.split()[0].strip("-")
-            cache = work / f"cache-{label.split()[0].strip('-')}"
-            t, proc = run(["index", "build", str(off), "--out", str(out), "-t", args.template, "--cache", str(cache),
-                           "--no-progress", *extra], env)
-            if proc.returncode not in (0, 1):
-                raise SystemExit(f"index build {label} failed:\n{proc.stderr}")
-            times[label] = t
-            indexes[label] = ShapeIndex.load(out)
-            print(f"index build {label}: {t:.1f} s, {len(indexes[label])} models "
-                  f"({len(proc.stderr.strip().splitlines())} lines on stderr)", flush=True)
-        a, b = indexes.values()
-        identical = a.names == b.names and np.array_equal(a.descriptors, b.descriptors)
-        print(f"bit-identical: {identical}")
+        for r in range(args.rounds):
+            for label, extra in (variants if r % 2 == 0 else variants[::-1]):  # alternate the order: shared load
+                key = label.split()[0].strip("-")
+                out, cache = work / f"{key}-{r}", work / f"cache-{key}-{r}"
+                t, proc = run(["index", "build", str(off), "--out", str(out), "-t", args.template, "--cache",
+                               str(cache), "--no-progress", *extra], env)
+                if proc.returncode not in (0, 1):
+                    raise SystemExit(f"index build {label} failed:\n{proc.stderr}")
+                times.setdefault(label, []).append(t)
+                indexes[label] = ShapeIndex.load(out)
+                first = next(iter(indexes.values()))
+                identical = identical and first.names == indexes[label].names and np.array_equal(
+                    first.descriptors, indexes[label].descriptors)
+                shutil.rmtree(cache, ignore_errors=True)
+                print(f"round {r + 1}: index build {label}: {t:.1f} s, {len(indexes[label])} models", flush=True)
+        print(f"bit-identical across all builds: {identical}")
 
         M = load_mesh(off / f"{args.model}.off")
-        R = Rotation.random(random_state=np.random.default_rng(args.seed)).as_matrix()
-        V, F = decimate(M.vertices @ R.T * 1.7 + np.array([1.0, -2.0, 0.5]), M.faces, M.faces.shape[0] // 2)
-        if not is_closed_manifold(F):
-            raise SystemExit(f"the decimated copy of {args.model} is not closed; try another --seed")
+        for seed in range(args.seed, args.seed + 20):  # the first rotation whose decimated copy stays closed
+            R = Rotation.random(random_state=np.random.default_rng(seed)).as_matrix()
+            V, F = decimate(M.vertices @ R.T * 1.7 + np.array([1.0, -2.0, 0.5]), M.faces, M.faces.shape[0] // 2)
+            if is_closed_manifold(F):
+                break
+        else:
+            raise SystemExit(f"no decimated copy of {args.model} stayed closed; choose another --model")
         copy = work / f"{args.model}-copy.off"
         save_mesh(copy, Mesh(V, F))
         png = Path(args.out).with_name("index_query.png") if args.out else work / "index_query.png"
-        t, proc = run(["query", str(copy), "--index", str(work / "workers"), "--top", "5", "--json",
+        t, proc = run(["query", str(copy), "--index", str(work / f"workers-{args.rounds - 1}"), "--top", "5", "--json",
                        "--render", str(png)], env)
         if proc.returncode != 0:
             raise SystemExit(f"query failed:\n{proc.stderr}")
@@ -93,21 +103,27 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(work, ignore_errors=True)
 
     if args.out:
+        order_text = " / ".join(" then ".join(v[0] for v in (variants if r % 2 == 0 else variants[::-1]))
+                                for r in range(args.rounds))
         lines = [
             "# `index build` over the benchmark, and a query",
             "",
             f"Written by `benchmarks/bench_index.py --data {args.data} --workers {args.workers} "
-            f"--template {args.template} --model {args.model} --seed {args.seed} --out {args.out}` "
+            f"--template {args.template} --model {args.model} --seed {args.seed} --rounds {args.rounds} "
+            f"--out {args.out}` "
             f"on {os.cpu_count()} cores shared with other work (wall times include process and cluster start-up; "
             "each run from an empty cache).",
             "",
-            f"| {n_models} models, template {args.template} | wall time (s) | models indexed |",
+            f"| {n_models} models, template {args.template} | wall time per run (s) | models indexed |",
             "|---|---:|---:|",
-            *[f"| `index build {label}` | {t:.1f} | {len(indexes[label])} |" for label, t in times.items()],
+            *[f"| `index build {label}` | {', '.join(f'{x:.1f}' for x in t)} | {len(indexes[label])} |"
+              for label, t in times.items()],
             "",
-            f"Descriptors bit-identical between the two: **{identical}**.",
+            f"Runs in alternating order ({order_text}); the machine's other load varies between runs.",
             "",
-            f"Query: model {args.model} rotated at random (seed {args.seed}), scaled ×1.7, translated and decimated "
+            f"Descriptors bit-identical across all the builds: **{identical}**.",
+            "",
+            f"Query: model {args.model} rotated at random (seed {seed}), scaled ×1.7, translated and decimated "
             f"from {M.faces.shape[0]} to {F.shape[0]} faces (`query --top 5 --json --render`, {t:.1f} s "
             "with start-up):",
             "",
