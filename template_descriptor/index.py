@@ -82,6 +82,9 @@ FORMAT_VERSION = 1
 #: The FAISS configuration of an index (measured: results/search.md).
 FAISS_PARAMS = dict(method="ivf", nprobe=16)
 
+#: Re-ranking an index of several descriptor families fuses dense (n, n) matrices: up to this many models.
+RERANK_FUSED_MAX = 5_000
+
 #: Collections at least this large are searched with FAISS when it is installed and ``search="auto"``:
 #: exact single queries take more than 5 ms from about 3·10⁴ descriptors on, while IVF-Flat with 16 probes
 #: keeps recall@10 ≥ 0.99 up to 10⁶ (measured: results/search.md).
@@ -570,7 +573,8 @@ class ShapeIndex:
         rerank : bool, default False
             Re-rank by diffusion on the k-NN graph of the collection
             (:class:`template_descriptor.retrieval.Reranker`, built on first use from the index's own
-            search).  The hits' ``distance`` is then the re-ranked distance-like value in [0, 2]
+            search; with several descriptor families, on their fused distances, ``retrieval.fuse``).
+            The hits' ``distance`` is then the re-ranked distance-like value in [0, 2]
             (smaller = more similar), not a Euclidean distance.  Raises
             :class:`ShapeIndexError` where :mod:`~template_descriptor.retrieval` has no re-ranking.
         params : dict or TemplateDescriptor, optional
@@ -622,7 +626,13 @@ class ShapeIndex:
                 for dr, ir in zip(dist, idx)]
 
     def _reranker(self, search: str | None):
-        """The diffusion re-ranker on the collection's k-NN graph (built once, from the index's own search)."""
+        """The diffusion re-ranker on the collection's k-NN graph, built once.
+
+        One family: the neighbours come from the index's own (Euclidean) search.  Several families:
+        each family's distance matrix with its metric (``retrieval.METRICS``), fused with
+        query-adaptive weights (``retrieval.fuse``), then the graph of the fused matrix; this is
+        dense, so for at most :data:`RERANK_FUSED_MAX` models.
+        """
         from . import retrieval
 
         if not hasattr(retrieval, "Reranker"):
@@ -632,18 +642,36 @@ class ShapeIndex:
             kk = min(int(retrieval.RERANK_K), len(self) - 1)
             if kk < 1:
                 raise ShapeIndexError("re-ranking needs at least two models in the index")
+            slices = self.estimator.family_slices()
+            if len(slices) > 1:
+                if len(self) > RERANK_FUSED_MAX:
+                    raise ShapeIndexError(f"re-ranking fused families needs dense {len(self)}² distance matrices; "
+                                          f"it is limited to {RERANK_FUSED_MAX} models (query without rerank)")
+                mats = retrieval.family_distances({f: self.descriptors[:, sl] for f, sl in slices.items()})
+                scales = [retrieval.robust_scale(D) for D in mats.values()]
+                self._rr = (retrieval.Reranker(kk, retrieval.RERANK_ALPHA).fit(retrieval.fuse(mats)), scales)
+                return self._rr
             dist, idx = self._get_searcher(search).search(self.descriptors, kk + 1)
             keep = (idx != np.arange(len(self))[:, None]) & (idx >= 0)
             order = np.argsort(~keep, axis=1, kind="stable")[:, :kk]  # each row's first kk others, in order
             nb_idx, nb_dist = np.take_along_axis(idx, order, 1), np.take_along_axis(dist, order, 1)
             if (nb_idx < 0).any():
                 raise ShapeIndexError("the search returned fewer neighbours than the re-ranking graph needs")
-            self._rr = retrieval.Reranker(kk, retrieval.RERANK_ALPHA).fit_neighbors(nb_idx, nb_dist)
+            self._rr = (retrieval.Reranker(kk, retrieval.RERANK_ALPHA).fit_neighbors(nb_idx, nb_dist), None)
         return self._rr
 
     def _reranked(self, q: np.ndarray, k: int, search: str | None) -> list[Hit]:
-        rr = self._reranker(search)
-        d = np.sqrt(np.einsum("ij,ij->i", self.descriptors - q, self.descriptors - q))  # to every model, exact
+        from . import retrieval
+
+        rr, scales = self._reranker(search)
+        if scales is None:
+            d = np.sqrt(np.einsum("ij,ij->i", self.descriptors - q, self.descriptors - q))  # to every model, exact
+        else:
+            slices = self.estimator.family_slices()
+            blocks = {f: retrieval.distance_matrix(q[None, sl], self.descriptors[:, sl],
+                                                   metric=retrieval.METRICS.get(f, "euclidean"))
+                      for f, sl in slices.items()}
+            d = retrieval.fuse(blocks, scales=scales)[0]
         order, values = rr.query(d, top=min(k, len(self)))
         return [Hit(self.names[j], self.paths[j], float(v), int(j)) for j, v in zip(order, values)]
 

@@ -177,7 +177,7 @@ def test_query_described_with_other_parameters_is_refused(built):
         idx.query(np.zeros(40))
 
 
-def test_rerank_keeps_a_copy_first_or_says_it_is_unavailable(built):
+def test_rerank_equals_the_retrieval_reranker_or_says_it_is_unavailable(built):
     from template_descriptor import retrieval
 
     idx = ShapeIndex.load(built)
@@ -186,10 +186,30 @@ def test_rerank_keeps_a_copy_first_or_says_it_is_unavailable(built):
         with pytest.raises(TemplateDescriptorError, match="re-ranking"):
             idx.query(q, k=5, rerank=True)
         return
-    hits = idx.query(q, k=5, rerank=True)
+    hits = idx.query(q, k=8, rerank=True)
     values = [h.distance for h in hits]
-    assert hits[0].name == "21" and values == sorted(values) and 0 <= values[0] and values[-1] <= 2
-    assert len({h.name for h in hits}) == 5
+    assert values == sorted(values) and 0 <= values[0] and values[-1] <= 2 and len({h.name for h in hits}) == 8
+    # the graph built from the index's own k-NN search is the one retrieval builds from the dense matrix
+    X = idx.descriptors
+    ref = retrieval.Reranker(retrieval.RERANK_K, retrieval.RERANK_ALPHA).fit(retrieval.distance_matrix(X))
+    fv = idx.describe(q)
+    order, vals = ref.query(np.sqrt(((X - fv) ** 2).sum(axis=1)), top=8)
+    assert [h.index for h in hits] == order.tolist()
+    np.testing.assert_allclose(values, vals, rtol=0, atol=1e-9)
+
+
+def test_rerank_fuses_several_families(tmp_path, cache):
+    from template_descriptor import retrieval
+
+    if not hasattr(retrieval, "fuse"):
+        pytest.skip("no fusion in this version of retrieval")
+    paths = sample_paths()[:16]
+    idx = ShapeIndex.build(paths, families=["template", "d2"], cache_dir=cache, verbose=False)
+    assert idx.dim == 20 + 64
+    hits = idx.query(paths[5], k=4, rerank=True)
+    assert hits[0].name == paths[5].stem and [h.distance for h in hits] == sorted(h.distance for h in hits)
+    _, scales = idx._rr
+    assert len(scales) == 2 and all(s > 0 for s in scales)
 
 
 def test_add_appends_and_skips_models_already_there(tmp_path, cache):
