@@ -198,8 +198,9 @@ def table3(descriptors: dict, labels, *, k: int = RERANK_K, alpha: float = RERAN
              "combined+rerank": rerank(D["template"], k=k, alpha=alpha),
              "shape-dna+rerank": rerank(D["shape-dna"], k=k, alpha=alpha),
              "hybrid+rerank": rerank(H, k=k, alpha=alpha),
-             # all three families (not the default hybrid; shown for comparison)
-             "hybrid+d2+rerank": rerank(fuse({f: D[f] for f in (*HYBRID, "d2")}), k=k, alpha=alpha)}
+             # two families only (an earlier hybrid; shown for comparison)
+             "template+shape-dna+rerank": rerank(fuse({f: D[f] for f in ("template", "shape-dna")}), k=k,
+                                                 alpha=alpha)}
     rows = {name: _stat_row(M, labels) for name, M in dists.items()}
     W = fusion_weights({f: D[f] for f in HYBRID})
     lab = np.asarray(labels)
@@ -445,7 +446,8 @@ def _tables_md(result: dict) -> str:
     lines = [
         "# Tables 1–2 of Rustamov (2009), reproduced",
         "",
-        f"Produced by `template-descriptor benchmark --data ../shared/data/watertight --out results/` "
+        f"Produced by `make benchmark` (`template-descriptor benchmark --data ../shared/data/watertight "
+        f"--out results/ --workers 2 --tolerance 0`, then `python scripts/investigate.py --out results/`) "
         f"(version {m['version']}); every number below comes from `benchmark.json`.",
         "",
         f"**Data.** {m['models']} models in {m['classes']} classes ({m['data']}). The paper used the 400 "
@@ -494,12 +496,12 @@ def _table3_md(t3: dict) -> list[str]:
     hr, sd = rows["hybrid+rerank"], rows["shape-dna"]
     beats = all(hr[s] > sd[s] for s in STAT_NAMES)
     lines = ["### Table 3: fusion and re-ranking (issue 10)", "",
-             "combined: the six templates' descriptor (Table 2); hybrid: combined and Shape-DNA fused by "
+             "combined: the six templates' descriptor (Table 2); hybrid: combined, Shape-DNA and D2 fused by "
              "`retrieval.fuse` (each distance matrix divided by the median of its off-diagonal entries; per-query "
              "weights from how sharply the query's 10 nearest neighbours stand out in each family, no labels); "
              f"+rerank: `retrieval.rerank`, diffusion on the symmetric k-NN graph, k = {t3['k']}, α = {t3['alpha']} "
              "(the library defaults, chosen by the cross-validation below in scripts/fusion_study.py); "
-             "hybrid+d2: D2 fused as a third family, for comparison.", "",
+             "template+shape-dna+rerank: the hybrid without D2, for comparison.", "",
              "| descriptor | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
     for name, r in rows.items():
         lines.append(f"| {name} | " + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + " |")
