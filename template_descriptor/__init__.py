@@ -19,7 +19,8 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 from .errors import ClassFileError, MeshError, MeshFormatError, TemplateDescriptorError, TemplateError  # noqa: E402
-from .mesh import Mesh, load_mesh, normalize, save_mesh  # noqa: E402
+from .io import load_mesh, save_mesh  # noqa: E402
+from .mesh import Mesh, normalize  # noqa: E402
 
 __all__ = [
     "__version__",

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import TemplateDescriptorError
-from .mesh import Mesh, load_mesh, normalize, warn_if_several_pieces
+from .io import load_mesh
+from .mesh import Mesh, normalize, warn_if_several_pieces
 
 log = logging.getLogger(__name__)
 

@@ -33,7 +33,7 @@ def collect_mesh_paths(inputs: list[str]) -> list[Path]:
 
     A path that does not exist is kept, so the batch reports it as a failure.
     """
-    from .mesh import MESH_SUFFIXES
+    from .io import MESH_SUFFIXES
 
     out: list[Path] = []
     for item in inputs:

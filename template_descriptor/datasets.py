@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import ClassFileError, MeshFormatError
-from .mesh import MESH_SUFFIXES, Mesh, load_mesh
+from .io import MESH_SUFFIXES, load_mesh
+from .mesh import Mesh
 
 log = logging.getLogger(__name__)
 
@@ -354,7 +355,7 @@ class Dataset:
         Parameters
         ----------
         folder : str or path-like
-            A folder holding mesh files (suffixes :data:`~template_descriptor.mesh.MESH_SUFFIXES`),
+            A folder holding mesh files (suffixes :data:`~template_descriptor.io.MESH_SUFFIXES`),
             or, Watertight-style, a folder whose ``off/`` subfolder holds them
             (used when the folder itself holds none).
         cla : path, bool or None, default None

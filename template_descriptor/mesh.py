@@ -1,4 +1,7 @@
-"""Triangle meshes: the :class:`Mesh` type, IO through libigl, checks and normalization.
+"""Triangle meshes: the :class:`Mesh` type, validation, moments, normalization, topology, primitives.
+
+Reading and writing files is :mod:`template_descriptor.io` (``load_mesh`` and
+``save_mesh`` are also reachable from here, for older imports).
 
 The paper assumes every model S (and every template T) is normalized: the
 origin moved to the surface's centre of mass, the axes rotated by continuous
@@ -9,37 +12,23 @@ exactly over the triangles (not estimated from the vertices).
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
-import sys
 from dataclasses import dataclass
-from pathlib import Path
-
 import numpy as np
 
-from .errors import MeshError, MeshFormatError
+from .errors import MeshError
 
 log = logging.getLogger(__name__)
-
-#: File suffixes :func:`load_mesh` reads (through libigl).
-MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl")
 
 #: Meshes with more vertices or faces than this are refused before allocation.
 MAX_ELEMENTS = 20_000_000
 
-#: Mesh files larger than this (bytes) are refused before reading.
-MAX_FILE_BYTES = 4 * 1024**3
-
 __all__ = [
     "Mesh",
-    "MESH_SUFFIXES",
     "MAX_ELEMENTS",
-    "MAX_FILE_BYTES",
     "warn_if_several_pieces",
-    "load_mesh",
-    "save_mesh",
     "remove_unreferenced_vertices",
+    "geometry_sha256",
     "normalize",
     "normalization_transform",
     "SIGN_RULES",
@@ -161,162 +150,6 @@ def _validate_arrays(vertices, faces, name: str = "") -> tuple[np.ndarray, np.nd
     V.setflags(write=False)
     F.setflags(write=False)
     return V, F
-
-
-# --------------------------------------------------------------------------- IO
-
-
-def load_mesh(path: str | os.PathLike, *, drop_unreferenced: bool = True) -> Mesh:
-    """Read a triangle mesh (OFF, OBJ, PLY, STL) through libigl.
-
-    Polygon faces (e.g. OFF quads) are triangulated by libigl.
-
-    Parameters
-    ----------
-    path : str or path-like
-        The mesh file.
-    drop_unreferenced : bool, default True
-        Remove vertices that no face uses (with a warning in the log).
-
-    Returns
-    -------
-    Mesh
-        With ``name`` set to the file stem.
-
-    Raises
-    ------
-    MeshFormatError
-        If the file is missing, empty, of an unknown format, or cannot be parsed.
-    MeshError
-        If it parses but is not a valid mesh (NaN, bad indices, no faces, ...).
-    """
-    import igl
-
-    p = Path(path)
-    if not p.exists():
-        raise MeshFormatError(f"{p}: no such file")
-    if p.is_dir():
-        raise MeshFormatError(f"{p}: is a folder, not a mesh file")
-    suffix = p.suffix.lower()
-    if suffix not in MESH_SUFFIXES:
-        raise MeshFormatError(f"{p}: unknown mesh format {suffix!r}; readable formats are {', '.join(MESH_SUFFIXES)}")
-    size = p.stat().st_size
-    if size == 0:
-        raise MeshFormatError(f"{p}: the file is empty")
-    if size > MAX_FILE_BYTES:
-        raise MeshFormatError(f"{p}: {size} bytes is above the limit of {MAX_FILE_BYTES} bytes (MAX_FILE_BYTES)")
-    if suffix == ".off":
-        _check_off_header(p)
-    try:
-        with _silenced_native_output():
-            V, F = igl.read_triangle_mesh(str(p))
-    except (RuntimeError, ValueError) as exc:
-        raise MeshFormatError(f"{p}: cannot be read as {suffix[1:].upper()} (truncated or not a mesh file: {exc})") from None
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    if V.ndim != 2 or V.shape[0] == 0 or F.ndim != 2 or F.shape[0] == 0:
-        raise MeshFormatError(f"{p}: no triangles were read (empty or truncated file)")
-    if drop_unreferenced:
-        V, F, n_drop = remove_unreferenced_vertices(V, F)
-        if n_drop:
-            log.warning("%s: dropped %d unreferenced vertices", p, n_drop)
-    mesh = Mesh(V, F, name=p.stem)
-    if not (mesh.face_areas() > 0).any():
-        raise MeshError(f"{p}: every face has zero area (all triangles are degenerate); nothing to describe")
-    return mesh
-
-
-@contextlib.contextmanager
-def _silenced_native_output():
-    """Silence what libigl's C++ readers print ("Error: bad line") on the process's stdout/stderr.
-
-    Our own exception carries the message instead.  Falls back to doing
-    nothing where file descriptors cannot be duplicated.
-    """
-    try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        saved = [os.dup(1), os.dup(2)]
-    except (OSError, ValueError, AttributeError):
-        yield
-        return
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, devnull):
-            os.close(fd)
-
-
-def _check_off_header(p: Path) -> None:
-    """Validate the OFF header and counts before libigl allocates anything."""
-    with open(p, "rb") as fh:
-        head = fh.read(4096)
-    try:
-        text = head.decode("ascii")
-    except UnicodeDecodeError:
-        raise MeshFormatError(f"{p}: not an ASCII OFF file (binary or non-text content)") from None
-    tokens = []
-    for line in text.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if line:
-            tokens.extend(line.split())
-        if len(tokens) >= 4:
-            break
-    if not tokens:
-        raise MeshFormatError(f"{p}: the file holds no OFF header")
-    first = tokens[0]
-    rest = tokens[1:]
-    if first.upper() not in ("OFF", "NOFF", "COFF", "CNOFF") and not first.upper().endswith("OFF"):
-        if first.upper().startswith("OFF") and len(first) > 3:  # "OFF8 6 0" style
-            rest = [first[3:]] + rest
-        else:
-            raise MeshFormatError(f"{p}: first token must be 'OFF', got {first[:20]!r}")
-    try:
-        nv, nf = int(rest[0]), int(rest[1])
-    except (IndexError, ValueError):
-        raise MeshFormatError(f"{p}: OFF header must give vertex and face counts") from None
-    if nv < 0 or nf < 0:
-        raise MeshFormatError(f"{p}: negative counts in OFF header ({nv}, {nf})")
-    if nv > MAX_ELEMENTS or nf > MAX_ELEMENTS:
-        raise MeshFormatError(f"{p}: OFF header announces {nv} vertices / {nf} faces, above the limit of {MAX_ELEMENTS}")
-    # Each vertex line needs at least 6 bytes ("0 0 0\n"), each face at least 8.
-    if 6 * nv + 8 * nf > p.stat().st_size:
-        raise MeshFormatError(f"{p}: truncated: the header announces {nv} vertices and {nf} faces but the file is too short")
-
-
-def remove_unreferenced_vertices(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """Remove vertices no face uses, reindexing the faces.
-
-    Returns ``(V, F, n_dropped)``; with out-of-range indices nothing is
-    changed, so that validation reports them.
-    """
-    used = np.zeros(V.shape[0], dtype=bool)
-    Fc = F[(F >= 0).all(axis=1) & (F < V.shape[0]).all(axis=1)]
-    used[Fc.ravel()] = True
-    if used.all() or Fc.shape[0] != F.shape[0]:
-        return V, F, 0
-    remap = np.cumsum(used) - 1
-    return V[used], remap[F], int((~used).sum())
-
-
-def save_mesh(path: str | os.PathLike, mesh: Mesh | tuple[np.ndarray, np.ndarray]) -> Path:
-    """Write a mesh (format from the suffix) through libigl; returns the path."""
-    import igl
-
-    V, F = (mesh.vertices, mesh.faces) if isinstance(mesh, Mesh) else mesh
-    p = Path(path)
-    if p.suffix.lower() not in MESH_SUFFIXES:
-        raise MeshFormatError(f"{p}: cannot write format {p.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
-    p.parent.mkdir(parents=True, exist_ok=True)
-    ok = igl.write_triangle_mesh(str(p), np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int64))
-    if ok is False:
-        raise MeshFormatError(f"{p}: libigl could not write the mesh")
-    return p
 
 
 # ------------------------------------------------------------------- geometry
@@ -531,6 +364,37 @@ def normalize(mesh: Mesh, sign_rule: str = "third-moment") -> Mesh:
 # ----------------------------------------------------------------- topology
 
 
+def remove_unreferenced_vertices(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Remove vertices no face uses, reindexing the faces.
+
+    Returns ``(V, F, n_dropped)``; with out-of-range indices nothing is
+    changed, so that validation reports them.
+    """
+    used = np.zeros(V.shape[0], dtype=bool)
+    Fc = F[(F >= 0).all(axis=1) & (F < V.shape[0]).all(axis=1)]
+    used[Fc.ravel()] = True
+    if used.all() or Fc.shape[0] != F.shape[0]:
+        return V, F, 0
+    remap = np.cumsum(used) - 1
+    return V[used], remap[F], int((~used).sum())
+
+
+def geometry_sha256(V: np.ndarray, F: np.ndarray, *extra: bytes) -> str:
+    """Hex SHA-256 of a mesh's geometry: the float64 vertex bytes, the int64 face bytes, then ``extra``.
+
+    The one geometry hash of the package (template provenance, template fingerprints).
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(V, np.float64).tobytes())
+    h.update(np.ascontiguousarray(F, np.int64).tobytes())
+    for b in extra:
+        h.update(b)
+    return h.hexdigest()
+
+
+
 def _edges(F: np.ndarray) -> np.ndarray:
     return np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=0)
 
@@ -653,3 +517,17 @@ def sphere_mesh(n: int = 500, radius: float = 1.0) -> Mesh:
     inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
     F[inward] = F[inward][:, [0, 2, 1]]
     return Mesh(V, F, name="sphere")
+
+
+# ------------------------------------------------------- older import paths
+
+#: Names that moved to :mod:`template_descriptor.io`, still importable from here.
+_MOVED_TO_IO = ("load_mesh", "save_mesh", "MESH_SUFFIXES", "MAX_FILE_BYTES")
+
+
+def __getattr__(name: str):
+    if name in _MOVED_TO_IO:
+        from . import io
+
+        return getattr(io, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -29,7 +29,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .errors import MeshError
-from .mesh import Mesh, connected_components, face_areas
+from .mesh import Mesh, connected_components, face_areas, remove_unreferenced_vertices
 from .retrieval import METRICS  # the distance each family is compared with
 
 log = logging.getLogger(__name__)
@@ -151,11 +151,7 @@ def shape_dna(
     F = F[keep]
     if F.shape[0] == 0:
         raise MeshError(f"{label}: every face has zero area; shape-DNA needs a surface with area")
-    used = np.zeros(V.shape[0], dtype=bool)
-    used[F.ravel()] = True
-    remap = np.cumsum(used) - 1
-    V = V[used]
-    F = remap[F]
+    V, F, _ = remove_unreferenced_vertices(V, F)
     A = float(A_t[keep].sum())
     V = np.ascontiguousarray(V / np.sqrt(A))  # unit area: eigenvalues are then λ·A
     F = np.ascontiguousarray(F, dtype=np.int64)

@@ -32,7 +32,8 @@ import numpy as np
 
 from .errors import TemplateError
 from .features import distance_to_origin
-from .mesh import Mesh, load_mesh, normalize
+from .io import load_mesh
+from .mesh import Mesh, normalize
 
 log = logging.getLogger(__name__)
 

@@ -25,7 +25,8 @@ import numpy as np
 from .errors import MeshError, TemplateError
 from .features import distance_to_origin
 from .harmonics import expand, manifold_harmonics
-from .mesh import MESH_SUFFIXES, Mesh, load_mesh, normalize, require_closed_manifold
+from .io import MESH_SUFFIXES, load_mesh
+from .mesh import Mesh, geometry_sha256, normalize, require_closed_manifold
 
 log = logging.getLogger(__name__)
 
@@ -162,13 +163,7 @@ class Template:
 
     def fingerprint(self) -> str:
         """A short hash of the template's geometry and N (used in cache keys)."""
-        import hashlib
-
-        h = hashlib.sha256()
-        h.update(np.ascontiguousarray(self.vertices).tobytes())
-        h.update(np.ascontiguousarray(self.faces).tobytes())
-        h.update(str(self.n_harmonics).encode())
-        return h.hexdigest()[:16]
+        return geometry_sha256(self.vertices, self.faces, str(self.n_harmonics).encode())[:16]
 
     def __repr__(self) -> str:
         return f"<Template {self.name!r}: {self.n_vertices} vertices, N={self.n_harmonics}>"

@@ -19,7 +19,6 @@ or, from the shell, ``template-descriptor template make hand.off --name hand``.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -31,17 +30,17 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MeshError, TemplateError
-from .storage import file_sha256
+from .io import load_mesh, save_mesh
 from .mesh import (
     Mesh,
     connected_components,
-    remove_unreferenced_vertices,
     edge_manifold_report,
     face_areas,
-    load_mesh,
+    geometry_sha256,
     normalize,
-    save_mesh,
+    remove_unreferenced_vertices,
 )
+from .storage import file_sha256
 
 log = logging.getLogger(__name__)
 
@@ -164,13 +163,6 @@ def _format_rotation(terms: list[tuple[str, float]]) -> str | None:
 
 
 # ------------------------------------------------------------- provenance
-
-
-def _geometry_sha256(V: np.ndarray, F: np.ndarray) -> str:
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(V, np.float64).tobytes())
-    h.update(np.ascontiguousarray(F, np.int64).tobytes())
-    return h.hexdigest()
 
 
 def tool_versions() -> dict[str, str | None]:
@@ -465,7 +457,7 @@ def make_template(
     ----------
     mesh : Mesh or path
         The source model S (closed, edge-manifold, one component).  A path is
-        loaded with :func:`~template_descriptor.mesh.load_mesh` and its
+        loaded with :func:`~template_descriptor.io.load_mesh` and its
         SHA-256 recorded.
     vertices : int, default 500
         Target vertex count (the paper's templates have about 500).
@@ -572,7 +564,7 @@ def make_template(
         "name": name,
         "source": source_path.name if source_path else (mesh.name or None),
         "source_sha256": file_sha256(source_path) if source_path else None,
-        "source_geometry_sha256": _geometry_sha256(mesh.V, mesh.F),
+        "source_geometry_sha256": geometry_sha256(mesh.V, mesh.F),
         "source_vertices": mesh.n_vertices,
         "source_faces": mesh.n_faces,
         "source_euler_characteristic": chi,
@@ -620,7 +612,7 @@ def save_template(directory: str | os.PathLike, mesh: Mesh, info: dict | None = 
 
     Notes
     -----
-    The mesh is written with libigl (:func:`~template_descriptor.mesh.save_mesh`)
+    The mesh is written with libigl (:func:`~template_descriptor.io.save_mesh`)
     and read back to check that the stored file is still a valid template
     (its vertex count is recorded as ``achieved_vertices``).
     """

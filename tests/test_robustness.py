@@ -67,9 +67,9 @@ def test_cli_debug_shows_traceback(tmp_path):
 
 
 def test_unknown_format_and_missing_path(tmp_path):
-    (tmp_path / "m.gltf").write_text("{}")
+    (tmp_path / "m.xyz").write_text("{}")
     with pytest.raises(MeshFormatError, match="unknown mesh format"):
-        load_mesh(tmp_path / "m.gltf")
+        load_mesh(tmp_path / "m.xyz")
     with pytest.raises(MeshFormatError, match="no such file"):
         load_mesh(tmp_path / "missing.off")
 
