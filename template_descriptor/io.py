@@ -602,7 +602,7 @@ def _ply_ascii(p: Path, body: bytes, elements: list[dict], n_header: int) -> tup
 def _ply_ascii_face(p: Path, props, ts: list[str], no: int) -> list[int]:
     k = 0
     idx: list[int] | None = None
-    for name, t_count, t_item in props:
+    for name, _t_count, t_item in props:
         if k >= len(ts):
             raise MeshFormatError(f"{p}: line {no}: the face line ends early")
         if t_item is None:
@@ -654,7 +654,7 @@ def _ply_binary(p: Path, body: bytes, elements: list[dict], bo: str) -> tuple[np
 def _ply_binary_faces(p: Path, body: bytes, pos: int, n: int, props, bo: str, nv: int):
     # Fast path: every face a triangle -> one structured dtype for the whole element.
     fields = []
-    for i, (name, t_count, t_item) in enumerate(props):
+    for i, (_, t_count, t_item) in enumerate(props):
         if t_item is None:
             fields.append((f"p{i}", bo + t_count))
         else:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+
 import numpy as np
 
 from .errors import MeshError
@@ -104,7 +105,7 @@ class Mesh:
     def area(self) -> float:
         return float(self.face_areas().sum())
 
-    def copy_with(self, vertices: np.ndarray | None = None, faces: np.ndarray | None = None) -> "Mesh":
+    def copy_with(self, vertices: np.ndarray | None = None, faces: np.ndarray | None = None) -> Mesh:
         """A new mesh with some arrays replaced."""
         return Mesh(
             self.vertices if vertices is None else vertices,

@@ -93,8 +93,8 @@ def test_malformed_files_are_refused_with_the_reason(tmp_path, case):
 
 
 def test_binary_ply_index_checked_and_truncation(tmp_path):
-    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
-            "property float z\nelement face 1\nproperty list uchar uint vertex_indices\nend_header\n").encode()
+    head = (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            b"property float z\nelement face 1\nproperty list uchar uint vertex_indices\nend_header\n")
     verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], "<f4").tobytes()
     good = head + verts + struct.pack("<BIII", 3, 0, 1, 2)
     M = load_mesh(_write(tmp_path, "g.ply", good))

@@ -13,7 +13,6 @@ from template_descriptor.errors import MeshError
 from template_descriptor.io import load_mesh
 from template_descriptor.mesh import Mesh, edge_manifold_report, is_closed_manifold, sphere_mesh
 from template_descriptor.repair import (
-    LEVELS,
     RepairReport,
     closed_defects,
     repair,
