@@ -150,17 +150,25 @@ def closed_defects(F: np.ndarray) -> list[str]:
     return [f"{v} {k.replace('_', ' ')}" for k, v in edge_manifold_report(F).items() if v]
 
 
-def repair_advice(defects: list[str], level: str, mapping: str = "mean-value") -> str:
-    """Advice that fits the defects and the repair level already used."""
-    other = "mapping='shepard' or mapping='projection' (CLI: -m shepard / -m projection), which accept open meshes"
+def repair_advice(defects: list[str], level: str, mapping: str | None = "mean-value") -> str:
+    """Advice that fits the defects and the repair level already used.
+
+    With ``mapping="mean-value"`` the mappings that accept open meshes are named too; ``mapping=None``
+    (a template, which must be closed whatever the mapping) leaves them out.
+    """
     if level == "none":
-        return f"use repair='basic' or repair='full' (CLI: --repair basic|full), or {other}"
-    if level == "basic":
+        text = "use repair='basic' or repair='full' (CLI: --repair basic|full)"
+    elif level == "basic":
         holes = any("boundary" in d or "nonmanifold" in d for d in defects)
         what = "closes holes and resolves non-manifold edges" if holes else "resolves what basic cannot"
-        return f"use repair='full' (CLI: --repair full), which {what} with MeshFix, or {other}"
-    return (f"the defect remains after the full repair: fix the model in a mesh editor (close its holes, "
-            f"remove the non-manifold parts), or use {other}")
+        text = f"use repair='full' (CLI: --repair full), which {what} with MeshFix"
+    else:
+        text = ("the defect remains after the full repair: fix the model in a mesh editor (close its holes, "
+                "remove the non-manifold parts)")
+    if mapping == "mean-value":
+        text += (", or use mapping='shepard' or mapping='projection' (CLI: -m shepard / -m projection), "
+                 "which accept open meshes")
+    return text
 
 
 def require_closed(mesh: Mesh, level: str = "none", purpose: str = "mean-value interpolation") -> None:

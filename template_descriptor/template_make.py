@@ -450,6 +450,7 @@ def make_template(
     tolerance: float = DEFAULT_TOLERANCE,
     offsets: tuple[int, ...] = OFFSETS,
     aggressiveness: tuple[float, ...] = AGGRESSIVENESS,
+    repair: str = "basic",
 ) -> tuple[Mesh, dict]:
     """Make a template T from a closed model: decimate, check, normalize, then rotate.
 
@@ -477,6 +478,9 @@ def make_template(
         Target offsets (vertices) tried by the retries, in order.
     aggressiveness : tuple of float, default (7.0, 5.0, 3.0)
         fast-simplification aggressiveness values tried at each target.
+    repair : {"none", "basic", "full"}, default "basic"
+        Repair of the source before it is checked (:func:`~template_descriptor.repair.repair`); a
+        source that needs none is used as it is.  What was repaired is recorded as ``repair``.
 
     Returns
     -------
@@ -494,7 +498,8 @@ def make_template(
         (True: the stored mesh is normalized, then rotated; loaders must not
         normalize it again or the pose is lost), ``min_distance_to_origin``
         (min |v|, where f_T is small and g = f_hat / f_T is sensitive),
-        ``decimation``, ``seed``, ``tool_versions``.
+        ``decimation``, ``seed``, ``tool_versions``, and ``repair`` (the
+        :class:`~template_descriptor.repair.RepairReport` as a dict) when the source was repaired.
 
     Raises
     ------
@@ -539,13 +544,26 @@ def make_template(
     terms = parse_rotation(rotate)  # fail on a bad spec before any work
     n_min, n_max = _vertex_range(vertices, tolerance)
     label = str(source_path) if source_path else (f"mesh {mesh.name!r}" if mesh.name else "the mesh")
+    from .repair import LEVELS, repair_advice
+    from .repair import repair as repair_mesh
+
+    if repair not in LEVELS:
+        raise TemplateError(f"unknown repair level {repair!r}; choose one of {', '.join(LEVELS)}")
+    try:
+        mesh, report = repair_mesh(mesh, repair)
+    except MeshError as exc:
+        raise TemplateError(f"cannot make a template from {label}: {exc}") from None
+    if report.changed:
+        log.warning("%s: %s", label, report.summary())
 
     src_problems = template_problems(mesh.V, mesh.F, check_areas=False)
     if src_problems:
+        after = "" if repair == "none" else f" after repair {repair!r}"
+        advice = repair_advice(src_problems, repair, mapping=None)
         raise TemplateError(
-            f"cannot make a template from {label}: it is not a single closed edge-manifold surface "
-            f"({', '.join(src_problems)}); decimation keeps such defects. Repair the model first "
-            "(close holes, keep its largest component)"
+            f"cannot make a template from {label}: it is not a single closed edge-manifold surface{after} "
+            f"({', '.join(src_problems)}); decimation keeps such defects: {advice}"
+            + ("" if repair == "full" else ", or repair the model by hand (close holes, keep its largest component)")
         )
     if mesh.n_vertices < n_min:
         raise TemplateError(
@@ -586,6 +604,8 @@ def make_template(
         "seed": int(seed),
         "tool_versions": tool_versions(),
     }
+    if report.changed:
+        info["repair"] = report.to_dict()
     log.info("template %r: %d vertices from %s after %d attempt(s)", name, T.n_vertices, label, len(attempts))
     return T, info
 

@@ -181,3 +181,19 @@ def test_level_none_and_bad_arguments(ball):
     with pytest.raises(ValueError, match="weld_tolerance"):
         repair(ball, "basic", weld_tolerance=float("nan"))
     assert edge_manifold_report(ball.F)["boundary_edges"] == 0
+
+
+def test_template_make_repairs_the_source(tmp_path):
+    from template_descriptor.errors import TemplateError
+    from template_descriptor.io import save_mesh
+    from template_descriptor.template_make import make_template
+
+    S = sphere_mesh(1500)
+    T, info = make_template(S, vertices=500, name="ball")
+    assert "repair" not in info  # a clean source is used as it is and nothing is recorded
+    T2, info2 = make_template(S.copy_with(faces=S.F[:, [0, 2, 1]]), vertices=500, name="ball")
+    assert info2["repair"]["flipped_faces"] == S.n_faces and np.array_equal(T2.F, T.F)
+    T3, _ = make_template(save_mesh(tmp_path / "ball.stl", S), vertices=500)  # STL: welded on load
+    assert T3.n_vertices == T.n_vertices
+    with pytest.raises(TemplateError, match=r"after repair 'basic' \(\d+ boundary edges\).*repair='full'"):
+        make_template(S.copy_with(faces=S.F[3:]), vertices=500, name="ball")
