@@ -47,6 +47,9 @@ class BatchResult:
         Models described, but whose descriptor looks wrong (all zero or constant: a flat or degenerate model?).
     root : str
         The inputs' common folder, to which ``paths`` are relative.
+    repairs : list of str
+        For each row, what repair changed (:meth:`RepairReport.to_json
+        <template_descriptor.repair.RepairReport.to_json>`); ``""`` for a row served from the cache.
     """
 
     descriptors: np.ndarray
@@ -57,6 +60,7 @@ class BatchResult:
     paths: list[str] = field(default_factory=list)
     warnings: list[tuple[str, str]] = field(default_factory=list)
     root: str = ""
+    repairs: list[str] = field(default_factory=list)
 
     def family(self, name: str) -> np.ndarray:
         """The (n_ok, d_family) descriptors of one family."""
@@ -101,22 +105,28 @@ def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], l
     return names, paths, str(root) if files else ""
 
 
-def _compute_blocks(item, blocks) -> tuple[bool, list[np.ndarray] | str]:
-    """Load, check and normalize one model and compute its blocks: (True, blocks) or (False, reason).
+def _compute_blocks(item, blocks, repair: str = "basic") -> tuple[bool, list[np.ndarray] | str, str]:
+    """Load, repair, check and normalize one model and compute its blocks.
+
+    Returns ``(True, blocks, repair report as JSON)`` or ``(False, reason, "")``.
 
     Every exception is caught, including those of native code raised into Python (libigl's
     ``MemoryError: std::bad_alloc`` on a malformed file), so one bad model never ends a batch.
     """
     from .descriptor import describe_blocks
+    from .repair import repair_for
 
     try:
         M = item if isinstance(item, Mesh) else load_mesh(item)
+        label = M.name if isinstance(item, Mesh) else str(item)
+        M, rep = repair_for(M, repair, needs_closed=any(b.mean_value_tolerance is not None for b in blocks),
+                            label=label)
         warn_if_several_pieces(M)
-        return True, describe_blocks(normalize(M), blocks)
+        return True, describe_blocks(normalize(M), blocks), rep.to_json()
     except TemplateDescriptorError as exc:
-        return False, str(exc)
+        return False, str(exc), ""
     except Exception as exc:  # noqa: BLE001 - reported per model, with its type
-        return False, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        return False, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__, ""
 
 
 def suspicious(block: np.ndarray) -> str | None:
@@ -187,6 +197,7 @@ def describe_blocks_batch(
     desc: str = "describe",
     workers: int = 1,
     families: Sequence[str] | None = None,
+    repair: str = "basic",
 ) -> BatchResult:
     """Blocks (:func:`~template_descriptor.descriptor.describe_blocks`) of many models.
 
@@ -212,6 +223,8 @@ def describe_blocks_batch(
         bit-identical either way.
     families : sequence of str, optional
         Family names in block order, for ``BatchResult.family_columns`` (default: from the blocks).
+    repair : {"none", "basic", "full"}, default "basic"
+        Mesh repair before normalization (:func:`~template_descriptor.repair.repair_for`).
 
     Returns
     -------
@@ -236,17 +249,18 @@ def describe_blocks_batch(
             if isinstance(item, Mesh) or not Path(item).is_file():
                 continue
             for j, b in enumerate(blocks):
-                keys[i][j] = cache.key(Path(item), b.tag, b.params())
+                keys[i][j] = cache.key(Path(item), b.tag, {**b.params(), "repair": repair})
                 out[i][j] = cache.get(keys[i][j], Path(item), b.width)
     todo = {i: [j for j in range(nb) if out[i][j] is None] for i in range(n)}
     todo = {i: js for i, js in todo.items() if js}
     n_cached = n - len(todo)
     errors: dict[int, str] = {}
+    reports: dict[int, str] = {}
 
     names, rel_paths, root = model_names(items)
 
-    def store(i: int, result: tuple[bool, list[np.ndarray] | str]) -> None:
-        ok, value = result
+    def store(i: int, result: tuple[bool, list[np.ndarray] | str, str]) -> None:
+        ok, value, reports[i] = result
         if not ok:
             if on_error == "raise":
                 raise TemplateDescriptorError(f"{names[i]}: {value}")
@@ -262,7 +276,7 @@ def describe_blocks_batch(
     order = sorted(todo)
     if int(workers) == 1 or len(order) < 2:
         for i in order:
-            store(i, _compute_blocks(items[i], [blocks[j] for j in todo[i]]))
+            store(i, _compute_blocks(items[i], [blocks[j] for j in todo[i]], repair))
             bar.update()
     else:
         import multiprocessing as mp
@@ -270,13 +284,13 @@ def describe_blocks_batch(
 
         with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn"),
                                  initializer=_worker_init, initargs=(os.getpid(),)) as pool:
-            futures = [pool.submit(_compute_blocks, items[i], [blocks[j] for j in todo[i]]) for i in order]
+            futures = [pool.submit(_compute_blocks, items[i], [blocks[j] for j in todo[i]], repair) for i in order]
             for i, fut in zip(order, futures):
                 store(i, fut.result())
                 bar.update()
     bar.close()
 
-    rows, ok_names, ok_paths, failures, warnings = [], [], [], [], []
+    rows, ok_names, ok_paths, failures, warnings, ok_repairs = [], [], [], [], [], []
     for i in range(n):
         if i in errors:
             failures.append((names[i], errors[i]))
@@ -284,8 +298,10 @@ def describe_blocks_batch(
         rows.append(np.concatenate(out[i]))
         ok_names.append(names[i])
         ok_paths.append(rel_paths[i])
+        ok_repairs.append(reports.get(i, ""))
         warnings += [(names[i], w) for w in check_blocks(names[i], blocks, out[i])]
     width = sum(b.width for b in blocks)
     D = np.vstack(rows) if rows else np.zeros((0, width))
-    return BatchResult(D, ok_names, failures, n_cached, family_columns(blocks, families), ok_paths, warnings, root)
+    return BatchResult(D, ok_names, failures, n_cached, family_columns(blocks, families), ok_paths, warnings, root,
+                       ok_repairs)
 

@@ -45,7 +45,7 @@ def _cmd_make(args) -> int:
     from .template_make import make_template, save_template
 
     T, info = make_template(args.model, vertices=args.vertices, name=args.name, rotate=args.rotate,
-                             seed=args.random_state)
+                             seed=args.random_state, repair=args.repair)
     off = save_template(args.out, T, info)
     n_try = len(info["attempts"])
     print(f"wrote {off} and {off.with_suffix('.json').name}: {T.n_vertices} vertices, {T.n_faces} faces "
@@ -141,14 +141,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         description="Decimate a closed model to about --vertices vertices (fast-simplification, "
                         "checked closed/edge-manifold/connected and retried), normalize it like the models, "
                         "optionally rotate it, and write NAME.off + NAME.json.")
-    p.add_argument("model", metavar="MODEL", help="closed mesh file (.off, .obj, .ply, .stl)")
+    p.add_argument("model", metavar="MODEL", help="closed mesh file (.off, .obj, .ply, .stl, .glb, .gltf)")
     p.add_argument("--vertices", "-n", type=int, default=DEFAULT_VERTICES,
                    help=f"target vertex count; ±20%% accepted (default: {DEFAULT_VERTICES})")
     p.add_argument("--name", help="template name, the file stem (default: the model's file stem)")
     p.add_argument("--out", "-o", default=".", help="output folder (default: current folder)")
     p.add_argument("--rotate", metavar="AXIS:DEGREES",
                    help="rotation after normalization, e.g. x:90 or x:90,z:-30 (default: none)")
-    TemplateDescriptor.add_arguments(p, only=("random_state",))  # seeds the perturbed retries
+    TemplateDescriptor.add_arguments(p, only=("random_state", "repair"))  # seeds the perturbed retries; source repair
     p.set_defaults(func=_cmd_make)
 
     p = tsub.add_parser("list", help="the bundled templates: name, source, vertex count")

@@ -200,6 +200,10 @@ PARAMS: tuple[Param, ...] = (
           "Shape-DNA: weighting of λ_i·A for the Euclidean distance: index (λ_i·A / i, Reuter et al.), raw, log",
           ("--shape-dna-weighting",), ("shape-dna",), choices=SHAPE_DNA_WEIGHTINGS),
     Param("d2_bins", 64, _integer("d2_bins", 2), "D2: histogram bins", ("--d2-bins",), ("d2",), cli_type=int),
+    Param("repair", "basic", _choice("repair", ("none", "basic", "full")),
+          "mesh repair before describing: none; basic (weld, drop duplicate/degenerate/unused, orient outward: "
+          "what mean-value needs); full (also close holes, non-manifold edges, self-intersections: MeshFix)",
+          ("--repair",), (*_ALL,), choices=("none", "basic", "full")),
     Param("n_jobs", 1, _integer("n_jobs", 1),
           "worker processes, one model each (1: one model at a time, all cores in the compiled kernels)",
           ("--workers", "-j", "--n-jobs"), None, cli_type=int, metavar="N"),
@@ -222,9 +226,10 @@ def block_params(kind: str, values: dict[str, Any]) -> dict[str, Any]:
 
     They, with the block's tag, make the block's cache key.  Left out are those the kind or the tag
     already says: the mapping and family (the kind), the templates and N (the tag is the template's
-    fingerprint, of its geometry and N).
+    fingerprint, of its geometry and N), and the repair level, which prepares the model for every
+    block alike (a batch adds it to each cache key).
     """
-    implied = ("templates", "families", "mapping", "n_coefficients")
+    implied = ("templates", "families", "mapping", "n_coefficients", "repair")
     return {"kind": kind, **{p.name: values[p.name] for p in PARAMS
                              if p.applies is not None and kind in p.applies and p.name not in implied}}
 
@@ -257,6 +262,9 @@ class TemplateDescriptor:
         Shape-DNA length.
     d2_bins : int, default 64
         D2 histogram bins.
+    repair : {"none", "basic", "full"}, default "basic"
+        Mesh repair before normalization (:func:`~template_descriptor.repair.repair`); a mesh that needs
+        none is used as it is (bit-identical descriptors).  Changes are logged in one line per model.
     n_jobs : int, default 1
         Worker processes for batches (results do not depend on it).
     verbose : bool, default True
@@ -370,12 +378,20 @@ class TemplateDescriptor:
 
         if not isinstance(mesh, Mesh):
             raise TypeError(f"need a Mesh, got {type(mesh).__name__}; use load_mesh(path) or Mesh(V, F)")
+        blocks = self.blocks()
+        mesh = self.repaired(mesh, blocks)[0]
         warn_if_several_pieces(mesh)
         S = mesh if normalized else normalize(mesh)
-        blocks = self.blocks()
         out = describe_blocks(S, blocks)
         check_blocks(mesh.name or "mesh", blocks, out)
         return np.concatenate(out)
+
+    def repaired(self, mesh: Mesh, blocks: Sequence | None = None):
+        """``(mesh, RepairReport)``: the mesh repaired at this object's level, checked closed if mean-value needs it."""
+        from .repair import repair_for
+
+        blocks = self.blocks() if blocks is None else blocks
+        return repair_for(mesh, self.repair, needs_closed=any(b.mean_value_tolerance is not None for b in blocks))
 
     def describe_batch(
         self,
@@ -393,7 +409,7 @@ class TemplateDescriptor:
 
         return describe_blocks_batch(list(items), self.blocks(), cache_dir=cache_dir, progress=self.verbose,
                                      on_error=on_error, desc=desc or f"describe ({self.mapping})",
-                                     workers=self.n_jobs, families=self.families)
+                                     workers=self.n_jobs, families=self.families, repair=self.repair)
 
     def transform(self, meshes: Iterable[Mesh | str | os.PathLike]) -> np.ndarray:
         """(n, d) descriptors of meshes or mesh files; raises on the first model that fails."""

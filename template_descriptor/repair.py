@@ -48,6 +48,7 @@ __all__ = [
     "TINY_PIECE_AREA",
     "RepairReport",
     "repair",
+    "repair_for",
     "closed_defects",
     "repair_advice",
     "require_closed",
@@ -377,6 +378,28 @@ def _meshfix(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # -------------------------------------------------------------------- entry
+
+
+def repair_for(mesh: Mesh, level: str, *, needs_closed: bool, label: str | None = None) -> tuple[Mesh, RepairReport]:
+    """:func:`repair` as the pipeline uses it: log one line when something changed, then check closedness.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    level : {"none", "basic", "full"}
+    needs_closed : bool
+        The mapping needs a closed surface (mean-value): raise :class:`MeshError` naming what remains
+        and advice that fits ``level`` (see :func:`require_closed`).
+    label : str, optional
+        How the log line names the model (default: the mesh's name).
+    """
+    R, rep = repair(mesh, level)
+    if rep.changed:
+        log.warning("%s: %s", label or mesh.name or "mesh", rep.summary())
+    if needs_closed:
+        require_closed(R, level)
+    return R, rep
+
 
 
 def repair(mesh: Mesh, level: str = "basic", *, weld_tolerance: float = WELD_TOLERANCE) -> tuple[Mesh, RepairReport]:

@@ -120,7 +120,8 @@ def save_descriptors(path: str | os.PathLike, result: BatchResult, est: Template
     per family (:func:`family_key`), ``families``, ``names`` (n, unique, unicode), ``paths`` (n, relative to
     ``root``, the inputs' common folder), ``templates`` (k, unicode),
     ``mapping`` (str), ``N`` (int), ``version`` (str), ``params`` (JSON str of
-    :meth:`TemplateDescriptor.identity`), ``failed_names`` and ``failed_reasons`` (unicode, possibly empty).
+    :meth:`TemplateDescriptor.identity`), ``failed_names`` and ``failed_reasons`` (unicode, possibly empty),
+    ``repairs`` (n, JSON of each row's repair report; ``""`` for rows from the cache).
     """
     failures = result.failures or []
     families = {family_key(f): np.asarray(result.family(f), dtype=np.float64) for f in result.family_columns}
@@ -140,6 +141,7 @@ def save_descriptors(path: str | os.PathLike, result: BatchResult, est: Template
         params=np.array(json.dumps(est.identity(), sort_keys=True)),
         failed_names=np.array([f[0] for f in failures], dtype=np.str_).reshape(-1),
         failed_reasons=np.array([f[1] for f in failures], dtype=np.str_).reshape(-1),
+        repairs=np.array(result.repairs or [""] * len(result.names), dtype=np.str_).reshape(-1),
     )
 
 
@@ -154,6 +156,7 @@ def load_descriptors(path: str | os.PathLike) -> dict:
         out["N"] = int(out["N"])
     out["names"] = [str(s) for s in out.get("names", [])]
     out["paths"] = [str(s) for s in out.get("paths", [])]
+    out["repairs"] = [str(s) for s in out.get("repairs", [])]
     return out
 
 

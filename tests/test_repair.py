@@ -197,3 +197,47 @@ def test_template_make_repairs_the_source(tmp_path):
     assert T3.n_vertices == T.n_vertices
     with pytest.raises(TemplateError, match=r"after repair 'basic' \(\d+ boundary edges\).*repair='full'"):
         make_template(S.copy_with(faces=S.F[3:]), vertices=500, name="ball")
+
+
+# ------------------------------------------------------------- in the pipeline
+
+
+def test_describe_repairs_by_default_and_logs_one_line(model, caplog):
+    from template_descriptor import Template, describe
+
+    T = Template.load("sphere")
+    clean = describe(model, T)
+    inverted = model.copy_with(faces=model.F[:, [0, 2, 1]])
+    with caplog.at_level("WARNING"):
+        again = describe(inverted, T)
+    assert again.tobytes() == clean.tobytes()  # the faces are flipped back exactly
+    lines = [r.getMessage() for r in caplog.records if "repair" in r.getMessage()]
+    assert len(lines) == 1 and f"{model.n_faces} flipped faces" in lines[0]
+    F = np.array(model.F)
+    F[::7] = F[::7, [0, 2, 1]]  # some faces flipped: inconsistent edges, which mean-value cannot take
+    with pytest.raises(MeshError, match=r"not a closed.*inconsistent edges.*repair='basic'"):
+        describe(model.copy_with(faces=F), T, repair="none")
+    assert describe(model.copy_with(faces=F), T).tobytes() == clean.tobytes()
+
+
+def test_batch_records_repair_reports_in_the_npz(tmp_path, model):
+    from template_descriptor.io import save_mesh
+    from template_descriptor.params import TemplateDescriptor
+    from template_descriptor.storage import load_descriptors, save_descriptors
+
+    clean = save_mesh(tmp_path / "clean.off", model)
+    flipped = save_mesh(tmp_path / "flipped.off", model.copy_with(faces=model.F[:, [0, 2, 1]]))
+    holed = save_mesh(tmp_path / "holed.off", model.copy_with(faces=model.F[5:]))
+    est = TemplateDescriptor(verbose=False)
+    assert est.identity()["repair"] == "basic"
+    res = est.describe_batch([clean, flipped, holed])
+    assert res.names == ["clean", "flipped"] and res.descriptors[0].tobytes() == res.descriptors[1].tobytes()
+    reports = [json.loads(r) for r in res.repairs]
+    assert reports[0]["flipped_faces"] == 0 and reports[1]["flipped_faces"] == model.n_faces
+    (name, why), = res.failures
+    assert name == "holed" and "after repair 'basic'" in why and "repair='full'" in why
+    out = save_descriptors(tmp_path / "d.npz", res, est)
+    assert [json.loads(r)["flipped_faces"] for r in load_descriptors(out)["repairs"]] == [0, model.n_faces]
+    if HAVE_MESHFIX:
+        full = TemplateDescriptor(verbose=False, repair="full").describe_batch([holed])
+        assert full.names == ["holed"] and json.loads(full.repairs[0])["meshfix"]
