@@ -262,13 +262,15 @@ def _orient_consistently(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return flip, patch
 
 
-def _outward(V: np.ndarray, F: np.ndarray, patch: np.ndarray) -> np.ndarray:
-    """Per closed patch: flip it when its signed volume has the wrong sign (outward, cavities inward)."""
+def _outward(V: np.ndarray, F: np.ndarray, patch: np.ndarray, all_closed: bool = False) -> np.ndarray:
+    """Per closed patch: flip it when its signed volume has the wrong sign (outward, cavities inward).
+
+    ``all_closed``: the caller knows every patch is closed (the check is then skipped).
+    """
     labels = np.unique(patch)
     closed = []
     for lab in labels:
-        Fp = F[patch == lab]
-        if not edge_manifold_report(Fp)["boundary_edges"]:
+        if all_closed or not edge_manifold_report(F[patch == lab])["boundary_edges"]:
             closed.append(lab)
     if not closed:
         return np.zeros(F.shape[0], dtype=bool)
@@ -314,7 +316,7 @@ def _needs_basic(mesh: Mesh, weld_tolerance: float = WELD_TOLERANCE) -> bool:
     if _has_close_vertices(mesh.vertices, weld_tolerance):
         return True
     patch = connected_components(mesh.faces, mesh.n_vertices)[mesh.faces[:, 0]]
-    return bool(_outward(mesh.vertices, mesh.faces, patch).any())
+    return bool(_outward(mesh.vertices, mesh.faces, patch, all_closed=True).any())
 
 
 def _basic(V: np.ndarray, F: np.ndarray, rep: RepairReport, weld_tolerance: float) -> tuple[np.ndarray, np.ndarray]:
@@ -445,7 +447,7 @@ def repair(mesh: Mesh, level: str = "basic", *, weld_tolerance: float = WELD_TOL
     rep = RepairReport(level, mesh.n_vertices, mesh.n_faces, mesh.n_vertices, mesh.n_faces)
     needs_basic = level != "none" and _needs_basic(mesh, weld_tolerance)
     if level == "none" or (level == "basic" and not needs_basic):
-        rep.remaining = closed_defects(mesh.faces)
+        rep.remaining = closed_defects(mesh.faces) if level == "none" else []
         return mesh, rep
     V, F = np.array(mesh.vertices), np.array(mesh.faces)
     if needs_basic:
