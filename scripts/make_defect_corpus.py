@@ -282,10 +282,11 @@ def cmd_make(args) -> None:
 
 
 def clean_descriptors(data: Path, cache: Path, workers: int) -> tuple[np.ndarray, list[str]]:
-    from template_descriptor.descriptor import describe_many
+    """The mean-value sphere descriptors of the clean benchmark models (through the descriptor cache)."""
+    from template_descriptor import TemplateDescriptor
 
     paths = sorted((data / "off").glob("*.off"), key=_natural)
-    r = describe_many(paths, "sphere", cache_dir=cache, progress=False, workers=workers)
+    r = TemplateDescriptor(verbose=False, n_jobs=workers).describe_batch(paths, cache_dir=cache)
     if r.failures:
         raise SystemExit(f"clean models failed: {r.failures[:3]}")
     return r.descriptors, r.names
@@ -306,7 +307,7 @@ def _describe_case(path: Path, level: str):
     try:
         R, rep = repair(M, level)
         require_closed(R, level)
-        return "described", rep.summary(), describe(R, Template.load("sphere")), rep.to_dict()
+        return "described", rep.summary(), describe(R, Template.load("sphere"), repair="none"), rep.to_dict()
     except TemplateDescriptorError as exc:
         return "refused", str(exc), None, None
     except Exception as exc:
@@ -441,7 +442,7 @@ def _decimated_one(path: str) -> dict:
             if not rep.remaining:
                 break
         require_closed(R, level)
-        d = describe(R, Template.load("sphere"))
+        d = describe(R, Template.load("sphere"), repair="none")
         out.update(status="described", level=level, repair=rep.summary(), descriptor=d.tolist())
     except TemplateDescriptorError as exc:
         out.update(status="refused", message=str(exc))
@@ -452,6 +453,7 @@ def _decimated_one(path: str) -> dict:
 
 
 def cmd_decimated(args) -> None:
+    D, names = clean_descriptors(Path(args.data), Path(args.cache), args.workers)
     paths = sorted((Path(args.data) / "off").glob("*.off"), key=_natural)
     if args.limit:
         paths = paths[:: max(1, len(paths) // args.limit)][: args.limit]
@@ -465,7 +467,8 @@ def cmd_decimated(args) -> None:
     else:
         results = [_decimated_one(str(p)) for p in paths]
     wall = time.perf_counter() - t0
-    D, names = clean_descriptors(Path(args.data), Path(args.cache), 1)
+    Path(args.out).with_suffix(".json").write_text(json.dumps(
+        [{k: v for k, v in r.items() if k != "descriptor"} for r in results], indent=1) + "\n")
     ok = [r for r in results if r["status"] == "described"]
     hits = 0
     for r in ok:
