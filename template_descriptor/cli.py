@@ -33,6 +33,8 @@ def collect_mesh_paths(inputs: list[str]) -> list[Path]:
 
     A path that does not exist is kept, so the batch reports it as a failure.
     """
+    from collections import Counter
+
     from .io import MESH_SUFFIXES
 
     out: list[Path] = []
@@ -43,6 +45,11 @@ def collect_mesh_paths(inputs: list[str]) -> list[Path]:
                            key=natural_key)
             if not found:
                 log.warning("%s: no mesh files (%s) in this folder", p, ", ".join(MESH_SUFFIXES))
+            other = Counter(q.suffix.lower() or "(none)" for q in p.rglob("*")
+                            if q.is_file() and q.suffix.lower() not in MESH_SUFFIXES and not q.name.startswith("."))
+            if other:  # named, never skipped silently (a .gltf's .bin buffers and .mtl files are among them)
+                log.warning("%s: left out %d files that are not of a readable mesh format (%s)", p,
+                            sum(other.values()), ", ".join(f"{k} {v}" for k, v in sorted(other.items())))
             out.extend(found)
         else:
             out.append(p)

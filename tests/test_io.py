@@ -206,3 +206,15 @@ def test_old_import_path_still_works():
     from template_descriptor import mesh
 
     assert mesh.load_mesh is load_mesh and mesh.MESH_SUFFIXES is MESH_SUFFIXES
+
+
+def test_folder_files_of_other_formats_are_named_not_skipped_silently(tmp_path, caplog, model):
+    from template_descriptor.cli import collect_mesh_paths
+
+    save_mesh(tmp_path / "a.off", model)
+    (tmp_path / "b.glb").write_bytes(b"")  # a readable suffix: kept, the batch reports it if it fails
+    (tmp_path / "c.xyz").write_text("1 2 3\n")
+    with caplog.at_level("WARNING"):
+        found = collect_mesh_paths([str(tmp_path)])
+    assert [p.name for p in found] == ["a.off", "b.glb"]
+    assert "left out 1 files" in caplog.text and ".xyz 1" in caplog.text
