@@ -336,6 +336,22 @@ def _manifold3d_closes(path: Path) -> bool | None:
     return not closed_defects(np.asarray(out.tri_verts, np.int64))
 
 
+def clean_scan(data: Path) -> dict:
+    """On the clean models: how many "basic" would change (none, for bit-identical descriptors), and how many
+    have intersecting triangles (MeshFix's test), which "full" would hand to MeshFix."""
+    from template_descriptor.repair import _self_intersections, repair
+
+    changed, intersecting = [], []
+    paths = sorted((data / "off").glob("*.off"), key=_natural)
+    for p in paths:
+        M = load_mesh(p)
+        if repair(M, "basic")[0] is not M:
+            changed.append(p.stem)
+        if _self_intersections(M.V, M.F):
+            intersecting.append(p.stem)
+    return {"n": len(paths), "basic_changes": changed, "self_intersecting": intersecting}
+
+
 def cmd_measure(args) -> None:
     corpus = Path(args.corpus)
     man = json.loads((corpus / "manifest.json").read_text())
@@ -363,11 +379,12 @@ def cmd_measure(args) -> None:
         print(case["kind"], case["model"], {lv: (row[lv]["status"], row[lv]["nn_is_original"]) for lv in levels},
               flush=True)
     t_cases = time.perf_counter() - t0
-    write_defects_md(Path(args.out), man, rows, levels, t_clean, t_cases, args)
+    scan = clean_scan(Path(args.data))
+    write_defects_md(Path(args.out), man, rows, levels, t_clean, t_cases, args, scan)
     (Path(args.out).with_suffix(".json")).write_text(json.dumps(rows, indent=1, default=str) + "\n")
 
 
-def write_defects_md(out: Path, man, rows, levels, t_clean, t_cases, args) -> None:
+def write_defects_md(out: Path, man, rows, levels, t_clean, t_cases, args, scan: dict) -> None:
     lines = [
         "# Defect corpus: repair, then the mean-value sphere descriptor",
         "",
@@ -413,6 +430,10 @@ def write_defects_md(out: Path, man, rows, levels, t_clean, t_cases, args) -> No
                      f"makes {sum(m3)} closed; MeshFix (`full`) makes {mf} closed and describable.")
     lines.append(f"- crashes (an exception other than the package's own errors): {len(crashes)}; corrupt files "
                  f"described anyway: {len(wrong)}.")
+    lines.append(f"- the {scan['n']} clean models: `basic` changes {len(scan['basic_changes'])} of them "
+                 f"{scan['basic_changes'][:10] or ''}(so their descriptors are bit-identical with the default); "
+                 f"{len(scan['self_intersecting'])} have intersecting triangles (MeshFix's test), which `full` would "
+                 "hand to MeshFix -- one reason `full` is not the default.")
     lines.append(f"- time: {t_clean:.0f} s for the 400 clean descriptors (cache `{args.cache}`), "
                  f"{t_cases:.0f} s for the {len(rows)} cases × {len(levels)} levels.")
     out.parent.mkdir(parents=True, exist_ok=True)
