@@ -355,30 +355,30 @@ def clean_scan(data: Path) -> dict:
 def cmd_measure(args) -> None:
     corpus = Path(args.corpus)
     man = json.loads((corpus / "manifest.json").read_text())
-    t0 = time.perf_counter()
-    D, names = clean_descriptors(Path(args.data), Path(args.cache), args.workers)
-    t_clean = time.perf_counter() - t0
-    index = {n: i for i, n in enumerate(names)}
     levels = args.levels.split(",")
-    rows = []
+    rows, descs = [], []
     t0 = time.perf_counter()
-    for case in man["cases"]:
+    for case in man["cases"]:  # the cases first, the clean descriptors (cache) after
         row = dict(case)
         for level in levels:
             status, msg, d, rep = _describe_case(corpus / case["path"], level)
-            hit = None
-            if d is not None:
-                dist = np.linalg.norm(D - d, axis=1)
-                hit = names[int(np.argmin(dist))] == case["model"]
-                row[f"{level}_rank_dist"] = float(dist[index[case["model"]]])
-            row[level] = {"status": status, "message": msg.splitlines()[0][:300], "nn_is_original": hit,
+            descs.append((len(rows), level, d))
+            row[level] = {"status": status, "message": msg.splitlines()[0][:300], "nn_is_original": None,
                           "report": rep}
         if args.compare_manifold3d:
             row["manifold3d_closes"] = _manifold3d_closes(corpus / case["path"])
         rows.append(row)
-        print(case["kind"], case["model"], {lv: (row[lv]["status"], row[lv]["nn_is_original"]) for lv in levels},
-              flush=True)
+        print(case["kind"], case["model"], {lv: row[lv]["status"] for lv in levels}, flush=True)
     t_cases = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    D, names = clean_descriptors(Path(args.data), Path(args.cache), args.workers)
+    t_clean = time.perf_counter() - t0
+    index = {n: i for i, n in enumerate(names)}
+    for k, level, d in descs:
+        if d is not None:
+            dist = np.linalg.norm(D - d, axis=1)
+            rows[k][level]["nn_is_original"] = names[int(np.argmin(dist))] == rows[k]["model"]
+            rows[k][level]["distance_to_original"] = float(dist[index[rows[k]["model"]]])
     scan = clean_scan(Path(args.data))
     write_defects_md(Path(args.out), man, rows, levels, t_clean, t_cases, args, scan)
     (Path(args.out).with_suffix(".json")).write_text(json.dumps(rows, indent=1, default=str) + "\n")
