@@ -210,13 +210,37 @@ def _weld(V: np.ndarray, F: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndar
 
 
 def _drop_degenerate_and_duplicate(F: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Drop faces with a repeated vertex, and repeated faces (the first of each vertex set is kept).
+
+    A face repeated with the opposite orientation is a back-to-back pair that encloses nothing, as an
+    edge collapse leaves it (fast-simplification does): when every edge of the kept face then has an
+    odd number of faces (3: two of the surface and itself; 1: only itself), the kept face goes too,
+    which leaves every one of those edges with two faces or none.
+    """
     degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
     F = F[~degenerate]
     if F.shape[0] == 0:
         return F, int(degenerate.sum()), 0
-    _, first = np.unique(np.sort(F, axis=1), axis=0, return_index=True)
+    S = np.sort(F, axis=1)
+    _, first, inverse = np.unique(S, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
     keep = np.zeros(F.shape[0], dtype=bool)
     keep[first] = True
+    # orientation of each face relative to its sorted vertex set: even (+1) or odd (-1) permutation
+    even = ((F == S).all(axis=1) | (F == np.roll(S, 1, axis=1)).all(axis=1) | (F == np.roll(S, -1, axis=1)).all(axis=1))
+    orient = np.where(even, 1, -1)
+    both = np.zeros(first.shape[0], dtype=bool)
+    np.logical_or.at(both, inverse, orient != orient[first][inverse])
+    if both.any():
+        G = F[keep]
+        E = np.sort(np.concatenate([G[:, [0, 1]], G[:, [1, 2]], G[:, [2, 0]]]), axis=1)
+        n = int(F.max()) + 1
+        _, e_inv, e_cnt = np.unique(E[:, 0] * n + E[:, 1], return_inverse=True, return_counts=True)
+        per_face = e_cnt[e_inv.ravel()].reshape(3, -1).T  # faces' edge counts, in G's order
+        kept_index = np.flatnonzero(keep)
+        group_of_kept = inverse[kept_index]
+        drop = both[group_of_kept] & (per_face % 2 == 1).all(axis=1)  # then every edge count is even
+        keep[kept_index[drop]] = False
     return F[keep], int(degenerate.sum()), int((~keep).sum())
 
 

@@ -241,3 +241,18 @@ def test_batch_records_repair_reports_in_the_npz(tmp_path, model):
     if HAVE_MESHFIX:
         full = TemplateDescriptor(verbose=False, repair="full").describe_batch([holed])
         assert full.names == ["holed"] and json.loads(full.repairs[0])["meshfix"]
+
+
+def test_back_to_back_pair_left_by_an_edge_collapse_is_removed(ball):
+    """fast-simplification can leave a face and its reverse on an edge (2 non-manifold edges, 1 duplicate)."""
+    a, b = ball.F[0, :2]
+    d = ball.n_vertices
+    V = np.vstack([ball.V, (ball.V[a] + ball.V[b]) / 2 * 1.01])
+    F = np.vstack([ball.F[:10], [[a, b, d]], ball.F[10:], [[a, d, b]]])
+    assert edge_manifold_report(F)["nonmanifold_edges"] == 1
+    R, rep = repair(Mesh(V, F), "basic")
+    assert np.array_equal(R.V, ball.V) and np.array_equal(R.F, ball.F)
+    assert (rep.duplicate_faces, rep.unreferenced_vertices, rep.remaining) == (2, 1, [])
+    # a face written twice in opposite orientations on a closed surface keeps one copy (it is needed)
+    R, rep = repair(ball.copy_with(faces=np.vstack([ball.F, ball.F[:1, [0, 2, 1]]])), "basic")
+    assert rep.duplicate_faces == 1 and R.n_faces == ball.n_faces and _closed_outward(R)
