@@ -19,7 +19,6 @@ or, from the shell, ``template-descriptor template make hand.off --name hand``.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -31,17 +30,17 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MeshError, TemplateError
-from .storage import file_sha256
+from .io import load_mesh, save_mesh
 from .mesh import (
     Mesh,
     connected_components,
-    remove_unreferenced_vertices,
     edge_manifold_report,
     face_areas,
-    load_mesh,
+    geometry_sha256,
     normalize,
-    save_mesh,
+    remove_unreferenced_vertices,
 )
+from .storage import file_sha256
 
 log = logging.getLogger(__name__)
 
@@ -164,13 +163,6 @@ def _format_rotation(terms: list[tuple[str, float]]) -> str | None:
 
 
 # ------------------------------------------------------------- provenance
-
-
-def _geometry_sha256(V: np.ndarray, F: np.ndarray) -> str:
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(V, np.float64).tobytes())
-    h.update(np.ascontiguousarray(F, np.int64).tobytes())
-    return h.hexdigest()
 
 
 def tool_versions() -> dict[str, str | None]:
@@ -458,6 +450,7 @@ def make_template(
     tolerance: float = DEFAULT_TOLERANCE,
     offsets: tuple[int, ...] = OFFSETS,
     aggressiveness: tuple[float, ...] = AGGRESSIVENESS,
+    repair: str = "basic",
 ) -> tuple[Mesh, dict]:
     """Make a template T from a closed model: decimate, check, normalize, then rotate.
 
@@ -465,7 +458,7 @@ def make_template(
     ----------
     mesh : Mesh or path
         The source model S (closed, edge-manifold, one component).  A path is
-        loaded with :func:`~template_descriptor.mesh.load_mesh` and its
+        loaded with :func:`~template_descriptor.io.load_mesh` and its
         SHA-256 recorded.
     vertices : int, default 500
         Target vertex count (the paper's templates have about 500).
@@ -485,6 +478,9 @@ def make_template(
         Target offsets (vertices) tried by the retries, in order.
     aggressiveness : tuple of float, default (7.0, 5.0, 3.0)
         fast-simplification aggressiveness values tried at each target.
+    repair : {"none", "basic", "full"}, default "basic"
+        Repair of the source before it is checked (:func:`~template_descriptor.repair.repair`); a
+        source that needs none is used as it is.  What was repaired is recorded as ``repair``.
 
     Returns
     -------
@@ -502,7 +498,8 @@ def make_template(
         (True: the stored mesh is normalized, then rotated; loaders must not
         normalize it again or the pose is lost), ``min_distance_to_origin``
         (min |v|, where f_T is small and g = f_hat / f_T is sensitive),
-        ``decimation``, ``seed``, ``tool_versions``.
+        ``decimation``, ``seed``, ``tool_versions``, and ``repair`` (the
+        :class:`~template_descriptor.repair.RepairReport` as a dict) when the source was repaired.
 
     Raises
     ------
@@ -547,13 +544,26 @@ def make_template(
     terms = parse_rotation(rotate)  # fail on a bad spec before any work
     n_min, n_max = _vertex_range(vertices, tolerance)
     label = str(source_path) if source_path else (f"mesh {mesh.name!r}" if mesh.name else "the mesh")
+    from .repair import LEVELS, repair_advice
+    from .repair import repair as repair_mesh
+
+    if repair not in LEVELS:
+        raise TemplateError(f"unknown repair level {repair!r}; choose one of {', '.join(LEVELS)}")
+    try:
+        mesh, report = repair_mesh(mesh, repair)
+    except MeshError as exc:
+        raise TemplateError(f"cannot make a template from {label}: {exc}") from None
+    if report.changed:
+        log.warning("%s: %s", label, report.summary())
 
     src_problems = template_problems(mesh.V, mesh.F, check_areas=False)
     if src_problems:
+        after = "" if repair == "none" else f" after repair {repair!r}"
+        advice = repair_advice(src_problems, repair, mapping=None)
         raise TemplateError(
-            f"cannot make a template from {label}: it is not a single closed edge-manifold surface "
-            f"({', '.join(src_problems)}); decimation keeps such defects. Repair the model first "
-            "(close holes, keep its largest component)"
+            f"cannot make a template from {label}: it is not a single closed edge-manifold surface{after} "
+            f"({', '.join(src_problems)}); decimation keeps such defects: {advice}"
+            + ("" if repair == "full" else ", or repair the model by hand (close holes, keep its largest component)")
         )
     if mesh.n_vertices < n_min:
         raise TemplateError(
@@ -572,7 +582,7 @@ def make_template(
         "name": name,
         "source": source_path.name if source_path else (mesh.name or None),
         "source_sha256": file_sha256(source_path) if source_path else None,
-        "source_geometry_sha256": _geometry_sha256(mesh.V, mesh.F),
+        "source_geometry_sha256": geometry_sha256(mesh.V, mesh.F),
         "source_vertices": mesh.n_vertices,
         "source_faces": mesh.n_faces,
         "source_euler_characteristic": chi,
@@ -594,6 +604,8 @@ def make_template(
         "seed": int(seed),
         "tool_versions": tool_versions(),
     }
+    if report.changed:
+        info["repair"] = report.to_dict()
     log.info("template %r: %d vertices from %s after %d attempt(s)", name, T.n_vertices, label, len(attempts))
     return T, info
 
@@ -620,7 +632,7 @@ def save_template(directory: str | os.PathLike, mesh: Mesh, info: dict | None = 
 
     Notes
     -----
-    The mesh is written with libigl (:func:`~template_descriptor.mesh.save_mesh`)
+    The mesh is written with libigl (:func:`~template_descriptor.io.save_mesh`)
     and read back to check that the stored file is still a valid template
     (its vertex count is recorded as ``achieved_vertices``).
     """
