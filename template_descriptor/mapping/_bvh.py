@@ -26,7 +26,8 @@ Tree: the faces in Morton order split at the highest differing Morton bit
 (octree cells), leaves of at most :data:`LEAF_FACES` faces, nodes in preorder
 with ``skip`` pointers for a stackless traversal.  Node centre: the
 area-weighted centroid; radius r: largest distance to a vertex of the node.
-Leaves are always evaluated exactly (the compiled face kernel); accepted
+Leaves are expanded like any node when the criterion accepts them, and
+evaluated exactly (the compiled face kernel) otherwise; accepted
 nodes are expanded in batches of :data:`EXPANSION_BATCH`, so that the
 recurrence for T_β runs across nodes in vector lanes.
 
@@ -76,8 +77,10 @@ __all__ = ["far_field", "order_for_tolerance", "LEAF_FACES"]
 
 _JIT = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
-#: Faces per tree leaf (evaluated exactly when opened).
-LEAF_FACES = 32
+#: Faces per tree leaf (evaluated exactly when opened).  With leaves expanded
+#: when far enough, 64 ran about 10 % faster cold than 32 on model 305 at 1e-6
+#: (fewer nodes to build and carry moments for; ``docs/mapping.md``).
+LEAF_FACES = 64
 #: Expansion order and opening ratio of the coarse pass (which only needs f̄
 #: and W̃ to a few per cent; the choice is measured in ``docs/mapping.md``).
 #: COARSE_T <= T_MAX keeps the coarse pass's exact leaves a subset of the fine
@@ -664,17 +667,16 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
         i = 0
         while i < nn:
             li = leaf_of[i]
-            if li < 0:
-                zx = C[i, 0] - x0
-                zy = C[i, 1] - x1
-                zz = C[i, 2] - x2
-                if R[i] * R[i] <= t_coarse * t_coarse * (zx * zx + zy * zy + zz * zz):
-                    a, b = _expand(zx, zy, zz, nb_coarse, p1, p2, T, M1, Mf, i)
-                    N += a
-                    W += b
-                    i = skip[i]
-                else:
-                    i += 1
+            zx = C[i, 0] - x0
+            zy = C[i, 1] - x1
+            zz = C[i, 2] - x2
+            if R[i] * R[i] <= t_coarse * t_coarse * (zx * zx + zy * zy + zz * zz):
+                a, b = _expand(zx, zy, zz, nb_coarse, p1, p2, T, M1, Mf, i)
+                N += a
+                W += b
+                i = skip[i]
+            elif li < 0:
+                i += 1
             else:
                 st, a, b, v = K.range_eval(x0, x1, x2, li, rg, fvl, wv, we, wf, eps_vertex, eps_snap)
                 if st == K.SNAP:
@@ -714,19 +716,15 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
             i = 0
             while i < nn:
                 li = leaf_of[i]
+                cached = False
                 if li >= 0:
                     while ci < nc and cache_id[ci] < li:  # leaf ids increase in preorder
                         ci += 1
-                    if ci < nc and cache_id[ci] == li:
-                        a = cache_n[ci]
-                        b = cache_w[ci]
-                        ci += 1
-                    else:
-                        st, a, b, v = K.range_eval(x0, x1, x2, li, rg, fvl, wv, we, wf, eps_vertex, eps_snap)
-                        if st == K.SNAP:
-                            snapped = True
-                            val = v
-                            break
+                    cached = ci < nc and cache_id[ci] == li
+                if cached:  # exact already
+                    a = cache_n[ci]
+                    b = cache_w[ci]
+                    ci += 1
                     new_id[n2] = li
                     new_n[n2] = a
                     new_w[n2] = b
@@ -770,6 +768,20 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
                         nbat = 0
                     n_exp += 1
                     i = skip[i]
+                elif li >= 0:
+                    st, a, b, v = K.range_eval(x0, x1, x2, li, rg, fvl, wv, we, wf, eps_vertex, eps_snap)
+                    if st == K.SNAP:
+                        snapped = True
+                        val = v
+                        break
+                    new_id[n2] = li
+                    new_n[n2] = a
+                    new_w[n2] = b
+                    n2 += 1
+                    n_leaf += 1
+                    N += a
+                    W += b
+                    i = skip[i]
                 else:
                     i += 1
             if snapped:
@@ -796,6 +808,32 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
 
 
 # ------------------------------------------------------------------- driver
+
+
+@njit(cache=True, error_model="numpy")
+def _norms(M1, Mf, mult, k0, k1, k2):
+    """Per node: squared Frobenius norms (11, 1f, ff) of the moment blocks k0:k1 (order P - 1) and k1:k2
+    (order P), then the norms of ρ = 1 at both orders (the columns of :class:`Moments` ``Q``)."""
+    nn = M1.shape[0]
+    Q = np.zeros((nn, 8))
+    for i in range(nn):
+        for slot in range(2):
+            a = k0 if slot == 0 else k1
+            b = k1 if slot == 0 else k2
+            s11 = 0.0
+            s1f = 0.0
+            sff = 0.0
+            for k in range(a, b):
+                w = mult[k]
+                s11 += M1[i, k] * M1[i, k] * w
+                s1f += M1[i, k] * Mf[i, k] * w
+                sff += Mf[i, k] * Mf[i, k] * w
+            Q[i, 3 * slot] = s11
+            Q[i, 3 * slot + 1] = s1f
+            Q[i, 3 * slot + 2] = sff
+        Q[i, 6] = math.sqrt(Q[i, 0])
+        Q[i, 7] = math.sqrt(Q[i, 3])
+    return Q
 
 
 class Nodes(NamedTuple):
@@ -875,15 +913,7 @@ def _moments(prep: Prepared, tree: _Tree, f: np.ndarray, P: int) -> Moments:
     upward_pass(nodes, LEAF_FACES, tb, M1, Mf)
     # squared Frobenius norms of the order P-1 and P moment blocks: (11, 1f, ff) each,
     # then the norms (not squared) of ρ = 1 at orders P-1 and P
-    Q = np.zeros((nn, 8))
-    for slot, k in enumerate((P - 1, P)):
-        sl = slice(math.comb(k + 2, 3), math.comb(k + 3, 3))
-        w = tb.mult[sl]
-        Q[:, 3 * slot + 0] = (M1[:, sl] ** 2 * w).sum(1)
-        Q[:, 3 * slot + 1] = (M1[:, sl] * Mf[:, sl] * w).sum(1)
-        Q[:, 3 * slot + 2] = (Mf[:, sl] ** 2 * w).sum(1)
-    Q[:, 6] = np.sqrt(Q[:, 0])
-    Q[:, 7] = np.sqrt(Q[:, 3])
+    Q = _norms(M1, Mf, tb.mult, math.comb(P + 1, 3), math.comb(P + 2, 3), math.comb(P + 3, 3))
     got = Moments(M1=M1, Mf=Mf, Q=Q)
     while len(tree.moments) >= 3:
         tree.moments.pop(next(iter(tree.moments)))

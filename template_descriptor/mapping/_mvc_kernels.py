@@ -154,6 +154,70 @@ def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
 
 
 @njit(cache=True)
+def face_edges(F: np.ndarray, n: int):
+    """Distinct undirected edges (sorted, lower index first) and each face corner's opposite edge.
+
+    The result of ``np.unique`` on the keys ``min * n + max``, in O(m) (a
+    bucket per lower end point, sorted by the upper one) instead of a sort of
+    all 3m keys.  See :func:`template_descriptor.mapping._prepared.face_edges`.
+    """
+    m = F.shape[0]
+    cnt = np.zeros(n + 1, np.int64)
+    for f in range(m):
+        for i in range(3):
+            a = F[f, (i + 1) % 3]
+            b = F[f, (i + 2) % 3]
+            cnt[min(a, b) + 1] += 1
+    for v in range(n):
+        cnt[v + 1] += cnt[v]
+    fill = cnt[:n].copy()
+    hi = np.empty(3 * m, np.int64)
+    half = np.empty(3 * m, np.int64)
+    for f in range(m):
+        for i in range(3):
+            a = F[f, (i + 1) % 3]
+            b = F[f, (i + 2) % 3]
+            lo_ = min(a, b)
+            q = fill[lo_]
+            fill[lo_] = q + 1
+            hi[q] = max(a, b)
+            half[q] = 3 * f + i
+    edges = np.empty((3 * m, 2), np.int64)
+    fe = np.empty((m, 3), np.int64)
+    ne = 0
+    for v in range(n):
+        s0 = cnt[v]
+        s1 = cnt[v + 1]
+        if s1 - s0 <= 32:  # insertion sort by the upper end point (stable)
+            for q in range(s0 + 1, s1):
+                h = hi[q]
+                e = half[q]
+                r = q - 1
+                while r >= s0 and hi[r] > h:
+                    hi[r + 1] = hi[r]
+                    half[r + 1] = half[r]
+                    r -= 1
+                hi[r + 1] = h
+                half[r + 1] = e
+        else:
+            perm = np.argsort(hi[s0:s1], kind="mergesort")
+            hs = hi[s0:s1][perm]
+            es = half[s0:s1][perm]
+            hi[s0:s1] = hs
+            half[s0:s1] = es
+        last = -1
+        for q in range(s0, s1):
+            if hi[q] != last:
+                last = hi[q]
+                edges[ne, 0] = v
+                edges[ne, 1] = last
+                ne += 1
+            e = half[q]
+            fe[e // 3, e % 3] = ne - 1
+    return edges[:ne].copy(), fe
+
+
+@njit(cache=True)
 def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, edges: np.ndarray, fe: np.ndarray, n: int):
     """Range-local vertex and edge lists for the faces ``order[ptr[r]:ptr[r+1]]``.
 

@@ -89,14 +89,7 @@ def face_edges(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         ``fe[f, i]``: the edge opposite corner i of face f (between
         ``F[f, i+1]`` and ``F[f, i+2]``).
     """
-    a = F[:, [1, 2, 0]]
-    b = F[:, [2, 0, 1]]
-    key = np.minimum(a, b) * n + np.maximum(a, b)  # one int64 per undirected edge (n² < 2⁶³)
-    uniq, inv = np.unique(key.ravel(), return_inverse=True)
-    edges = np.empty((uniq.shape[0], 2), np.int64)
-    edges[:, 0] = uniq // n
-    edges[:, 1] = uniq % n
-    return edges, inv.reshape(F.shape).astype(np.int64, copy=False)
+    return K.face_edges(np.ascontiguousarray(F, dtype=np.int64), int(n))
 
 
 class Ranges(NamedTuple):
