@@ -449,8 +449,9 @@ def test_far_field_within_tolerance_on_benchmark_models(watertight):
             assert _rel(mean_value_interpolation(V, F, f, X, tolerance=tol), exact, f).max() <= 10 * tol
 
 
-def test_far_field_snaps_like_exact():
+def test_far_field_snaps_like_exact(monkeypatch):
     """Vertices and face points give the same values with or without tolerance."""
+    monkeypatch.setattr(mv, "FAR_FIELD_MIN_PAIRS", 0)  # far field below the crossover too
     V, F = _bumpy_sphere(level=4)
     f = V[:, 2] ** 2
     P, fi, bc, _ = _surface_points(V, F, 20, seed=11)
@@ -461,11 +462,27 @@ def test_far_field_snaps_like_exact():
     assert np.array_equal(mean_value_interpolation(V, F, f, X, tolerance=1e-4), exact)
 
 
+def test_small_meshes_go_exact_below_the_crossover():
+    """Below the crossover a positive tolerance computes exactly (the same bits); above it, the far field."""
+    V, F = _bumpy_sphere(level=4)
+    f = np.linalg.norm(V, axis=1)
+    X = _sphere_points(64) * 1.1
+    assert F.shape[0] * X.shape[0] < mv.FAR_FIELD_MIN_PAIRS and not mv.uses_far_field(F.shape[0], X.shape[0], 1e-4)
+    exact = mean_value_interpolation(V, F, f, X)
+    assert np.array_equal(mean_value_interpolation(V, F, f, X, tolerance=1e-4), exact)
+    X = _sphere_points(F.shape[0] // 3) * 1.1  # above the crossover: far field, within the tolerance, not exact
+    assert mv.uses_far_field(F.shape[0], X.shape[0], 1e-4)
+    exact = mean_value_interpolation(V, F, f, X)
+    far = mean_value_interpolation(V, F, f, X, tolerance=1e-4)
+    assert not np.array_equal(far, exact) and _rel(far, exact, f).max() <= 10 * 1e-4
+
+
 # ---------------------------------------------------------------- determinism
 
 
-def test_deterministic_across_runs_and_threads():
+def test_deterministic_across_runs_and_threads(monkeypatch):
     """Bit-identical results for 1 and 2 numba threads and repeated calls (exact and far-field)."""
+    monkeypatch.setattr(mv, "FAR_FIELD_MIN_PAIRS", 0)  # far field below the crossover too
     V, F = _bumpy_sphere(level=4)
     f = np.linalg.norm(V, axis=1)
     X = _sphere_points(64) * 1.1

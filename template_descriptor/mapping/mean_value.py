@@ -60,7 +60,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import MeshError
-from . import _bvh
+from . import _bvh, _compile
 from . import _mvc_kernels as K
 from ._prepared import EPS_DEGENERATE, EPS_SNAP, EPS_VERTEX, EXACT_CHUNK_FACES, exact_ranges, prepare
 from ._prepared import _cache as _cache  # the mesh cache (re-exported: tests and benchmarks clear it)
@@ -69,6 +69,9 @@ from ._prepared import scale as _scale
 __all__ = [
     "mean_value_interpolation",
     "mean_value_reference",
+    "uses_far_field",
+    "FAR_FIELD_MIN_FACES",
+    "FAR_FIELD_MIN_PAIRS",
     "EPS_VERTEX",
     "EPS_SNAP",
     "EPS_DEGENERATE",
@@ -79,6 +82,24 @@ __all__ = [
 #: Ju et al.'s ε in the reference: on the face when π - h < ε, on its plane
 #: outside it when some |s_i| <= ε.
 REF_EPS_ANGLE = 1e-12
+
+#: Crossover of the far-field mode: with ``tolerance > 0``, a mesh of fewer
+#: faces than FAR_FIELD_MIN_FACES, or fewer faces × points than
+#: FAR_FIELD_MIN_PAIRS, is computed exactly, which is then as fast or faster
+#: than building the tree and its moments (cold calls on model 305 decimated to
+#: 500-16,000 faces, 50-3,000 points: ``benchmarks/bench_mvc.py``, "Crossover"
+#: in ``results/perf.md``).  Exact values are within any tolerance.
+FAR_FIELD_MIN_FACES = 2_000
+FAR_FIELD_MIN_PAIRS = 3_000_000
+
+
+def uses_far_field(n_faces: int, n_points: int, tolerance: float) -> bool:
+    """Whether :func:`mean_value_interpolation` evaluates in far-field mode (else exactly).
+
+    True for ``tolerance > 0`` unless the mesh is below the crossover
+    (:data:`FAR_FIELD_MIN_FACES`, :data:`FAR_FIELD_MIN_PAIRS`).
+    """
+    return tolerance > 0.0 and n_faces >= FAR_FIELD_MIN_FACES and n_faces * n_points >= FAR_FIELD_MIN_PAIRS
 
 
 # --------------------------------------------------------------------- checks
@@ -172,7 +193,8 @@ def mean_value_interpolation(
     tolerance : float, default 0
         0: exact evaluation (compiled kernel).  > 0: far-field mode, each value
         within about ``tolerance`` of the exact one, relative to
-        s(x) = max(|f_hat(x)|, 1e-3 max_j |f_j|) (see Notes).
+        s(x) = max(|f_hat(x)|, 1e-3 max_j |f_j|) (see Notes); meshes below
+        the crossover (:func:`uses_far_field`) are computed exactly.
 
     Returns
     -------
@@ -220,8 +242,10 @@ def mean_value_interpolation(
     out = np.empty(points.shape[0], dtype=np.float64)
     if points.shape[0] == 0:
         return out
+    far = uses_far_field(F.shape[0], points.shape[0], tolerance)
+    _compile.announce(K.face_edges, K.exact_kernel, *((_bvh.leaf_moments, _bvh.far_kernel) if far else ()))
     prep = prepare(V, F)
-    if tolerance > 0.0:
+    if far:
         return _bvh.far_field(prep, f, points, tolerance)
     rg = exact_ranges(prep)
     K.exact_kernel(points, rg, f[rg.v_gid], EPS_VERTEX * prep.L, EPS_SNAP * prep.L, out)
