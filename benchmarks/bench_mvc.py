@@ -15,7 +15,9 @@ It prints (and with ``--out`` writes as Markdown):
   their maximum errors;
 * the exact kernel's agreement with the NumPy reference;
 * how the time grows with the model's faces (305 decimated and subdivided,
-  about 1k to 110k faces) and with the number of points.
+  about 1k to 110k faces) and with the number of points;
+* the crossover below which a positive tolerance computes exactly (cold
+  exact / cold far-field time over faces x points).
 
 Every timing is the best of a few repeats after a warm-up (compilation
 excluded); each comparison is measured in the same run.  The machine may be
@@ -332,6 +334,8 @@ def run(quick: bool = False) -> list[str]:
     # -- growth with model faces
     emit("## Time against model faces (305 decimated / subdivided, template vertices)")
     emit()
+    emit("Through `mean_value_interpolation`: rows below the crossover (next section) are computed exactly.")
+    emit()
     emit("| faces | exact (s) | exact pairs/s | far 1e-4 warm (s) | far 1e-6 warm (s) | far 1e-6 cold (s) |")
     emit("|---:|---:|---:|---:|---:|---:|")
     targets = (1000, 3000, 10000, 30000, 55644, 110000) if not quick else (1000, 10000)
@@ -352,6 +356,39 @@ def run(quick: bool = False) -> list[str]:
         }, 3 if not quick else 1)
         te, t4, t6, t6c = tr["exact"], tr["4"], tr["6"], tr["6c"]
         emit(f"| {Fr.shape[0]} | {te:.4f} | {k * Fr.shape[0] / te:.3g} | {t4:.4f} | {t6:.4f} | {t6c:.4f} |")
+    emit()
+
+    # -- crossover: where the far field starts to pay (cold calls, as in describe())
+    emit("## Crossover: cold far field against cold exact (305 decimated, Fibonacci spheres)")
+    emit()
+    emit("Exact time / far-field time at tolerance 1e-6 (far field forced, tree and moments built in the call); "
+         "above 1 the far field is faster.  `*`: computed exactly by `mean_value_interpolation` "
+         f"(fewer than FAR_FIELD_MIN_FACES = {mv.FAR_FIELD_MIN_FACES} faces or FAR_FIELD_MIN_PAIRS = "
+         f"{mv.FAR_FIELD_MIN_PAIRS:.0e} faces x points).")
+    emit()
+    cross_k = (50, 200, 500, 1500, 3000) if not quick else (200, 3000)
+    emit("| faces | " + " | ".join(f"{kk} points" for kk in cross_k) + " |")
+    emit("|---:|" + "---:|" * len(cross_k))
+    for target in (500, 1000, 2000, 4000, 8000, 16000) if not quick else (1000, 4000):
+        Vr, Fr, fr = resample(V, F, target)
+        cells = []
+        for kk in cross_k:
+            Xs = fibonacci_sphere(kk)
+
+            def far_cold(Vr=Vr, Fr=Fr, fr=fr, Xs=Xs):
+                mv._cache.clear()
+                Vc, Fc, fc, Xc, _ = mv._check_inputs(Vr, Fr, fr, Xs, 1e-6)
+                return _bvh.far_field(mv.prepare(Vc, Fc), fc, Xc, 1e-6)
+
+            def exact_cold(Vr=Vr, Fr=Fr, fr=fr, Xs=Xs):
+                mv._cache.clear()
+                return mean_value_interpolation(Vr, Fr, fr, Xs)
+
+            far_cold()
+            tc = interleaved({"exact": exact_cold, "far": far_cold}, 3 if not quick else 1)
+            mark = "" if mv.uses_far_field(Fr.shape[0], kk, 1e-6) else "*"
+            cells.append(f"{tc['exact'] / tc['far']:.2f}{mark}")
+        emit(f"| {Fr.shape[0]} | " + " | ".join(cells) + " |")
     emit()
 
     # -- growth with template vertices
