@@ -193,8 +193,9 @@ PARAMS: tuple[Param, ...] = (
     Param("samples", 20_000, _integer("samples", 1),
           "area-uniform surface samples per model for Shepard interpolation",
           ("--samples",), (_SH,), cli_type=int),
-    Param("tolerance", 0.0, _finite("tolerance", 0.0),
-          "mean-value far-field tolerance, relative; 0 = exact", ("--tolerance",), (_MV,), cli_type=float),
+    Param("tolerance", 1e-4, _finite("tolerance", 0.0),
+          "mean-value far-field tolerance, relative; 0 = exact (default 1e-4: Table 1-2 statistics unchanged, "
+          "descriptors within 3e-5 of exact; results/tolerance.md)", ("--tolerance",), (_MV,), cli_type=float),
     Param("random_state", 0, _integer("random_state", 0), "seed of every random step (Shepard samples, D2 pairs)",
           ("--random-state", "--seed"), (_SH, "d2"), cli_type=int, metavar="SEED"),
     Param("families", ("template",), _names("family", FAMILIES),
@@ -256,8 +257,9 @@ class TemplateDescriptor:
         Shepard exponent α.
     samples : int, default 20000
         Shepard's area-uniform surface samples per model.
-    tolerance : float, default 0
-        Mean-value far-field tolerance (0: exact).
+    tolerance : float, default 1e-4
+        Mean-value far-field tolerance (0: exact).  The default keeps the Table 1-2 statistics unchanged
+        and the descriptors within 3e-5 (relative, 2-norm) of exact (``results/tolerance.md``).
     random_state : int, default 0
         Seed of every random step (Shepard samples, D2 point pairs).
     families : sequence of {"template", "shape-dna", "d2"}, default ("template",)

@@ -48,7 +48,8 @@ def test_json_has_every_row_with_five_percentages(run):
         assert all(0.0 <= v <= 100.0 for v in row.values()), (table, name, row)
     ds = Dataset.sample().subset(range(LIMIT))
     assert js["meta"]["models"] == LIMIT and js["meta"]["classes"] == len(ds.classes)
-    assert js["meta"]["shepard_samples"] == SHEPARD_SAMPLES and js["meta"]["tolerance"] == 0.0
+    assert js["meta"]["shepard_samples"] == SHEPARD_SAMPLES
+    assert js["meta"]["tolerance"] == TemplateDescriptor().tolerance
     # the written file is the returned result, statistics rounded to 3 decimals
     for table, name, row in _rows(run["result"]):
         np.testing.assert_allclose([js[table][name][s] for s in STAT_NAMES], [row[s] for s in STAT_NAMES],
