@@ -143,7 +143,8 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
     dict
         ``halves`` (two lists of classes), ``grids`` (per half, statistic -> array), ``picks`` (two
         (k, α)), ``folds`` (per fold: chosen on, reported on, k, alpha, hybrid+rerank row, shape-dna
-        row), ``default`` ((k, α) by the rule above), ``criterion``.
+        row), ``default`` ((k, α) by the rule above), ``criterion``; None when a half of the classes has
+        too few models for every k of the grid (a small collection).
     """
     labels = np.asarray(labels)
     classes = list(dict.fromkeys(labels.tolist()))
@@ -153,6 +154,8 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
     idx = [np.flatnonzero(np.isin(labels, half)) for half in halves]
     grids = [rerank_grid(_sub(distances, ix), labels[ix], families) for ix in idx]
     crit = [_criterion(G, criterion) for G in grids]
+    if any(np.all(np.isnan(C)) for C in crit):  # a half has no more models than the grid's smallest k
+        return None
     picks = [np.unravel_index(np.nanargmax(C), C.shape) for C in crit]
     if picks[0] == picks[1]:
         best = picks[0]
@@ -515,6 +518,10 @@ def _table3_md(t3: dict) -> list[str]:
             nn, ft = t3["grid"]["NN"][i][j], t3["grid"]["FT"][i][j]
             cells.append("–" if nn is None or ft is None else f"{nn:.1f} / {ft:.1f}")
         lines.append(f"| {k} | " + " | ".join(cells) + " |")
+    if cv is None:
+        lines += ["", "**2-fold cross-validation over classes**: not run, a half of the classes has too few "
+                  "models for the grid's k.", ""]
+        return lines + _weights_md(t3)
     crit = " + ".join(CRITERIA[cv["criterion"]])
     lines += ["", f"**2-fold cross-validation over classes** (seed {cv['seed']}; each half a collection of its own; "
               f"(k, α) picked by the mean of {crit} on one half, reported on the other). Half 1: "
@@ -530,6 +537,11 @@ def _table3_md(t3: dict) -> list[str]:
     lines += ["", "The rule (the folds' common pick, else the larger minimum of the criterion over the halves) "
               f"gives k = {dk}, "
               f"α = {da}; this run used k = {t3['k']}, α = {t3['alpha']}.", ""]
+    return lines + _weights_md(t3)
+
+
+def _weights_md(t3: dict) -> list[str]:
+    lines: list[str] = []
     w = t3["weights"]
     lines += ["**Adaptive weights per class** (mean over the class's queries):", "",
               "| class | " + " | ".join(f"w {f}" for f in HYBRID) + " |", "|---|" + "---:|" * len(HYBRID)]

@@ -187,7 +187,7 @@ def _check_k(k, n: int, what: str = "k") -> int:
 def fusion_weights(
     distances: Mapping[str, np.ndarray] | Sequence[np.ndarray],
     *,
-    k: int = FUSION_K,
+    k: int | None = None,
     scale: str = "median",
     rule: str = "excess",
     scales: Sequence[float] | None = None,
@@ -200,7 +200,8 @@ def fusion_weights(
         One distance matrix D_f per family f over the same n models; or, with
         ``scales`` given, (m, n) blocks of distances from m new queries to the
         n models of a collection.
-    k : int, default :data:`FUSION_K` = 10
+    k : int, optional
+        Default: :data:`FUSION_K` = 10, or n − 1 in a collection of n ≤ 10 models.
         How many nearest neighbours of a query define its "neighbourhood".
     scale : {"median", "mean"}, default "median"
         :func:`robust_scale` rule used to bring the families to one unit.
@@ -239,7 +240,7 @@ def fusion_weights(
     square = scales is None
     names, mats = _stack(distances, square=square)
     n_models = mats[0].shape[1]
-    kk = _check_k(k, n_models if not square else n_models, "k")
+    kk = _check_k(min(FUSION_K, n_models - 1) if k is None else k, n_models, "k")
     if scales is None:
         scales = [robust_scale(D, scale) for D in mats]
     elif len(scales) != len(mats):
@@ -256,7 +257,7 @@ def fuse(
     distances: Mapping[str, np.ndarray] | Sequence[np.ndarray],
     weights: Sequence[float] | np.ndarray | None = None,
     *,
-    k: int = FUSION_K,
+    k: int | None = None,
     scale: str = "median",
     rule: str = "excess",
     scales: Sequence[float] | None = None,
