@@ -8,6 +8,7 @@ not depend on the number of workers: every kernel sums in a fixed order.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from collections.abc import Sequence
@@ -17,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import TemplateDescriptorError
-from .mesh import Mesh, load_mesh, normalize, warn_if_several_pieces
+from .io import load_mesh
+from .mesh import Mesh, normalize, warn_if_several_pieces
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +48,9 @@ class BatchResult:
         Models described, but whose descriptor looks wrong (all zero or constant: a flat or degenerate model?).
     root : str
         The inputs' common folder, to which ``paths`` are relative.
+    repairs : list of str
+        For each row, what repair changed (:meth:`RepairReport.to_json
+        <template_descriptor.repair.RepairReport.to_json>`); ``""`` for a row served from the cache.
     """
 
     descriptors: np.ndarray
@@ -56,6 +61,7 @@ class BatchResult:
     paths: list[str] = field(default_factory=list)
     warnings: list[tuple[str, str]] = field(default_factory=list)
     root: str = ""
+    repairs: list[str] = field(default_factory=list)
 
     def family(self, name: str) -> np.ndarray:
         """The (n_ok, d_family) descriptors of one family."""
@@ -100,22 +106,28 @@ def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], l
     return names, paths, str(root) if files else ""
 
 
-def _compute_blocks(item, blocks) -> tuple[bool, list[np.ndarray] | str]:
-    """Load, check and normalize one model and compute its blocks: (True, blocks) or (False, reason).
+def _compute_blocks(item, blocks, repair: str = "basic") -> tuple[bool, list[np.ndarray] | str, str]:
+    """Load, repair, check and normalize one model and compute its blocks.
+
+    Returns ``(True, blocks, repair report as JSON)`` or ``(False, reason, "")``.
 
     Every exception is caught, including those of native code raised into Python (libigl's
     ``MemoryError: std::bad_alloc`` on a malformed file), so one bad model never ends a batch.
     """
     from .descriptor import describe_blocks
+    from .repair import repair_for
 
     try:
         M = item if isinstance(item, Mesh) else load_mesh(item)
+        label = M.name if isinstance(item, Mesh) else str(item)
+        M, rep = repair_for(M, repair, needs_closed=any(b.mean_value_tolerance is not None for b in blocks),
+                            label=label)
         warn_if_several_pieces(M)
-        return True, describe_blocks(normalize(M), blocks)
+        return True, describe_blocks(normalize(M), blocks), rep.to_json()
     except TemplateDescriptorError as exc:
-        return False, str(exc)
+        return False, str(exc), ""
     except Exception as exc:  # noqa: BLE001 - reported per model, with its type
-        return False, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        return False, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__, ""
 
 
 def suspicious(block: np.ndarray) -> str | None:
@@ -187,6 +199,7 @@ def describe_blocks_batch(
     workers: int = 1,
     families: Sequence[str] | None = None,
     scheduler: str | None = None,
+    repair: str = "basic",
 ) -> BatchResult:
     """Blocks (:func:`~template_descriptor.descriptor.describe_blocks`) of many models.
 
@@ -215,6 +228,8 @@ def describe_blocks_batch(
     scheduler : str, optional
         ``local:N`` or a Dask scheduler address: one task per model on a Dask cluster instead of
         ``workers`` (:mod:`template_descriptor.cluster`); results are bit-identical.
+    repair : {"none", "basic", "full"}, default "basic"
+        Mesh repair before normalization (:func:`~template_descriptor.repair.repair_for`).
 
     Returns
     -------
@@ -239,17 +254,19 @@ def describe_blocks_batch(
             if isinstance(item, Mesh) or not Path(item).is_file():
                 continue
             for j, b in enumerate(blocks):
-                keys[i][j] = cache.key(Path(item), b.tag, b.params())
+                keys[i][j] = cache.key(Path(item), b.tag, {**b.params(), "repair": repair})
                 out[i][j] = cache.get(keys[i][j], Path(item), b.width)
     todo = {i: [j for j in range(nb) if out[i][j] is None] for i in range(n)}
     todo = {i: js for i, js in todo.items() if js}
     n_cached = n - len(todo)
     errors: dict[int, str] = {}
+    reports: dict[int, str] = {}
 
     names, rel_paths, root = model_names(items)
 
-    def store(i: int, result: tuple[bool, list[np.ndarray] | str]) -> None:
-        ok, value = result
+    def store(i: int, result: tuple[bool, list[np.ndarray] | str, str]) -> None:
+        ok, value, *report = result  # a task lost on a cluster gives (False, reason)
+        reports[i] = report[0] if report else ""
         if not ok:
             if on_error == "raise":
                 raise TemplateDescriptorError(f"{names[i]}: {value}")
@@ -268,13 +285,14 @@ def describe_blocks_batch(
 
         with DaskExecutor(scheduler) as ex:
             shared = ex.share(list(blocks))
-            futures = {ex.submit(_compute_blocks, items[i], shared, todo[i]): i for i in order}
+            task = functools.partial(_compute_blocks, repair=repair)
+            futures = {ex.submit(task, items[i], shared, todo[i]): i for i in order}
             for fut, result in ex.as_completed(futures):
                 store(futures[fut], result)
                 bar.update()
     elif int(workers) == 1 or len(order) < 2:
         for i in order:
-            store(i, _compute_blocks(items[i], [blocks[j] for j in todo[i]]))
+            store(i, _compute_blocks(items[i], [blocks[j] for j in todo[i]], repair))
             bar.update()
     else:
         import multiprocessing as mp
@@ -282,13 +300,13 @@ def describe_blocks_batch(
 
         with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn"),
                                  initializer=_worker_init, initargs=(os.getpid(),)) as pool:
-            futures = [pool.submit(_compute_blocks, items[i], [blocks[j] for j in todo[i]]) for i in order]
+            futures = [pool.submit(_compute_blocks, items[i], [blocks[j] for j in todo[i]], repair) for i in order]
             for i, fut in zip(order, futures):
                 store(i, fut.result())
                 bar.update()
     bar.close()
 
-    rows, ok_names, ok_paths, failures, warnings = [], [], [], [], []
+    rows, ok_names, ok_paths, failures, warnings, ok_repairs = [], [], [], [], [], []
     for i in range(n):
         if i in errors:
             failures.append((names[i], errors[i]))
@@ -296,8 +314,10 @@ def describe_blocks_batch(
         rows.append(np.concatenate(out[i]))
         ok_names.append(names[i])
         ok_paths.append(rel_paths[i])
+        ok_repairs.append(reports.get(i, ""))
         warnings += [(names[i], w) for w in check_blocks(names[i], blocks, out[i])]
     width = sum(b.width for b in blocks)
     D = np.vstack(rows) if rows else np.zeros((0, width))
-    return BatchResult(D, ok_names, failures, n_cached, family_columns(blocks, families), ok_paths, warnings, root)
+    return BatchResult(D, ok_names, failures, n_cached, family_columns(blocks, families), ok_paths, warnings, root,
+                       ok_repairs)
 

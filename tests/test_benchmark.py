@@ -42,13 +42,14 @@ def test_json_has_every_row_with_five_percentages(run):
     js = run["json"]
     assert list(js["table1"]) == list(PAPER_TABLE1)
     assert list(js["table2"]) == [*TABLE2_TEMPLATES, "combined"] == list(PAPER_TABLE2)
-    assert list(js["peers"]) == ["shape-dna", "d2"]
+    assert list(js["peers"]) == ["shape-dna", "d2", "shape-dna (raw λ·A)", "d2 (L2)"]
     for table, name, row in _rows(js):
         assert list(row) == list(STAT_NAMES), (table, name)
         assert all(0.0 <= v <= 100.0 for v in row.values()), (table, name, row)
     ds = Dataset.sample().subset(range(LIMIT))
     assert js["meta"]["models"] == LIMIT and js["meta"]["classes"] == len(ds.classes)
-    assert js["meta"]["shepard_samples"] == SHEPARD_SAMPLES and js["meta"]["tolerance"] == 0.0
+    assert js["meta"]["shepard_samples"] == SHEPARD_SAMPLES
+    assert js["meta"]["tolerance"] == TemplateDescriptor().tolerance
     # the written file is the returned result, statistics rounded to 3 decimals
     for table, name, row in _rows(run["result"]):
         np.testing.assert_allclose([js[table][name][s] for s in STAT_NAMES], [row[s] for s in STAT_NAMES],
