@@ -16,8 +16,9 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/template-descriptor demo
 
-## make test: the test suite (benchmark-data tests skip when ../shared is absent)
+## make test: lint (ruff), then the test suite and the package's doctests (benchmark-data tests skip when ../shared is absent)
 test: $(STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
 ## Commands that (re)produce committed files

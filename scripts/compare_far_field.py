@@ -20,7 +20,8 @@ def main(argv: list[str]) -> None:
     lines = ["# Far-field mean-value against exact, on the full benchmark", "",
              "Produced by `python scripts/compare_far_field.py " + " ".join(argv) + "` from the `benchmark.json` "
              "files of the runs (each from a clean cache, peers off).", "",
-             "| run | tolerance | wall time tables 1–2 (s) | peak memory (MiB) | max \\|Δ\\| over all Table 1–2 cells (points) | cell |",
+             "| run | tolerance | wall time tables 1–2 (s) | peak memory (MiB) "
+             "| max \\|Δ\\| over all Table 1–2 cells (points) | cell |",
              "|---|---:|---:|---:|---:|---|"]
     m = exact["meta"]
     lines.append(f"| results/ (exact) | 0 | {m['timings']['tables_s']:.0f} | {m['peak_rss_mib']:.0f} | – | – |")

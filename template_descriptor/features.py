@@ -9,7 +9,7 @@ interpolation schemes reproduce them exactly everywhere (paper, §2.1).
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

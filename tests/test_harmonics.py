@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import assert_harmonic_basis
 
 import template_descriptor.harmonics as harmonics
+from conftest import assert_harmonic_basis
 from template_descriptor.harmonics import expand, laplacian, manifold_harmonics, reconstruct
 from template_descriptor.mesh import Mesh, normalize, sphere_mesh
 from template_descriptor.template import Template

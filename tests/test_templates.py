@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_harmonic_basis, benchmark_model
 
+from conftest import assert_harmonic_basis, benchmark_model
 from template_descriptor import template_make as tm
 from template_descriptor.cli import main
 from template_descriptor.errors import TemplateError
