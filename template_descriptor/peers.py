@@ -24,7 +24,6 @@ its authors recommend (:data:`METRICS`, used by
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 
 import numpy as np
 
@@ -50,7 +49,7 @@ D2_PAIRS = 1024 * 1024
 WEIGHTINGS = ("index", "raw", "log")
 
 
-__all__ = ["shape_dna", "reweight_spectrum", "d2_histogram", "PEERS", "METRICS", "WEIGHTINGS",
+__all__ = ["shape_dna", "reweight_spectrum", "d2_histogram", "METRICS", "WEIGHTINGS",
            "DEGENERATE_AREA", "SHIFT", "D2_RANGE", "D2_PAIRS"]
 
 
@@ -326,9 +325,3 @@ def d2_histogram(
     h = np.bincount(idx, minlength=bins).astype(np.float64)
     return h / n_pairs
 
-
-#: Peer descriptors by name, each ``f(mesh) -> (k,)``, for the benchmark command.
-PEERS: dict[str, Callable[[Mesh], np.ndarray]] = {
-    "shape-dna": shape_dna,
-    "d2": d2_histogram,
-}
