@@ -445,10 +445,16 @@ def is_closed_manifold(F: np.ndarray) -> bool:
     return not any(edge_manifold_report(F).values())
 
 
-def require_closed_manifold(mesh: Mesh, purpose: str = "mean-value interpolation") -> None:
+#: What to do about an open or non-manifold model before mean-value interpolation.
+OPEN_MESH_ADVICE = "repair it (e.g. close holes) or use mapping='shepard' or mapping='projection', which accept it"
+
+
+def require_closed_manifold(mesh: Mesh, purpose: str = "mean-value interpolation",
+                            advice: str = OPEN_MESH_ADVICE) -> None:
     """Raise :class:`MeshError` unless the mesh is closed and edge-manifold.
 
-    The message names the defect and the mappings that accept open meshes.
+    The message names the defect, what needs it (``purpose``) and what to do (``advice``: by default,
+    the mappings that accept open meshes).
     """
     rep = edge_manifold_report(mesh.faces)
     problems = [f"{v} {k.replace('_', ' ')}" for k, v in rep.items() if v]
@@ -456,8 +462,7 @@ def require_closed_manifold(mesh: Mesh, purpose: str = "mean-value interpolation
         label = f"mesh {mesh.name!r}" if mesh.name else "mesh"
         raise MeshError(
             f"{label} is not a closed, edge-manifold, consistently oriented surface "
-            f"({', '.join(problems)}), which {purpose} needs; repair it "
-            f"(e.g. close holes) or use mapping='shepard' or mapping='projection', which accept it"
+            f"({', '.join(problems)}), which {purpose} needs; {advice}"
         )
 
 

@@ -97,7 +97,9 @@ class Template:
             raise TypeError(f"Template needs a Mesh, got {type(mesh).__name__}; use Mesh(V, F)")
         self.name = name or mesh.name or "template"
         try:
-            require_closed_manifold(mesh, purpose="a template (its Laplace–Beltrami basis)")
+            require_closed_manifold(mesh, purpose="a template (its Laplace–Beltrami basis)",
+                                    advice="make the template from a closed model (template make --repair full "
+                                           "closes holes), whatever the mapping")
         except MeshError as exc:
             raise TemplateError(f"template {self.name!r}: {exc}") from None
         n_harmonics = int(n_harmonics)

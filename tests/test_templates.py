@@ -331,3 +331,15 @@ def test_cli_template_show_text(capsys):
     assert "500 vertices" in out and "defects: none" in out
     lam = [float(x) for x in next(line for line in out.splitlines() if line.startswith("lambda")).split()[1:]]
     assert len(lam) == 4 and lam[0] == 0.0 and lam[1] == pytest.approx(2.0, rel=0.03)
+
+
+def test_open_template_advice_does_not_offer_other_mappings():
+    """A template needs a closed surface for its basis whatever the mapping: no 'use shepard' advice."""
+    from template_descriptor import Mesh, Template
+    from template_descriptor.errors import TemplateError
+    from template_descriptor.mesh import sphere_mesh
+
+    S = sphere_mesh(200)
+    with pytest.raises(TemplateError, match="boundary edges") as info:
+        Template(Mesh(S.vertices, S.faces[1:]), "open")
+    assert "shepard" not in str(info.value) and "closed model" in str(info.value)
