@@ -4,7 +4,7 @@
 Each suspect named in issue 4 is varied alone on the sphere template, all other
 choices kept, and the leave-one-out statistics are recomputed:
 
-* the benchmark (one class fewer: the Spring class is absent here);
+* the benchmark's class count (the data now has the paper's 20 classes; one class removed, as a check);
 * the statistics' definitions (ADR and tiers with the query in its own list);
 * the sign rule of the PCA normalization (third moment vs Vranić–Saupe);
 * the Shepard sample count (20,000 vs 50,000);
@@ -97,7 +97,7 @@ def main() -> None:
     T2000 = Template(normalize(sphere_mesh(2000)), "sphere-2000")
     cfgs = {
         "projection": TemplateBlock(T, "projection"),
-        "mean-value": TemplateBlock(T, "mean-value"),
+        "mean-value": TemplateBlock(T, "mean-value", tolerance=0.0),  # exact, as in make benchmark
         "shepard-2": TemplateBlock(T, "shepard", alpha=2.0),
         "shepard-2, 50,000 samples": TemplateBlock(T, "shepard", alpha=2.0, samples=50_000),
         "projection, 2,000 rays": TemplateBlock(T2000, "projection"),
@@ -136,9 +136,9 @@ def main() -> None:
     d_ray = max(abs(S["projection, 2,000 rays"][k] - S["projection"][k]) for k in STAT_NAMES)
     L += [
         "## Findings", "",
-        f"* **One class fewer.** Removing one more class from our 19 changes the mean-value statistics of the "
-        f"remaining queries by {', '.join(f'{k} {fewer[k]:+.2f}' for k in STAT_NAMES)} points on average. "
-        "The absent Spring class therefore explains well under one point of any difference.",
+        f"* **Class count.** Removing one class from the {len(set(labels))} changes the mean-value statistics of the "
+        f"remaining queries by {', '.join(f'{k} {fewer[k]:+.2f}' for k in STAT_NAMES)} points on average: "
+        "the number of distractor classes explains well under one point of any difference from the paper.",
         f"* **Definitions.** With the query kept at rank 1 of its own list (C = class size), FT, ST and ADR become "
         f"{qi['FT']:.1f}, {qi['ST']:.1f} and {qi['ADR']:.1f} (ours: {S['mean-value']['FT']:.1f}, "
         f"{S['mean-value']['ST']:.1f}, {S['mean-value']['ADR']:.1f}; paper: {PAPER_TABLE1['mean-value']['FT']:.1f}, "
