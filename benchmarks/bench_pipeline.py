@@ -132,7 +132,7 @@ def render(results_dir: Path) -> str:
     for k in labels:
         m = runs[k]["meta"]
         lines.append(f"- **{k}**: {m['models']} models, commit {m['commit']}, {m['when']}, {m['cpus']} CPUs, "
-                     f"load average {m['load']}, Python {m['python']}.")
+                     f"load average {m['load']}, numba threads {m.get('numba_threads', '?')}, Python {m['python']}.")
     lines += ["", "| stage | " + " | ".join(f"{k} median | {k} p90" for k in labels) + " |",
               "|---|" + "---:|---:|" * len(labels)]
     for s in STAGES:
@@ -178,6 +178,7 @@ def main() -> None:
         record = {
             "meta": {"models": len(paths), "commit": commit, "when": time.strftime("%Y-%m-%d %H:%M"),
                      "cpus": os.cpu_count(), "load": round(os.getloadavg()[0], 2),
+                     "numba_threads": int(__import__("numba").config.NUMBA_NUM_THREADS),
                      "python": platform.python_version()},
             "stages": {k: {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)),
                            "total": float(np.sum(v))} for k, v in per.items()},

@@ -15,6 +15,12 @@ from pathlib import Path
 STATS = ("NN", "FT", "ST", "DCG", "ADR")
 
 
+def _seconds(meta: dict) -> float:
+    """Seconds spent on descriptors (``descriptors_s``; ``tables_s`` in runs before the single pass)."""
+    t = meta["timings"]
+    return t.get("descriptors_s", t.get("tables_s", 0.0))
+
+
 def main(argv: list[str]) -> None:
     exact = json.loads(Path("results/benchmark.json").read_text())
     lines = ["# Far-field mean-value against exact, on the full benchmark", "",
@@ -24,7 +30,7 @@ def main(argv: list[str]) -> None:
              "| max \\|Δ\\| over all Table 1–2 cells (points) | cell |",
              "|---|---:|---:|---:|---:|---|"]
     m = exact["meta"]
-    lines.append(f"| results/ (exact) | 0 | {m['timings']['tables_s']:.0f} | {m['peak_rss_mib']:.0f} | – | – |")
+    lines.append(f"| results/ (exact) | 0 | {_seconds(m):.0f} | {m['peak_rss_mib']:.0f} | – | – |")
     for d in argv:
         r = json.loads((Path(d) / "benchmark.json").read_text())
         worst, where = 0.0, "–"
@@ -35,7 +41,7 @@ def main(argv: list[str]) -> None:
                     if delta > worst:
                         worst, where = delta, f"{table} {row} {s}"
         rm = r["meta"]
-        lines.append(f"| {d} | {rm['tolerance']:g} | {rm['timings']['tables_s']:.0f} | {rm['peak_rss_mib']:.0f} | "
+        lines.append(f"| {d} | {rm['tolerance']:g} | {_seconds(rm):.0f} | {rm['peak_rss_mib']:.0f} | "
                      f"{worst:.2f} | {where} |")
     lines.append("")
     Path("results/far_field.md").write_text("\n".join(lines))

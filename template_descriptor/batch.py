@@ -177,15 +177,54 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
-def _worker_init(parent: int) -> None:
-    """Each worker process computes one model at a time on one thread, and ends with its parent."""
+#: The blocks of the batch a worker process serves (sent once per worker by :func:`_worker_init`).
+_WORKER_BLOCKS: list = []
+
+
+def one_thread() -> None:
+    """Limit this process's compiled kernels, BLAS and OpenMP to one thread (a worker among several).
+
+    SciPy ships its own OpenBLAS, loaded with ``scipy.sparse.linalg``: it is imported first so
+    that the limit reaches it too (otherwise ARPACK's BLAS calls in the Shape-DNA and template
+    eigensolvers start a second, spinning thread in every worker).
+    """
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"  # libraries loaded from now on
     import numba
+    import scipy.linalg  # noqa: F401 - load every BLAS before limiting them
+    import scipy.sparse.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
-    _exit_with_parent(parent)
     numba.set_num_threads(1)
-    threadpool_limits(1)  # BLAS/OpenMP too (the eigensolvers of the peers)
+    threadpool_limits(1)  # the BLAS / OpenMP libraries already loaded
+
+
+def prepare_blocks(blocks: Sequence) -> list:
+    """The blocks with their templates' bases computed, so that sending them to workers sends the bases.
+
+    A :class:`~template_descriptor.template.Template` computes its Laplace–Beltrami basis on first
+    use and caches it on the object; a copy made before that (a pickle for a worker process or a
+    Dask worker) would compute it again, once per model.
+    """
+    for b in blocks:
+        T = getattr(b, "template", None)
+        if T is not None:
+            T.scale, T.f_T  # noqa: B018 - computes and caches the basis, its areas and f_T
+    return list(blocks)
+
+
+def _worker_init(parent: int, blocks: Sequence = ()) -> None:
+    """Each worker process computes one model at a time on one thread, and ends with its parent."""
+    global _WORKER_BLOCKS
+    _exit_with_parent(parent)
+    one_thread()
+    _WORKER_BLOCKS = list(blocks)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(name)s: %(message)s")
+
+
+def _compute_in_worker(item, which: list[int], repair: str):
+    """:func:`_compute_blocks` with the worker's blocks ``which``."""
+    return _compute_blocks(item, [_WORKER_BLOCKS[j] for j in which], repair)
 
 
 def describe_blocks_batch(
@@ -284,7 +323,7 @@ def describe_blocks_batch(
         from .cluster import DaskExecutor
 
         with DaskExecutor(scheduler) as ex:
-            shared = ex.share(list(blocks))
+            shared = ex.share(prepare_blocks(blocks))
             task = functools.partial(_compute_blocks, repair=repair)
             futures = {ex.submit(task, items[i], shared, todo[i]): i for i in order}
             for fut, result in ex.as_completed(futures):
@@ -298,9 +337,10 @@ def describe_blocks_batch(
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
+        # the blocks (templates and their bases) go to each worker once, not with every model
         with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init, initargs=(os.getpid(),)) as pool:
-            futures = [pool.submit(_compute_blocks, items[i], [blocks[j] for j in todo[i]], repair) for i in order]
+                                 initializer=_worker_init, initargs=(os.getpid(), prepare_blocks(blocks))) as pool:
+            futures = [pool.submit(_compute_in_worker, items[i], todo[i], repair) for i in order]
             for i, fut in zip(order, futures):
                 store(i, fut.result())
                 bar.update()

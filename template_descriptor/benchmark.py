@@ -291,11 +291,15 @@ def run_benchmark(
     configs = list(table1_cfg.values()) + [c for n, c in table2_cfg.items() if n != "sphere"]
     names = list(table1_cfg) + [f"mv-{n}" for n in table2_cfg if n != "sphere"]
 
+    pcfg = [PeerBlock("shape-dna", est.n_eigenvalues, seed, est.shape_dna_weighting),
+            PeerBlock("d2", est.d2_bins, seed)] if peers else []
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    res = describe_blocks_batch(ds.paths, configs, desc="tables 1-2", **batch)
-    timings["tables_s"] = time.perf_counter() - t0
-    blocks = _split(res.descriptors, configs, names)
+    # one pass over the models for every block: each file is read, repaired and normalized once
+    res = describe_blocks_batch(ds.paths, configs + pcfg, desc="descriptors", **batch)
+    timings["descriptors_s"] = time.perf_counter() - t0
+    n_table = sum(c.width for c in configs)
+    blocks = _split(res.descriptors[:, :n_table], configs, names)
     blocks["mv-sphere"] = blocks["mean-value"]
 
     rows1 = {k: _stats(blocks[k], labels) for k in table1_cfg}
@@ -313,12 +317,7 @@ def run_benchmark(
     peer_rows: dict[str, dict] = {}
     peer_desc: dict[str, np.ndarray] = {}
     if peers:
-        pcfg = [PeerBlock("shape-dna", est.n_eigenvalues, seed, est.shape_dna_weighting),
-                PeerBlock("d2", est.d2_bins, seed)]
-        t1 = time.perf_counter()
-        pres = describe_blocks_batch(ds.paths, pcfg, desc="peers", **batch)
-        timings["peers_s"] = time.perf_counter() - t1
-        peer_desc = _split(pres.descriptors, pcfg, [c.family for c in pcfg])
+        peer_desc = _split(res.descriptors[:, n_table:], pcfg, [c.family for c in pcfg])
         peer_rows = {k: _stats(v, labels, METRICS.get(k, "euclidean")) for k, v in peer_desc.items()}
         if est.shape_dna_weighting == "index":  # the comparison this project used before issue 10
             raw = peer_desc["shape-dna"] * np.arange(1, est.n_eigenvalues + 1)
@@ -484,8 +483,8 @@ def _tables_md(result: dict) -> str:
     lines += _claims(result)
     t = m["timings"]
     lines += ["## Run", "",
-              f"Wall time: tables 1–2 {t['tables_s']:.0f} s"
-              + (f", peers {t['peers_s']:.0f} s" if "peers_s" in t else "")
+              f"Wall time: descriptors of every model (tables 1–3, peers included) {t['descriptors_s']:.0f} s"
+              + (f", fusion and re-ranking {t['table3_s']:.0f} s" if "table3_s" in t else "")
               + f", total {t['total_s']:.0f} s ({m['cached_rows']} of {m['models']} models fully from the cache); "
               f"peak memory {m['peak_rss_mib']:.0f} MiB; {m['cpu_count']} CPUs; Python {m['python']}.", ""]
     notes = Path(__file__).with_name("benchmark_notes.md")

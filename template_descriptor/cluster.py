@@ -52,6 +52,8 @@ def check_scheduler(v: Any) -> str | None:
 def _task(fn: Callable, item: Any, blocks: list, which: list[int]):
     """One model on a worker, on one thread (numba's thread count is per calling thread)."""
     import numba
+    import scipy.linalg  # noqa: F401 - SciPy's own OpenBLAS is loaded with these: limit it too
+    import scipy.sparse.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     numba.set_num_threads(1)

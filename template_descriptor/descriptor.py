@@ -168,6 +168,11 @@ class TemplateBlock:
     def mean_value_tolerance(self) -> float | None:
         return self.tolerance if self.mapping == "mean-value" else None
 
+    @property
+    def shepard_samples(self) -> tuple[int, int] | None:
+        """(samples, random_state) of a Shepard block: blocks with the same pair share their samples p_i."""
+        return (int(self.samples), int(self.random_state)) if self.mapping == "shepard" else None
+
     def finish(self, f_hat: np.ndarray) -> np.ndarray:
         """The block from f̂ on the template's vertices: scale · (gᵀ R φ_i), g = f̂ / f_T."""
         return self.template.expand(f_hat / self.template.f_T)
@@ -239,8 +244,10 @@ def describe_blocks(S: Mesh, blocks: Sequence) -> list[np.ndarray]:
     """The blocks of a normalized model.
 
     Mean-value blocks with the same tolerance are evaluated in one kernel call on the stacked
-    vertices of their templates (the per-vertex set-up of the model is then shared); the others
-    go through their ``compute``.
+    vertices of their templates (the per-vertex set-up of the model is then shared); Shepard
+    blocks with the same samples and seed share one draw of the samples and one kernel pass for
+    all their exponents (Table 1's α = 1, 2, 3); each block gets the same bits as alone.  The
+    others go through their ``compute``.
 
     Parameters
     ----------
@@ -249,7 +256,8 @@ def describe_blocks(S: Mesh, blocks: Sequence) -> list[np.ndarray]:
     blocks : sequence
         :class:`TemplateBlock`, :class:`PeerBlock`, or any object with ``tag``, ``width``,
         ``params()``, ``compute(S)`` and ``mean_value_tolerance`` (None, or a tolerance together
-        with ``template`` and ``finish(f_hat)``).
+        with ``template`` and ``finish(f_hat)``); optionally ``shepard_samples`` (None, or
+        ``(samples, random_state)`` together with ``template``, ``alpha`` and ``finish``).
 
     Returns
     -------
@@ -271,6 +279,21 @@ def describe_blocks(S: Mesh, blocks: Sequence) -> list[np.ndarray]:
                 n = blocks[i].template.n_vertices
                 out[i] = blocks[i].finish(f_hat[start:start + n])
                 start += n
+    sh = [i for i, b in enumerate(blocks) if getattr(b, "shepard_samples", None) is not None]
+    for key in dict.fromkeys(blocks[i].shepard_samples for i in sh):
+        idx = [i for i in sh if blocks[i].shepard_samples == key]
+        if len(idx) == 1:
+            continue  # computed alone below
+        # one draw of samples, one pass over them for every exponent and template vertex
+        pts, _ = mp.sample_surface(S.vertices, S.faces, key[0], seed=key[1])
+        templates = list({id(blocks[i].template): blocks[i].template for i in idx}.values())
+        alphas = sorted({float(blocks[i].alpha) for i in idx})
+        f_hat = mp.shepard_interpolation(pts, get_feature("distance")(pts), np.vstack([T.vertices for T in templates]),
+                                         alpha=alphas)
+        starts = np.cumsum([0] + [T.n_vertices for T in templates])
+        for i in idx:
+            t = next(j for j, T in enumerate(templates) if T is blocks[i].template)
+            out[i] = blocks[i].finish(f_hat[alphas.index(float(blocks[i].alpha)), starts[t]:starts[t + 1]])
     for i, b in enumerate(blocks):
         if out[i] is None:
             out[i] = np.asarray(b.compute(S), dtype=np.float64)

@@ -169,7 +169,16 @@ def shape_dna(
     else:
         try:
             v0 = np.random.default_rng(0).random(n_v)  # fixed start: reproducible to the last bit
-            lam = sla.eigsh(L.tocsc(), k=k, M=M.tocsc(), sigma=SHIFT, which="LM", v0=v0, return_eigenvectors=False)
+            L, M = L.tocsc(), M.tocsc()
+            # (L - σM)⁻¹ from one sparse LU with a symmetric fill-reducing ordering: L - σM is symmetric
+            # positive definite, and on 28k vertices this factor has half the fill of SuperLU's default
+            # (COLAMD) ordering, which halves the cost of the solves the Lanczos iterations are made of.
+            lu = sla.splu((L - SHIFT * M).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                          options={"SymmetricMode": True})
+            OPinv = sla.LinearOperator((n_v, n_v), matvec=lu.solve, dtype=np.float64)
+            # ARPACK's tol stays 0 (machine precision): at 1e-10 Lanczos stopped before it had found
+            # every copy of a repeated eigenvalue (the 7-fold l = 3 of a sphere; tests/test_peers.py)
+            lam = sla.eigsh(L, k=k, M=M, sigma=SHIFT, which="LM", v0=v0, OPinv=OPinv, return_eigenvectors=False)
         except (sla.ArpackNoConvergence, sla.ArpackError, RuntimeError) as exc:
             raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
     lam = np.sort(np.asarray(lam, dtype=np.float64))
@@ -299,18 +308,17 @@ def d2_histogram(
         raise ValueError(f"n_pairs must be positive, got {n_pairs}")
     if not (np.isfinite(r_max) and r_max > 0):
         raise ValueError(f"r_max must be a positive number of mean distances, got {r_max}")
-    from .mapping.shepard import sample_surface
+    from .mapping.shepard import surface_sampler
 
     if not face_areas(V, F).sum() > 0:
         raise MeshError(f"{label}: the surface has zero area; D2 needs area to sample points on")
+    draw = surface_sampler(V, F)  # the draws of sample_surface, with its set-up done once
     rng = np.random.default_rng(seed)
     d = np.empty(n_pairs)
     chunk = 1 << 18
     for start in range(0, n_pairs, chunk):
         m = min(chunk, n_pairs - start)
-        p, _ = sample_surface(V, F, m, rng)
-        q, _ = sample_surface(V, F, m, rng)
-        d[start : start + m] = np.sqrt(((p - q) ** 2).sum(axis=1))
+        draw.pair_distances(m, rng, out=d[start : start + m])  # p: the next m samples, q: the m after
     mean = d.mean()
     if not mean > 0:
         raise MeshError(f"{label}: all sampled point pairs coincide; the surface is degenerate")

@@ -36,6 +36,9 @@ CHILD = textwrap.dedent("""
     mean_value_interpolation(V, F, f, X, tolerance=1e-6)
     S = sample_surface(V, F, 200, seed=0)
     shepard_interpolation(S[0], np.linalg.norm(S[0], axis=1), X, alpha=2.0)
+    shepard_interpolation(S[0], np.linalg.norm(S[0], axis=1), X, alpha=[1.0, 2.0, 3.0])
+    from template_descriptor.peers import d2_histogram
+    d2_histogram((V, F), n_pairs=1000)
     ray_projection(V, F, V / np.linalg.norm(V, axis=1)[:, None])
     misses = {}
     for mod in pkgutil.walk_packages(template_descriptor.__path__, "template_descriptor."):

@@ -83,6 +83,20 @@ def test_describe_blocks_groups_mean_value(model, sphere_T):
         np.testing.assert_allclose(b, c.compute(S), rtol=1e-12, atol=1e-14)
 
 
+def test_describe_blocks_shares_shepard_samples_with_the_same_bits(model, sphere_T):
+    # Table 1's three exponents, another template, and a block with other samples: one draw per (samples, seed)
+    S = normalize(model)
+    other = Template(normalize(sphere_mesh(300)), "s300", n_harmonics=6)
+    cfgs = [TemplateBlock(sphere_T, "shepard", alpha=a, samples=3000) for a in (1.0, 2.0, 3.0)]
+    cfgs += [TemplateBlock(other, "shepard", alpha=2.0, samples=3000),
+             TemplateBlock(sphere_T, "shepard", alpha=2.0, samples=3000, random_state=1),
+             TemplateBlock(sphere_T, "shepard", alpha=2.0, samples=2000)]
+    blocks = describe_blocks(S, cfgs)
+    for c, b in zip(cfgs, blocks):
+        np.testing.assert_array_equal(b, c.compute(S))
+    assert not np.array_equal(blocks[1], blocks[4])  # another seed, other samples
+
+
 def test_describe_batch_with_cache(tmp_path, sphere_T):
     from template_descriptor.datasets import Dataset
 

@@ -206,3 +206,23 @@ def test_shape_dna_weighting_is_a_parameter_of_the_descriptor():
     np.testing.assert_allclose(default.describe_one(SPHERE), raw.describe_one(SPHERE) / np.arange(1, 21), rtol=1e-12)
     with pytest.raises(ValueError, match="shape_dna_weighting"):
         TemplateDescriptor(shape_dna_weighting="sqrt")
+
+
+def test_d2_matches_its_numpy_definition():
+    # the compiled sampler and distances give the bits of the NumPy formulation of the same draws
+    from template_descriptor.mapping.shepard import sample_surface
+
+    M = normalize(FINE_SPHERE)
+    V, F = M.vertices, M.faces
+    n_pairs, bins = 300_000, 32  # two chunks of 2^18 pairs, the second partial
+    rng = np.random.default_rng(7)
+    d = []
+    for start in range(0, n_pairs, 1 << 18):
+        m = min(1 << 18, n_pairs - start)
+        p, _ = sample_surface(V, F, m, rng)
+        q, _ = sample_surface(V, F, m, rng)
+        d.append(np.sqrt(((p - q) ** 2).sum(axis=1)))
+    r = np.concatenate(d)
+    r = r / r.mean()
+    expect = np.bincount(np.minimum((r * (bins / 4.0)).astype(np.int64), bins - 1), minlength=bins) / n_pairs
+    np.testing.assert_array_equal(d2_histogram(M, bins=bins, n_pairs=n_pairs, seed=7), expect)

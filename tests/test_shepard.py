@@ -211,3 +211,63 @@ def test_sample_surface_errors():
         sample_surface(np.zeros((3, 3)), [[0, 1, 2]], 10)
     with pytest.raises(MeshError):
         sample_surface(V, F + 10, 10)
+
+
+def _numpy_samples(V, F, n, rng):
+    """The sampler's definition in NumPy (searchsorted inverse transform): the compiled one must match its bits."""
+    from template_descriptor.mesh import face_areas
+
+    areas = face_areas(V, F)
+    positive = np.flatnonzero(areas > 0)
+    cum = np.cumsum(areas[positive])
+    u = rng.random(n) * cum[-1]
+    fi = positive[np.minimum(np.searchsorted(cum, u, side="right"), positive.size - 1)]
+    r = rng.random((n, 2))
+    s = np.sqrt(r[:, 0])
+    a, b, c = (V[F[fi, j]] for j in range(3))
+    P = (1.0 - s)[:, None] * a + (s * (1.0 - r[:, 1]))[:, None] * b + (s * r[:, 1])[:, None] * c
+    return P, fi
+
+
+@pytest.mark.parametrize("areas", ["even", "skewed"])
+def test_compiled_sampler_has_the_bits_of_numpy_searchsorted(areas):
+    # faces of very unequal areas put many faces into one bucket of the lookup table, and none into others
+    rng = np.random.default_rng(5)
+    V = rng.normal(size=(300, 3))
+    F = rng.integers(0, 300, size=(900, 3))
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+    if areas == "skewed":
+        V[:150] *= 1e-4  # faces among the first 150 vertices are tiny
+        F = np.vstack([F, [[0, 0, 1]]])  # and one of zero area
+    P, fi = sample_surface(V, F, 20_000, seed=np.random.default_rng(11))
+    P0, f0 = _numpy_samples(V, F, 20_000, np.random.default_rng(11))
+    np.testing.assert_array_equal(fi, f0)
+    np.testing.assert_array_equal(P, P0)
+
+
+def test_surface_sampler_draws_continue_one_stream():
+    from template_descriptor.mapping.shepard import surface_sampler
+
+    V, F = _tetra()
+    draw = surface_sampler(V, F)
+    rng, rng0 = np.random.default_rng(2), np.random.default_rng(2)
+    for n in (1, 7, 1000):
+        P, fi = draw(n, rng)
+        P0, f0 = sample_surface(V, F, n, rng0)
+        np.testing.assert_array_equal(P, P0)
+        np.testing.assert_array_equal(fi, f0)
+
+
+def test_several_exponents_in_one_pass_give_each_exponent_s_bits():
+    S, f, P = _cloud(m=500, k=60, seed=4)
+    alphas = [1.0, 2.0, 3.0, 2.7]
+    many = shepard_interpolation(S, f, P, alpha=alphas)
+    assert many.shape == (4, 60)
+    for row, a in zip(many, alphas):
+        np.testing.assert_array_equal(row, shepard_interpolation(S, f, P, alpha=a))
+        np.testing.assert_allclose(row, _shepard_direct(S, f, P, a), rtol=1e-12)
+    assert shepard_interpolation(S, f, P[:0], alpha=alphas).shape == (4, 0)
+    with pytest.raises(ValueError, match="at least one exponent"):
+        shepard_interpolation(S, f, P, alpha=[])
+    with pytest.raises(ValueError, match="> 0"):
+        shepard_interpolation(S, f, P, alpha=[1.0, -2.0])  # each exponent checked

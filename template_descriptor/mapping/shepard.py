@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 
 import numba
 import numpy as np
@@ -31,6 +32,8 @@ log = logging.getLogger(__name__)
 __all__ = [
     "COINCIDENCE_RTOL",
     "sample_surface",
+    "surface_sampler",
+    "SurfaceSampler",
     "shepard_interpolation",
 ]
 
@@ -97,6 +100,41 @@ def sample_surface(
     ((5, 3), (5,))
     """
     n = _positive_int(n, "n")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    return surface_sampler(V, F)(n, rng)
+
+
+def surface_sampler(V: np.ndarray, F: np.ndarray):
+    """The set-up of :func:`sample_surface` done once, for many draws from one mesh.
+
+    Parameters
+    ----------
+    V : (nv, 3) array_like of float
+    F : (m, 3) array_like of int
+
+    Returns
+    -------
+    draw : SurfaceSampler
+        ``draw(n, rng) -> (points, face_index)``: exactly what
+        ``sample_surface(V, F, n, rng)`` returns (the same draws from ``rng``,
+        the same bits), without validating the mesh and summing its areas
+        again; ``draw.pair_distances(n, rng)``: the distances between the
+        next n points and the n after them (D2's pairs).
+
+    Raises
+    ------
+    MeshError
+        As :func:`sample_surface`.
+
+    Notes
+    -----
+    The face of each sample is the inverse transform of the cumulative areas,
+    ``searchsorted(cum, u, side="right")``; it is found by a compiled kernel
+    that first looks ``u`` up in a table of equal-width buckets of the total
+    area, then bisects inside the bucket's range, so random ``u`` cost O(1)
+    memory accesses rather than O(log m) cache misses.  The result is the
+    same index as NumPy's search (``tests/test_shepard.py``).
+    """
     mesh = Mesh(V, F)
     V, F = mesh.V, mesh.F
     areas = face_areas(V, F)
@@ -107,18 +145,95 @@ def sample_surface(
             "degenerate (or the area is not finite); check the mesh"
         )
     cum = np.cumsum(areas[positive])
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    u = rng.random(n) * cum[-1]
-    pick = np.minimum(np.searchsorted(cum, u, side="right"), positive.size - 1)
-    face_index = positive[pick].astype(np.int64)
-    r = rng.random((n, 2))
-    s = np.sqrt(r[:, 0])
-    b1 = s * (1.0 - r[:, 1])
-    b2 = s * r[:, 1]
-    tri = F[face_index]
-    a, b, c = V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]]
-    points = (1.0 - s)[:, None] * a + b1[:, None] * b + b2[:, None] * c
-    return points, face_index
+    total = float(cum[-1])
+    n_buckets = positive.size
+    width = total / n_buckets
+    # bucket_count[b] = number of cumulative areas <= b * width (b = 0 .. n_buckets + 2)
+    bucket_count = np.searchsorted(cum, np.arange(n_buckets + 3) * width, side="right").astype(np.int64)
+    corners = np.ascontiguousarray(np.asarray(V, dtype=np.float64)[F[positive]])  # (faces drawn from, 3, 3)
+    positive = positive.astype(np.int64)
+
+    return SurfaceSampler(corners, positive, cum, bucket_count, width)
+
+
+class SurfaceSampler:
+    """Draws of :func:`sample_surface` from one mesh, its set-up done once (made by :func:`surface_sampler`)."""
+
+    def __init__(self, corners, positive, cum, bucket_count, width):
+        self._args = (corners, positive, cum, bucket_count, width)
+        self.total_area = float(cum[-1])
+
+    def __call__(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` samples and their faces: the bits of ``sample_surface(V, F, n, rng)``."""
+        u = rng.random(n) * self.total_area
+        r = rng.random((n, 2))
+        points = np.empty((n, 3))
+        face_index = np.empty(n, dtype=np.int64)
+        _sample_kernel(*self._args, u, r, points, face_index)
+        return points, face_index
+
+    def pair_distances(self, n: int, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
+        """|p_i - q_i| for n pairs: p = the next ``self(n, rng)`` points, q the ones after.
+
+        The same draws and bits as ``np.linalg.norm`` written out,
+        ``np.sqrt(((p - q) ** 2).sum(axis=1))``, without storing the points.
+        """
+        u = np.empty(n)
+        r = np.empty((n, 2))
+        u2 = np.empty(n)
+        r2 = np.empty((n, 2))
+        for uu, rr in ((u, r), (u2, r2)):  # in the order the two calls of self(n, rng) would draw
+            rng.random(out=uu)
+            np.multiply(uu, self.total_area, out=uu)
+            rng.random(out=rr)
+        out = np.empty(n) if out is None else out
+        _pair_distance_kernel(*self._args, u, r, u2, r2, out)
+        return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _locate(cum, bucket_count, width, x):  # pragma: no cover - compiled
+    """``min(searchsorted(cum, x, side="right"), len(cum) - 1)`` through the bucket table."""
+    n_b = bucket_count.shape[0] - 3
+    b = int(x / width)
+    b = min(max(b, 1), n_b)  # rounding of x / width is off by one at most: search buckets b - 1 .. b + 1
+    lo = bucket_count[b - 1]
+    hi = bucket_count[b + 2]
+    while lo < hi:  # first cum[j] > x in [lo, hi)
+        mid = (lo + hi) >> 1
+        if cum[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return min(lo, cum.shape[0] - 1)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _coordinate(corners, j, r0, r1, k):  # pragma: no cover - compiled
+    """Coordinate k of the point (1 - √r0, √r0 (1 - r1), √r0 r1) on drawable face j."""
+    s = math.sqrt(r0)
+    return (1.0 - s) * corners[j, 0, k] + s * (1.0 - r1) * corners[j, 1, k] + s * r1 * corners[j, 2, k]
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample_kernel(corners, positive, cum, bucket_count, width, u, r, points, face_index):  # pragma: no cover
+    for i in range(u.shape[0]):
+        j = _locate(cum, bucket_count, width, u[i])
+        face_index[i] = positive[j]
+        for k in range(3):
+            points[i, k] = _coordinate(corners, j, r[i, 0], r[i, 1], k)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pair_distance_kernel(corners, positive, cum, bucket_count, width, u, r, u2, r2, out):  # pragma: no cover
+    for i in range(u.shape[0]):
+        j = _locate(cum, bucket_count, width, u[i])
+        j2 = _locate(cum, bucket_count, width, u2[i])
+        d2 = 0.0
+        for k in range(3):
+            dk = _coordinate(corners, j, r[i, 0], r[i, 1], k) - _coordinate(corners, j2, r2[i, 0], r2[i, 1], k)
+            d2 += dk * dk
+        out[i] = math.sqrt(d2)
 
 
 # --------------------------------------------------------------------------- Shepard
@@ -128,7 +243,7 @@ def shepard_interpolation(
     samples: np.ndarray,
     values: np.ndarray,
     points: np.ndarray,
-    alpha: float = 2.0,
+    alpha: float | Sequence[float] = 2.0,
 ) -> np.ndarray:
     """Shepard (inverse-distance-weighted) interpolation at arbitrary points.
 
@@ -140,12 +255,14 @@ def shepard_interpolation(
         Known values f(p_i).
     points : (k, 3) array_like of float
         Where to evaluate f̂ (e.g. the template's vertices); ``k`` may be 0.
-    alpha : float, default 2.0
-        The exponent α > 0 of the weights w_i(p) = |p - p_i|^-α.
+    alpha : float or sequence of float, default 2.0
+        The exponent α > 0 of the weights w_i(p) = |p - p_i|^-α.  Several
+        exponents are evaluated in one pass over the samples (the distances
+        are shared), each with the same bits as alone.
 
     Returns
     -------
-    f_hat : (k,) float64
+    f_hat : (k,) float64, or (len(alpha), k) for a sequence of exponents
         f̂(p) = Σ_i w_i(p) f(p_i) / Σ_i w_i(p) at each point.
 
     Raises
@@ -178,7 +295,10 @@ def shepard_interpolation(
     >>> shepard_interpolation(P, np.array([0.0, 1.0]), np.array([[0.25, 0, 0]]), alpha=2)
     array([0.1])
     """
-    alpha = _check_alpha(alpha)
+    several = np.ndim(alpha) > 0
+    alphas = np.array([_check_alpha(a) for a in (alpha if several else [alpha])], dtype=np.float64)
+    if alphas.size == 0:
+        raise ValueError("alpha is an empty sequence: give at least one exponent")
     samples = _points_array(samples, "samples")
     points = _points_array(points, "points")
     if samples.shape[0] == 0:
@@ -191,22 +311,28 @@ def shepard_interpolation(
     if not np.isfinite(values).all():
         raise ValueError("values holds NaN or infinite entries; every f(p_i) must be finite")
     if points.shape[0] == 0:
-        return np.empty(0, dtype=np.float64)
+        return np.empty((alphas.size, 0) if several else 0, dtype=np.float64)
 
     span = samples.max(axis=0) - samples.min(axis=0)
     scale = max(float(np.sqrt(span @ span)), float(np.abs(samples).max()), np.finfo(float).tiny)
     tol2 = (COINCIDENCE_RTOL * scale) ** 2
-    mode = {1.0: 1, 2.0: 2, 3.0: 3, 4.0: 4}.get(alpha, 0)
+    modes = np.array([{1.0: 1, 2.0: 2, 3.0: 3, 4.0: 4}.get(float(a), 0) for a in alphas], dtype=np.int64)
     sx, sy, sz = (np.ascontiguousarray(samples[:, j]) for j in range(3))
-    return _shepard_kernel(sx, sy, sz, np.ascontiguousarray(values), np.ascontiguousarray(points), alpha, mode, tol2)
+    out = _shepard_kernel(sx, sy, sz, np.ascontiguousarray(values), np.ascontiguousarray(points), alphas, modes, tol2)
+    return out if several else out[0]
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
-def _shepard_kernel(sx, sy, sz, f, P, alpha, mode, tol2):  # pragma: no cover - compiled
+def _shepard_kernel(sx, sy, sz, f, P, alphas, modes, tol2):  # pragma: no cover - compiled
     k = P.shape[0]
     m = sx.shape[0]
-    out = np.empty(k, dtype=np.float64)
-    half = 0.5 * alpha
+    na = alphas.shape[0]
+    out = np.empty((na, k), dtype=np.float64)
+    mode0 = modes[0]
+    alpha0 = alphas[0]
+    need_sqrt = False
+    for a in range(na):
+        need_sqrt = need_sqrt or modes[a] == 1 or modes[a] == 3
     for j in numba.prange(k):
         px = P[j, 0]
         py = P[j, 1]
@@ -218,36 +344,57 @@ def _shepard_kernel(sx, sy, sz, f, P, alpha, mode, tol2):  # pragma: no cover - 
             dz = sz[i] - pz
             d2 = dx * dx + dy * dy + dz * dz
             dmin2 = min(dmin2, d2)
-        num = 0.0
-        den = 0.0
+        num = np.zeros(na)
+        den = np.zeros(na)
         if dmin2 <= tol2:  # p coincides with one or more samples: their (mean) value
             for i in range(m):
                 dx = sx[i] - px
                 dy = sy[i] - py
                 dz = sz[i] - pz
                 if dx * dx + dy * dy + dz * dz <= tol2:
-                    num += f[i]
-                    den += 1.0
-        else:
+                    for a in range(na):
+                        num[a] += f[i]
+                        den[a] += 1.0
+        elif na == 1:  # one exponent (the common case): scalar sums
+            num0 = 0.0
+            den0 = 0.0
             for i in range(m):
-                dx = sx[i] - px
-                dy = sy[i] - py
-                dz = sz[i] - pz
-                r = dmin2 / (dx * dx + dy * dy + dz * dz)  # (d_min / d_i)^2 in (0, 1]
-                if mode == 2:
-                    w = r
-                elif mode == 1:
-                    w = math.sqrt(r)
-                elif mode == 3:
-                    w = r * math.sqrt(r)
-                elif mode == 4:
-                    w = r * r
-                else:
-                    w = r**half
-                num += w * f[i]
-                den += w
-        out[j] = num / den
+                r = dmin2 / _dist2(sx[i] - px, sy[i] - py, sz[i] - pz)  # (d_min / d_i)^2 in (0, 1]
+                w = _weight(r, math.sqrt(r) if need_sqrt else 0.0, mode0, alpha0)
+                num0 += w * f[i]
+                den0 += w
+            num[0] = num0
+            den[0] = den0
+        else:  # several exponents: the distances shared
+            for i in range(m):
+                r = dmin2 / _dist2(sx[i] - px, sy[i] - py, sz[i] - pz)
+                sr = math.sqrt(r) if need_sqrt else 0.0
+                for a in range(na):
+                    w = _weight(r, sr, modes[a], alphas[a])
+                    num[a] += w * f[i]
+                    den[a] += w
+        for a in range(na):
+            out[a, j] = num[a] / den[a]
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def _dist2(dx, dy, dz):  # pragma: no cover - compiled
+    return dx * dx + dy * dy + dz * dz
+
+
+@numba.njit(cache=True, inline="always")
+def _weight(r, sr, mode, alpha):  # pragma: no cover - compiled
+    """(d_min / d_i)^α from r = (d_min / d_i)² and sr = √r (α = 1, 2, 3, 4 without pow)."""
+    if mode == 2:
+        return r
+    if mode == 1:
+        return sr
+    if mode == 3:
+        return r * sr
+    if mode == 4:
+        return r * r
+    return r ** (0.5 * alpha)
 
 
 # --------------------------------------------------------------------------- validation
