@@ -32,7 +32,9 @@ def main() -> None:
     ds = Dataset.sample()
     arrays = {"names": np.array([p.stem for p in ds.paths])}
     for label, templates, mapping in CASES:
-        arrays[label] = TemplateDescriptor(templates=templates, mapping=mapping, verbose=False).transform(ds.paths)
+        # exact mean-value (tolerance 0), as tests/test_regression.py computes them
+        arrays[label] = TemplateDescriptor(templates=templates, mapping=mapping, tolerance=0.0,
+                                           verbose=False).transform(ds.paths)
     np.savez(args.out, **arrays)
     print(f"wrote {args.out}: {', '.join(k for k in arrays if k != 'names')}")
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .errors import MeshError
@@ -196,17 +197,51 @@ def area_moments(V: np.ndarray, F: np.ndarray) -> tuple[float, np.ndarray, np.nd
     ∫ x dA = A_t (a + b + c) / 3 and
     ∫ x xᵀ dA = A_t / 12 · (a aᵀ + b bᵀ + c cᵀ + s sᵀ), s = a + b + c.
     """
-    A_t = face_areas(V, F)
-    A = float(A_t.sum())
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    A, centroid, second = _moments_kernel(V, F)
     if not np.isfinite(A) or A <= 0.0:
         raise MeshError("surface area must be positive for normalization; the mesh has only zero-area faces")
-    P = V[F]  # (m, 3, 3)
-    centroid = (A_t[:, None] * P.sum(axis=1)).sum(axis=0) / (3.0 * A)
-    Q = P - centroid
-    s = Q.sum(axis=1)
-    Qf = Q.reshape(-1, 3)
-    second = (Qf * np.repeat(A_t, 3)[:, None]).T @ Qf + (s * A_t[:, None]).T @ s
+    return float(A), centroid, second
+
+
+@numba.njit(cache=True, nogil=True)
+def _moments_kernel(V, F):  # pragma: no cover - compiled
+    """Area, centroid and centred second moment in two passes over the faces (no (m, 3, 3) temporaries)."""
+    m = F.shape[0]
+    A = 0.0
+    s1 = np.zeros(3)
+    for t in range(m):
+        a, b, c = F[t, 0], F[t, 1], F[t, 2]
+        A_t = _tri_area(V, a, b, c)
+        A += A_t
+        for k in range(3):
+            s1[k] += A_t * (V[a, k] + V[b, k] + V[c, k])
+    centroid = s1 / (3.0 * A)
+    second = np.zeros((3, 3))
+    q = np.empty((3, 3))
+    for t in range(m):
+        A_t = _tri_area(V, F[t, 0], F[t, 1], F[t, 2])
+        for j in range(3):
+            for k in range(3):
+                q[j, k] = V[F[t, j], k] - centroid[k]
+        for i in range(3):
+            si = q[0, i] + q[1, i] + q[2, i]
+            for k in range(i, 3):
+                sk = q[0, k] + q[1, k] + q[2, k]
+                second[i, k] += A_t * (q[0, i] * q[0, k] + q[1, i] * q[1, k] + q[2, i] * q[2, k] + si * sk)
+    for i in range(3):
+        for k in range(i):
+            second[i, k] = second[k, i]
     return A, centroid, second / (12.0 * A)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _tri_area(V, a, b, c):  # pragma: no cover - compiled
+    ux, uy, uz = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], V[b, 2] - V[a, 2]
+    vx, vy, vz = V[c, 0] - V[a, 0], V[c, 1] - V[a, 1], V[c, 2] - V[a, 2]
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    return 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
 
 
 def _third_moments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -216,12 +251,24 @@ def _third_moments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     homogeneous polynomial h_3 = (p_1³ + 3 p_1 p_2 + 2 p_3) / 6 in the power
     sums p_k = x_a^k + x_b^k + x_c^k.
     """
-    A_t = face_areas(V, F)
-    P = V[F]  # (m, 3 vertices, 3 coords)
-    P2 = P * P
-    p1, p2, p3 = P.sum(axis=1), P2.sum(axis=1), (P2 * P).sum(axis=1)
-    h3 = (p1 * p1 * p1 + 3.0 * p1 * p2 + 2.0 * p3) / 6.0
-    return (A_t @ h3) / (10.0 * A_t.sum())
+    return _third_kernel(np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64))
+
+
+@numba.njit(cache=True, nogil=True)
+def _third_kernel(V, F):  # pragma: no cover - compiled
+    A = 0.0
+    out = np.zeros(3)
+    for t in range(F.shape[0]):
+        a, b, c = F[t, 0], F[t, 1], F[t, 2]
+        A_t = _tri_area(V, a, b, c)
+        A += A_t
+        for k in range(3):
+            xa, xb, xc = V[a, k], V[b, k], V[c, k]
+            p1 = xa + xb + xc
+            p2 = xa * xa + xb * xb + xc * xc
+            p3 = xa * xa * xa + xb * xb * xb + xc * xc * xc
+            out[k] += A_t * (p1 * p1 * p1 + 3.0 * p1 * p2 + 2.0 * p3) / 6.0
+    return out / (10.0 * A)
 
 
 #: Relative gap under which two PCA variances are treated as equal.
