@@ -33,6 +33,7 @@ import re
 import struct
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from .errors import MeshError, MeshFormatError
@@ -304,67 +305,117 @@ def _read_off(p: Path) -> tuple[np.ndarray, np.ndarray]:
     return _off_slow(p, text)
 
 
-_WS = np.zeros(256, dtype=bool)
+_WS = np.zeros(256, dtype=np.bool_)
 _WS[[9, 10, 11, 12, 13, 32]] = True
-_FLOAT_CHARS = np.zeros(256, dtype=bool)
+_FLOAT_CHARS = np.zeros(256, dtype=np.bool_)
 _FLOAT_CHARS[np.frombuffer(b"0123456789+-.eEnaNAifIFtyTY", np.uint8)] = True
-_DIGITS = np.zeros(256, dtype=bool)
-_DIGITS[np.frombuffer(b"0123456789", np.uint8)] = True
 
 
 def _off_fast(p: Path, text: str) -> tuple[np.ndarray, np.ndarray] | None:
-    """The common OFF file (no comments, 3 numbers per vertex line, '3 i j k' per face line), vectorized.
+    """The common OFF file (no comments, 3 numbers per vertex line, '3 i j k' per face line), fast.
 
-    Returns None whenever the file is not exactly of that shape; the line-by-line
-    reader then reads it, or names the line that is wrong.
+    One compiled pass over the bytes checks the layout line by line and reads the face
+    indices; the vertex block is parsed by NumPy (``np.fromstring``: the same float parsing
+    as libigl's reader).  Returns None whenever the file is not exactly of that shape; the
+    line-by-line reader then reads it, or names the line that is wrong.
     """
     import warnings
 
     data = text.encode("utf-8")
-    b = np.frombuffer(data, np.uint8)
-    ws = _WS[b]
-    prev_ws = np.concatenate(([True], ws[:-1]))
-    next_ws = np.concatenate((ws[1:], [True]))
-    starts = np.flatnonzero(~ws & prev_ws)
-    ends = np.flatnonzero(~ws & next_ws) + 1
-    line_of = np.searchsorted(np.flatnonzero(b == 10), starts)  # physical line of each token
-    new_line = np.concatenate(([True], line_of[1:] != line_of[:-1]))
-    first_tok = np.flatnonzero(new_line)  # first token of each non-empty line
-    per_line = np.diff(np.append(first_tok, starts.shape[0]))
-    head = [data[starts[i]:ends[i]].decode() for i in range(min(4, starts.shape[0]))]
+    head = data[:4096].split(None, 4)[:4]  # the header's first tokens
     if len(head) < 3:
         return None
-    nv, nf, used = _off_counts(p, head)
-    n_head = 1 if per_line[0] - used >= 2 else 2
-    if per_line.shape[0] != n_head + nv + nf or nf == 0 or nv == 0:
+    try:
+        nv, nf, used = _off_counts(p, [t.decode() for t in head])
+    except UnicodeDecodeError:
         return None
-    vcount = per_line[n_head:n_head + nv]
-    fcount = per_line[n_head + nv:]
-    if (vcount != 3).any() or (fcount != 4).any():
+    if nv == 0 or nf == 0:
         return None
-    v0, v1 = starts[first_tok[n_head]], ends[first_tok[n_head + nv] - 1]
-    f0, f1 = starts[first_tok[n_head + nv]], ends[-1]
-    if not _FLOAT_CHARS[b[v0:v1]][~ws[v0:v1]].all():
-        return None
-    fws = ws[f0:f1]
-    if not _DIGITS[b[f0:f1]][~fws].all() or (ends - starts)[first_tok[n_head + nv]:].max() > 18:
-        return None
-    ftok = first_tok[n_head + nv:]
-    if ((ends[ftok] - starts[ftok]) != 1).any() or (b[starts[ftok]] != ord("3")).any():
+    first_line = data[: data.find(b"\n")] if b"\n" in data else data
+    n_head = 1 if len(first_line.split()) - used >= 2 else 2
+    from .mapping import _compile
+
+    _compile.announce(_off_scan)  # the first kernel a new installation meets
+    F = np.empty((nf, 3), dtype=np.int64)
+    status, v0, v1 = _off_scan(np.frombuffer(data, np.uint8), n_head, nv, nf, _WS, _FLOAT_CHARS, F)
+    if status != 0:
         return None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
             V = np.fromstring(data[v0:v1], dtype=np.float64, sep=" ")
-            F = np.fromstring(data[f0:f1], dtype=np.int64, sep=" ")
     except ValueError:  # a token that is not a number
         return None
-    if V.shape[0] != 3 * nv or F.shape[0] != 4 * nf:
+    if V.shape[0] != 3 * nv:
         return None
-    F = F.reshape(nf, 4)[:, 1:]
-    if F.max() >= nv:
-        return None
-    return V.reshape(nv, 3), np.ascontiguousarray(F)
+    return V.reshape(nv, 3), F
+
+
+@numba.njit(cache=True, nogil=True)
+def _off_scan(b, n_head, nv, nf, ws, float_chars, F):  # pragma: no cover - compiled
+    """Check an OFF body line by line and read its faces; returns (status, v0, v1).
+
+    status 0: ``n_head`` header lines, then exactly nv lines of 3 tokens of float characters
+    (bytes ``v0:v1``), then nf lines ``3 i j k`` of digits (at most 18 each, i, j, k < nv),
+    blank lines anywhere; anything else gives a status > 0 (the caller falls back).
+    """
+    n = b.shape[0]
+    line = 0  # non-empty lines seen
+    v0 = -1
+    v1 = -1
+    i = 0
+    while i < n:
+        # one physical line: its tokens
+        tokens = 0
+        while i < n and b[i] != 10:
+            if ws[b[i]]:
+                i += 1
+                continue
+            t0 = i
+            while i < n and not ws[b[i]]:
+                i += 1
+            tokens += 1
+            if line < n_head:
+                continue
+            if line < n_head + nv:  # a vertex line
+                if tokens > 3:
+                    return 1, v0, v1
+                for j in range(t0, i):
+                    if not float_chars[b[j]]:
+                        return 2, v0, v1
+                if v0 < 0:
+                    v0 = t0
+                v1 = i
+            elif line < n_head + nv + nf:  # a face line
+                if tokens > 4:
+                    return 3, v0, v1
+                if tokens == 1:
+                    if i - t0 != 1 or b[t0] != 51:  # "3"
+                        return 4, v0, v1
+                    continue
+                if i - t0 > 18:
+                    return 5, v0, v1
+                x = 0
+                for j in range(t0, i):
+                    d = b[j] - 48
+                    if d < 0 or d > 9:
+                        return 6, v0, v1
+                    x = 10 * x + d
+                if x >= nv:
+                    return 7, v0, v1
+                F[line - n_head - nv, tokens - 2] = x
+            else:
+                return 8, v0, v1  # more lines than the header announced
+        if tokens > 0:
+            if n_head <= line < n_head + nv and tokens != 3:
+                return 1, v0, v1
+            if n_head + nv <= line and tokens != 4:
+                return 3, v0, v1
+            line += 1
+        i += 1  # the newline
+    if line != n_head + nv + nf:
+        return 9, v0, v1
+    return 0, v0, v1
 
 
 def _off_slow(p: Path, text: str) -> tuple[np.ndarray, np.ndarray]:

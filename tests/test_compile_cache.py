@@ -39,6 +39,9 @@ CHILD = textwrap.dedent("""
     shepard_interpolation(S[0], np.linalg.norm(S[0], axis=1), X, alpha=[1.0, 2.0, 3.0])
     from template_descriptor.peers import d2_histogram
     d2_histogram((V, F), n_pairs=1000)
+    from template_descriptor.datasets import Dataset
+    from template_descriptor.mesh import load_mesh, normalize
+    normalize(load_mesh(Dataset.sample().paths[0]))
     ray_projection(V, F, V / np.linalg.norm(V, axis=1)[:, None])
     misses = {}
     for mod in pkgutil.walk_packages(template_descriptor.__path__, "template_descriptor."):

@@ -218,3 +218,47 @@ def test_folder_files_of_other_formats_are_named_not_skipped_silently(tmp_path, 
         found = collect_mesh_paths([str(tmp_path)])
     assert [p.name for p in found] == ["a.off", "b.glb"]
     assert "left out 1 files" in caplog.text and ".xyz 1" in caplog.text
+
+
+_OFF_BODY = "0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n"
+
+
+@pytest.mark.parametrize("text", [
+    "OFF\n4 4 0\n" + _OFF_BODY,
+    "OFF 4 4 0\n" + _OFF_BODY,
+    "OFF4 4 0\n" + _OFF_BODY,
+    "OFF\r\n4 4 0\r\n" + _OFF_BODY.replace("\n", "\r\n"),
+    "OFF\n\n4 4 0\n\n" + _OFF_BODY.replace("1 0 0\n", "1 0 0\n\n  \n"),
+    "OFF\n4 4 0\n" + _OFF_BODY.replace("0 1 0", "0.0e0 1.0E+00 -0."),
+])
+def test_off_fast_path_reads_what_the_line_reader_reads(tmp_path, text):
+    from template_descriptor.io import _off_fast, _off_slow
+
+    p = tmp_path / "t.off"
+    p.write_text(text)
+    fast = _off_fast(p, text)
+    assert fast is not None
+    slow = _off_slow(p, text)
+    np.testing.assert_array_equal(fast[0], slow[0])
+    np.testing.assert_array_equal(fast[1], slow[1])
+
+
+@pytest.mark.parametrize("body", [
+    _OFF_BODY.replace("1 0 0\n", "1 0 0 5\n"),  # 4 numbers on a vertex line
+    _OFF_BODY.replace("1 0 0\n", "1 0\n"),  # 2
+    _OFF_BODY.replace("3 0 2 1", "4 0 2 1"),  # not a triangle
+    _OFF_BODY.replace("3 0 2 1", "3 0 2"),  # too short
+    _OFF_BODY.replace("3 0 2 1", "3 0 2 9"),  # index out of range
+    _OFF_BODY.replace("3 0 2 1", "3 0 -2 1"),  # negative
+    _OFF_BODY.replace("3 0 2 1", "3 0 2 1099511627776"),  # 2^40
+    _OFF_BODY.replace("0 0 1", "0 0 x"),  # not a number
+    _OFF_BODY + "3 0 1 2\n",  # more faces than the header says
+    _OFF_BODY.rsplit("3 1 2 3", 1)[0],  # fewer
+])
+def test_off_fast_path_leaves_malformed_files_to_the_line_reader(tmp_path, body):
+    from template_descriptor.io import _off_fast
+
+    text = "OFF\n4 4 0\n" + body
+    p = tmp_path / "t.off"
+    p.write_text(text)
+    assert _off_fast(p, text) is None

@@ -1,4 +1,4 @@
-"""Compilation of the mapping kernels: on-disk cache, and one line when it must be filled.
+"""Compilation of the package's kernels: on-disk cache, and one line when it must be filled.
 
 Private module.  Every compiled kernel of the package is a numba dispatcher
 with ``cache=True``: the machine code is written next to the sources (in
@@ -20,7 +20,7 @@ import threading
 __all__ = ["cache_is_cold", "announce", "MESSAGE"]
 
 #: The line :func:`announce` prints (once per process, only with a cold cache).
-MESSAGE = ("template-descriptor: compiling the mapping kernels once (up to a minute); "
+MESSAGE = ("template-descriptor: compiling the kernels once (up to a minute); "
            "later runs load them from numba's on-disk cache")
 
 _lock = threading.Lock()
