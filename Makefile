@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test benchmark far-field templates sample perf eigenfunctions notebooks clean
+.PHONY: demo test benchmark benchmark-exact far-field templates sample perf eigenfunctions notebooks clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -38,14 +38,21 @@ notebooks: $(STAMP)
 	$(BIN)/python scripts/run_notebooks.py
 
 benchmark: $(STAMP)
-	$(BIN)/template-descriptor benchmark --data ../shared/data/watertight --out results/ --workers 2 --tolerance 0
+	$(BIN)/template-descriptor benchmark --data ../shared/data/watertight --out results/ --workers 2 --clean-cache
 	$(BIN)/python scripts/investigate.py --out results/
 
-## far-field runs of the benchmark (clean caches), compared with the exact results/benchmark.json
+## the benchmark with exact mean-value (tolerance 0), and every cell of results/ against it
+benchmark-exact: $(STAMP)
+	$(BIN)/template-descriptor benchmark --data ../shared/data/watertight --out results/exact --workers 2 \
+	    --tolerance 0 --cache .cache/benchmark-exact --clean-cache
+	$(BIN)/python scripts/compare_benchmarks.py --reference results/exact results/ --out results/default_vs_exact.md
+
+## far-field runs of Tables 1-2 (clean caches, no peers), compared with the exact run of results/exact
 far-field: $(STAMP)
 	for t in 1e-4 1e-6; do $(BIN)/template-descriptor benchmark --data ../shared/data/watertight \
 	    --out results/far-field-$$t --cache .cache/benchmark-ff-$$t --clean-cache --no-peers --workers 2 --tolerance $$t; done
-	$(BIN)/python scripts/compare_far_field.py results/far-field-1e-4 results/far-field-1e-6
+	$(BIN)/python scripts/compare_benchmarks.py --reference results/exact results/far-field-1e-4 \
+	    results/far-field-1e-6 --out results/far_field.md
 
 clean:
 	rm -rf $(VENV) .pytest_cache .cache build *.egg-info

@@ -33,6 +33,7 @@ from template_descriptor.benchmark import PAPER_TABLE1
 from template_descriptor.datasets import Dataset
 from template_descriptor.descriptor import TemplateBlock, describe_blocks
 from template_descriptor.mesh import load_mesh, normalize, sphere_mesh
+from template_descriptor.params import param
 from template_descriptor.retrieval import STAT_NAMES, distance_matrix, query_stats, retrieval_stats
 from template_descriptor.template import Template
 
@@ -97,7 +98,7 @@ def main() -> None:
     T2000 = Template(normalize(sphere_mesh(2000)), "sphere-2000")
     cfgs = {
         "projection": TemplateBlock(T, "projection"),
-        "mean-value": TemplateBlock(T, "mean-value", tolerance=0.0),  # exact, as in make benchmark
+        "mean-value": TemplateBlock(T, "mean-value", tolerance=param("tolerance").default),  # as make benchmark
         "shepard-2": TemplateBlock(T, "shepard", alpha=2.0),
         "shepard-2, 50,000 samples": TemplateBlock(T, "shepard", alpha=2.0, samples=50_000),
         "projection, 2,000 rays": TemplateBlock(T2000, "projection"),

@@ -448,9 +448,12 @@ def _tables_md(result: dict) -> str:
     lines = [
         "# Tables 1–2 of Rustamov (2009), reproduced",
         "",
-        f"Produced by `make benchmark` (`template-descriptor benchmark --data ../shared/data/watertight "
-        f"--out results/ --workers 2 --tolerance 0`, then `python scripts/investigate.py --out results/`) "
-        f"(version {m['version']}); every number below comes from `benchmark.json`.",
+        ("Produced by `make benchmark` (`template-descriptor benchmark --data ../shared/data/watertight "
+         "--out results/ --workers 2 --clean-cache`, then `python scripts/investigate.py --out results/`)"
+         if m["tolerance"] else
+         "Produced by `make benchmark-exact` (`template-descriptor benchmark --data ../shared/data/watertight "
+         "--out results/exact --workers 2 --tolerance 0 --clean-cache`)")
+        + f" (version {m['version']}); every number below comes from `benchmark.json`.",
         "",
         f"**Data.** {m['models']} models in {m['classes']} classes ({m['data']}). The paper used the 400 "
         "models in 20 classes of the SHREC 2007 Watertight track; where the data here is that set, every "
@@ -459,7 +462,7 @@ def _tables_md(result: dict) -> str:
         f"**Set-up.** N = {m['N']} coefficients per template; Euclidean distance; leave-one-out queries. "
         f"Projection: {m['projection_rays']} rays (the sphere template's vertices), a missed ray gets 0 "
         f"(Saupe–Vranić). Shepard: {m['shepard_samples']} area-uniform samples per model (seed {m['random_state']}). "
-        f"Mean-value: {'exact' if not m['tolerance'] else 'far-field, tolerance ' + str(m['tolerance'])}.",
+        f"Mean-value: {_mean_value_mode(m['tolerance'])}.",
         "",
     ]
     lines += _table(result["table1"], PAPER_TABLE1, "Table 1: mapping methods on the sphere", "mapping")
@@ -473,7 +476,7 @@ def _tables_md(result: dict) -> str:
                   "surface point pairs, compared by the L1 distance of the histograms as Osada et al. do "
                   "('L2': Euclidean).", ""]
     if result.get("table3"):
-        lines += _table3_md(result["table3"])
+        lines += _table3_md(result["table3"], m["tolerance"])
     loo = result["leave_one_template_out"]
     lines += ["### Combination without one template", "",
               "| left out | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
@@ -493,7 +496,11 @@ def _tables_md(result: dict) -> str:
     return "\n".join(lines)
 
 
-def _table3_md(t3: dict) -> list[str]:
+def _mean_value_mode(tolerance: float) -> str:
+    return "exact" if not tolerance else f"far field, tolerance {tolerance:g}"
+
+
+def _table3_md(t3: dict, m_tol: float) -> list[str]:
     rows, cv = t3["rows"], t3["cv"]
     hr, sd = rows["hybrid+rerank"], rows["shape-dna"]
     beats = all(hr[s] > sd[s] for s in STAT_NAMES)
@@ -520,7 +527,7 @@ def _table3_md(t3: dict) -> list[str]:
     if cv is None:
         lines += ["", "**2-fold cross-validation over classes**: not run, a half of the classes has too few "
                   "models for the grid's k.", ""]
-        return lines + _weights_md(t3)
+        return lines + _weights_md(t3, m_tol)
     crit = " + ".join(CRITERIA[cv["criterion"]])
     lines += ["", f"**2-fold cross-validation over classes** (seed {cv['seed']}; each half a collection of its own; "
               f"(k, α) picked by the mean of {crit} on one half, reported on the other). Half 1: "
@@ -536,10 +543,10 @@ def _table3_md(t3: dict) -> list[str]:
     lines += ["", "The rule (the folds' common pick, else the larger minimum of the criterion over the halves) "
               f"gives k = {dk}, "
               f"α = {da}; this run used k = {t3['k']}, α = {t3['alpha']}.", ""]
-    return lines + _weights_md(t3)
+    return lines + _weights_md(t3, m_tol)
 
 
-def _weights_md(t3: dict) -> list[str]:
+def _weights_md(t3: dict, m_tol: float) -> list[str]:
     lines: list[str] = []
     w = t3["weights"]
     lines += ["**Adaptive weights per class** (mean over the class's queries):", "",
@@ -550,7 +557,8 @@ def _weights_md(t3: dict) -> list[str]:
     if sec:
         lines += ["", "**Time per model** (one process, no cache, 10 models spread over the benchmark): "
                   + ", ".join(f"{f} {v:.2f} s" for f, v in sec.items())
-                  + " (template: six templates, mean-value exact); fusion and re-ranking of the whole collection, "
+                  + f" (template: six templates, mean-value {_mean_value_mode(m_tol)}); fusion and re-ranking of "
+                  "the whole collection, "
                   f"with the grid and the cross-validation: {t3['seconds_fuse_rerank']:.0f} s."]
     return lines + [""]
 
