@@ -112,8 +112,12 @@ def shape_dna(
       skipped, so "non-zero" is decided by topology, not by a threshold.
     * ``scipy.sparse.linalg.eigsh`` in shift-invert mode with σ = :data:`SHIFT`
       (slightly negative, so L − σM is positive definite) and a fixed start
-      vector, so a rerun gives the same bits; meshes with too few vertices
-      for ARPACK use a dense solver.
+      vector, so a rerun gives the same bits; (L − σM)⁻¹ is applied through
+      one sparse LU factorization with SuperLU's symmetric minimum-degree
+      ordering (``MMD_AT_PLUS_A``), whose factor has about half the fill of
+      the default column ordering; ARPACK's tolerance stays at machine
+      precision (a looser one missed copies of repeated eigenvalues).  Meshes
+      with too few vertices for ARPACK use a dense solver.
     * Cross-checked against lapy (``TriaMesh``, ``Solver``) in
       ``tests/test_peers.py``: on benchmark models lapy with a lumped mass
       matrix agrees to 0.13 % (barycentric lumping there, Voronoi here), and
