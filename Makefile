@@ -49,6 +49,7 @@ benchmark-exact: $(STAMP)
 
 ## far-field runs of Tables 1-2 (clean caches, no peers), compared with the exact run of results/exact
 far-field: $(STAMP)
+	test -f results/exact/benchmark.json || $(MAKE) benchmark-exact
 	for t in 1e-4 1e-6; do $(BIN)/template-descriptor benchmark --data ../shared/data/watertight \
 	    --out results/far-field-$$t --cache .cache/benchmark-ff-$$t --clean-cache --no-peers --workers 2 --tolerance $$t; done
 	$(BIN)/python scripts/compare_benchmarks.py --reference results/exact results/far-field-1e-4 \

@@ -52,7 +52,7 @@ def compare(reference: Path, runs: list[Path]) -> str:
     for d in runs:
         r = json.loads((d / "benchmark.json").read_text())
         cells = _cells(r)
-        common = [k for k in cells if k in ref_cells]
+        common = [k for k in cells if isinstance(cells[k], (int, float)) and isinstance(ref_cells.get(k), (int, float))]
         worst, where = max(((abs(cells[k] - ref_cells[k]), k) for k in common), default=(0.0, "–"))
         rm = r["meta"]
         lines.append(f"| {d} | {rm['tolerance']:g} | {rm['models']} | {_seconds(rm):.0f} | "

@@ -185,11 +185,12 @@ def one_thread() -> None:
     """Limit this process's compiled kernels, BLAS and OpenMP to one thread (a worker among several).
 
     SciPy ships its own OpenBLAS, loaded with ``scipy.sparse.linalg``: it is imported first so
-    that the limit reaches it too (otherwise ARPACK's BLAS calls in the Shape-DNA and template
-    eigensolvers start a second, spinning thread in every worker).
+    that ``threadpool_limits`` (threadpoolctl >= 3.5 knows these builds) reaches it too;
+    otherwise ARPACK's BLAS calls in the Shape-DNA eigensolver start a second, spinning thread
+    in every worker.
     """
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"  # libraries loaded from now on
+        os.environ[var] = "1"  # for any BLAS or OpenMP library not loaded yet
     import numba
     import scipy.linalg  # noqa: F401 - load every BLAS before limiting them
     import scipy.sparse.linalg  # noqa: F401
@@ -204,7 +205,8 @@ def prepare_blocks(blocks: Sequence) -> list:
 
     A :class:`~template_descriptor.template.Template` computes its Laplace–Beltrami basis on first
     use and caches it on the object; a copy made before that (a pickle for a worker process or a
-    Dask worker) would compute it again, once per model.
+    Dask worker) would compute it again, once per model.  A template whose basis cannot be
+    computed therefore fails the batch up front (with one worker, at its first model).
     """
     for b in blocks:
         T = getattr(b, "template", None)

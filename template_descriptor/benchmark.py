@@ -32,7 +32,7 @@ from . import __version__
 from .batch import describe_blocks_batch
 from .datasets import Dataset
 from .descriptor import PeerBlock, TemplateBlock
-from .params import TemplateDescriptor
+from .params import TemplateDescriptor, param
 from .retrieval import (
     METRICS,
     RERANK_ALPHA,
@@ -450,9 +450,9 @@ def _tables_md(result: dict) -> str:
         "",
         ("Produced by `make benchmark` (`template-descriptor benchmark --data ../shared/data/watertight "
          "--out results/ --workers 2 --clean-cache`, then `python scripts/investigate.py --out results/`)"
-         if m["tolerance"] else
-         "Produced by `make benchmark-exact` (`template-descriptor benchmark --data ../shared/data/watertight "
-         "--out results/exact --workers 2 --tolerance 0 --clean-cache`)")
+         if m["tolerance"] == param("tolerance").default and "table3" in result else
+         "Produced by `template-descriptor benchmark` with the tolerance and options below (`make benchmark-exact`, "
+         "`make far-field`)")
         + f" (version {m['version']}); every number below comes from `benchmark.json`.",
         "",
         f"**Data.** {m['models']} models in {m['classes']} classes ({m['data']}). The paper used the 400 "
@@ -485,8 +485,9 @@ def _tables_md(result: dict) -> str:
     lines.append("")
     lines += _claims(result)
     t = m["timings"]
+    what = "tables 1–3, peers included" if "table3" in result else "tables 1–2"
     lines += ["## Run", "",
-              f"Wall time: descriptors of every model (tables 1–3, peers included) {t['descriptors_s']:.0f} s"
+              f"Wall time: descriptors of every model ({what}) {t['descriptors_s']:.0f} s"
               + (f", fusion and re-ranking {t['table3_s']:.0f} s" if "table3_s" in t else "")
               + f", total {t['total_s']:.0f} s ({m['cached_rows']} of {m['models']} models fully from the cache); "
               f"peak memory {m['peak_rss_mib']:.0f} MiB; {m['cpu_count']} CPUs; Python {m['python']}.", ""]

@@ -33,7 +33,6 @@ import re
 import struct
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from .errors import MeshError, MeshFormatError
@@ -315,9 +314,10 @@ def _off_fast(p: Path, text: str) -> tuple[np.ndarray, np.ndarray] | None:
     """The common OFF file (no comments, 3 numbers per vertex line, '3 i j k' per face line), fast.
 
     One compiled pass over the bytes checks the layout line by line and reads the face
-    indices; the vertex block is parsed by NumPy (``np.fromstring``: the same float parsing
-    as libigl's reader).  Returns None whenever the file is not exactly of that shape; the
-    line-by-line reader then reads it, or names the line that is wrong.
+    indices; the vertex block is parsed by NumPy (``np.fromstring``, correctly rounded as
+    libigl's reader is: the same bits on all 400 benchmark models).  Returns None whenever
+    the file is not exactly of that shape; the line-by-line reader then reads it, or names
+    the line that is wrong.
     """
     import warnings
 
@@ -331,13 +331,13 @@ def _off_fast(p: Path, text: str) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     if nv == 0 or nf == 0:
         return None
-    first_line = data[: data.find(b"\n")] if b"\n" in data else data
+    first_line = next((ln for ln in data[:4096].split(b"\n") if ln.strip()), b"")  # the first non-empty line
     n_head = 1 if len(first_line.split()) - used >= 2 else 2
-    from .mapping import _compile
+    from . import _compile, _kernels
 
-    _compile.announce(_off_scan)  # the first kernel a new installation meets
+    _compile.announce(_kernels.off_scan)  # the first kernel a new installation meets
     F = np.empty((nf, 3), dtype=np.int64)
-    status, v0, v1 = _off_scan(np.frombuffer(data, np.uint8), n_head, nv, nf, _WS, _FLOAT_CHARS, F)
+    status, v0, v1 = _kernels.off_scan(np.frombuffer(data, np.uint8), n_head, nv, nf, _WS, _FLOAT_CHARS, F)
     if status != 0:
         return None
     try:
@@ -349,73 +349,6 @@ def _off_fast(p: Path, text: str) -> tuple[np.ndarray, np.ndarray] | None:
     if V.shape[0] != 3 * nv:
         return None
     return V.reshape(nv, 3), F
-
-
-@numba.njit(cache=True, nogil=True)
-def _off_scan(b, n_head, nv, nf, ws, float_chars, F):  # pragma: no cover - compiled
-    """Check an OFF body line by line and read its faces; returns (status, v0, v1).
-
-    status 0: ``n_head`` header lines, then exactly nv lines of 3 tokens of float characters
-    (bytes ``v0:v1``), then nf lines ``3 i j k`` of digits (at most 18 each, i, j, k < nv),
-    blank lines anywhere; anything else gives a status > 0 (the caller falls back).
-    """
-    n = b.shape[0]
-    line = 0  # non-empty lines seen
-    v0 = -1
-    v1 = -1
-    i = 0
-    while i < n:
-        # one physical line: its tokens
-        tokens = 0
-        while i < n and b[i] != 10:
-            if ws[b[i]]:
-                i += 1
-                continue
-            t0 = i
-            while i < n and not ws[b[i]]:
-                i += 1
-            tokens += 1
-            if line < n_head:
-                continue
-            if line < n_head + nv:  # a vertex line
-                if tokens > 3:
-                    return 1, v0, v1
-                for j in range(t0, i):
-                    if not float_chars[b[j]]:
-                        return 2, v0, v1
-                if v0 < 0:
-                    v0 = t0
-                v1 = i
-            elif line < n_head + nv + nf:  # a face line
-                if tokens > 4:
-                    return 3, v0, v1
-                if tokens == 1:
-                    if i - t0 != 1 or b[t0] != 51:  # "3"
-                        return 4, v0, v1
-                    continue
-                if i - t0 > 18:
-                    return 5, v0, v1
-                x = 0
-                for j in range(t0, i):
-                    d = b[j] - 48
-                    if d < 0 or d > 9:
-                        return 6, v0, v1
-                    x = 10 * x + d
-                if x >= nv:
-                    return 7, v0, v1
-                F[line - n_head - nv, tokens - 2] = x
-            else:
-                return 8, v0, v1  # more lines than the header announced
-        if tokens > 0:
-            if n_head <= line < n_head + nv and tokens != 3:
-                return 1, v0, v1
-            if n_head + nv <= line and tokens != 4:
-                return 3, v0, v1
-            line += 1
-        i += 1  # the newline
-    if line != n_head + nv + nf:
-        return 9, v0, v1
-    return 0, v0, v1
 
 
 def _off_slow(p: Path, text: str) -> tuple[np.ndarray, np.ndarray]:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from .errors import MeshError
@@ -199,49 +198,15 @@ def area_moments(V: np.ndarray, F: np.ndarray) -> tuple[float, np.ndarray, np.nd
     """
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
-    A, centroid, second = _moments_kernel(V, F)
+    _check_indices(V, F)
+    from . import _kernels
+    from ._compile import announce
+
+    announce(_kernels.moments, _kernels.third_moments)
+    A, centroid, second = _kernels.moments(V, F)
     if not np.isfinite(A) or A <= 0.0:
         raise MeshError("surface area must be positive for normalization; the mesh has only zero-area faces")
     return float(A), centroid, second
-
-
-@numba.njit(cache=True, nogil=True)
-def _moments_kernel(V, F):  # pragma: no cover - compiled
-    """Area, centroid and centred second moment in two passes over the faces (no (m, 3, 3) temporaries)."""
-    m = F.shape[0]
-    A = 0.0
-    s1 = np.zeros(3)
-    for t in range(m):
-        a, b, c = F[t, 0], F[t, 1], F[t, 2]
-        A_t = _tri_area(V, a, b, c)
-        A += A_t
-        for k in range(3):
-            s1[k] += A_t * (V[a, k] + V[b, k] + V[c, k])
-    centroid = s1 / (3.0 * A)
-    second = np.zeros((3, 3))
-    q = np.empty((3, 3))
-    for t in range(m):
-        A_t = _tri_area(V, F[t, 0], F[t, 1], F[t, 2])
-        for j in range(3):
-            for k in range(3):
-                q[j, k] = V[F[t, j], k] - centroid[k]
-        for i in range(3):
-            si = q[0, i] + q[1, i] + q[2, i]
-            for k in range(i, 3):
-                sk = q[0, k] + q[1, k] + q[2, k]
-                second[i, k] += A_t * (q[0, i] * q[0, k] + q[1, i] * q[1, k] + q[2, i] * q[2, k] + si * sk)
-    for i in range(3):
-        for k in range(i):
-            second[i, k] = second[k, i]
-    return A, centroid, second / (12.0 * A)
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _tri_area(V, a, b, c):  # pragma: no cover - compiled
-    ux, uy, uz = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], V[b, 2] - V[a, 2]
-    vx, vy, vz = V[c, 0] - V[a, 0], V[c, 1] - V[a, 1], V[c, 2] - V[a, 2]
-    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    return 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
 
 
 def _third_moments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -251,24 +216,20 @@ def _third_moments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     homogeneous polynomial h_3 = (p_1³ + 3 p_1 p_2 + 2 p_3) / 6 in the power
     sums p_k = x_a^k + x_b^k + x_c^k.
     """
-    return _third_kernel(np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64))
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    _check_indices(V, F)
+    from . import _kernels
+
+    return _kernels.third_moments(V, F)
 
 
-@numba.njit(cache=True, nogil=True)
-def _third_kernel(V, F):  # pragma: no cover - compiled
-    A = 0.0
-    out = np.zeros(3)
-    for t in range(F.shape[0]):
-        a, b, c = F[t, 0], F[t, 1], F[t, 2]
-        A_t = _tri_area(V, a, b, c)
-        A += A_t
-        for k in range(3):
-            xa, xb, xc = V[a, k], V[b, k], V[c, k]
-            p1 = xa + xb + xc
-            p2 = xa * xa + xb * xb + xc * xc
-            p3 = xa * xa * xa + xb * xb * xb + xc * xc * xc
-            out[k] += A_t * (p1 * p1 * p1 + 3.0 * p1 * p2 + 2.0 * p3) / 6.0
-    return out / (10.0 * A)
+def _check_indices(V: np.ndarray, F: np.ndarray) -> None:
+    """The compiled moment kernels read V[F] unchecked: refuse indices outside [0, len(V))."""
+    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+        raise MeshError(f"expected V of shape (n, 3) and F of shape (m, 3), got {V.shape} and {F.shape}")
+    if F.size and (F.min() < 0 or F.max() >= V.shape[0]):
+        raise MeshError(f"face indices must lie in [0, {V.shape[0] - 1}], found [{int(F.min())}, {int(F.max())}]")
 
 
 #: Relative gap under which two PCA variances are treated as equal.

@@ -13,7 +13,7 @@ import textwrap
 from numba.core.dispatcher import Dispatcher
 
 import template_descriptor
-from template_descriptor.mapping import _compile
+from template_descriptor import _compile
 
 #: Runs every mapping kernel on small inputs (far field forced below the crossover), then prints, as JSON,
 #: the cache misses (compilations) of every numba dispatcher of the package and whether the cache was cold.
@@ -21,7 +21,8 @@ CHILD = textwrap.dedent("""
     import json, sys, numpy as np, importlib, pkgutil
     import template_descriptor
     from numba.core.dispatcher import Dispatcher
-    from template_descriptor.mapping import _compile, _bvh, _mvc_kernels as K
+    from template_descriptor import _compile
+    from template_descriptor.mapping import _bvh, _mvc_kernels as K
     from template_descriptor.mapping import mean_value as mv, mean_value_interpolation
     from template_descriptor.mapping import ray_projection, shepard_interpolation, sample_surface
     from template_descriptor.template import Template
@@ -96,7 +97,8 @@ def test_cold_cache_is_detected_and_announced_once(tmp_path):
     """With an empty cache folder the kernels count as cold, and the message is printed once, on stderr."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     code = textwrap.dedent("""
-        from template_descriptor.mapping import _compile, _bvh, _mvc_kernels as K
+        from template_descriptor import _compile
+        from template_descriptor.mapping import _bvh, _mvc_kernels as K
         print(_compile.cache_is_cold(K.exact_kernel), _compile.cache_is_cold(_bvh.far_kernel))
         _compile.announce(K.exact_kernel)
         _compile.announce(K.exact_kernel, _bvh.far_kernel)

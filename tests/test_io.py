@@ -230,6 +230,9 @@ _OFF_BODY = "0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n"
     "OFF\r\n4 4 0\r\n" + _OFF_BODY.replace("\n", "\r\n"),
     "OFF\n\n4 4 0\n\n" + _OFF_BODY.replace("1 0 0\n", "1 0 0\n\n  \n"),
     "OFF\n4 4 0\n" + _OFF_BODY.replace("0 1 0", "0.0e0 1.0E+00 -0."),
+    "\n  \nOFF\n4 4 0\n" + _OFF_BODY,  # blank lines before the header
+    "OFF\n4 4 0\n" + _OFF_BODY.rstrip("\n"),  # no newline at the end
+    "OFF\n4\t4 0\n" + _OFF_BODY.replace(" ", "\t") + "\n \n\n",  # tabs, trailing blank lines
 ])
 def test_off_fast_path_reads_what_the_line_reader_reads(tmp_path, text):
     from template_descriptor.io import _off_fast, _off_slow

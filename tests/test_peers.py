@@ -210,17 +210,26 @@ def test_shape_dna_weighting_is_a_parameter_of_the_descriptor():
 
 def test_d2_matches_its_numpy_definition():
     # the compiled sampler and distances give the bits of the NumPy formulation of the same draws
-    from template_descriptor.mapping.shepard import sample_surface
-
     M = normalize(FINE_SPHERE)
     V, F = M.vertices, M.faces
+    areas = M.face_areas()
+    cum = np.cumsum(areas)  # every face has positive area
+
+    def numpy_samples(m, rng):
+        u = rng.random(m) * cum[-1]
+        fi = np.minimum(np.searchsorted(cum, u, side="right"), F.shape[0] - 1)
+        r = rng.random((m, 2))
+        s = np.sqrt(r[:, 0])
+        a, b, c = (V[F[fi, j]] for j in range(3))
+        return (1.0 - s)[:, None] * a + (s * (1.0 - r[:, 1]))[:, None] * b + (s * r[:, 1])[:, None] * c
+
     n_pairs, bins = 300_000, 32  # two chunks of 2^18 pairs, the second partial
     rng = np.random.default_rng(7)
     d = []
     for start in range(0, n_pairs, 1 << 18):
         m = min(1 << 18, n_pairs - start)
-        p, _ = sample_surface(V, F, m, rng)
-        q, _ = sample_surface(V, F, m, rng)
+        p = numpy_samples(m, rng)
+        q = numpy_samples(m, rng)
         d.append(np.sqrt(((p - q) ** 2).sum(axis=1)))
     r = np.concatenate(d)
     r = r / r.mean()

@@ -192,7 +192,9 @@ def test_cache_entries_are_checked(tmp_path):
     first = TemplateDescriptor(verbose=False).describe_batch(paths, cache_dir=cache)
     entries = sorted(cache.glob("*.npz"))
     # corrupt one entry (wrong shape), make another a pickle: both must be ignored and recomputed
-    np.savez(entries[0], descriptor=np.zeros(3), version=np.array("0.1.0"), source_sha256=np.array("x"))
+    from template_descriptor import __version__
+
+    np.savez(entries[0], descriptor=np.zeros(3), version=np.array(__version__), source_sha256=np.array("x"))
     np.save(entries[1].with_suffix(".npy"), np.array([object()], dtype=object), allow_pickle=True)
     entries[1].write_bytes(entries[1].with_suffix(".npy").read_bytes())
     again = TemplateDescriptor(verbose=False).describe_batch(paths, cache_dir=cache)

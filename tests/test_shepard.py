@@ -253,9 +253,34 @@ def test_surface_sampler_draws_continue_one_stream():
     rng, rng0 = np.random.default_rng(2), np.random.default_rng(2)
     for n in (1, 7, 1000):
         P, fi = draw(n, rng)
-        P0, f0 = sample_surface(V, F, n, rng0)
+        P0, f0 = _numpy_samples(V, F, n, rng0)
         np.testing.assert_array_equal(P, P0)
         np.testing.assert_array_equal(fi, f0)
+    with pytest.raises(ValueError, match="shape"):
+        draw.pair_distances(5, rng, out=np.empty(4))
+
+
+@pytest.mark.parametrize("n_faces", [1, 2, 7, 500])
+def test_bucket_search_is_searchsorted_at_every_edge(n_faces):
+    # u exactly at, and one ulp either side of, every cumulative area and every bucket edge, 0 and the total
+    from template_descriptor.mapping import shepard
+
+    rng = np.random.default_rng(n_faces)
+    V = rng.normal(size=(n_faces + 2, 3))
+    F = np.column_stack([np.zeros(n_faces, int), np.arange(1, n_faces + 1), np.arange(2, n_faces + 2)])
+    V[: n_faces // 3 + 1] *= 1e-3  # uneven areas
+    sampler = shepard.surface_sampler(V, F)
+    corners, positive, cum, bucket_count, width = sampler._args
+    edges = np.arange(bucket_count.shape[0]) * width
+    u = np.concatenate([cum, edges, [0.0, cum[-1]]])
+    u = np.concatenate([u, np.nextafter(u, np.inf), np.nextafter(u, -np.inf)])
+    u = u[(u >= 0) & (u <= cum[-1])]
+    points = np.empty((u.size, 3))
+    face_index = np.empty(u.size, dtype=np.int64)
+    shepard._sample_kernel(corners, positive, cum, bucket_count, width, u, np.full((u.size, 2), 0.25), points,
+                           face_index)
+    expect = positive[np.minimum(np.searchsorted(cum, u, side="right"), positive.size - 1)]
+    np.testing.assert_array_equal(face_index, expect)
 
 
 def test_several_exponents_in_one_pass_give_each_exponent_s_bits():

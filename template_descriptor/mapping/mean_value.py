@@ -59,8 +59,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _compile
 from ..errors import MeshError
-from . import _bvh, _compile
+from . import _bvh
 from . import _mvc_kernels as K
 from ._prepared import EPS_DEGENERATE, EPS_SNAP, EPS_VERTEX, EXACT_CHUNK_FACES, exact_ranges, prepare
 from ._prepared import _cache as _cache  # the mesh cache (re-exported: tests and benchmarks clear it)

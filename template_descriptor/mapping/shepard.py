@@ -131,8 +131,8 @@ def surface_sampler(V: np.ndarray, F: np.ndarray):
     The face of each sample is the inverse transform of the cumulative areas,
     ``searchsorted(cum, u, side="right")``; it is found by a compiled kernel
     that first looks ``u`` up in a table of equal-width buckets of the total
-    area, then bisects inside the bucket's range, so random ``u`` cost O(1)
-    memory accesses rather than O(log m) cache misses.  The result is the
+    area, then bisects inside the range of three buckets (a few faces where
+    the areas are even; O(log m) at worst), instead of bisecting all m.  The result is the
     same index as NumPy's search (``tests/test_shepard.py``).
     """
     mesh = Mesh(V, F)
@@ -148,6 +148,8 @@ def surface_sampler(V: np.ndarray, F: np.ndarray):
     total = float(cum[-1])
     n_buckets = positive.size
     width = total / n_buckets
+    if not width >= np.finfo(float).tiny:  # the bucket of u is u / width
+        raise MeshError(f"cannot sample a mesh of total area {total!r}: too small to sample (scale the mesh up)")
     # bucket_count[b] = number of cumulative areas <= b * width (b = 0 .. n_buckets + 2)
     bucket_count = np.searchsorted(cum, np.arange(n_buckets + 3) * width, side="right").astype(np.int64)
     corners = np.ascontiguousarray(np.asarray(V, dtype=np.float64)[F[positive]])  # (faces drawn from, 3, 3)
@@ -164,7 +166,10 @@ class SurfaceSampler:
         self.total_area = float(cum[-1])
 
     def __call__(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """``n`` samples and their faces: the bits of ``sample_surface(V, F, n, rng)``."""
+        """``n`` samples and their faces: the bits of ``sample_surface(V, F, n, rng)`` (``rng``: a Generator)."""
+        from .._compile import announce
+
+        announce(_sample_kernel, _pair_distance_kernel)
         u = rng.random(n) * self.total_area
         r = rng.random((n, 2))
         points = np.empty((n, 3))
@@ -175,9 +180,14 @@ class SurfaceSampler:
     def pair_distances(self, n: int, rng: np.random.Generator, out: np.ndarray | None = None) -> np.ndarray:
         """|p_i - q_i| for n pairs: p = the next ``self(n, rng)`` points, q the ones after.
 
-        The same draws and bits as ``np.linalg.norm`` written out,
-        ``np.sqrt(((p - q) ** 2).sum(axis=1))``, without storing the points.
+        The same draws and bits as ``np.sqrt(((p - q) ** 2).sum(axis=1))``, without storing the
+        points.  ``out``: an optional float64 array of shape (n,) to write the distances into.
         """
+        if out is not None and (out.shape != (n,) or out.dtype != np.float64 or not out.flags.writeable):
+            raise ValueError(f"out must be a writable float64 array of shape ({n},), got {out.dtype} {out.shape}")
+        from .._compile import announce
+
+        announce(_sample_kernel, _pair_distance_kernel)
         u = np.empty(n)
         r = np.empty((n, 2))
         u2 = np.empty(n)
