@@ -125,14 +125,17 @@ def render(results_dir: Path) -> str:
     runs = {}
     for p in sorted(results_dir.glob("pipeline-*.json")):
         runs[p.stem.removeprefix("pipeline-")] = json.loads(p.read_text())
-    labels = sorted(runs, key=lambda k: runs[k]["meta"]["when"])
+    labels = sorted(runs, key=lambda k: (k != "before", runs[k]["meta"]["when"]))  # "before" first
     lines = ["# Where the time goes: the pipeline stage by stage", "",
              "Written by `python benchmarks/bench_pipeline.py --label LABEL --out results/pipeline.md` "
              "(each label's run is kept in `results/pipeline-LABEL.json`). Seconds per model, one process.", ""]
     for k in labels:
         m = runs[k]["meta"]
+        cold = (f"; cold-process costs measured again at commit {m['cold_commit']}, {m['cold_when']}"
+                if "cold_commit" in m else "")
         lines.append(f"- **{k}**: {m['models']} models, commit {m['commit']}, {m['when']}, {m['cpus']} CPUs, "
-                     f"load average {m['load']}, numba threads {m.get('numba_threads', '?')}, Python {m['python']}.")
+                     f"load average {m['load']}, numba threads {m.get('numba_threads', '?')}, Python {m['python']}"
+                     f"{cold}.")
     lines += ["", "| stage | " + " | ".join(f"{k} median | {k} p90" for k in labels) + " |",
               "|---|" + "---:|---:|" * len(labels)]
     for s in STAGES:
@@ -150,6 +153,11 @@ def render(results_dir: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _commit() -> str:
+    return subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
+                          text=True).stdout.strip()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--label", help="name of this run (its figures go to results/pipeline-LABEL.json)")
@@ -157,9 +165,20 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=1, help="every k-th model only (default: all)")
     ap.add_argument("--results", default=str(REPO / "results"), help="folder of the pipeline-*.json files")
     ap.add_argument("--out", help="render every label's figures into this Markdown file")
+    ap.add_argument("--cold-only", action="store_true",
+                    help="measure only the cold-process costs again, into the existing figures of --label")
     args = ap.parse_args()
     results = Path(args.results)
-    if args.label:
+    if args.label and args.cold_only:
+        path = results / f"pipeline-{args.label}.json"
+        record = json.loads(path.read_text())
+        record["cold"] = cold_costs()
+        record["meta"]["cold_commit"] = _commit()
+        record["meta"]["cold_when"] = time.strftime("%Y-%m-%d %H:%M")
+        path.write_text(json.dumps(record, indent=1) + "\n")
+        for k, v in record["cold"].items():
+            print(f"{k:>40}: {v:.3f} s")
+    elif args.label:
         ds = Dataset.watertight(args.data) if args.data is None else Dataset.from_folder(args.data)
         paths = ds.paths[:: args.every]
         templates = [Template.load(n) for n in SIX]
@@ -173,8 +192,7 @@ def main() -> None:
                     per[k].append(v)
                 print(f"\r{i + 1}/{len(paths)}", end="", file=sys.stderr, flush=True)
         print(file=sys.stderr)
-        commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True).stdout.strip()
+        commit = _commit()
         record = {
             "meta": {"models": len(paths), "commit": commit, "when": time.strftime("%Y-%m-%d %H:%M"),
                      "cpus": os.cpu_count(), "load": round(os.getloadavg()[0], 2),
