@@ -24,6 +24,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
+from .._compile import announce
 from ..errors import MeshError
 from ..mesh import Mesh, face_areas
 
@@ -167,8 +168,6 @@ class SurfaceSampler:
 
     def __call__(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """``n`` samples and their faces: the bits of ``sample_surface(V, F, n, rng)`` (``rng``: a Generator)."""
-        from .._compile import announce
-
         announce(_sample_kernel, _pair_distance_kernel)
         u = rng.random(n) * self.total_area
         r = rng.random((n, 2))
@@ -185,8 +184,6 @@ class SurfaceSampler:
         """
         if out is not None and (out.shape != (n,) or out.dtype != np.float64 or not out.flags.writeable):
             raise ValueError(f"out must be a writable float64 array of shape ({n},), got {out.dtype} {out.shape}")
-        from .._compile import announce
-
         announce(_sample_kernel, _pair_distance_kernel)
         u = np.empty(n)
         r = np.empty((n, 2))
