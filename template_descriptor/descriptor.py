@@ -282,8 +282,6 @@ def describe_blocks(S: Mesh, blocks: Sequence) -> list[np.ndarray]:
     sh = [i for i, b in enumerate(blocks) if getattr(b, "shepard_samples", None) is not None]
     for key in dict.fromkeys(blocks[i].shepard_samples for i in sh):
         idx = [i for i in sh if blocks[i].shepard_samples == key]
-        if len(idx) == 1:
-            continue  # computed alone below
         # one draw of samples, one pass over them for every exponent and template vertex
         pts, _ = mp.sample_surface(S.vertices, S.faces, key[0], seed=key[1])
         templates = list({id(blocks[i].template): blocks[i].template for i in idx}.values())

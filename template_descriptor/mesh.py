@@ -143,11 +143,7 @@ def _validate_arrays(vertices, faces, name: str = "") -> tuple[np.ndarray, np.nd
             f"{what}: {int(bad.sum())} vertices have NaN or infinite coordinates "
             f"(first: vertex {int(np.flatnonzero(bad)[0])}); repair or remove them"
         )
-    if F.min() < 0 or F.max() >= V.shape[0]:
-        raise MeshError(
-            f"{what}: face indices must lie in [0, {V.shape[0] - 1}], found range "
-            f"[{int(F.min())}, {int(F.max())}]"
-        )
+    _check_face_indices(F, V.shape[0], what)
     V.setflags(write=False)
     F.setflags(write=False)
     return V, F
@@ -225,11 +221,18 @@ def _third_moments(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 
 def _check_indices(V: np.ndarray, F: np.ndarray) -> None:
-    """The compiled moment kernels read V[F] unchecked: refuse indices outside [0, len(V))."""
+    """The compiled moment kernels read V[F] unchecked: refuse other shapes and indices outside [0, len(V))."""
     if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
         raise MeshError(f"expected V of shape (n, 3) and F of shape (m, 3), got {V.shape} and {F.shape}")
-    if F.size and (F.min() < 0 or F.max() >= V.shape[0]):
-        raise MeshError(f"face indices must lie in [0, {V.shape[0] - 1}], found [{int(F.min())}, {int(F.max())}]")
+    _check_face_indices(F, V.shape[0], "mesh")
+
+
+def _check_face_indices(F: np.ndarray, n_vertices: int, what: str) -> None:
+    """Raise MeshError unless every index of F lies in [0, n_vertices)."""
+    if F.size and (F.min() < 0 or F.max() >= n_vertices):
+        raise MeshError(
+            f"{what}: face indices must lie in [0, {n_vertices - 1}], found range [{int(F.min())}, {int(F.max())}]"
+        )
 
 
 #: Relative gap under which two PCA variances are treated as equal.
