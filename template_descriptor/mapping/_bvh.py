@@ -168,10 +168,8 @@ class Tables(NamedTuple):
     ccoef: np.ndarray  # (nb, 3) β_a
     mono_parent: np.ndarray  # (ng,) monomial δ^γ = δ^parent · δ_axis
     mono_axis: np.ndarray  # (ng,)
-    sh_ptr: np.ndarray  # (3, nb + 1) one-axis shift along axis a: terms sh_ptr[a, k]:sh_ptr[a, k+1] of β_k
-    sh_src: np.ndarray  # source index β - m e_a
-    sh_m: np.ndarray  # power m of t_a
-    sh_c: np.ndarray  # binomial C(β_a, m)
+    ln_ptr: np.ndarray  # (3, n_lines + 1) lines along axis a: ln_idx[a, ln_ptr[a, l]:ln_ptr[a, l+1]]
+    ln_idx: np.ndarray  # (3, ·) indices of β on each line, by increasing β_a (the other two fixed)
 
 
 @cache
@@ -210,24 +208,26 @@ def tables(P: int) -> Tables:
         [math.factorial(sum(e)) / (math.factorial(e[0]) * math.factorial(e[1]) * math.factorial(e[2])) for e in exps]
     )
     ck = _tensor_norms(P + 1)
-    # the shift M(c') = exp((c - c')·∇) M(c) factorizes into three one-axis shifts:
-    # along axis a, M'_β = Σ_{m <= β_a} C(β_a, m) t_a^m M_{β - m e_a}
-    sh_ptr = np.zeros((3, nb + 1), np.int64)
-    sh_src, sh_m, sh_c = [], [], []
+    # the shift M(c') = exp((c - c')·∇) M(c) factorizes into three one-axis shifts; along axis a
+    # it acts on each line of β (the other two exponents fixed) as a one-variable Taylor shift
+    ptrs, idxs = [], []
     for a in range(3):
-        sh_ptr[a, 0] = len(sh_src)
-        for k, e in enumerate(exps):
-            for mm in range(e[a] + 1):
-                g = list(e)
-                g[a] -= mm
-                sh_src.append(index[tuple(g)])
-                sh_m.append(mm)
-                sh_c.append(math.comb(e[a], mm))
-            sh_ptr[a, k + 1] = len(sh_src)
+        b, c = [q for q in range(3) if q != a]
+        ptr, idx = [0], []
+        for s_ in range(P):  # lines of length P - s_ + 1 >= 2
+            for u in range(s_ + 1):
+                for k in range(P - s_ + 1):
+                    e = [0, 0, 0]
+                    e[a], e[b], e[c] = k, u, s_ - u
+                    idx.append(index[tuple(e)])
+                ptr.append(len(idx))
+        ptrs.append(ptr)
+        idxs.append(idx)
+    ln_ptr = np.array(ptrs, np.int64)
+    ln_idx = np.array(idxs, np.int64)
     return Tables(
         P=P, nb=nb, ng=ng, mult=mult, ck=ck, p1=p1, p2=p2, cidx=cidx, ccoef=ccoef,
-        mono_parent=mono_parent, mono_axis=mono_axis, sh_ptr=sh_ptr, sh_src=np.array(sh_src, np.int64),
-        sh_m=np.array(sh_m, np.int64), sh_c=np.array(sh_c, np.float64),
+        mono_parent=mono_parent, mono_axis=mono_axis, ln_ptr=ln_ptr, ln_idx=ln_idx,
     )
 
 
@@ -314,32 +314,33 @@ def build_tree(codes: np.ndarray, leaf_size: int):
 
 
 @njit(cache=True, error_model="numpy")
-def node_geometry(V, F, order, lo, hi, fN, cen):
-    """Area-weighted centroid c, radius r (max |v - c| over the node's corners) and area of each node.
+def node_geometry(lo, hi, skip, leaf_of, fN, cen, v_ptr, P):
+    """Area-weighted centroid c, radius r (max |v - c| over the node's vertices) and area of each node.
 
     ``fN`` (3, m) and ``cen`` (m, 3) are per face in Morton order.  Sums come
-    from prefix sums (O(1) per node); the radius scans the node's corners.
+    from prefix sums (O(1) per node).  The radius scans the vertex blocks of
+    the node's leaves (the ranges of the leaves: ``v_ptr``, coordinates ``P``
+    (3, ·)); the leaves of a subtree are consecutive in preorder, so node i's
+    block is ``v_ptr[leaf_of[first leaf]]:v_ptr[leaf_of[skip[i] - 1] + 1]``.
     """
-    m = order.shape[0]
+    m = fN.shape[1]
     nn = lo.shape[0]
     pa = np.zeros(m + 1)
     px = np.zeros(m + 1)
     py = np.zeros(m + 1)
     pz = np.zeros(m + 1)
-    corners = np.empty((9, m))
     for j in range(m):
         a = 0.5 * math.sqrt(fN[0, j] ** 2 + fN[1, j] ** 2 + fN[2, j] ** 2)
         pa[j + 1] = pa[j] + a
         px[j + 1] = px[j] + a * cen[j, 0]
         py[j + 1] = py[j] + a * cen[j, 1]
         pz[j + 1] = pz[j] + a * cen[j, 2]
-        g = order[j]
-        for k in range(3):
-            for q in range(3):
-                corners[3 * k + q, j] = V[F[g, k], q]
     C = np.empty((nn, 3))
     R = np.empty(nn)
     A = np.empty(nn)
+    first = np.empty(nn, np.int64)  # first leaf (in leaf numbering) of each subtree
+    for i in range(nn - 1, -1, -1):
+        first[i] = leaf_of[i] if leaf_of[i] >= 0 else first[i + 1]
     for i in range(nn):  # serial: cheap, and a parallel region costs milliseconds on a busy machine
         a0 = lo[i]
         a1 = hi[i]
@@ -360,11 +361,9 @@ def node_geometry(V, F, order, lo, hi, fN, cen):
             cy /= a1 - a0
             cz /= a1 - a0
         r2 = 0.0
-        for k in range(3):
-            for j in range(a0, a1):
-                q = ((corners[3 * k, j] - cx) ** 2 + (corners[3 * k + 1, j] - cy) ** 2
-                     + (corners[3 * k + 2, j] - cz) ** 2)
-                r2 = q if q > r2 else r2
+        for q in range(v_ptr[first[i]], v_ptr[leaf_of[skip[i] - 1] + 1]):
+            d = (P[0, q] - cx) ** 2 + (P[1, q] - cy) ** 2 + (P[2, q] - cz) ** 2
+            r2 = d if d > r2 else r2
         C[i, 0] = cx
         C[i, 1] = cy
         C[i, 2] = cz
@@ -461,55 +460,44 @@ def leaf_moments(V, F, f, order, fN, nodes, lam, qw, tb, M1, Mf):
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _shift_add(src1, srcf, dst1, dstf, tx, ty, tz, tb, work, pw):
-    """dst += exp(t·∇) src (three one-axis binomial shifts).
+def _shift_add(src1, srcf, dst1, dstf, tx, ty, tz, tb, a1, af):
+    """dst += exp(t·∇) src: three one-axis shifts, each a Taylor shift along the lines of β.
 
-    ``work`` (4, >= nb) and ``pw`` (P + 1,) are scratch.
+    Along a line x_k = M_{β + k e_a} (k = 0..n), the shift x'_k = Σ_m C(k, m) t^m x_{k-m}
+    is n(n+1)/2 in-place steps x_k += t x_{k-1} (synthetic division).  ``a1``,
+    ``af`` (>= nb,) are scratch.
     """
     nb = tb.nb
-    P = tb.P
-    sh_ptr = tb.sh_ptr
-    sh_src = tb.sh_src
-    sh_m = tb.sh_m
-    sh_c = tb.sh_c
-    a1 = work[0]
-    af = work[1]
-    b1 = work[2]
-    bf = work[3]
+    ln_ptr = tb.ln_ptr
+    ln_idx = tb.ln_idx
     for k in range(nb):
         a1[k] = src1[k]
         af[k] = srcf[k]
     for ax in range(3):
         t = tx if ax == 0 else (ty if ax == 1 else tz)
-        pw[0] = 1.0
-        for mm in range(1, P + 1):
-            pw[mm] = pw[mm - 1] * t
-        for k in range(nb):
-            s1 = 0.0
-            sf = 0.0
-            for e in range(sh_ptr[ax, k], sh_ptr[ax, k + 1]):
-                w = sh_c[e] * pw[sh_m[e]]
-                s1 += w * a1[sh_src[e]]
-                sf += w * af[sh_src[e]]
-            b1[k] = s1
-            bf[k] = sf
-        for k in range(nb):
-            a1[k] = b1[k]
-            af[k] = bf[k]
+        for ln in range(ln_ptr.shape[1] - 1):
+            s0 = ln_ptr[ax, ln]
+            n = ln_ptr[ax, ln + 1] - s0 - 1
+            for i in range(1, n + 1):
+                for k in range(n, i - 1, -1):
+                    hi_ = ln_idx[ax, s0 + k]
+                    lo_ = ln_idx[ax, s0 + k - 1]
+                    a1[hi_] += t * a1[lo_]
+                    af[hi_] += t * af[lo_]
     for k in range(nb):
         dst1[k] += a1[k]
         dstf[k] += af[k]
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _combine_children(i, skip, C, tb, M1, Mf, work, pw):
+def _combine_children(i, skip, C, tb, M1, Mf, a1, af):
     """Moments of inner node i: its two children's moments shifted to its centre and added."""
     for k in range(tb.nb):
         M1[i, k] = 0.0
         Mf[i, k] = 0.0
     for side in range(2):
         c = i + 1 if side == 0 else skip[i + 1]
-        _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2], tb, work, pw)
+        _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2], tb, a1, af)
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -517,12 +505,12 @@ def _upward_range(i0, i1, nodes, leaf_size, tb, M1, Mf):
     """Moments of the inner nodes i1 - 1 .. i0 from their children (reverse preorder = children first)."""
     lo = nodes.lo
     hi = nodes.hi
-    work = np.empty((4, tb.nb))
-    pw = np.empty(tb.P + 1)
+    a1 = np.empty(tb.nb)
+    af = np.empty(tb.nb)
     for i in range(i1 - 1, i0 - 1, -1):
         if hi[i] - lo[i] <= leaf_size:
             continue
-        _combine_children(i, nodes.skip, nodes.C, tb, M1, Mf, work, pw)
+        _combine_children(i, nodes.skip, nodes.C, tb, M1, Mf, a1, af)
 
 
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
@@ -542,12 +530,12 @@ def upward_pass(nodes, leaf_size, tb, M1, Mf):
         r = roots[q]
         _upward_range(r, skip[r], nodes, leaf_size, tb, M1, Mf)
     # nodes above depth 4 (their subtrees below depth 4 are done)
-    work = np.empty((4, tb.nb))
-    pw = np.empty(tb.P + 1)
+    a1 = np.empty(tb.nb)
+    af = np.empty(tb.nb)
     for i in range(nn - 1, -1, -1):
         if depth[i] >= 4 or hi[i] - lo[i] <= leaf_size:
             continue
-        _combine_children(i, skip, nodes.C, tb, M1, Mf, work, pw)
+        _combine_children(i, skip, nodes.C, tb, M1, Mf, a1, af)
 
 
 # --------------------------------------------------------------- evaluation
@@ -888,17 +876,17 @@ def _tree(prep: Prepared) -> _Tree:
         leaves = np.flatnonzero(is_leaf)
         leaf_of = np.full(lo.shape[0], -1, np.int64)
         leaf_of[leaves] = np.arange(leaves.size)
-        C, R, A = node_geometry(prep.V, prep.F, prep.order, lo, hi, prep.fN, prep.centroids)
-        f_ptr = np.r_[lo[leaves], prep.F.shape[0]].astype(np.int64)
         # leaves in preorder are consecutive ranges of the Morton order
+        rg = make_ranges(prep, np.r_[lo[leaves], prep.F.shape[0]].astype(np.int64))
+        C, R, A = node_geometry(lo, hi, skip, leaf_of, prep.fN, prep.centroids, rg.v_ptr, rg.P)
         nodes = Nodes(lo=lo, hi=hi, skip=skip, depth=depth, leaf_of=leaf_of, leaves=leaves, C=C, R=R, A=A)
-        prep.tree = _Tree(nodes=nodes, ranges=make_ranges(prep, f_ptr), moments={})
+        prep.tree = _Tree(nodes=nodes, ranges=rg, moments={})
     return prep.tree
 
 
 def _moments(prep: Prepared, tree: _Tree, f: np.ndarray, P: int) -> Moments:
     """Moments M1 (ρ = 1), Mf (ρ = f) of every node at order P and their norms Q (cached, 3 entries)."""
-    key = (P, hashlib.blake2b(f.tobytes(), digest_size=16).digest())
+    key = (P, hashlib.sha256(f).digest())
     got = tree.moments.get(key)
     if got is not None:
         return got

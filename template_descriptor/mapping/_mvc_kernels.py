@@ -154,6 +154,64 @@ def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
 
 
 @njit(cache=True)
+def sort_faces(codes: np.ndarray, N: np.ndarray, Cn: np.ndarray):
+    """Faces in Morton order: ``order = argsort(codes, kind="stable")``, with codes, Ñ and centroids in that order.
+
+    A least-significant-digit radix sort (11-bit digits; a digit that is the
+    same for every face is skipped), so O(m) and stable.  Returns ``(order,
+    codes[order], N[order].T, Cn[order])`` with the normals as (3, m).
+    """
+    m = codes.shape[0]
+    order = np.arange(m)
+    tmp = np.empty(m, np.int64)
+    keys = codes.copy()
+    ktmp = np.empty(m, np.uint64)
+    cnt = np.empty(2049, np.int64)
+    mask = np.uint64(2047)
+    for shift in range(0, 64, 11):
+        sh = np.uint64(shift)
+        cnt[:] = 0
+        for j in range(m):
+            cnt[((keys[j] >> sh) & mask) + 1] += 1
+        if m == 0 or cnt[((keys[0] >> sh) & mask) + 1] == m:
+            continue  # one digit value: this pass would not move anything
+        for d in range(2048):
+            cnt[d + 1] += cnt[d]
+        for j in range(m):
+            d = (keys[j] >> sh) & mask
+            q = cnt[d]
+            cnt[d] = q + 1
+            ktmp[q] = keys[j]
+            tmp[q] = order[j]
+        keys, ktmp = ktmp, keys
+        order, tmp = tmp, order
+    NT = np.empty((3, m))
+    Cs = np.empty((m, 3))
+    for j in range(m):
+        g = order[j]
+        for k in range(3):
+            NT[k, j] = N[g, k]
+            Cs[j, k] = Cn[g, k]
+    return order, keys, NT, Cs
+
+
+@njit(cache=True)
+def extent(V: np.ndarray) -> float:
+    """Diagonal of the bounding box of the rows of ``V`` (n, 3)."""
+    lo0 = hi0 = V[0, 0]
+    lo1 = hi1 = V[0, 1]
+    lo2 = hi2 = V[0, 2]
+    for i in range(1, V.shape[0]):
+        lo0 = min(lo0, V[i, 0])
+        hi0 = max(hi0, V[i, 0])
+        lo1 = min(lo1, V[i, 1])
+        hi1 = max(hi1, V[i, 1])
+        lo2 = min(lo2, V[i, 2])
+        hi2 = max(hi2, V[i, 2])
+    return math.sqrt((hi0 - lo0) ** 2 + (hi1 - lo1) ** 2 + (hi2 - lo2) ** 2)
+
+
+@njit(cache=True)
 def face_edges(F: np.ndarray, n: int):
     """Distinct undirected edges (sorted, lower index first) and each face corner's opposite edge.
 

@@ -65,7 +65,7 @@ CACHE_SIZE = 4
 
 def scale(V: np.ndarray) -> float:
     """Diagonal L of the bounding box of the vertices (> 0 for a real mesh)."""
-    L = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    L = float(K.extent(np.ascontiguousarray(V, dtype=np.float64))) if V.shape[0] else 0.0
     if not L > 0.0:
         raise MeshError("mean-value interpolation: all vertices coincide; the mesh has no extent")
     return L
@@ -156,10 +156,10 @@ def prepare(V: np.ndarray, F: np.ndarray) -> Prepared:
     ``V`` and ``F`` must be private float64 / int64 C-contiguous copies (as made
     by ``mean_value._check_inputs``); they are kept.
     """
-    h = hashlib.blake2b(digest_size=16)
+    h = hashlib.sha256()  # (hardware-accelerated on most CPUs: twice as fast as blake2b here)
     h.update(np.asarray(V.shape + F.shape, np.int64).tobytes())
-    h.update(V.tobytes())
-    h.update(F.tobytes())
+    h.update(V)
+    h.update(F)
     key = h.digest()
     with _cache_lock:
         prep = _cache.get(key)
@@ -173,10 +173,9 @@ def prepare(V: np.ndarray, F: np.ndarray) -> Prepared:
             "the surface is degenerate"
         )
     log.debug("mean value: preparing a mesh of %d faces (%d of zero area)", F.shape[0], int((~ok).sum()))
-    order = np.argsort(codes, kind="stable")
+    order, codes, fN, cen = K.sort_faces(codes, fN, cen)  # Morton order (a stable sort)
     edges, fe = face_edges(F, V.shape[0])
-    prep = Prepared(V=V, F=F, L=scale(V), order=order, codes=codes[order], edges=edges, fe=fe,
-                    ok=ok, fN=np.ascontiguousarray(fN[order].T), centroids=np.ascontiguousarray(cen[order]))
+    prep = Prepared(V=V, F=F, L=scale(V), order=order, codes=codes, edges=edges, fe=fe, ok=ok, fN=fN, centroids=cen)
     with _cache_lock:
         _cache[key] = prep
         while len(_cache) > CACHE_SIZE:
