@@ -960,7 +960,12 @@ def far_field(
         eps_vertex=EPS_VERTEX * prep.L, eps_snap=EPS_SNAP * prep.L, tol=tol * (CALIBRATION if cal is None else cal),
         floor=floor, t_coarse=COARSE_T, t_max=T_MAX, slack=COARSE_SLACK,
     )
-    far_kernel(points, tree.nodes, share, mom, tb, nb_coarse, rg, f[rg.v_gid], prm, out, stats)
+    # points in Morton order: consecutive points then open nearly the same nodes, whose moments stay in cache
+    perm = K.radix_argsort(K.morton_codes(points))[0]
+    far_kernel(np.ascontiguousarray(points[perm]), tree.nodes, share, mom, tb, nb_coarse, rg, f[rg.v_gid], prm,
+               out, stats)
+    out[perm] = out.copy()
+    stats[perm] = stats.copy()
     if return_stats:
         return out, stats
     return out

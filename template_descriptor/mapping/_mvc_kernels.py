@@ -111,8 +111,6 @@ def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
     N = np.empty((m, 3))
     Cn = np.empty((m, 3))
     ok = np.empty(m, np.bool_)
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
     for f in range(m):
         a = F[f, 0]
         b = F[f, 1]
@@ -137,29 +135,38 @@ def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
         N[f, 1] = ny if good else 0.0
         N[f, 2] = nz if good else 0.0
         for k in range(3):
-            q = (V[a, k] + V[b, k] + V[c, k]) / 3.0
-            Cn[f, k] = q
-            lo[k] = min(lo[k], q)
-            hi[k] = max(hi[k], q)
+            Cn[f, k] = (V[a, k] + V[b, k] + V[c, k]) / 3.0
+    return morton_codes(Cn), N, ok, Cn
+
+
+@njit(cache=True, error_model="numpy")
+def morton_codes(X: np.ndarray) -> np.ndarray:
+    """Morton codes (21 bits per axis) of the points ``X`` (m, 3) on a cubic grid over their bounding box."""
+    m = X.shape[0]
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for f in range(m):
+        for k in range(3):
+            lo[k] = min(lo[k], X[f, k])
+            hi[k] = max(hi[k], X[f, k])
     ext = max(hi[0] - lo[0], max(hi[1] - lo[1], hi[2] - lo[2]))
     scale = (2.0**21 - 1.0) / ext if ext > 0.0 else 0.0
     codes = np.empty(m, np.uint64)
     for f in range(m):
         code = np.uint64(0)
         for k in range(3):
-            q = np.uint64(min((Cn[f, k] - lo[k]) * scale, 2.0**21 - 1.0))
+            q = np.uint64(min((X[f, k] - lo[k]) * scale, 2.0**21 - 1.0))
             code |= _spread3(q) << np.uint64(k)
         codes[f] = code
-    return codes, N, ok, Cn
+    return codes
 
 
 @njit(cache=True)
-def sort_faces(codes: np.ndarray, N: np.ndarray, Cn: np.ndarray):
-    """Faces in Morton order: ``order = argsort(codes, kind="stable")``, with codes, Ñ and centroids in that order.
+def radix_argsort(codes: np.ndarray):
+    """``(argsort(codes, kind="stable"), sorted codes)`` for uint64 codes, in O(m).
 
-    A least-significant-digit radix sort (11-bit digits; a digit that is the
-    same for every face is skipped), so O(m) and stable.  Returns ``(order,
-    codes[order], N[order].T, Cn[order])`` with the normals as (3, m).
+    A least-significant-digit radix sort with 11-bit digits; a digit that is
+    the same for every code is skipped.
     """
     m = codes.shape[0]
     order = np.arange(m)
@@ -185,6 +192,17 @@ def sort_faces(codes: np.ndarray, N: np.ndarray, Cn: np.ndarray):
             tmp[q] = order[j]
         keys, ktmp = ktmp, keys
         order, tmp = tmp, order
+    return order, keys
+
+
+@njit(cache=True)
+def sort_faces(codes: np.ndarray, N: np.ndarray, Cn: np.ndarray):
+    """Faces in Morton order: ``(order, codes[order], N[order].T, Cn[order])``, normals as (3, m).
+
+    ``order = argsort(codes, kind="stable")`` (by :func:`radix_argsort`).
+    """
+    m = codes.shape[0]
+    order, keys = radix_argsort(codes)
     NT = np.empty((3, m))
     Cs = np.empty((m, 3))
     for j in range(m):
