@@ -372,6 +372,10 @@ def node_geometry(lo, hi, skip, leaf_of, fN, cen, v_ptr, P):
     return C, R, A
 
 
+#: Leaves per parallel task of :func:`leaf_moments` (each task allocates its scratch once).
+LEAF_CHUNK = 16
+
+
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract", "reassoc"})
 def leaf_moments(V, F, f, order, fN, nodes, lam, qw, tb, M1, Mf):
     """Moments M_β (ρ = 1 into M1, ρ = f into Mf) of every leaf of ``nodes``, by the 7-point rule per triangle.
@@ -393,70 +397,76 @@ def leaf_moments(V, F, f, order, fN, nodes, lam, qw, tb, M1, Mf):
     cidx = tb.cidx
     ccoef = tb.ccoef
     nq = qw.shape[0]
-    for li in prange(leaves.shape[0]):
-        i = leaves[li]
-        nf = hi[i] - lo[i]
-        d = np.empty((3, nq, nf))
-        rho = np.empty((nq, nf))
-        hn = np.empty((3, nf))
-        cx = C[i, 0]
-        cy = C[i, 1]
-        cz = C[i, 2]
-        for jj in range(nf):
-            j = lo[i] + jj
-            g = order[j]
-            a0 = F[g, 0]
-            a1 = F[g, 1]
-            a2 = F[g, 2]
-            hn[0, jj] = 0.5 * fN[0, j]
-            hn[1, jj] = 0.5 * fN[1, j]
-            hn[2, jj] = 0.5 * fN[2, j]
-            for q in range(nq):
-                d[0, q, jj] = lam[q, 0] * V[a0, 0] + lam[q, 1] * V[a1, 0] + lam[q, 2] * V[a2, 0] - cx
-                d[1, q, jj] = lam[q, 0] * V[a0, 1] + lam[q, 1] * V[a1, 1] + lam[q, 2] * V[a2, 1] - cy
-                d[2, q, jj] = lam[q, 0] * V[a0, 2] + lam[q, 1] * V[a1, 2] + lam[q, 2] * V[a2, 2] - cz
-                rho[q, jj] = lam[q, 0] * f[a0] + lam[q, 1] * f[a1] + lam[q, 2] * f[a2]
-        mono = np.empty((ng, nq, nf))
-        s1 = np.empty(nf)
-        sf = np.empty(nf)
-        U1 = np.zeros((3, ng))
-        Uf = np.zeros((3, ng))
-        for gi in range(ng):
-            par = mono_parent[gi]
-            ax = mono_axis[gi]
+    nl = leaves.shape[0]
+    mf = 1  # the scratch is allocated once per chunk of leaves, not per leaf (allocations stall the threads)
+    for li in range(nl):
+        mf = max(mf, hi[leaves[li]] - lo[leaves[li]])
+    CH = LEAF_CHUNK
+    for ch in prange((nl + CH - 1) // CH):
+        d = np.empty((3, nq, mf))
+        rho = np.empty((nq, mf))
+        hn = np.empty((3, mf))
+        mono = np.empty((ng, nq, mf))
+        s1 = np.empty(mf)
+        sf = np.empty(mf)
+        U1 = np.empty((3, ng))
+        Uf = np.empty((3, ng))
+        for li in range(ch * CH, min(nl, ch * CH + CH)):
+            i = leaves[li]
+            nf = hi[i] - lo[i]
+            cx = C[i, 0]
+            cy = C[i, 1]
+            cz = C[i, 2]
             for jj in range(nf):
-                s1[jj] = 0.0
-                sf[jj] = 0.0
-            for q in range(nq):
-                w = qw[q]
-                if gi == 0:
-                    for jj in range(nf):
-                        mono[0, q, jj] = 1.0
-                else:
-                    for jj in range(nf):
-                        mono[gi, q, jj] = mono[par, q, jj] * d[ax, q, jj]
+                j = lo[i] + jj
+                g = order[j]
+                a0 = F[g, 0]
+                a1 = F[g, 1]
+                a2 = F[g, 2]
+                hn[0, jj] = 0.5 * fN[0, j]
+                hn[1, jj] = 0.5 * fN[1, j]
+                hn[2, jj] = 0.5 * fN[2, j]
+                for q in range(nq):
+                    d[0, q, jj] = lam[q, 0] * V[a0, 0] + lam[q, 1] * V[a1, 0] + lam[q, 2] * V[a2, 0] - cx
+                    d[1, q, jj] = lam[q, 0] * V[a0, 1] + lam[q, 1] * V[a1, 1] + lam[q, 2] * V[a2, 1] - cy
+                    d[2, q, jj] = lam[q, 0] * V[a0, 2] + lam[q, 1] * V[a1, 2] + lam[q, 2] * V[a2, 2] - cz
+                    rho[q, jj] = lam[q, 0] * f[a0] + lam[q, 1] * f[a1] + lam[q, 2] * f[a2]
+            for gi in range(ng):
+                par = mono_parent[gi]
+                ax = mono_axis[gi]
                 for jj in range(nf):
-                    mk = w * mono[gi, q, jj]
-                    s1[jj] += mk
-                    sf[jj] += mk * rho[q, jj]
-            for a in range(3):
-                u1 = 0.0
-                uf = 0.0
-                for jj in range(nf):
-                    u1 += hn[a, jj] * s1[jj]
-                    uf += hn[a, jj] * sf[jj]
-                U1[a, gi] = u1
-                Uf[a, gi] = uf
-        M1[i, 0] = 0.0
-        Mf[i, 0] = 0.0
-        for b in range(1, nb):
-            s = 0.0
-            t = 0.0
-            for a in range(3):
-                s += ccoef[b, a] * U1[a, cidx[b, a]]
-                t += ccoef[b, a] * Uf[a, cidx[b, a]]
-            M1[i, b] = s
-            Mf[i, b] = t
+                    s1[jj] = 0.0
+                    sf[jj] = 0.0
+                for q in range(nq):
+                    w = qw[q]
+                    if gi == 0:
+                        for jj in range(nf):
+                            mono[0, q, jj] = 1.0
+                    else:
+                        for jj in range(nf):
+                            mono[gi, q, jj] = mono[par, q, jj] * d[ax, q, jj]
+                    for jj in range(nf):
+                        mk = w * mono[gi, q, jj]
+                        s1[jj] += mk
+                        sf[jj] += mk * rho[q, jj]
+                for a in range(3):
+                    u1 = 0.0
+                    uf = 0.0
+                    for jj in range(nf):
+                        u1 += hn[a, jj] * s1[jj]
+                        uf += hn[a, jj] * sf[jj]
+                    U1[a, gi] = u1
+                    Uf[a, gi] = uf
+            M1[i, 0] = 0.0
+            Mf[i, 0] = 0.0
+            for b in range(1, nb):
+                s = 0.0
+                t = 0.0
+                for a in range(3):
+                    s += ccoef[b, a] * U1[a, cidx[b, a]]
+                    t += ccoef[b, a] * Uf[a, cidx[b, a]]
+                M1[i, b] = s
+                Mf[i, b] = t
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -557,6 +567,9 @@ def _expand(zx, zy, zz, nb, p1, p2, T, M1, Mf, i):
     return -0.5 * sn, -0.5 * sd
 
 
+#: Points per parallel task of :func:`far_kernel`.
+POINT_CHUNK = 8
+
 #: Nodes whose expansions are evaluated together (the recurrence for T_β then
 #: runs across nodes in vector lanes).
 EXPANSION_BATCH = 16
@@ -629,7 +642,8 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
     k = points.shape[0]
     nn = skip.shape[0]
     maxv, maxe, maxf = K.range_sizes(rg)
-    for p in prange(k):
+    PB = POINT_CHUNK  # points per parallel task (the scratch is allocated once per task)
+    for blk in prange((k + PB - 1) // PB):
         wv = np.empty((4, maxv))
         we = np.empty((9, maxe))
         wf = np.empty((21, maxf))
@@ -643,156 +657,157 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
         new_id = np.empty(n_leaves, np.int64)
         new_n = np.empty(n_leaves)
         new_w = np.empty(n_leaves)
-        x0 = points[p, 0]
-        x1 = points[p, 1]
-        x2 = points[p, 2]
-        # ---- coarse pass
-        N = 0.0
-        W = 0.0
-        nc = 0
-        snapped = False
-        val = 0.0
-        i = 0
-        while i < nn:
-            li = leaf_of[i]
-            zx = C[i, 0] - x0
-            zy = C[i, 1] - x1
-            zz = C[i, 2] - x2
-            if R[i] * R[i] <= t_coarse * t_coarse * (zx * zx + zy * zy + zz * zz):
-                a, b = _expand(zx, zy, zz, nb_coarse, p1, p2, T, M1, Mf, i)
-                N += a
-                W += b
-                i = skip[i]
-            elif li < 0:
-                i += 1
-            else:
-                st, a, b, v = K.range_eval(x0, x1, x2, li, rg, fvl, wv, we, wf, eps_vertex, eps_snap)
-                if st == K.SNAP:
-                    snapped = True
-                    val = v
-                    break
-                cache_id[nc] = li
-                cache_n[nc] = a
-                cache_w[nc] = b
-                nc += 1
-                N += a
-                W += b
-                i = skip[i]
-        if snapped:
-            out[p] = val
-            stats[p, 0] = 0
-            stats[p, 1] = nc
-            continue
-        # ---- fine pass(es).  The error scale s·|W̃| comes from the coarse pass; where
-        # the weights cancel (f_hat near 0 outside a non-convex model) that pass can
-        # overestimate it, so the fine pass is repeated (at most twice) with the
-        # scale it found itself when that is less than half the one it used.
-        fbar = N / W
-        s = max(abs(fbar), floor)
-        Wt = abs(W)
-        n_exp = 0
-        n_leaf = 0
-        for _rep in range(3):
-            budget = tol * s * Wt
+        for p in range(blk * PB, min(k, blk * PB + PB)):
+            x0 = points[p, 0]
+            x1 = points[p, 1]
+            x2 = points[p, 2]
+            # ---- coarse pass
             N = 0.0
             W = 0.0
-            ci = 0
-            n2 = 0
-            n_exp = 0
-            n_leaf = 0
-            nbat = 0
+            nc = 0
+            snapped = False
+            val = 0.0
             i = 0
             while i < nn:
                 li = leaf_of[i]
-                cached = False
-                if li >= 0:
-                    while ci < nc and cache_id[ci] < li:  # leaf ids increase in preorder
-                        ci += 1
-                    cached = ci < nc and cache_id[ci] == li
-                if cached:  # exact already
-                    a = cache_n[ci]
-                    b = cache_w[ci]
-                    ci += 1
-                    new_id[n2] = li
-                    new_n[n2] = a
-                    new_w[n2] = b
-                    n2 += 1
-                    n_leaf += 1
-                    N += a
-                    W += b
-                    i = skip[i]
-                    continue
                 zx = C[i, 0] - x0
                 zy = C[i, 1] - x1
                 zz = C[i, 2] - x2
-                d2 = zx * zx + zy * zy + zz * zz
-                r = R[i]
-                ok = False
-                if r * r <= t_max * t_max * d2:
-                    d = math.sqrt(d2)
-                    # |order-k terms| <= c_k mu_k / d^(k+2); next order extrapolated by r
-                    mp = math.sqrt(max(Q[i, 5] - 2.0 * fbar * Q[i, 4] + fbar * fbar * Q[i, 3], 0.0))
-                    mq = math.sqrt(max(Q[i, 2] - 2.0 * fbar * Q[i, 1] + fbar * fbar * Q[i, 0], 0.0))
-                    ep = max(mp * r, mq * r * r) + slack * s * max(Q[i, 7] * r, Q[i, 6] * r * r)
-                    dp = d2 * d  # d^(P+3) by squaring
-                    base = d
-                    e = P
-                    while e > 0:
-                        if e & 1:
-                            dp *= base
-                        base *= base
-                        e >>= 1
-                    ok = ep <= budget * share[i] * dp * (1.0 - r / d)
-                if ok:
-                    bz[0, nbat] = zx
-                    bz[1, nbat] = zy
-                    bz[2, nbat] = zz
-                    bnode[nbat] = i
-                    nbat += 1
-                    if nbat == EXPANSION_BATCH:
-                        a, b = _expand_batch(nbat, bz, bnode, nb_fine, p1, p2, TB, M1, Mf)
-                        N += a
-                        W += b
-                        nbat = 0
-                    n_exp += 1
+                if R[i] * R[i] <= t_coarse * t_coarse * (zx * zx + zy * zy + zz * zz):
+                    a, b = _expand(zx, zy, zz, nb_coarse, p1, p2, T, M1, Mf, i)
+                    N += a
+                    W += b
                     i = skip[i]
-                elif li >= 0:
+                elif li < 0:
+                    i += 1
+                else:
                     st, a, b, v = K.range_eval(x0, x1, x2, li, rg, fvl, wv, we, wf, eps_vertex, eps_snap)
                     if st == K.SNAP:
                         snapped = True
                         val = v
                         break
-                    new_id[n2] = li
-                    new_n[n2] = a
-                    new_w[n2] = b
-                    n2 += 1
-                    n_leaf += 1
+                    cache_id[nc] = li
+                    cache_n[nc] = a
+                    cache_w[nc] = b
+                    nc += 1
                     N += a
                     W += b
                     i = skip[i]
-                else:
-                    i += 1
             if snapped:
-                break
-            if nbat > 0:
-                a, b = _expand_batch(nbat, bz, bnode, nb_fine, p1, p2, TB, M1, Mf)
-                N += a
-                W += b
-            s_new = max(abs(N / W), floor)
-            if s_new * abs(W) >= 0.5 * s * Wt:
-                break
-            # rescale, re-centre and reuse this pass's leaves
+                out[p] = val
+                stats[p, 0] = 0
+                stats[p, 1] = nc
+                continue
+            # ---- fine pass(es).  The error scale s·|W̃| comes from the coarse pass; where
+            # the weights cancel (f_hat near 0 outside a non-convex model) that pass can
+            # overestimate it, so the fine pass is repeated (at most twice) with the
+            # scale it found itself when that is less than half the one it used.
             fbar = N / W
-            s = s_new
+            s = max(abs(fbar), floor)
             Wt = abs(W)
-            for q in range(n2):
-                cache_id[q] = new_id[q]
-                cache_n[q] = new_n[q]
-                cache_w[q] = new_w[q]
-            nc = n2
-        stats[p, 0] = n_exp
-        stats[p, 1] = n_leaf
-        out[p] = val if snapped else N / W
+            n_exp = 0
+            n_leaf = 0
+            for _rep in range(3):
+                budget = tol * s * Wt
+                N = 0.0
+                W = 0.0
+                ci = 0
+                n2 = 0
+                n_exp = 0
+                n_leaf = 0
+                nbat = 0
+                i = 0
+                while i < nn:
+                    li = leaf_of[i]
+                    cached = False
+                    if li >= 0:
+                        while ci < nc and cache_id[ci] < li:  # leaf ids increase in preorder
+                            ci += 1
+                        cached = ci < nc and cache_id[ci] == li
+                    if cached:  # exact already
+                        a = cache_n[ci]
+                        b = cache_w[ci]
+                        ci += 1
+                        new_id[n2] = li
+                        new_n[n2] = a
+                        new_w[n2] = b
+                        n2 += 1
+                        n_leaf += 1
+                        N += a
+                        W += b
+                        i = skip[i]
+                        continue
+                    zx = C[i, 0] - x0
+                    zy = C[i, 1] - x1
+                    zz = C[i, 2] - x2
+                    d2 = zx * zx + zy * zy + zz * zz
+                    r = R[i]
+                    ok = False
+                    if r * r <= t_max * t_max * d2:
+                        d = math.sqrt(d2)
+                        # |order-k terms| <= c_k mu_k / d^(k+2); next order extrapolated by r
+                        mp = math.sqrt(max(Q[i, 5] - 2.0 * fbar * Q[i, 4] + fbar * fbar * Q[i, 3], 0.0))
+                        mq = math.sqrt(max(Q[i, 2] - 2.0 * fbar * Q[i, 1] + fbar * fbar * Q[i, 0], 0.0))
+                        ep = max(mp * r, mq * r * r) + slack * s * max(Q[i, 7] * r, Q[i, 6] * r * r)
+                        dp = d2 * d  # d^(P+3) by squaring
+                        base = d
+                        e = P
+                        while e > 0:
+                            if e & 1:
+                                dp *= base
+                            base *= base
+                            e >>= 1
+                        ok = ep <= budget * share[i] * dp * (1.0 - r / d)
+                    if ok:
+                        bz[0, nbat] = zx
+                        bz[1, nbat] = zy
+                        bz[2, nbat] = zz
+                        bnode[nbat] = i
+                        nbat += 1
+                        if nbat == EXPANSION_BATCH:
+                            a, b = _expand_batch(nbat, bz, bnode, nb_fine, p1, p2, TB, M1, Mf)
+                            N += a
+                            W += b
+                            nbat = 0
+                        n_exp += 1
+                        i = skip[i]
+                    elif li >= 0:
+                        st, a, b, v = K.range_eval(x0, x1, x2, li, rg, fvl, wv, we, wf, eps_vertex, eps_snap)
+                        if st == K.SNAP:
+                            snapped = True
+                            val = v
+                            break
+                        new_id[n2] = li
+                        new_n[n2] = a
+                        new_w[n2] = b
+                        n2 += 1
+                        n_leaf += 1
+                        N += a
+                        W += b
+                        i = skip[i]
+                    else:
+                        i += 1
+                if snapped:
+                    break
+                if nbat > 0:
+                    a, b = _expand_batch(nbat, bz, bnode, nb_fine, p1, p2, TB, M1, Mf)
+                    N += a
+                    W += b
+                s_new = max(abs(N / W), floor)
+                if s_new * abs(W) >= 0.5 * s * Wt:
+                    break
+                # rescale, re-centre and reuse this pass's leaves
+                fbar = N / W
+                s = s_new
+                Wt = abs(W)
+                for q in range(n2):
+                    cache_id[q] = new_id[q]
+                    cache_n[q] = new_n[q]
+                    cache_w[q] = new_w[q]
+                nc = n2
+            stats[p, 0] = n_exp
+            stats[p, 1] = n_leaf
+            out[p] = val if snapped else N / W
 
 
 # ------------------------------------------------------------------- driver
