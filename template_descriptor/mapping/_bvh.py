@@ -61,10 +61,12 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -527,25 +529,39 @@ def _upward_range(i0, i1, nodes, leaf_size, tb, M1, Mf):
 def upward_pass(nodes, leaf_size, tb, M1, Mf):
     """Moments of the inner nodes from their children (exact shifts), bottom-up.
 
-    The subtrees rooted at depth 4 (contiguous in preorder) are done in
-    parallel, one parallel region; then the few nodes above them.
+    The tree is cut into the largest subtrees of at most ``nn / 64`` nodes
+    (contiguous in preorder; some 64-128 of them, so the threads stay busy
+    however unbalanced the tree), done in parallel in one parallel region; then
+    the few nodes above them, serially.
     """
     lo = nodes.lo
     hi = nodes.hi
     skip = nodes.skip
-    depth = nodes.depth
     nn = lo.shape[0]
-    roots = np.flatnonzero(depth == 4)
-    for q in prange(roots.shape[0]):
+    cap = max(nn // 64, 1)
+    roots = np.empty(nn, np.int64)
+    top = np.empty(nn, np.int64)
+    n_roots = 0
+    n_top = 0
+    i = 0
+    while i < nn:
+        if skip[i] - i <= cap:
+            roots[n_roots] = i
+            n_roots += 1
+            i = skip[i]
+        else:
+            top[n_top] = i
+            n_top += 1
+            i += 1
+    for q in prange(n_roots):
         r = roots[q]
         _upward_range(r, skip[r], nodes, leaf_size, tb, M1, Mf)
-    # nodes above depth 4 (their subtrees below depth 4 are done)
     a1 = np.empty(tb.nb)
     af = np.empty(tb.nb)
-    for i in range(nn - 1, -1, -1):
-        if depth[i] >= 4 or hi[i] - lo[i] <= leaf_size:
-            continue
-        _combine_children(i, skip, nodes.C, tb, M1, Mf, a1, af)
+    for q in range(n_top - 1, -1, -1):  # reverse preorder: children first
+        i = top[q]
+        if hi[i] - lo[i] > leaf_size:
+            _combine_children(i, skip, nodes.C, tb, M1, Mf, a1, af)
 
 
 # --------------------------------------------------------------- evaluation
@@ -873,6 +889,16 @@ class FarParams(NamedTuple):
     slack: float  # COARSE_SLACK
 
 
+@contextmanager
+def _dynamic_schedule():
+    """Parallel loops launched inside hand out their iterations one at a time (their costs differ)."""
+    previous = numba.set_parallel_chunksize(1)
+    try:
+        yield
+    finally:
+        numba.set_parallel_chunksize(previous)
+
+
 @dataclass
 class _Tree:
     """Per-mesh far-field state: the nodes, the leaves as ranges, and cached moments."""
@@ -912,8 +938,9 @@ def _moments(prep: Prepared, tree: _Tree, f: np.ndarray, P: int) -> Moments:
     M1 = np.zeros((nn, tb.nb))
     Mf = np.zeros((nn, tb.nb))
     lam, qw = _radon7()
-    leaf_moments(prep.V, prep.F, f, prep.order, prep.fN, nodes, lam, qw, tb, M1, Mf)
-    upward_pass(nodes, LEAF_FACES, tb, M1, Mf)
+    with _dynamic_schedule():
+        leaf_moments(prep.V, prep.F, f, prep.order, prep.fN, nodes, lam, qw, tb, M1, Mf)
+        upward_pass(nodes, LEAF_FACES, tb, M1, Mf)
     # squared Frobenius norms of the order P-1 and P moment blocks: (11, 1f, ff) each,
     # then the norms (not squared) of ρ = 1 at orders P-1 and P
     Q = _norms(M1, Mf, tb.mult, math.comb(P + 1, 3), math.comb(P + 2, 3), math.comb(P + 3, 3))
@@ -977,8 +1004,9 @@ def far_field(
     )
     # points in Morton order: consecutive points then open nearly the same nodes, whose moments stay in cache
     perm = K.radix_argsort(K.morton_codes(points))[0]
-    far_kernel(np.ascontiguousarray(points[perm]), tree.nodes, share, mom, tb, nb_coarse, rg, f[rg.v_gid], prm,
-               out, stats)
+    with _dynamic_schedule():
+        far_kernel(np.ascontiguousarray(points[perm]), tree.nodes, share, mom, tb, nb_coarse, rg, f[rg.v_gid], prm,
+                   out, stats)
     out[perm] = out.copy()
     stats[perm] = stats.copy()
     if return_stats:
