@@ -58,6 +58,10 @@ __all__ = [
     "NEAR_PLANE_RATIO",
     "POINT_BLOCK",
     "build_ranges",
+    "morton_codes",
+    "radix_argsort",
+    "sort_faces",
+    "extent",
     "atan2pos",
     "near_plane_face",
     "range_contribution",
@@ -229,121 +233,109 @@ def extent(V: np.ndarray) -> float:
     return math.sqrt((hi0 - lo0) ** 2 + (hi1 - lo1) ** 2 + (hi2 - lo2) ** 2)
 
 
-@njit(cache=True)
-def face_edges(F: np.ndarray, n: int):
-    """Distinct undirected edges (sorted, lower index first) and each face corner's opposite edge.
+@njit(inline="always", cache=True)
+def _slot(key, stamp, keys, r, mask):
+    """Slot of ``key`` in an open-addressing table (linear probing) whose live entries carry stamp r.
 
-    The result of ``np.unique`` on the keys ``min * n + max``, in O(m) (a
-    bucket per lower end point, sorted by the upper one) instead of a sort of
-    all 3m keys.  See :func:`template_descriptor.mapping._prepared.face_edges`.
+    Either the slot holding key, or the free slot where it goes (``stamp[s] != r``).
     """
-    m = F.shape[0]
-    cnt = np.zeros(n + 1, np.int64)
-    for f in range(m):
-        for i in range(3):
-            a = F[f, (i + 1) % 3]
-            b = F[f, (i + 2) % 3]
-            cnt[min(a, b) + 1] += 1
-    for v in range(n):
-        cnt[v + 1] += cnt[v]
-    fill = cnt[:n].copy()
-    hi = np.empty(3 * m, np.int64)
-    half = np.empty(3 * m, np.int64)
-    for f in range(m):
-        for i in range(3):
-            a = F[f, (i + 1) % 3]
-            b = F[f, (i + 2) % 3]
-            lo_ = min(a, b)
-            q = fill[lo_]
-            fill[lo_] = q + 1
-            hi[q] = max(a, b)
-            half[q] = 3 * f + i
-    edges = np.empty((3 * m, 2), np.int64)
-    fe = np.empty((m, 3), np.int64)
-    ne = 0
-    for v in range(n):
-        s0 = cnt[v]
-        s1 = cnt[v + 1]
-        if s1 - s0 <= 32:  # insertion sort by the upper end point (stable)
-            for q in range(s0 + 1, s1):
-                h = hi[q]
-                e = half[q]
-                r = q - 1
-                while r >= s0 and hi[r] > h:
-                    hi[r + 1] = hi[r]
-                    half[r + 1] = half[r]
-                    r -= 1
-                hi[r + 1] = h
-                half[r + 1] = e
-        else:
-            perm = np.argsort(hi[s0:s1], kind="mergesort")
-            hs = hi[s0:s1][perm]
-            es = half[s0:s1][perm]
-            hi[s0:s1] = hs
-            half[s0:s1] = es
-        last = -1
-        for q in range(s0, s1):
-            if hi[q] != last:
-                last = hi[q]
-                edges[ne, 0] = v
-                edges[ne, 1] = last
-                ne += 1
-            e = half[q]
-            fe[e // 3, e % 3] = ne - 1
-    return edges[:ne].copy(), fe
+    s = (key * 0x9E3779B1) & mask
+    while stamp[s] == r and keys[s] != key:
+        s = (s + 1) & mask
+    return s
 
 
-@njit(cache=True)
-def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, edges: np.ndarray, fe: np.ndarray, n: int):
+@njit(parallel=True, cache=True)
+def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, n: int):
     """Range-local vertex and edge lists for the faces ``order[ptr[r]:ptr[r+1]]``.
 
     Returns ``(v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e)``: range r owns the
-    local vertices ``v_gid[v_ptr[r]:v_ptr[r+1]]`` (global ids) and local edges
-    ``e_ptr[r]:e_ptr[r+1]``, whose endpoints ``e_a``, ``e_b`` index the range's
-    vertex block; ``fl_v[j]`` and ``fl_e[j]`` are face ``order[j]``'s corners
-    and opposite edges as local indices.
+    local vertices ``v_gid[v_ptr[r]:v_ptr[r+1]]`` (global ids, in order of
+    first appearance) and local edges ``e_ptr[r]:e_ptr[r+1]`` (undirected, in
+    order of first appearance), whose endpoints ``e_a``, ``e_b`` (the lower,
+    then the higher global id) index the range's vertex block; ``fl_v[j]`` and
+    ``fl_e[j]`` are face ``order[j]``'s corners and opposite edges (edge i
+    between corners i+1 and i+2) as local indices.  ``n``: number of vertices.
+
+    Each range deduplicates its own corners and edges in small hash tables
+    (no global edge list), so the ranges are built in parallel; each range
+    writes into a block of 3 × its faces, compacted at the end.
     """
     m = order.shape[0]
     R = ptr.shape[0] - 1
-    E = edges.shape[0]
-    vstamp = np.full(n, -1, np.int64)
-    vloc = np.zeros(n, np.int32)
-    estamp = np.full(E, -1, np.int64)
-    eloc = np.zeros(E, np.int32)
-    v_gid = np.empty(3 * m, np.int64)
-    e_a = np.empty(3 * m, np.int32)
-    e_b = np.empty(3 * m, np.int32)
-    v_ptr = np.zeros(R + 1, np.int64)
-    e_ptr = np.zeros(R + 1, np.int64)
+    maxf = 1
+    for r in range(R):
+        maxf = max(maxf, ptr[r + 1] - ptr[r])
+    size = 1
+    while size < 12 * maxf:
+        size *= 2
+    mask = size - 1
+    vs = np.empty(3 * m, np.int64)
+    ea = np.empty(3 * m, np.int32)
+    eb = np.empty(3 * m, np.int32)
+    nv_r = np.zeros(R + 1, np.int64)
+    ne_r = np.zeros(R + 1, np.int64)
     fl_v = np.empty((m, 3), np.int32)
     fl_e = np.empty((m, 3), np.int32)
-    nv = 0
-    nedge = 0
-    for r in range(R):
-        vb = nv
-        eb = nedge
-        for j in range(ptr[r], ptr[r + 1]):
-            g = order[j]
-            for i in range(3):
-                v = F[g, i]
-                if vstamp[v] != r:
-                    vstamp[v] = r
-                    vloc[v] = nv - vb
-                    v_gid[nv] = v
-                    nv += 1
-                fl_v[j, i] = vloc[v]
-            for i in range(3):
-                e = fe[g, i]
-                if estamp[e] != r:
-                    estamp[e] = r
-                    eloc[e] = nedge - eb
-                    e_a[nedge] = vloc[edges[e, 0]]
-                    e_b[nedge] = vloc[edges[e, 1]]
-                    nedge += 1
-                fl_e[j, i] = eloc[e]
-        v_ptr[r + 1] = nv
-        e_ptr[r + 1] = nedge
-    return v_ptr, v_gid[:nv].copy(), e_ptr, e_a[:nedge].copy(), e_b[:nedge].copy(), fl_v, fl_e
+    CH = 16  # ranges per parallel task (each allocates its tables once)
+    for ch in prange((R + CH - 1) // CH):
+        vstamp = np.full(size, -1, np.int64)
+        vkey = np.empty(size, np.int64)
+        vval = np.empty(size, np.int32)
+        estamp = np.full(size, -1, np.int64)
+        ekey = np.empty(size, np.int64)
+        evl = np.empty(size, np.int32)
+        for r in range(ch * CH, min(R, ch * CH + CH)):
+            base = 3 * ptr[r]
+            nv = 0
+            ne = 0
+            for j in range(ptr[r], ptr[r + 1]):
+                g = order[j]
+                for i in range(3):
+                    v = F[g, i]
+                    s = _slot(v, vstamp, vkey, r, mask)
+                    if vstamp[s] != r:
+                        vstamp[s] = r
+                        vkey[s] = v
+                        vval[s] = nv
+                        vs[base + nv] = v
+                        nv += 1
+                    fl_v[j, i] = vval[s]
+                for i in range(3):
+                    i1 = (i + 1) % 3
+                    i2 = (i + 2) % 3
+                    a = F[g, i1]
+                    b = F[g, i2]
+                    la = fl_v[j, i1]
+                    lb = fl_v[j, i2]
+                    if a > b:
+                        a, b = b, a
+                        la, lb = lb, la
+                    key = a * n + b
+                    s = _slot(key, estamp, ekey, r, mask)
+                    if estamp[s] != r:
+                        estamp[s] = r
+                        ekey[s] = key
+                        evl[s] = ne
+                        ea[base + ne] = la
+                        eb[base + ne] = lb
+                        ne += 1
+                    fl_e[j, i] = evl[s]
+            nv_r[r + 1] = nv
+            ne_r[r + 1] = ne
+    v_ptr = np.cumsum(nv_r)
+    e_ptr = np.cumsum(ne_r)
+    v_gid = np.empty(v_ptr[R], np.int64)
+    e_a = np.empty(e_ptr[R], np.int32)
+    e_b = np.empty(e_ptr[R], np.int32)
+    for r in prange(R):
+        base = 3 * ptr[r]
+        for q in range(v_ptr[r + 1] - v_ptr[r]):
+            v_gid[v_ptr[r] + q] = vs[base + q]
+        for q in range(e_ptr[r + 1] - e_ptr[r]):
+            e_a[e_ptr[r] + q] = ea[base + q]
+            e_b[e_ptr[r] + q] = eb[base + q]
+    return v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e
 
 
 # ------------------------------------------------------------------ arithmetic

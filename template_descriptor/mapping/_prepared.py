@@ -1,7 +1,7 @@
 """Mesh structures shared by the exact and far-field mean-value kernels.
 
 Private module.  :func:`prepare` turns a validated (V, F) into the face order,
-normals, edges and scale that both :mod:`~template_descriptor.mapping.mean_value`
+normals, centroids and scale that both :mod:`~template_descriptor.mapping.mean_value`
 (exact mode) and :mod:`~template_descriptor.mapping._bvh` (far-field mode) use,
 and caches them per mesh; :func:`make_ranges` cuts the Morton-ordered faces
 into the ranges the compiled kernels evaluate.  It imports only
@@ -33,7 +33,6 @@ __all__ = [
     "Ranges",
     "Prepared",
     "scale",
-    "face_edges",
     "prepare",
     "make_ranges",
     "exact_ranges",
@@ -71,27 +70,6 @@ def scale(V: np.ndarray) -> float:
     return L
 
 
-def face_edges(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Undirected edges of a triangle list and, per face corner, its opposite edge.
-
-    Parameters
-    ----------
-    F : (m, 3) int64
-        Triangles over ``n`` vertices.
-    n : int
-        Number of vertices.
-
-    Returns
-    -------
-    edges : (E, 2) int64
-        The distinct edges, ``edges[:, 0] < edges[:, 1]``, sorted.
-    fe : (m, 3) int64
-        ``fe[f, i]``: the edge opposite corner i of face f (between
-        ``F[f, i+1]`` and ``F[f, i+2]``).
-    """
-    return K.face_edges(np.ascontiguousarray(F, dtype=np.int64), int(n))
-
-
 class Ranges(NamedTuple):
     """Faces cut into ranges, each with private vertex and edge lists (passed whole to the kernels).
 
@@ -126,8 +104,6 @@ class Prepared:
     L: float
     order: np.ndarray
     codes: np.ndarray
-    edges: np.ndarray
-    fe: np.ndarray
     ok: np.ndarray
     fN: np.ndarray  # (3, m) in ``order``: Ñ = (v2 - v1) x (v3 - v1), zero for zero-area faces
     centroids: np.ndarray  # (m, 3) in ``order``
@@ -137,9 +113,7 @@ class Prepared:
 
 def make_ranges(prep: Prepared, f_ptr: np.ndarray) -> Ranges:
     """Ranges of the faces ``prep.order[f_ptr[r]:f_ptr[r+1]]``."""
-    v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e = K.build_ranges(
-        prep.F, prep.order, f_ptr, prep.edges, prep.fe, prep.V.shape[0]
-    )
+    v_ptr, v_gid, e_ptr, e_a, e_b, fl_v, fl_e = K.build_ranges(prep.F, prep.order, f_ptr, prep.V.shape[0])
     return Ranges(
         f_ptr=f_ptr, v_ptr=v_ptr, v_gid=v_gid, e_ptr=e_ptr, e_a=e_a, e_b=e_b, fl_v=fl_v, fl_e=fl_e,
         fN=prep.fN, P=np.ascontiguousarray(prep.V[v_gid].T),
@@ -174,8 +148,7 @@ def prepare(V: np.ndarray, F: np.ndarray) -> Prepared:
         )
     log.debug("mean value: preparing a mesh of %d faces (%d of zero area)", F.shape[0], int((~ok).sum()))
     order, codes, fN, cen = K.sort_faces(codes, fN, cen)  # Morton order (a stable sort)
-    edges, fe = face_edges(F, V.shape[0])
-    prep = Prepared(V=V, F=F, L=scale(V), order=order, codes=codes, edges=edges, fe=fe, ok=ok, fN=fN, centroids=cen)
+    prep = Prepared(V=V, F=F, L=scale(V), order=order, codes=codes, ok=ok, fN=fN, centroids=cen)
     with _cache_lock:
         _cache[key] = prep
         while len(_cache) > CACHE_SIZE:

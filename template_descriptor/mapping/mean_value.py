@@ -244,7 +244,7 @@ def mean_value_interpolation(
     if points.shape[0] == 0:
         return out
     far = uses_far_field(F.shape[0], points.shape[0], tolerance)
-    _compile.announce(K.face_edges, K.exact_kernel, *((_bvh.leaf_moments, _bvh.far_kernel) if far else ()))
+    _compile.announce(K.build_ranges, K.exact_kernel, *((_bvh.leaf_moments, _bvh.far_kernel) if far else ()))
     prep = prepare(V, F)
     if far:
         return _bvh.far_field(prep, f, points, tolerance)
