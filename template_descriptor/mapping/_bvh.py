@@ -761,10 +761,11 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
                     ok = False
                     if r * r <= t_max * t_max * d2:
                         d = math.sqrt(d2)
-                        # |order-k terms| <= c_k mu_k / d^(k+2); next order extrapolated by r
-                        mp = math.sqrt(max(Q[i, 5] - 2.0 * fbar * Q[i, 4] + fbar * fbar * Q[i, 3], 0.0))
-                        mq = math.sqrt(max(Q[i, 2] - 2.0 * fbar * Q[i, 1] + fbar * fbar * Q[i, 0], 0.0))
-                        ep = max(mp * r, mq * r * r) + slack * s * max(Q[i, 7] * r, Q[i, 6] * r * r)
+                        # |order-k terms| <= c_k mu_k / d^(k+2); next order extrapolated by r:
+                        # E = max(mu_P r, mu_(P-1) r^2) + slack s max(|M1|_P r, |M1|_(P-1) r^2) <= B,
+                        # tested as max(mu_P^2 r^2, mu_(P-1)^2 r^4) <= (B - slack s ...)^2 (no square roots)
+                        mp2 = max(Q[i, 5] - 2.0 * fbar * Q[i, 4] + fbar * fbar * Q[i, 3], 0.0)
+                        mq2 = max(Q[i, 2] - 2.0 * fbar * Q[i, 1] + fbar * fbar * Q[i, 0], 0.0)
                         dp = d2 * d  # d^(P+3) by squaring
                         base = d
                         e = P
@@ -773,7 +774,9 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
                                 dp *= base
                             base *= base
                             e >>= 1
-                        ok = ep <= budget * share[i] * dp * (1.0 - r / d)
+                        rest = budget * share[i] * dp * (1.0 - r / d) - slack * s * max(Q[i, 7] * r, Q[i, 6] * r * r)
+                        r2 = r * r
+                        ok = rest >= 0.0 and max(mp2, mq2 * r2) * r2 <= rest * rest
                     if ok:
                         bz[0, nbat] = zx
                         bz[1, nbat] = zy
