@@ -315,7 +315,7 @@ def build_tree(codes: np.ndarray, leaf_size: int):
     return lo[:n].copy(), hi[:n].copy(), skip, depth
 
 
-@njit(cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, error_model="numpy")
 def node_geometry(lo, hi, skip, leaf_of, fN, cen, v_ptr, P):
     """Area-weighted centroid c, radius r (max |v - c| over the node's vertices) and area of each node.
 
@@ -343,7 +343,7 @@ def node_geometry(lo, hi, skip, leaf_of, fN, cen, v_ptr, P):
     first = np.empty(nn, np.int64)  # first leaf (in leaf numbering) of each subtree
     for i in range(nn - 1, -1, -1):
         first[i] = leaf_of[i] if leaf_of[i] >= 0 else first[i + 1]
-    for i in range(nn):  # serial: cheap, and a parallel region costs milliseconds on a busy machine
+    for i in prange(nn):
         a0 = lo[i]
         a1 = hi[i]
         sa = pa[a1] - pa[a0]

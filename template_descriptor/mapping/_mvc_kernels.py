@@ -104,7 +104,7 @@ def _spread3(x):
     return x
 
 
-@njit(cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, error_model="numpy")
 def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
     """Per face: Morton code of the centroid, Ñ = (v2 - v1) × (v3 - v1), positive-area flag, centroid.
 
@@ -115,7 +115,7 @@ def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
     N = np.empty((m, 3))
     Cn = np.empty((m, 3))
     ok = np.empty(m, np.bool_)
-    for f in range(m):
+    for f in prange(m):
         a = F[f, 0]
         b = F[f, 1]
         c = F[f, 2]
@@ -143,7 +143,7 @@ def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
     return morton_codes(Cn), N, ok, Cn
 
 
-@njit(cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, error_model="numpy")
 def morton_codes(X: np.ndarray) -> np.ndarray:
     """Morton codes (21 bits per axis) of the points ``X`` (m, 3) on a cubic grid over their bounding box."""
     m = X.shape[0]
@@ -156,7 +156,7 @@ def morton_codes(X: np.ndarray) -> np.ndarray:
     ext = max(hi[0] - lo[0], max(hi[1] - lo[1], hi[2] - lo[2]))
     scale = (2.0**21 - 1.0) / ext if ext > 0.0 else 0.0
     codes = np.empty(m, np.uint64)
-    for f in range(m):
+    for f in prange(m):
         code = np.uint64(0)
         for k in range(3):
             q = np.uint64(min((X[f, k] - lo[k]) * scale, 2.0**21 - 1.0))
@@ -199,7 +199,7 @@ def radix_argsort(codes: np.ndarray):
     return order, keys
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def sort_faces(codes: np.ndarray, N: np.ndarray, Cn: np.ndarray):
     """Faces in Morton order: ``(order, codes[order], N[order].T, Cn[order])``, normals as (3, m).
 
@@ -209,7 +209,7 @@ def sort_faces(codes: np.ndarray, N: np.ndarray, Cn: np.ndarray):
     order, keys = radix_argsort(codes)
     NT = np.empty((3, m))
     Cs = np.empty((m, 3))
-    for j in range(m):
+    for j in prange(m):
         g = order[j]
         for k in range(3):
             NT[k, j] = N[g, k]
