@@ -472,44 +472,43 @@ def leaf_moments(V, F, f, order, fN, nodes, lam, qw, tb, M1, Mf):
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _shift_add(src1, srcf, dst1, dstf, tx, ty, tz, tb, a1, af):
-    """dst += exp(t·∇) src: three one-axis shifts, each a Taylor shift along the lines of β.
+def _combine_children(i, skip, C, tb, M1, Mf, w, t4):
+    """Moments of inner node i: its two children's moments shifted to its centre and added.
 
-    Along a line x_k = M_{β + k e_a} (k = 0..n), the shift x'_k = Σ_m C(k, m) t^m x_{k-m}
-    is n(n+1)/2 in-place steps x_k += t x_{k-1} (synthetic division).  ``a1``,
-    ``af`` (>= nb,) are scratch.
+    The shift M(c') = exp((c - c')·∇) M(c) is three one-axis shifts; along axis a
+    it acts on each line x_k = M_{β + k e_a} (k = 0..n, the other two exponents
+    fixed) as the Taylor shift x'_k = Σ_m C(k, m) t^m x_{k-m}, which is
+    n(n+1)/2 in-place steps x_k += t x_{k-1} (synthetic division).  The four
+    columns of the scratch ``w`` (>= nb, 4) carry (M1, Mf) of both children, so
+    every step is one 4-wide vector operation; ``t4`` (4,) is scratch.
     """
     nb = tb.nb
     ln_ptr = tb.ln_ptr
     ln_idx = tb.ln_idx
+    ca = i + 1
+    cb = skip[i + 1]
     for k in range(nb):
-        a1[k] = src1[k]
-        af[k] = srcf[k]
+        w[k, 0] = M1[ca, k]
+        w[k, 1] = Mf[ca, k]
+        w[k, 2] = M1[cb, k]
+        w[k, 3] = Mf[cb, k]
     for ax in range(3):
-        t = tx if ax == 0 else (ty if ax == 1 else tz)
+        t4[0] = C[ca, ax] - C[i, ax]
+        t4[1] = t4[0]
+        t4[2] = C[cb, ax] - C[i, ax]
+        t4[3] = t4[2]
         for ln in range(ln_ptr.shape[1] - 1):
             s0 = ln_ptr[ax, ln]
             n = ln_ptr[ax, ln + 1] - s0 - 1
-            for i in range(1, n + 1):
-                for k in range(n, i - 1, -1):
+            for j in range(1, n + 1):
+                for k in range(n, j - 1, -1):
                     hi_ = ln_idx[ax, s0 + k]
                     lo_ = ln_idx[ax, s0 + k - 1]
-                    a1[hi_] += t * a1[lo_]
-                    af[hi_] += t * af[lo_]
+                    for q in range(4):
+                        w[hi_, q] += t4[q] * w[lo_, q]
     for k in range(nb):
-        dst1[k] += a1[k]
-        dstf[k] += af[k]
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _combine_children(i, skip, C, tb, M1, Mf, a1, af):
-    """Moments of inner node i: its two children's moments shifted to its centre and added."""
-    for k in range(tb.nb):
-        M1[i, k] = 0.0
-        Mf[i, k] = 0.0
-    for side in range(2):
-        c = i + 1 if side == 0 else skip[i + 1]
-        _shift_add(M1[c], Mf[c], M1[i], Mf[i], C[c, 0] - C[i, 0], C[c, 1] - C[i, 1], C[c, 2] - C[i, 2], tb, a1, af)
+        M1[i, k] = w[k, 0] + w[k, 2]
+        Mf[i, k] = w[k, 1] + w[k, 3]
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -517,12 +516,12 @@ def _upward_range(i0, i1, nodes, leaf_size, tb, M1, Mf):
     """Moments of the inner nodes i1 - 1 .. i0 from their children (reverse preorder = children first)."""
     lo = nodes.lo
     hi = nodes.hi
-    a1 = np.empty(tb.nb)
-    af = np.empty(tb.nb)
+    w = np.empty((tb.nb, 4))
+    t4 = np.empty(4)
     for i in range(i1 - 1, i0 - 1, -1):
         if hi[i] - lo[i] <= leaf_size:
             continue
-        _combine_children(i, nodes.skip, nodes.C, tb, M1, Mf, a1, af)
+        _combine_children(i, nodes.skip, nodes.C, tb, M1, Mf, w, t4)
 
 
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
@@ -556,12 +555,12 @@ def upward_pass(nodes, leaf_size, tb, M1, Mf):
     for q in prange(n_roots):
         r = roots[q]
         _upward_range(r, skip[r], nodes, leaf_size, tb, M1, Mf)
-    a1 = np.empty(tb.nb)
-    af = np.empty(tb.nb)
+    w = np.empty((tb.nb, 4))
+    t4 = np.empty(4)
     for q in range(n_top - 1, -1, -1):  # reverse preorder: children first
         i = top[q]
         if hi[i] - lo[i] > leaf_size:
-            _combine_children(i, skip, nodes.C, tb, M1, Mf, a1, af)
+            _combine_children(i, skip, nodes.C, tb, M1, Mf, w, t4)
 
 
 # --------------------------------------------------------------- evaluation
