@@ -130,16 +130,20 @@ def prepare(V: np.ndarray, F: np.ndarray) -> Prepared:
     ``V`` and ``F`` must be private float64 / int64 C-contiguous copies (as made
     by ``mean_value._check_inputs``); they are kept.
     """
-    h = hashlib.sha256()  # (hardware-accelerated on most CPUs: twice as fast as blake2b here)
+    # the key hashes about 1000 rows of each array; a hit is then confirmed by comparing the arrays
+    # whole (several times cheaper than hashing all of them, and exact whatever the key)
+    h = hashlib.sha256()
     h.update(np.asarray(V.shape + F.shape, np.int64).tobytes())
-    h.update(V)
-    h.update(F)
+    h.update(np.ascontiguousarray(V[:: max(1, V.shape[0] // 1024)]))
+    h.update(np.ascontiguousarray(F[:: max(1, F.shape[0] // 1024)]))
     key = h.digest()
     with _cache_lock:
         prep = _cache.get(key)
-        if prep is not None:
-            _cache.move_to_end(key)
-            return prep
+    if prep is not None and np.array_equal(prep.V, V) and np.array_equal(prep.F, F):
+        with _cache_lock:
+            if key in _cache:
+                _cache.move_to_end(key)
+        return prep
     codes, fN, ok, cen = K.face_data(V, F, EPS_DEGENERATE)
     if not ok.any():
         raise MeshError(
