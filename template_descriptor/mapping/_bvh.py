@@ -252,7 +252,7 @@ def _radon7() -> tuple[np.ndarray, np.ndarray]:
 def build_tree(codes: np.ndarray, leaf_size: int):
     """Radix tree over sorted Morton codes; nodes in preorder.
 
-    Returns ``(lo, hi, skip, depth)``: node i covers sorted faces lo[i]:hi[i];
+    Returns ``(lo, hi, skip)``: node i covers sorted faces lo[i]:hi[i];
     its subtree ends before skip[i]; a node with hi - lo <= leaf_size is a leaf;
     the children of an inner node i are i + 1 and skip[i + 1].
     """
@@ -309,10 +309,7 @@ def build_tree(codes: np.ndarray, leaf_size: int):
     for i in range(n - 1, 0, -1):
         size[parent[i]] += size[i]
     skip = np.arange(n) + size
-    depth = np.zeros(n, np.int64)
-    for i in range(1, n):
-        depth[i] = depth[parent[i]] + 1
-    return lo[:n].copy(), hi[:n].copy(), skip, depth
+    return lo[:n].copy(), hi[:n].copy(), skip
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -863,7 +860,6 @@ class Nodes(NamedTuple):
     lo: np.ndarray  # (nn,) node i covers the sorted faces lo[i]:hi[i]
     hi: np.ndarray
     skip: np.ndarray  # (nn,) end of node i's subtree
-    depth: np.ndarray  # (nn,)
     leaf_of: np.ndarray  # (nn,) leaf number of node i, -1 for inner nodes
     leaves: np.ndarray  # (n_leaves,) node ids of the leaves
     C: np.ndarray  # (nn, 3) centres
@@ -914,7 +910,7 @@ def _tree(prep: Prepared) -> _Tree:
     """The tree over prep's faces (built once per mesh)."""
     if prep.tree is None:
         log.debug("far field: tree over %d faces", prep.F.shape[0])
-        lo, hi, skip, depth = build_tree(prep.codes, LEAF_FACES)
+        lo, hi, skip = build_tree(prep.codes, LEAF_FACES)
         is_leaf = (hi - lo) <= LEAF_FACES
         leaves = np.flatnonzero(is_leaf)
         leaf_of = np.full(lo.shape[0], -1, np.int64)
@@ -922,7 +918,7 @@ def _tree(prep: Prepared) -> _Tree:
         # leaves in preorder are consecutive ranges of the Morton order
         rg = make_ranges(prep, np.r_[lo[leaves], prep.F.shape[0]].astype(np.int64))
         C, R, A = node_geometry(lo, hi, skip, leaf_of, prep.fN, prep.centroids, rg.v_ptr, rg.P)
-        nodes = Nodes(lo=lo, hi=hi, skip=skip, depth=depth, leaf_of=leaf_of, leaves=leaves, C=C, R=R, A=A)
+        nodes = Nodes(lo=lo, hi=hi, skip=skip, leaf_of=leaf_of, leaves=leaves, C=C, R=R, A=A)
         prep.tree = _Tree(nodes=nodes, ranges=rg, moments={})
     return prep.tree
 
