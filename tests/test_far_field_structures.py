@@ -110,13 +110,38 @@ def test_node_centres_radii_and_areas(mesh, prep):
         assert nodes.R[i] == pytest.approx(np.linalg.norm(corners - nodes.C[i], axis=1).max(), rel=1e-14)
 
 
-def _direct_moments(V, F, f, faces, c, P):
-    """M_β = ∫ ρ n · ∇(δ^β) dA about c (δ = p - c) by the 7-point rule, summed over the faces in plain NumPy."""
-    lam, w = _bvh._radon7()
-    tri = V[F[faces]]  # (m, 3 corners, 3)
-    nrm = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (m, 3): Ñ / 2
+def _radon7():
+    """Radon's 7-point rule on a triangle (exact to degree 5): barycentrics (7, 3), weights (7,)."""
+    s = math.sqrt(15.0)
+    a1, b1, w1 = (6 - s) / 21, (9 + 2 * s) / 21, (155 - s) / 1200
+    a2, b2, w2 = (6 + s) / 21, (9 - 2 * s) / 21, (155 + s) / 1200
+    lam = np.array([[1 / 3, 1 / 3, 1 / 3], [a1, a1, b1], [a1, b1, a1], [b1, a1, a1],
+                    [a2, a2, b2], [a2, b2, a2], [b2, a2, a2]])
+    return lam, np.array([9 / 40, w1, w1, w1, w2, w2, w2])
+
+
+def _subdivide(tri, val, levels):
+    """Each triangle (corners ``tri`` (m, 3, 3), corner values ``val`` (m, 3)) cut into 4**levels."""
+    for _ in range(levels):
+        mids = [(0, 1), (1, 2), (2, 0)]
+        mt = np.stack([(tri[:, a] + tri[:, b]) / 2 for a, b in mids], axis=1)
+        mv = np.stack([(val[:, a] + val[:, b]) / 2 for a, b in mids], axis=1)
+        T = [(tri[:, 0], mt[:, 0], mt[:, 2]), (mt[:, 0], tri[:, 1], mt[:, 1]),
+             (mt[:, 2], mt[:, 1], tri[:, 2]), (mt[:, 0], mt[:, 1], mt[:, 2])]
+        Vv = [(val[:, 0], mv[:, 0], mv[:, 2]), (mv[:, 0], val[:, 1], mv[:, 1]),
+              (mv[:, 2], mv[:, 1], val[:, 2]), (mv[:, 0], mv[:, 1], mv[:, 2])]
+        tri = np.concatenate([np.stack(t, axis=1) for t in T])
+        val = np.concatenate([np.stack(v, axis=1) for v in Vv])
+    return tri, val
+
+
+def _direct_moments(V, F, f, faces, c, P, levels):
+    """M_β = ∫ ρ n · ∇(δ^β) dA about c (δ = p - c), by the 7-point rule on the faces cut 4**levels times."""
+    lam, w = _radon7()
+    tri, val = _subdivide(V[F[faces]], f[F[faces]], levels)  # (m, 3 corners, 3), (m, 3)
+    nrm = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (m, 3): area × normal
     pts = np.einsum("qk,mkx->mqx", lam, tri) - c  # δ at the rule's points
-    rho = np.einsum("qk,mk->mq", lam, f[F[faces]])
+    rho = np.einsum("qk,mk->mq", lam, val)
     exps = [(i, j, n - i - j) for n in range(P + 1) for i in range(n, -1, -1) for j in range(n - i, -1, -1)]
     M1 = np.zeros(len(exps))
     Mf = np.zeros(len(exps))
@@ -132,9 +157,11 @@ def _direct_moments(V, F, f, faces, c, P):
     return M1, Mf
 
 
-@pytest.mark.parametrize("P", [3, 7])
-def test_upward_pass_shifts_moments_exactly(mesh, prep, P):
-    """Every inner node's moments, built from its children by shifts, equal the direct sum over its faces."""
+@pytest.mark.parametrize(("P", "levels"), [(3, 0), (5, 0), (7, 2)])
+def test_moments_are_exact_integrals_shifted_exactly(mesh, prep, P, levels):
+    """Leaf moments are the exact integrals, and inner nodes' moments (shifted up from their children) equal the
+    direct sum over their faces.  Reference: the 7-point rule, exact for P <= 5 (integrands of degree <= 5), on
+    faces cut into 16 for P = 7 (its error then about 1e-12)."""
     V, F = mesh
     f = np.linalg.norm(V, axis=1) + V[:, 0]
     tree = _bvh._tree(prep)
@@ -144,10 +171,9 @@ def test_upward_pass_shifts_moments_exactly(mesh, prep, P):
     assert inner.size > 3
     for i in itertools.chain(inner[:3], inner[-3:], np.flatnonzero(nodes.leaf_of >= 0)[:2]):
         faces = prep.order[nodes.lo[i]:nodes.hi[i]]
-        M1, Mf = _direct_moments(V, F, f, faces, nodes.C[i], P)
-        scale1 = np.abs(M1).max()
-        np.testing.assert_allclose(mom.M1[i], M1, rtol=0, atol=1e-12 * scale1)
-        np.testing.assert_allclose(mom.Mf[i], Mf, rtol=0, atol=1e-12 * np.abs(Mf).max())
+        M1, Mf = _direct_moments(V, F, f, faces, nodes.C[i], P, levels)
+        np.testing.assert_allclose(mom.M1[i], M1, rtol=0, atol=1e-11 * np.abs(M1).max())
+        np.testing.assert_allclose(mom.Mf[i], Mf, rtol=0, atol=1e-11 * np.abs(Mf).max())
     # the norms the opening test uses are those of the moments' order blocks
     k0, k1 = math.comb(P + 2, 3), math.comb(P + 3, 3)  # the order-P block
     i = inner[0]

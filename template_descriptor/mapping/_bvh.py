@@ -18,8 +18,9 @@ The coefficients follow from Φ(z + δ) |z + δ|² = 1 by the recurrence
 
     T_0 = 1/|z|²,   T_β = -(2 Σ_a z_a T_{β-e_a} + Σ_a T_{β-2e_a}) / |z|²,
 
-(a few flops each).  Moments are computed per leaf by a 7-point degree-5
-triangle rule and carried up the tree exactly by the shift
+(a few flops each).  Moments are integrated exactly per leaf (triangle
+averages of monomials from complete homogeneous polynomials, :func:`leaf_moments`)
+and carried up the tree exactly by the shift
 ``M_β(c') = Σ_{γ<=β} C(β, γ) (c - c')^{β-γ} M_γ(c)`` (three one-axis shifts).
 
 Tree: the faces in Morton order split at the highest differing Morton bit
@@ -161,15 +162,15 @@ class Tables(NamedTuple):
 
     P: int  # expansion order
     nb: int  # number of β with |β| <= P
-    ng: int  # number of γ with |γ| <= P - 1 (monomials of the leaf rule)
+    ng: int  # number of γ with |γ| <= P - 1 (the monomials δ^γ inside M_β)
     mult: np.ndarray  # (nb,) multinomials |β|! / β!
     ck: np.ndarray  # (P + 2,) c_k = |∇^k Φ|_F / k! at unit distance, k = 0..P+1
     p1: np.ndarray  # (nb, 3) index of β - e_a (nb where β_a = 0: a slot holding 0)
     p2: np.ndarray  # (nb, 3) index of β - 2 e_a (nb where β_a < 2)
     cidx: np.ndarray  # (nb, 3) index of β - e_a (0 where β_a = 0)
     ccoef: np.ndarray  # (nb, 3) β_a
-    mono_parent: np.ndarray  # (ng,) monomial δ^γ = δ^parent · δ_axis
-    mono_axis: np.ndarray  # (ng,)
+    up: np.ndarray  # (ng, 3) index of γ + e_a (|γ| <= P - 1)
+    avg: np.ndarray  # (nb,) γ! / |γ|! · 2 / ((|γ| + 1)(|γ| + 2)): avg δ^γ from h_|γ| (see leaf_moments)
     ln_ptr: np.ndarray  # (3, n_lines + 1) lines along axis a: ln_idx[a, ln_ptr[a, l]:ln_ptr[a, l+1]]
     ln_idx: np.ndarray  # (3, ·) indices of β on each line, by increasing β_a (the other two fixed)
 
@@ -199,13 +200,12 @@ def tables(P: int) -> Tables:
             if e[a] >= 2:
                 p2[k, a] = index[tuple(e[b] - 2 * unit[a][b] for b in range(3))]
     ng = math.comb(P + 2, 3)  # |γ| <= P - 1
-    mono_parent = np.zeros(ng, np.int64)
-    mono_axis = np.zeros(ng, np.int64)
-    for k in range(1, ng):
-        e = exps[k]
-        a = next(b for b in range(3) if e[b] > 0)
-        mono_parent[k] = index[tuple(e[b] - unit[a][b] for b in range(3))]
-        mono_axis[k] = a
+    up = np.zeros((ng, 3), np.int64)
+    for k in range(ng):
+        for a in range(3):
+            up[k, a] = index[tuple(exps[k][b] + unit[a][b] for b in range(3))]
+    avg = np.array([math.factorial(e[0]) * math.factorial(e[1]) * math.factorial(e[2]) / math.factorial(sum(e))
+                    * 2.0 / ((sum(e) + 1) * (sum(e) + 2)) for e in exps])
     mult = np.array(
         [math.factorial(sum(e)) / (math.factorial(e[0]) * math.factorial(e[1]) * math.factorial(e[2])) for e in exps]
     )
@@ -229,20 +229,8 @@ def tables(P: int) -> Tables:
     ln_idx = np.array(idxs, np.int64)
     return Tables(
         P=P, nb=nb, ng=ng, mult=mult, ck=ck, p1=p1, p2=p2, cidx=cidx, ccoef=ccoef,
-        mono_parent=mono_parent, mono_axis=mono_axis, ln_ptr=ln_ptr, ln_idx=ln_idx,
+        up=up, avg=avg, ln_ptr=ln_ptr, ln_idx=ln_idx,
     )
-
-
-def _radon7() -> tuple[np.ndarray, np.ndarray]:
-    """Radon's 7-point rule on a triangle (exact to degree 5): barycentrics (7, 3), weights (7,)."""
-    s = math.sqrt(15.0)
-    a1, b1, w1 = (6 - s) / 21, (9 + 2 * s) / 21, (155 - s) / 1200
-    a2, b2, w2 = (6 + s) / 21, (9 - 2 * s) / 21, (155 + s) / 1200
-    lam = np.array(
-        [[1 / 3, 1 / 3, 1 / 3], [a1, a1, b1], [a1, b1, a1], [b1, a1, a1], [a2, a2, b2], [a2, b2, a2], [b2, a2, a2]]
-    )
-    w = np.array([9 / 40, w1, w1, w1, w2, w2, w2])
-    return lam, w
 
 
 # ----------------------------------------------------------------- the tree
@@ -376,14 +364,22 @@ LEAF_CHUNK = 16
 
 
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract", "reassoc"})
-def leaf_moments(V, F, f, order, fN, nodes, lam, qw, tb, M1, Mf):
-    """Moments M_β (ρ = 1 into M1, ρ = f into Mf) of every leaf of ``nodes``, by the 7-point rule per triangle.
+def leaf_moments(V, F, f, order, fN, nodes, tb, M1, Mf):
+    """Moments M_β (ρ = 1 into M1, ρ = f into Mf) of every leaf of ``nodes``, integrated exactly.
 
     ``fN`` (3, m): Ñ per face in Morton order ``order``; ``nodes``: the
-    :class:`Nodes`; ``lam``, ``qw``: the rule's barycentrics and weights;
-    ``tb``: the :class:`Tables` of the order.  Per face S_γ = Σ_q ω_q ρ(p_q)
-    δ_q^γ (|γ| <= P - 1), U^a_γ = Σ_faces (Ñ_a/2) S_γ, M_β = Σ_a β_a
-    U^a_{β - e_a}; loops run over the leaf's faces (vectorized).
+    :class:`Nodes`; ``tb``: the :class:`Tables` of the order.  With δ = p - c
+    (c: the leaf's centre), M_β = Σ_a β_a U^a_{β - e_a}, U^a_γ = Σ_faces (Ñ_a/2)
+    avg_face(ρ δ^γ) (|γ| <= P - 1).
+
+    Triangle averages of monomials: with a, b, c the corners' δ, avg (s·δ)^n =
+    2 h_n(s·a, s·b, s·c) / ((n + 1)(n + 2)) (h_n: the complete homogeneous
+    symmetric polynomial), so avg δ^γ = ``tb.avg[γ]`` × [s^γ] h_|γ|, with
+    h_n(A, B, C) built degree by degree as polynomials in s: A^n = A · A^(n-1),
+    h_n(A, B) = A^n + B h_(n-1)(A, B), h_n(A, B, C) = h_n(A, B) + C h_(n-1)(A, B, C).
+    On the face ρ = α + g·δ (g: the in-plane gradient of the linear
+    interpolant), so avg(ρ δ^γ) = α avg δ^γ + Σ_a g_a avg δ^(γ + e_a).  Loops
+    run over the leaf's faces (vector lanes).
     """
     lo = nodes.lo
     hi = nodes.hi
@@ -391,21 +387,26 @@ def leaf_moments(V, F, f, order, fN, nodes, lam, qw, tb, M1, Mf):
     C = nodes.C
     nb = tb.nb
     ng = tb.ng
-    mono_parent = tb.mono_parent
-    mono_axis = tb.mono_axis
+    P = tb.P
     cidx = tb.cidx
+    p1 = tb.p1
+    up = tb.up
+    cH = tb.avg
     ccoef = tb.ccoef
-    nq = qw.shape[0]
     nl = leaves.shape[0]
-    mf = 1  # the scratch is allocated once per chunk of leaves, not per leaf (allocations stall the threads)
+    mf = 1  # scratch allocated once per chunk of leaves, not per leaf (allocations stall the threads)
     for li in range(nl):
         mf = max(mf, hi[leaves[li]] - lo[leaves[li]])
     CH = LEAF_CHUNK
     for ch in prange((nl + CH - 1) // CH):
-        d = np.empty((3, nq, mf))
-        rho = np.empty((nq, mf))
+        LA = np.empty((3, mf))
+        LB = np.empty((3, mf))
+        LC = np.empty((3, mf))
         hn = np.empty((3, mf))
-        mono = np.empty((ng, nq, mf))
+        gr = np.empty((4, mf))
+        P1 = np.zeros((nb + 1, mf))
+        P2 = np.zeros((nb + 1, mf))
+        H = np.zeros((nb + 1, mf))
         s1 = np.empty(mf)
         sf = np.empty(mf)
         U1 = np.empty((3, ng))
@@ -413,48 +414,75 @@ def leaf_moments(V, F, f, order, fN, nodes, lam, qw, tb, M1, Mf):
         for li in range(ch * CH, min(nl, ch * CH + CH)):
             i = leaves[li]
             nf = hi[i] - lo[i]
-            cx = C[i, 0]
-            cy = C[i, 1]
-            cz = C[i, 2]
             for jj in range(nf):
                 j = lo[i] + jj
                 g = order[j]
                 a0 = F[g, 0]
                 a1 = F[g, 1]
                 a2 = F[g, 2]
-                hn[0, jj] = 0.5 * fN[0, j]
-                hn[1, jj] = 0.5 * fN[1, j]
-                hn[2, jj] = 0.5 * fN[2, j]
-                for q in range(nq):
-                    d[0, q, jj] = lam[q, 0] * V[a0, 0] + lam[q, 1] * V[a1, 0] + lam[q, 2] * V[a2, 0] - cx
-                    d[1, q, jj] = lam[q, 0] * V[a0, 1] + lam[q, 1] * V[a1, 1] + lam[q, 2] * V[a2, 1] - cy
-                    d[2, q, jj] = lam[q, 0] * V[a0, 2] + lam[q, 1] * V[a1, 2] + lam[q, 2] * V[a2, 2] - cz
-                    rho[q, jj] = lam[q, 0] * f[a0] + lam[q, 1] * f[a1] + lam[q, 2] * f[a2]
+                for ax in range(3):
+                    LA[ax, jj] = V[a0, ax] - C[i, ax]
+                    LB[ax, jj] = V[a1, ax] - C[i, ax]
+                    LC[ax, jj] = V[a2, ax] - C[i, ax]
+                    hn[ax, jj] = 0.5 * fN[ax, j]
+                # ρ = α + g·δ on the face (g: the in-plane gradient, Σ_i f_i (Ñ × e_i) / |Ñ|², e_i opposite corner i)
+                nx = fN[0, j]
+                ny = fN[1, j]
+                nz = fN[2, j]
+                n2 = nx * nx + ny * ny + nz * nz
+                gx = 0.0
+                gy = 0.0
+                gz = 0.0
+                if n2 > 0.0:
+                    for c in range(3):
+                        pa = F[g, (c + 1) % 3]
+                        pb = F[g, (c + 2) % 3]
+                        ex = V[pb, 0] - V[pa, 0]
+                        ey = V[pb, 1] - V[pa, 1]
+                        ez = V[pb, 2] - V[pa, 2]
+                        fc = f[F[g, c]] / n2
+                        gx += fc * (ny * ez - nz * ey)
+                        gy += fc * (nz * ex - nx * ez)
+                        gz += fc * (nx * ey - ny * ex)
+                gr[1, jj] = gx
+                gr[2, jj] = gy
+                gr[3, jj] = gz
+                gr[0, jj] = f[a0] - (gx * LA[0, jj] + gy * LA[1, jj] + gz * LA[2, jj])
+            for jj in range(nf):
+                P1[0, jj] = 1.0
+                P2[0, jj] = 1.0
+                H[0, jj] = 1.0
+            for n in range(1, P + 1):  # degree n: rows u0:u1
+                u0 = n * (n + 1) * (n + 2) // 6
+                u1 = (n + 1) * (n + 2) * (n + 3) // 6
+                for u in range(u0, u1):
+                    r0 = p1[u, 0]
+                    r1 = p1[u, 1]
+                    r2 = p1[u, 2]
+                    for l in range(nf):
+                        P1[u, l] = LA[0, l] * P1[r0, l] + LA[1, l] * P1[r1, l] + LA[2, l] * P1[r2, l]
+                    for l in range(nf):
+                        P2[u, l] = P1[u, l] + LB[0, l] * P2[r0, l] + LB[1, l] * P2[r1, l] + LB[2, l] * P2[r2, l]
+                    for l in range(nf):
+                        H[u, l] = P2[u, l] + LC[0, l] * H[r0, l] + LC[1, l] * H[r1, l] + LC[2, l] * H[r2, l]
+            for u in range(nb):  # H -> averages of the monomials
+                c_ = cH[u]
+                for l in range(nf):
+                    H[u, l] *= c_
             for gi in range(ng):
-                par = mono_parent[gi]
-                ax = mono_axis[gi]
-                for jj in range(nf):
-                    s1[jj] = 0.0
-                    sf[jj] = 0.0
-                for q in range(nq):
-                    w = qw[q]
-                    if gi == 0:
-                        for jj in range(nf):
-                            mono[0, q, jj] = 1.0
-                    else:
-                        for jj in range(nf):
-                            mono[gi, q, jj] = mono[par, q, jj] * d[ax, q, jj]
-                    for jj in range(nf):
-                        mk = w * mono[gi, q, jj]
-                        s1[jj] += mk
-                        sf[jj] += mk * rho[q, jj]
+                q0 = up[gi, 0]
+                q1 = up[gi, 1]
+                q2 = up[gi, 2]
+                for l in range(nf):
+                    s1[l] = H[gi, l]
+                    sf[l] = gr[0, l] * H[gi, l] + gr[1, l] * H[q0, l] + gr[2, l] * H[q1, l] + gr[3, l] * H[q2, l]
                 for a in range(3):
-                    u1 = 0.0
+                    u1_ = 0.0
                     uf = 0.0
-                    for jj in range(nf):
-                        u1 += hn[a, jj] * s1[jj]
-                        uf += hn[a, jj] * sf[jj]
-                    U1[a, gi] = u1
+                    for l in range(nf):
+                        u1_ += hn[a, l] * s1[l]
+                        uf += hn[a, l] * sf[l]
+                    U1[a, gi] = u1_
                     Uf[a, gi] = uf
             M1[i, 0] = 0.0
             Mf[i, 0] = 0.0
@@ -935,9 +963,8 @@ def _moments(prep: Prepared, tree: _Tree, f: np.ndarray, P: int) -> Moments:
     tb = tables(P)
     M1 = np.zeros((nn, tb.nb))
     Mf = np.zeros((nn, tb.nb))
-    lam, qw = _radon7()
     with _dynamic_schedule():
-        leaf_moments(prep.V, prep.F, f, prep.order, prep.fN, nodes, lam, qw, tb, M1, Mf)
+        leaf_moments(prep.V, prep.F, f, prep.order, prep.fN, nodes, tb, M1, Mf)
         upward_pass(nodes, LEAF_FACES, tb, M1, Mf)
     # squared Frobenius norms of the order P-1 and P moment blocks: (11, 1f, ff) each,
     # then the norms (not squared) of ρ = 1 at orders P-1 and P
