@@ -67,7 +67,8 @@ def main() -> None:
     tols = [float(t) for t in args.tolerances.split(",")]
     path = Path(args.data) / "off" / f"{args.model}.off"
     lines = ["# Cold single calls: far field against exact", "",
-             f"Produced by `python benchmarks/bench_cold.py --out FILE` on {time.strftime('%Y-%m-%d %H:%M')} "
+             f"Produced by `python benchmarks/bench_cold.py{'' if args.repeats == 7 else f' --repeats {args.repeats}'}"
+             f" --out FILE` on {time.strftime('%Y-%m-%d %H:%M')} "
              f"({os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}, Python {platform.python_version()}).  "
              f"Model {args.model}, the sphere template's 500 vertices, an empty mesh cache before every call; "
              f"best (and median) of {args.repeats} alternating calls.", "",
