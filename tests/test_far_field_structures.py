@@ -157,28 +157,72 @@ def _direct_moments(V, F, f, faces, c, P, levels):
     return M1, Mf
 
 
-@pytest.mark.parametrize(("P", "levels"), [(3, 0), (5, 0), (7, 2)])
-def test_moments_are_exact_integrals_shifted_exactly(mesh, prep, P, levels):
-    """Leaf moments are the exact integrals, and inner nodes' moments (shifted up from their children) equal the
-    direct sum over their faces.  Reference: the 7-point rule, exact for P <= 5 (integrands of degree <= 5), on
-    faces cut into 16 for P = 7 (its error then about 1e-12)."""
-    V, F = mesh
-    f = np.linalg.norm(V, axis=1) + V[:, 0]
+def _blocks(P):
+    """Slices of the order-k terms (graded order), k = 1..P."""
+    return [slice(math.comb(k + 2, 3), math.comb(k + 3, 3)) for k in range(1, P + 1)]
+
+
+def _check_moments(V, F, f, prep, nodes_to_check, P, levels, rtol):
     tree = _bvh._tree(prep)
     mom = _bvh._moments(prep, tree, f, P)
     nodes = tree.nodes
-    inner = np.flatnonzero(nodes.leaf_of < 0)
-    assert inner.size > 3
-    for i in itertools.chain(inner[:3], inner[-3:], np.flatnonzero(nodes.leaf_of >= 0)[:2]):
+    for i in nodes_to_check:
         faces = prep.order[nodes.lo[i]:nodes.hi[i]]
         M1, Mf = _direct_moments(V, F, f, faces, nodes.C[i], P, levels)
-        np.testing.assert_allclose(mom.M1[i], M1, rtol=0, atol=1e-11 * np.abs(M1).max())
-        np.testing.assert_allclose(mom.Mf[i], Mf, rtol=0, atol=1e-11 * np.abs(Mf).max())
-    # the norms the opening test uses are those of the moments' order blocks
-    k0, k1 = math.comb(P + 2, 3), math.comb(P + 3, 3)  # the order-P block
-    i = inner[0]
+        for k, b in enumerate(_blocks(P), start=1):
+            # each order against its own size: |M_β| <= k A r^(k-1) max|ρ| (high orders are small, and
+            # order 1 of ρ = 1 cancels to ~0 over a closed part)
+            bound = k * nodes.A[i] * nodes.R[i] ** (k - 1)
+            np.testing.assert_allclose(mom.M1[i, b], M1[b], rtol=0, atol=rtol * bound)
+            np.testing.assert_allclose(mom.Mf[i, b], Mf[b], rtol=0, atol=rtol * bound * np.abs(f).max())
+    return mom, nodes
+
+
+@pytest.mark.parametrize(("P", "levels"), [(3, 0), (5, 0), (7, 2)])
+def test_moments_are_exact_integrals_shifted_exactly(mesh, prep, P, levels):
+    """Leaf moments are the exact integrals, and inner nodes' moments (shifted up from their children) equal the
+    direct sum over their faces, order by order.  Reference: the 7-point rule, exact for P <= 5 (integrands of
+    degree <= 5), on faces cut into 16 for P = 7 (its error then below 1e-10 of each order's moments)."""
+    V, F = mesh
+    f = np.linalg.norm(V, axis=1) + V[:, 0]
+    nodes = _bvh._tree(prep).nodes
+    inner = np.flatnonzero(nodes.leaf_of < 0)
+    assert inner.size > 3
+    check = list(itertools.chain(inner[:3], inner[-3:], np.flatnonzero(nodes.leaf_of >= 0)[:2]))
+    mom, nodes = _check_moments(V, F, f, prep, check, P, levels, 1e-9 if levels else 1e-11)
+    # the norms the opening test uses: squared (11, 1f, ff) norms of the orders P - 1 and P, then |M1| of both
     tb = _bvh.tables(P)
-    assert mom.Q[i, 3] == pytest.approx(np.sum(tb.mult[k0:k1] * mom.M1[i, k0:k1] ** 2), rel=1e-12)
+    i = inner[0]
+    for slot, b in enumerate(_blocks(P)[-2:]):
+        w = tb.mult[b]
+        m1, mf = mom.M1[i, b], mom.Mf[i, b]
+        np.testing.assert_allclose(mom.Q[i, 3 * slot:3 * slot + 3],
+                                   [np.sum(w * m1 * m1), np.sum(w * m1 * mf), np.sum(w * mf * mf)], rtol=1e-12)
+        assert mom.Q[i, 6 + slot] == pytest.approx(math.sqrt(np.sum(w * m1 * m1)), rel=1e-12)
+
+
+def test_upward_pass_over_a_large_tree():
+    """A tree of some 800 nodes, so the upward pass runs over many parallel subtrees and combines the nodes above
+    them: the root's and some deeper nodes' moments still equal the direct integrals."""
+    T = Template.load("sphere")
+    V, F = np.array(T.vertices, dtype=np.float64), np.array(T.faces, dtype=np.int64)
+    for _ in range(2):  # 16 x the faces: split every edge at its midpoint, projected back onto the sphere
+        e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        uniq, inv = np.unique(e, axis=0, return_inverse=True)
+        mid = V[uniq].mean(axis=1)
+        V = np.vstack([V, mid / np.linalg.norm(mid, axis=1, keepdims=True)])
+        m = F.shape[0]
+        a, b, c = (V.shape[0] - len(uniq) + inv.reshape(3, m)).astype(np.int64)
+        F = np.vstack([np.c_[F[:, 0], a, c], np.c_[a, F[:, 1], b], np.c_[c, b, F[:, 2]], np.c_[a, b, c]])
+    V = np.ascontiguousarray(V * (1.0 + 0.3 * np.sin(3 * V[:, [0]]) * np.cos(2 * V[:, [1]])))
+    f = np.linalg.norm(V, axis=1) + V[:, 0]
+    _prepared._cache.clear()
+    prep = _prepared.prepare(V, F)
+    nodes = _bvh._tree(prep).nodes
+    nn = nodes.lo.shape[0]
+    assert nn > 500 and nodes.skip[0] > max(nn // 64, 1)  # the root sits above the parallel subtrees
+    deep = np.flatnonzero((nodes.leaf_of < 0) & (nodes.hi - nodes.lo < 300))[::37][:3]
+    _check_moments(V, F, f, prep, [0, 1, *deep], 5, 0, 1e-11)
 
 
 def test_mesh_cache_confirms_a_hit_by_comparing_the_arrays():
@@ -190,10 +234,15 @@ def test_mesh_cache_confirms_a_hit_by_comparing_the_arrays():
     p1 = _prepared.prepare(V.copy(), F.copy())
     assert _prepared.prepare(V.copy(), F.copy()) is p1  # same content in other arrays: a hit
     V2 = V.copy()
-    V2[1, 0] += 1e-9  # an unsampled row: same key, different mesh
+    V2[1, 0] += 1e-9  # an unsampled row: same sampled key, different mesh
     p2 = _prepared.prepare(V2, F.copy())
     assert p2 is not p1 and p2.V[1, 0] == V2[1, 0]
     F2 = F.copy()
     F2[[1, 3]] = F2[[3, 1]]  # unsampled face rows
     p3 = _prepared.prepare(V.copy(), F2)
     assert p3 is not p1 and np.array_equal(p3.F, F2)
+    # all three stay cached side by side: alternating between them rebuilds nothing
+    for _ in range(2):
+        assert _prepared.prepare(V.copy(), F.copy()) is p1
+        assert _prepared.prepare(V2.copy(), F.copy()) is p2
+        assert _prepared.prepare(V.copy(), F2.copy()) is p3

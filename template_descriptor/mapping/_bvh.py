@@ -301,12 +301,12 @@ def build_tree(codes: np.ndarray, leaf_size: int):
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def node_geometry(lo, hi, skip, leaf_of, fN, cen, v_ptr, P):
+def node_geometry(lo, hi, skip, leaf_of, fN, cen, v_ptr, X):
     """Area-weighted centroid c, radius r (max |v - c| over the node's vertices) and area of each node.
 
     ``fN`` (3, m) and ``cen`` (m, 3) are per face in Morton order.  Sums come
     from prefix sums (O(1) per node).  The radius scans the vertex blocks of
-    the node's leaves (the ranges of the leaves: ``v_ptr``, coordinates ``P``
+    the node's leaves (the ranges of the leaves: ``v_ptr``, coordinates ``X``
     (3, ·)); the leaves of a subtree are consecutive in preorder, so node i's
     block is ``v_ptr[leaf_of[first leaf]]:v_ptr[leaf_of[skip[i] - 1] + 1]``.
     """
@@ -349,7 +349,7 @@ def node_geometry(lo, hi, skip, leaf_of, fN, cen, v_ptr, P):
             cz /= a1 - a0
         r2 = 0.0
         for q in range(v_ptr[first[i]], v_ptr[leaf_of[skip[i] - 1] + 1]):
-            d = (P[0, q] - cx) ** 2 + (P[1, q] - cy) ** 2 + (P[2, q] - cz) ** 2
+            d = (X[0, q] - cx) ** 2 + (X[1, q] - cy) ** 2 + (X[2, q] - cz) ** 2
             r2 = d if d > r2 else r2
         C[i, 0] = cx
         C[i, 1] = cy
@@ -359,7 +359,8 @@ def node_geometry(lo, hi, skip, leaf_of, fN, cen, v_ptr, P):
     return C, R, A
 
 
-#: Leaves per parallel task of :func:`leaf_moments` (each task allocates its scratch once).
+#: Leaves per parallel task of :func:`leaf_moments` (each task allocates its scratch once; fewer
+#: when there are under 16 × as many leaves).
 LEAF_CHUNK = 16
 
 
@@ -397,7 +398,7 @@ def leaf_moments(V, F, f, order, fN, nodes, tb, M1, Mf):
     mf = 1  # scratch allocated once per chunk of leaves, not per leaf (allocations stall the threads)
     for li in range(nl):
         mf = max(mf, hi[leaves[li]] - lo[leaves[li]])
-    CH = LEAF_CHUNK
+    CH = max(1, min(LEAF_CHUNK, nl // 16))
     for ch in prange((nl + CH - 1) // CH):
         LA = np.empty((3, mf))
         LB = np.empty((3, mf))
@@ -554,9 +555,9 @@ def upward_pass(nodes, leaf_size, tb, M1, Mf):
     """Moments of the inner nodes from their children (exact shifts), bottom-up.
 
     The tree is cut into the largest subtrees of at most ``nn / 64`` nodes
-    (contiguous in preorder; some 64-128 of them, so the threads stay busy
-    however unbalanced the tree), done in parallel in one parallel region; then
-    the few nodes above them, serially.
+    (contiguous in preorder; at least 64 of them, more where the tree is
+    unbalanced, so the threads stay busy), done in parallel in one parallel
+    region; then the nodes above them (one fewer than the subtrees), serially.
     """
     lo = nodes.lo
     hi = nodes.hi
@@ -607,7 +608,7 @@ def _expand(zx, zy, zz, nb, p1, p2, T, M1, Mf, i):
     return -0.5 * sn, -0.5 * sd
 
 
-#: Points per parallel task of :func:`far_kernel`.
+#: Points per parallel task of :func:`far_kernel` (fewer when there are under 16 × as many points).
 POINT_CHUNK = 8
 
 #: Nodes whose expansions are evaluated together (the recurrence for T_β then
@@ -682,7 +683,7 @@ def far_kernel(points, nodes, share, mom, tb, nb_coarse, rg, fvl, prm, out, stat
     k = points.shape[0]
     nn = skip.shape[0]
     maxv, maxe, maxf = K.range_sizes(rg)
-    PB = POINT_CHUNK  # points per parallel task (the scratch is allocated once per task)
+    PB = max(1, min(POINT_CHUNK, k // 16))  # points per parallel task (each allocates its scratch once)
     for blk in prange((k + PB - 1) // PB):
         wv = np.empty((4, maxv))
         we = np.empty((9, maxe))
@@ -917,7 +918,11 @@ class FarParams(NamedTuple):
 
 @contextmanager
 def _dynamic_schedule():
-    """Parallel loops launched inside hand out their iterations one at a time (their costs differ)."""
+    """Parallel loops launched inside hand out their iterations one at a time (their costs differ).
+
+    Set from Python around the kernel calls: numba's ``parallel_chunksize`` context inside a
+    kernel would make it uncacheable.  The setting is per thread and restored on exit.
+    """
     previous = numba.set_parallel_chunksize(1)
     try:
         yield
@@ -953,7 +958,7 @@ def _tree(prep: Prepared) -> _Tree:
 
 def _moments(prep: Prepared, tree: _Tree, f: np.ndarray, P: int) -> Moments:
     """Moments M1 (ρ = 1), Mf (ρ = f) of every node at order P and their norms Q (cached, 3 entries)."""
-    key = (P, hashlib.sha256(f).digest())
+    key = (P, hashlib.sha256(np.ascontiguousarray(f)).digest())
     got = tree.moments.get(key)
     if got is not None:
         return got

@@ -147,12 +147,7 @@ def face_data(V: np.ndarray, F: np.ndarray, eps_degenerate: float):
 def morton_codes(X: np.ndarray) -> np.ndarray:
     """Morton codes (21 bits per axis) of the points ``X`` (m, 3) on a cubic grid over their bounding box."""
     m = X.shape[0]
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
-    for f in range(m):
-        for k in range(3):
-            lo[k] = min(lo[k], X[f, k])
-            hi[k] = max(hi[k], X[f, k])
+    lo, hi = _bbox(X)
     ext = max(hi[0] - lo[0], max(hi[1] - lo[1], hi[2] - lo[2]))
     scale = (2.0**21 - 1.0) / ext if ext > 0.0 else 0.0
     codes = np.empty(m, np.uint64)
@@ -218,31 +213,40 @@ def sort_faces(codes: np.ndarray, N: np.ndarray, Cn: np.ndarray):
 
 
 @njit(cache=True)
+def _bbox(X: np.ndarray):
+    """Lower and upper corners (3,) of the bounding box of the rows of ``X`` (n, 3)."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for i in range(X.shape[0]):
+        for k in range(3):
+            lo[k] = min(lo[k], X[i, k])
+            hi[k] = max(hi[k], X[i, k])
+    return lo, hi
+
+
+@njit(cache=True)
 def extent(V: np.ndarray) -> float:
     """Diagonal of the bounding box of the rows of ``V`` (n, 3)."""
-    lo0 = hi0 = V[0, 0]
-    lo1 = hi1 = V[0, 1]
-    lo2 = hi2 = V[0, 2]
-    for i in range(1, V.shape[0]):
-        lo0 = min(lo0, V[i, 0])
-        hi0 = max(hi0, V[i, 0])
-        lo1 = min(lo1, V[i, 1])
-        hi1 = max(hi1, V[i, 1])
-        lo2 = min(lo2, V[i, 2])
-        hi2 = max(hi2, V[i, 2])
-    return math.sqrt((hi0 - lo0) ** 2 + (hi1 - lo1) ** 2 + (hi2 - lo2) ** 2)
+    lo, hi = _bbox(V)
+    return math.sqrt((hi[0] - lo[0]) ** 2 + (hi[1] - lo[1]) ** 2 + (hi[2] - lo[2]) ** 2)
 
 
 @njit(inline="always", cache=True)
-def _slot(key, stamp, keys, r, mask):
-    """Slot of ``key`` in an open-addressing table (linear probing) whose live entries carry stamp r.
+def _local_id(key, stamp, keys, ids, r, shift, mask, count):
+    """Range r's local id of ``key`` in an open-addressing table, adding it as id ``count`` when absent.
 
-    Either the slot holding key, or the free slot where it goes (``stamp[s] != r``).
+    Linear probing from the Fibonacci hash of key (the high bits of key × 2^64/φ); the live
+    entries of range r carry stamp r, so the table is never cleared.  Returns (id, added).
     """
-    s = (key * 0x9E3779B1) & mask
+    s = (np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(shift)
     while stamp[s] == r and keys[s] != key:
-        s = (s + 1) & mask
-    return s
+        s = (s + np.uint64(1)) & np.uint64(mask)
+    if stamp[s] == r:
+        return ids[s], False
+    stamp[s] = r
+    keys[s] = key
+    ids[s] = count
+    return count, True
 
 
 @njit(parallel=True, cache=True)
@@ -266,10 +270,13 @@ def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, n: int):
     maxf = 1
     for r in range(R):
         maxf = max(maxf, ptr[r + 1] - ptr[r])
-    size = 1
-    while size < 12 * maxf:
+    size = 2
+    bits = 1
+    while size < 12 * maxf:  # load factor at most 1/4
         size *= 2
+        bits += 1
     mask = size - 1
+    shift = 64 - bits
     vs = np.empty(3 * m, np.int64)
     ea = np.empty(3 * m, np.int32)
     eb = np.empty(3 * m, np.int32)
@@ -277,7 +284,7 @@ def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, n: int):
     ne_r = np.zeros(R + 1, np.int64)
     fl_v = np.empty((m, 3), np.int32)
     fl_e = np.empty((m, 3), np.int32)
-    CH = 16  # ranges per parallel task (each allocates its tables once)
+    CH = max(1, min(16, R // 16))  # ranges per parallel task (each allocates its tables once)
     for ch in prange((R + CH - 1) // CH):
         vstamp = np.full(size, -1, np.int64)
         vkey = np.empty(size, np.int64)
@@ -293,14 +300,11 @@ def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, n: int):
                 g = order[j]
                 for i in range(3):
                     v = F[g, i]
-                    s = _slot(v, vstamp, vkey, r, mask)
-                    if vstamp[s] != r:
-                        vstamp[s] = r
-                        vkey[s] = v
-                        vval[s] = nv
+                    lv, added = _local_id(v, vstamp, vkey, vval, r, shift, mask, nv)
+                    if added:
                         vs[base + nv] = v
                         nv += 1
-                    fl_v[j, i] = vval[s]
+                    fl_v[j, i] = lv
                 for i in range(3):
                     i1 = (i + 1) % 3
                     i2 = (i + 2) % 3
@@ -311,16 +315,12 @@ def build_ranges(F: np.ndarray, order: np.ndarray, ptr: np.ndarray, n: int):
                     if a > b:
                         a, b = b, a
                         la, lb = lb, la
-                    key = a * n + b
-                    s = _slot(key, estamp, ekey, r, mask)
-                    if estamp[s] != r:
-                        estamp[s] = r
-                        ekey[s] = key
-                        evl[s] = ne
+                    le, added = _local_id(a * n + b, estamp, ekey, evl, r, shift, mask, ne)
+                    if added:
                         ea[base + ne] = la
                         eb[base + ne] = lb
                         ne += 1
-                    fl_e[j, i] = evl[s]
+                    fl_e[j, i] = le
             nv_r[r + 1] = nv
             ne_r[r + 1] = ne
     v_ptr = np.cumsum(nv_r)

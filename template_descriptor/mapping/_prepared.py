@@ -124,22 +124,32 @@ _cache: OrderedDict[bytes, Prepared] = OrderedDict()
 _cache_lock = threading.Lock()
 
 
+def _key(V: np.ndarray, F: np.ndarray, Vs: np.ndarray, Fs: np.ndarray) -> bytes:
+    """Cache key of the mesh (V, F) from the rows ``Vs``, ``Fs`` (all of V and F, or a sample)."""
+    h = hashlib.sha256()
+    h.update(np.asarray(V.shape + F.shape + (Vs.shape[0], Fs.shape[0]), np.int64).tobytes())
+    h.update(np.ascontiguousarray(Vs))
+    h.update(np.ascontiguousarray(Fs))
+    return h.digest()
+
+
 def prepare(V: np.ndarray, F: np.ndarray) -> Prepared:
     """Mesh structures shared by all calls on the same (V, F) (small LRU cache).
 
     ``V`` and ``F`` must be private float64 / int64 C-contiguous copies (as made
     by ``mean_value._check_inputs``); they are kept.
     """
-    # the key hashes about 1000 rows of each array; a hit is then confirmed by comparing the arrays
-    # whole (several times cheaper than hashing all of them, and exact whatever the key)
-    h = hashlib.sha256()
-    h.update(np.asarray(V.shape + F.shape, np.int64).tobytes())
-    h.update(np.ascontiguousarray(V[:: max(1, V.shape[0] // 1024)]))
-    h.update(np.ascontiguousarray(F[:: max(1, F.shape[0] // 1024)]))
-    key = h.digest()
+    # The key hashes 1024-2047 rows of each array, and a hit is confirmed by comparing the arrays whole
+    # (several times cheaper than hashing all of them).  Meshes that differ only in unsampled rows share
+    # that key; the second one is then keyed on all of its bytes.
+    key = _key(V, F, V[:: max(1, V.shape[0] // 1024)], F[:: max(1, F.shape[0] // 1024)])
     with _cache_lock:
         prep = _cache.get(key)
-    if prep is not None and np.array_equal(prep.V, V) and np.array_equal(prep.F, F):
+    if prep is not None and not (np.array_equal(prep.V, V) and np.array_equal(prep.F, F)):
+        key = _key(V, F, V, F)
+        with _cache_lock:
+            prep = _cache.get(key)
+    if prep is not None:
         with _cache_lock:
             if key in _cache:
                 _cache.move_to_end(key)
@@ -154,6 +164,7 @@ def prepare(V: np.ndarray, F: np.ndarray) -> Prepared:
     order, codes, fN, cen = K.sort_faces(codes, fN, cen)  # Morton order (a stable sort)
     prep = Prepared(V=V, F=F, L=scale(V), order=order, codes=codes, ok=ok, fN=fN, centroids=cen)
     with _cache_lock:
+        _cache.pop(key, None)  # a replaced entry moves to the end too
         _cache[key] = prep
         while len(_cache) > CACHE_SIZE:
             _cache.popitem(last=False)
