@@ -53,6 +53,46 @@ print(json.dumps({"times": times, "err": err, "faces": int(F.shape[0])}))
 """
 
 
+STAGES = r"""
+import json, sys, time
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from template_descriptor.mapping import _bvh, _prepared
+from template_descriptor.mapping import mean_value as mv
+from template_descriptor.mesh import load_mesh, normalize
+from template_descriptor.template import Template
+S = normalize(load_mesh(sys.argv[2]))
+f = np.linalg.norm(S.vertices, axis=1)
+tol = float(sys.argv[4])
+def once():
+    _prepared._cache.clear()
+    t = [time.perf_counter()]
+    V, F, g, X, _ = mv._check_inputs(S.vertices, S.faces, f, Template.load("sphere").vertices, tol)
+    prep = _prepared.prepare(V, F); t.append(time.perf_counter())
+    tree = _bvh._tree(prep); t.append(time.perf_counter())
+    _bvh._moments(prep, tree, g, _bvh.order_for_tolerance(tol)); t.append(time.perf_counter())
+    _bvh.far_field(prep, g, X, tol); t.append(time.perf_counter())
+    return np.diff(t)
+once()
+print(json.dumps(np.min([once() for _ in range(int(sys.argv[3]))], axis=0).tolist()))
+"""
+
+
+def stages(args, path) -> list[str]:
+    """Best-of-repeats time of each stage of a cold far-field call, per thread count (Markdown rows)."""
+    tol = float(args.tolerances.split(",")[0])
+    lines = ["", f"Stages of one cold far-field call at tolerance {tol:g} (ms, best of {args.repeats}; "
+             "`--stages`): checks and mesh preparation, tree, moments, evaluation.", "",
+             "| numba threads | preparation | tree | moments | evaluation | total |", "|---:|---:|---:|---:|---:|---:|"]
+    for n in args.threads.split(","):
+        env = dict(os.environ, NUMBA_NUM_THREADS=n, OPENBLAS_NUM_THREADS=n)
+        cmd = [sys.executable, "-c", STAGES, str(REPO), str(path), str(args.repeats), str(tol)]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+        r = json.loads(out.strip().splitlines()[-1])
+        lines.append(f"| {n} | " + " | ".join(f"{1e3 * x:.1f}" for x in r) + f" | {1e3 * sum(r):.1f} |")
+    return lines
+
+
 def main() -> None:
     import numpy as np
 
@@ -63,11 +103,14 @@ def main() -> None:
     ap.add_argument("--tolerances", default="1e-6,1e-4")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--out", help="also write the table as Markdown here")
+    ap.add_argument("--stages", action="store_true",
+                    help="also time the stages of a cold far-field call (at the first tolerance)")
     args = ap.parse_args()
     tols = [float(t) for t in args.tolerances.split(",")]
     path = Path(args.data) / "off" / f"{args.model}.off"
     lines = ["# Cold single calls: far field against exact", "",
              f"Produced by `python benchmarks/bench_cold.py{'' if args.repeats == 7 else f' --repeats {args.repeats}'}"
+             f"{' --stages' if args.stages else ''}"
              f" --out FILE` on {time.strftime('%Y-%m-%d %H:%M')} "
              f"({os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}, Python {platform.python_version()}).  "
              f"Model {args.model}, the sphere template's 500 vertices, an empty mesh cache before every call; "
@@ -86,6 +129,8 @@ def main() -> None:
             lines.append(f"| {n} | {t:g} | {min(ff):.4f} | {np.median(ff):.4f} | {min(ex):.4f} | "
                          f"{np.median(ex):.4f} | {min(ex) / min(ff):.2f} | {np.median(ex) / np.median(ff):.2f} | "
                          f"{r['err'][str(t)] / t:.2f} |")
+    if args.stages:
+        lines += stages(args, path)
     lines.append("")
     text = "\n".join(lines)
     print(text)
