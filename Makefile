@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test benchmark benchmark-exact far-field templates sample perf eigenfunctions notebooks clean
+.PHONY: demo test benchmark benchmark-exact far-field templates template-bases sample perf eigenfunctions notebooks clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ sample: $(STAMP)
 
 templates: $(STAMP)
 	$(BIN)/python scripts/make_templates.py
+
+## the bundled templates' stored bases (templates/NAME.basis.npz) from their meshes as they are
+template-bases: $(STAMP)
+	$(BIN)/template-descriptor template basis templates/*.off
 
 perf: $(STAMP)
 	$(BIN)/python benchmarks/bench_mvc.py --out results/perf.md

@@ -16,7 +16,7 @@ The stages mirror the paper:
 
 from __future__ import annotations
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 from .errors import ClassFileError, MeshError, MeshFormatError, TemplateDescriptorError, TemplateError  # noqa: E402
 from .io import load_mesh, save_mesh  # noqa: E402

@@ -3,6 +3,7 @@
 Registered by :func:`template_descriptor.cli.build_parser`::
 
     template-descriptor template make MODEL --vertices 500 --name NAME [--out DIR] [--rotate AXIS:DEGREES]
+    template-descriptor template basis MESH... [-N 20]
     template-descriptor template list [--eigenvalues K]
     template-descriptor template show NAME [--eigenfunctions 1-8] [--out eig.png]
     template-descriptor render MESH --template NAME [--mapping mean-value] [--out f.png]
@@ -42,16 +43,29 @@ def _need_out_or_display(args, what: str) -> bool:
 
 
 def _cmd_make(args) -> int:
+    from .basis import basis_path
     from .template_make import make_template, save_template
 
     T, info = make_template(args.model, vertices=args.vertices, name=args.name, rotate=args.rotate,
                              seed=args.random_state, repair=args.repair)
-    off = save_template(args.out, T, info)
+    off = save_template(args.out, T, info, n_harmonics=args.n_coefficients)
     n_try = len(info["attempts"])
-    print(f"wrote {off} and {off.with_suffix('.json').name}: {T.n_vertices} vertices, {T.n_faces} faces "
+    print(f"wrote {off}, {off.with_suffix('.json').name} and {basis_path(off).name}: "
+          f"{T.n_vertices} vertices, {T.n_faces} faces, {args.n_coefficients} harmonics "
           f"from {info['source']} ({n_try} decimation{'s' if n_try != 1 else ''}"
           f"{', rotated ' + info['rotation'] if info['rotation'] else ''}); "
           f"load it with Template.load({str(off)!r})")
+    return 0
+
+
+def _cmd_basis(args) -> int:
+    from .basis import load_basis
+    from .template_make import store_basis
+
+    for mesh in args.meshes:
+        path = store_basis(mesh, args.n_coefficients)
+        b = load_basis(path)
+        print(f"wrote {path}: {b.n_harmonics} harmonics of {b.vertices.shape[0]} vertices, checksum {b.checksum}")
     return 0
 
 
@@ -94,6 +108,7 @@ def _cmd_show(args) -> int:
         f"rotation   {info.get('rotation') or 'none'}",
         f"min |v|    {float(np.linalg.norm(T.vertices, axis=1).min()):.4f}  (where f_T is smallest)",
         "lambda     " + " ".join(f"{x:.4f}" for x in T.eigenvalues[: args.n_coefficients]),
+        f"basis      {'stored' if T.basis.stored else 'computed on this machine'}, checksum {T.basis.checksum}",
     ]
     print("\n".join(lines))
     if idx:
@@ -148,8 +163,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", "-o", default=".", help="output folder (default: current folder)")
     p.add_argument("--rotate", metavar="AXIS:DEGREES",
                    help="rotation after normalization, e.g. x:90 or x:90,z:-30 (default: none)")
-    TemplateDescriptor.add_arguments(p, only=("random_state", "repair"))  # seeds the perturbed retries; source repair
+    # seeds the perturbed retries; source repair; harmonics stored
+    TemplateDescriptor.add_arguments(p, only=("random_state", "repair", "n_coefficients"))
     p.set_defaults(func=_cmd_make)
+
+    p = tsub.add_parser("basis", help="compute template meshes' harmonics here and store them beside each",
+                        description="Compute the first N manifold harmonics of each template mesh (loaded as "
+                        "Template.load loads it) and write NAME.basis.npz beside NAME.off, replacing any there. "
+                        "Every machine that loads the template then expands in the same basis, so descriptors "
+                        "made on different machines stay comparable.")
+    p.add_argument("meshes", nargs="+", metavar="MESH", help="template mesh files")
+    TemplateDescriptor.add_arguments(p, only=("n_coefficients",))
+    p.set_defaults(func=_cmd_basis)
 
     p = tsub.add_parser("list", help="the bundled templates: name, source, vertex count")
     p.add_argument("--eigenvalues", "-k", type=int, default=0, metavar="K",

@@ -158,7 +158,7 @@ class TemplateBlock:
 
     @property
     def tag(self) -> str:
-        return self.template.fingerprint()
+        return f"{self.template.fingerprint()}:{self.template.basis.checksum}"
 
     @property
     def width(self) -> int:

@@ -329,6 +329,10 @@ def identity_differences(mine: dict, theirs: dict) -> list[str]:
     for key in sorted(set(mine) & set(theirs)):
         if mine[key] != theirs[key]:
             out.append(f"{key}: the index has {mine[key]!r}, the query {theirs[key]!r}")
+            if key == "template_bases":
+                out[-1] += (" (the templates' harmonic bases differ, so the descriptors are not comparable: "
+                            "load each template with the basis file the index was built with, NAME.basis.npz "
+                            "beside NAME.off, or rebuild the index)")
     return out
 
 

@@ -343,7 +343,9 @@ class TemplateDescriptor:
         """The JSON-able parameters that change the descriptors, and only those.
 
         Templates are named and fingerprinted (geometry and N), so two templates of the same name but
-        other meshes differ.  Used as the ``.npz`` ``params``, in cache keys and by the search index.
+        other meshes differ, and the checksums of their harmonic bases are listed (``template_bases``),
+        so descriptors expanded in another basis (one computed on another machine) are told apart.
+        Used as the ``.npz`` ``params``, in cache keys and by the search index.
         """
         out: dict[str, Any] = {}
         for p in PARAMS:
@@ -353,6 +355,7 @@ class TemplateDescriptor:
                 T = self.template_objects()
                 out["templates"] = [t.name for t in T]
                 out["template_fingerprints"] = [t.fingerprint() for t in T]
+                out["template_bases"] = [t.basis.checksum for t in T]
             else:
                 v = getattr(self, p.name)
                 out[p.name] = list(v) if isinstance(v, tuple) else v

@@ -8,7 +8,10 @@ f_T(v) = |v| at its vertices.
 
 Bundled templates live in the top-level ``templates/`` folder of the source
 tree (installed as the package ``template_descriptor.templates``) as
-``NAME.off`` plus ``NAME.json``, the record of how each was made.
+``NAME.off``, ``NAME.json`` (the record of how each was made) and
+``NAME.basis.npz``, the stored basis (:mod:`template_descriptor.basis`), which
+is loaded rather than recomputed so that every machine expands in the same
+harmonics.
 """
 
 from __future__ import annotations
@@ -22,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .basis import Basis, basis_path, load_basis
 from .errors import MeshError, TemplateError
 from .features import distance_to_origin
-from .harmonics import expand, manifold_harmonics
+from .harmonics import expand
 from .io import MESH_SUFFIXES, load_mesh
 from .mesh import Mesh, geometry_sha256, normalize, require_closed_manifold
 
@@ -60,6 +64,11 @@ class Template:
         ``"normalized": true`` (a template made by ``make_template``, perhaps
         posed by a rotation that normalizing again would undo).
         Normalization is idempotent, so a normalized template is unchanged.
+    basis : Basis, optional
+        A stored basis of this mesh (:func:`~template_descriptor.basis.load_basis`):
+        its vertices are the template's (``normalize_mesh`` is then not
+        applied), and its first N harmonics are used when it holds at least N.  Without one (or with too few
+        harmonics) the basis is computed on first use, on this machine.
 
     Attributes
     ----------
@@ -69,6 +78,9 @@ class Template:
         λ_1 = 0 ≤ λ_2 ≤ … ≤ λ_N.
     eigenvectors : (n, N) ndarray
         φ, R-orthonormal: φᵀ R φ = I; sign rule of :func:`harmonics.fix_signs`.
+    basis : Basis
+        The mesh and harmonics in use; ``basis.stored`` says whether they were read from a file
+        and ``basis.checksum`` identifies them (an index records it).
     areas : (n,) ndarray
         R, the Voronoi point areas.
     f_T : (n,) ndarray
@@ -92,6 +104,7 @@ class Template:
         info: dict | None = None,
         *,
         normalize_mesh: bool | None = None,
+        basis: Basis | None = None,
     ) -> None:
         if not isinstance(mesh, Mesh):
             raise TypeError(f"Template needs a Mesh, got {type(mesh).__name__}; use Mesh(V, F)")
@@ -107,11 +120,17 @@ class Template:
             raise TemplateError(
                 f"template {self.name!r}: n_harmonics must be between 1 and {mesh.n_vertices - 1}, got {n_harmonics}"
             )
-        if normalize_mesh is None:
-            normalize_mesh = not (info or {}).get("normalized", False)
-        self.mesh = normalize(mesh) if normalize_mesh else mesh
+        if basis is not None:  # the stored mesh is the template: no normalizing again on this machine
+            if basis.faces.shape != mesh.faces.shape or not np.array_equal(basis.faces, mesh.faces):
+                raise TemplateError(f"template {self.name!r}: the given basis belongs to a mesh with other faces")
+            self.mesh = Mesh(basis.vertices, basis.faces, mesh.name)
+        else:
+            if normalize_mesh is None:
+                normalize_mesh = not (info or {}).get("normalized", False)
+            self.mesh = normalize(mesh) if normalize_mesh else mesh
         self.n_harmonics = n_harmonics
         self.info = dict(info or {})
+        self._stored = basis
 
     # ---------------------------------------------------------------- data
     @property
@@ -127,21 +146,28 @@ class Template:
         return self.mesh.n_vertices
 
     @cached_property
-    def _basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def basis(self) -> Basis:
+        stored = self._stored
+        if stored is not None and stored.n_harmonics >= self.n_harmonics:
+            return stored.truncated(self.n_harmonics)
+        if stored is not None:
+            log.warning("template %r: its stored basis holds %d harmonics, %d were asked for; computing them here "
+                        "(descriptors then match only those of machines that compute the same bits)",
+                        self.name, stored.n_harmonics, self.n_harmonics)
         log.debug("computing %d manifold harmonics of template %r", self.n_harmonics, self.name)
-        return manifold_harmonics(self.vertices, self.faces, self.n_harmonics)
+        return Basis.compute(self.vertices, self.faces, self.n_harmonics)
 
     @property
     def eigenvalues(self) -> np.ndarray:
-        return self._basis[0]
+        return self.basis.eigenvalues
 
     @property
     def eigenvectors(self) -> np.ndarray:
-        return self._basis[1]
+        return self.basis.eigenvectors
 
     @property
     def areas(self) -> np.ndarray:
-        return self._basis[2]
+        return self.basis.areas
 
     @cached_property
     def f_T(self) -> np.ndarray:
@@ -160,11 +186,11 @@ class Template:
         return self.scale * expand(g, self.eigenvectors, self.areas)
 
     def with_harmonics(self, n_harmonics: int) -> Template:
-        """The same template with another N (shares nothing mutable)."""
-        return Template(self.mesh, self.name, n_harmonics, self.info, normalize_mesh=False)
+        """The same template with another N (shares nothing mutable; a stored basis is kept)."""
+        return Template(self.mesh, self.name, n_harmonics, self.info, normalize_mesh=False, basis=self._stored)
 
     def fingerprint(self) -> str:
-        """A short hash of the template's geometry and N (used in cache keys)."""
+        """A short hash of the template's geometry and N (its basis has its own: ``basis.checksum``)."""
         return geometry_sha256(self.vertices, self.faces, str(self.n_harmonics).encode())[:16]
 
     def __repr__(self) -> str:
@@ -172,7 +198,8 @@ class Template:
 
     # --------------------------------------------------------------- loading
     @classmethod
-    def load(cls, name_or_path: str | os.PathLike, n_harmonics: int = DEFAULT_N) -> Template:
+    def load(cls, name_or_path: str | os.PathLike, n_harmonics: int = DEFAULT_N, *,
+             stored_basis: bool = True) -> Template:
         """A bundled template by name (``"sphere"``, ``"hand"``, …) or any closed mesh file.
 
         Parameters
@@ -182,14 +209,18 @@ class Template:
             ``"horse"`` or ``"pliers"`` work too) or a mesh file path.  A mesh
             whose ``NAME.json`` beside it records ``"normalized": true`` is
             taken as it is (it may be posed on purpose); any other is
-            normalized like the models.
+            normalized like the models.  A ``NAME.basis.npz`` beside it is
+            checked and used (:mod:`template_descriptor.basis`).
         n_harmonics : int, default 20
+        stored_basis : bool, default True
+            Use the stored basis file if there is one (False: compute the basis here).
 
         Raises
         ------
         TemplateError
-            If the name is unknown and no such file exists, or the mesh is not
-            closed and edge-manifold.
+            If the name is unknown and no such file exists, the mesh is not
+            closed and edge-manifold, or its basis file is damaged or belongs
+            to another mesh.
         """
         key = str(name_or_path)
         bundled = _bundled_path(key) if os.sep not in key and "/" not in key else None
@@ -208,7 +239,14 @@ class Template:
         mesh = load_mesh(path)
         # A record saying the mesh was normalized (then perhaps posed by a rotation) is honoured:
         # normalizing again would undo the pose.
-        return cls(mesh, name=info.get("name", path.stem), n_harmonics=n_harmonics, info=info)
+        normalized = bool(info.get("normalized", False))
+        stored = basis_path(path)
+        basis = None
+        if stored_basis and stored.is_file():
+            S = mesh if normalized else normalize(mesh)
+            basis = load_basis(stored, S.vertices, S.faces)
+        return cls(mesh, name=info.get("name", path.stem), n_harmonics=n_harmonics, info=info,
+                   normalize_mesh=not normalized, basis=basis)
 
     @staticmethod
     def available() -> list[dict]:

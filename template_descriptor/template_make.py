@@ -41,12 +41,14 @@ from .mesh import (
     remove_unreferenced_vertices,
 )
 from .storage import file_sha256
+from .template import DEFAULT_N, Template
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "make_template",
     "save_template",
+    "store_basis",
     "decimate",
     "template_problems",
     "retry_plan",
@@ -613,8 +615,9 @@ def make_template(
 # ------------------------------------------------------------------- saving
 
 
-def save_template(directory: str | os.PathLike, mesh: Mesh, info: dict | None = None) -> Path:
-    """Write ``NAME.off`` and ``NAME.json`` into a folder.
+def save_template(directory: str | os.PathLike, mesh: Mesh, info: dict | None = None, *,
+                  n_harmonics: int = DEFAULT_N) -> Path:
+    """Write ``NAME.off``, ``NAME.json`` and ``NAME.basis.npz`` (its first N harmonics) into a folder.
 
     Parameters
     ----------
@@ -624,17 +627,20 @@ def save_template(directory: str | os.PathLike, mesh: Mesh, info: dict | None = 
         The template (as returned by :func:`make_template`).
     info : dict, optional
         The record to store; ``name`` defaults to ``mesh.name``.
+    n_harmonics : int, default 20
+        K, the harmonics stored in the basis file; a template loaded with N ≤ K uses the first N.
 
     Returns
     -------
     Path
-        The ``.off`` file; the ``.json`` lies beside it.
+        The ``.off`` file; the ``.json`` and the ``.basis.npz`` lie beside it.
 
     Notes
     -----
     The mesh is written with libigl (:func:`~template_descriptor.io.save_mesh`)
     and read back to check that the stored file is still a valid template
-    (its vertex count is recorded as ``achieved_vertices``).
+    (its vertex count is recorded as ``achieved_vertices``); the basis is
+    computed on the mesh as read back (:func:`store_basis`).
     """
     info = dict(info or {})
     name = info.get("name") or mesh.name
@@ -651,4 +657,23 @@ def save_template(directory: str | os.PathLike, mesh: Mesh, info: dict | None = 
     info["achieved_vertices"] = back.n_vertices
     info["achieved_faces"] = back.n_faces
     (d / f"{name}.json").write_text(json.dumps(info, indent=2, ensure_ascii=False) + "\n")
+    store_basis(off, n_harmonics)
     return off
+
+
+def store_basis(path: str | os.PathLike, n_harmonics: int = DEFAULT_N) -> Path:
+    """Compute a template file's first K harmonics here and store them beside it (``NAME.basis.npz``).
+
+    The template is loaded as :meth:`Template.load <template_descriptor.template.Template.load>`
+    loads it (normalized unless its record says it is), ignoring any basis file already there, which
+    is replaced.  Every machine that loads the template afterwards expands in these harmonics.
+
+    Returns
+    -------
+    Path
+        The basis file.
+    """
+    from .basis import Basis, basis_path, save_basis
+
+    T = Template.load(path, n_harmonics, stored_basis=False)
+    return save_basis(basis_path(path), Basis.compute(T.vertices, T.faces, n_harmonics))

@@ -7,6 +7,7 @@ import pytest
 
 import template_descriptor.harmonics as harmonics
 from conftest import assert_harmonic_basis
+from template_descriptor.basis import Basis
 from template_descriptor.harmonics import expand, laplacian, manifold_harmonics, reconstruct
 from template_descriptor.mesh import Mesh, normalize, sphere_mesh
 from template_descriptor.template import Template
@@ -120,7 +121,8 @@ def test_basis_check_catches_a_corrupted_template(mutation, monkeypatch):
     lam, phi, R = T.eigenvalues, T.eigenvectors, T.areas
     assert_harmonic_basis(T.vertices, T.faces, lam, phi, R)  # the real basis passes
     bad_lam, bad_phi = _mutations(lam, phi, R)[mutation]
-    monkeypatch.setitem(T.__dict__, "_basis", (bad_lam, bad_phi, R))  # what a broken solver would have cached
+    b = T.basis  # what a broken solver would have cached:
+    monkeypatch.setitem(T.__dict__, "basis", Basis(b.vertices, b.faces, bad_lam, bad_phi, R))
     with pytest.raises(AssertionError):
         assert_harmonic_basis(T.vertices, T.faces, T.eigenvalues, T.eigenvectors, T.areas)
 
