@@ -28,7 +28,8 @@ import json, sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[1])
 from template_descriptor.mapping import mean_value_interpolation, _prepared
-from template_descriptor.mesh import load_mesh, normalize
+from template_descriptor.mesh import normalize
+from template_descriptor.io import load_mesh
 from template_descriptor.template import Template
 S = normalize(load_mesh(sys.argv[2]))
 V, F = S.vertices, S.faces
@@ -59,7 +60,8 @@ import numpy as np
 sys.path.insert(0, sys.argv[1])
 from template_descriptor.mapping import _bvh, _prepared
 from template_descriptor.mapping import mean_value as mv
-from template_descriptor.mesh import load_mesh, normalize
+from template_descriptor.mesh import normalize
+from template_descriptor.io import load_mesh
 from template_descriptor.template import Template
 S = normalize(load_mesh(sys.argv[2]))
 f = np.linalg.norm(S.vertices, axis=1)

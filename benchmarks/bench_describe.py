@@ -30,8 +30,8 @@ SIX = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
 CHILD = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
-from template_descriptor.descriptor import describe
-from template_descriptor.mesh import load_mesh
+from template_descriptor import describe
+from template_descriptor.io import load_mesh
 from template_descriptor.template import Template
 paths = json.loads(sys.argv[2])
 T = [Template.load(n) for n in json.loads(sys.argv[3])]

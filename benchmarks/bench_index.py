@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     from scipy.spatial.transform import Rotation
 
     from template_descriptor.index import ShapeIndex
-    from template_descriptor.mesh import Mesh, is_closed_manifold, load_mesh, save_mesh
+    from template_descriptor.io import load_mesh, save_mesh
+    from template_descriptor.mesh import Mesh, is_closed_manifold
     from template_descriptor.template_make import decimate
 
     off = Path(args.data) / "off"
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                 key = label.split()[0].strip("-")
                 out, cache = work / f"{key}-{r}", work / f"cache-{key}-{r}"
                 t, proc = run(["index", "build", str(off), "--out", str(out), "-t", args.template, "--cache",
-                               str(cache), "--no-progress", *extra], env)
+                               str(cache), "--quiet", *extra], env)
                 if proc.returncode not in (0, 1):
                     raise SystemExit(f"index build {label} failed:\n{proc.stderr}")
                 times.setdefault(label, []).append(t)

@@ -43,9 +43,10 @@ from numba import njit, prange
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from template_descriptor.io import load_mesh
 from template_descriptor.mapping import _bvh, mean_value_interpolation, mean_value_reference
 from template_descriptor.mapping import mean_value as mv
-from template_descriptor.mesh import load_mesh, normalize
+from template_descriptor.mesh import normalize
 
 DATA = Path(os.environ.get("TEMPLATE_DESCRIPTOR_DATA", REPO.parent / "shared" / "data" / "watertight"))
 

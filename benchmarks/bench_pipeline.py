@@ -44,10 +44,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from template_descriptor import describe  # noqa: E402
 from template_descriptor.datasets import Dataset  # noqa: E402
-from template_descriptor.descriptor import describe  # noqa: E402
+from template_descriptor.io import load_mesh
 from template_descriptor.mapping import mean_value_interpolation  # noqa: E402
-from template_descriptor.mesh import is_closed_manifold, load_mesh, normalize  # noqa: E402
+from template_descriptor.mesh import is_closed_manifold, normalize  # noqa: E402
 from template_descriptor.peers import d2_histogram, shape_dna  # noqa: E402
 from template_descriptor.template import Template  # noqa: E402
 

@@ -50,12 +50,12 @@ SIX = ["sphere", "plier", "fourleg", "teddy", "fish", "hand"]
 
 
 def real_descriptors(path: str | None) -> tuple[np.ndarray, str]:
-    from template_descriptor.storage import load_descriptors
+    from template_descriptor.descriptor_file import load_descriptors
 
     if path:
         z = load_descriptors(path)
         return np.asarray(z["descriptors"], np.float64), f"{path} ({', '.join(map(str, z['templates']))})"
-    from template_descriptor.params import TemplateDescriptor
+    from template_descriptor.estimator import TemplateDescriptor
 
     sample = REPO / "template_descriptor" / "sample"
     res = TemplateDescriptor(templates=SIX, verbose=False).describe_batch(sorted(sample.glob("*.off")))
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     import faiss
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from template_descriptor.index import ExactSearch, FaissSearch
+    from template_descriptor.search import ExactSearch, FaissSearch
 
     threadpool_limits(1)
     faiss.omp_set_num_threads(1)

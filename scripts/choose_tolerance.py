@@ -37,7 +37,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from template_descriptor.datasets import Dataset  # noqa: E402
-from template_descriptor.params import TemplateDescriptor  # noqa: E402
+from template_descriptor.estimator import TemplateDescriptor  # noqa: E402
 from template_descriptor.retrieval import distance_matrix, retrieval_stats  # noqa: E402
 
 TEMPLATES = ("sphere", "hand", "fish", "fourleg", "plier", "teddy")

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from template_descriptor.batch import describe_blocks_batch
-from template_descriptor.cli import collect_mesh_paths
+from template_descriptor.datasets import collect_mesh_paths
 from template_descriptor.mesh import Mesh
 from template_descriptor.peers import D2_PAIRS, d2_histogram, shape_dna
 

@@ -32,7 +32,8 @@ from template_descriptor.batch import describe_blocks_batch
 from template_descriptor.benchmark import PAPER_TABLE1
 from template_descriptor.datasets import Dataset
 from template_descriptor.descriptor import TemplateBlock, describe_blocks
-from template_descriptor.mesh import load_mesh, normalize, sphere_mesh
+from template_descriptor.io import load_mesh
+from template_descriptor.mesh import normalize, sphere_mesh
 from template_descriptor.params import param
 from template_descriptor.retrieval import STAT_NAMES, distance_matrix, query_stats, retrieval_stats
 from template_descriptor.template import Template

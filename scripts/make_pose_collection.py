@@ -119,7 +119,8 @@ def arap_poses(
 
 def build_collection(paths, n_poses: int, seed: int = 0, **kw):
     """Meshes and labels: each source model (pose 0, unchanged) and its ``n_poses`` ARAP poses."""
-    from template_descriptor.mesh import Mesh, load_mesh
+    from template_descriptor.io import load_mesh
+    from template_descriptor.mesh import Mesh
 
     meshes, labels = [], []
     for i, p in enumerate(paths):
@@ -134,7 +135,7 @@ def build_collection(paths, n_poses: int, seed: int = 0, **kw):
 
 def describe_families(meshes, templates=("sphere", "plier", "fourleg", "teddy", "fish", "hand"), workers: int = 1):
     """Descriptors of every family: template (concatenated templates), Shape-DNA (λ·A/i) and D2."""
-    from template_descriptor.params import TemplateDescriptor
+    from template_descriptor.estimator import TemplateDescriptor
 
     est = TemplateDescriptor(templates=tuple(templates), families=("template", "shape-dna", "d2"), n_jobs=workers,
                              verbose=False)
@@ -193,7 +194,7 @@ def main(argv=None) -> int:
         meshes, labels = build_collection(paths, args.poses, seed=args.seed)
         t_build = time.perf_counter() - t0
         if args.save:
-            from template_descriptor.mesh import save_mesh
+            from template_descriptor.io import save_mesh
 
             Path(args.save).mkdir(parents=True, exist_ok=True)
             for m in meshes:

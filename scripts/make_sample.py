@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from template_descriptor.datasets import read_cla, write_cla
-from template_descriptor.mesh import Mesh, load_mesh, save_mesh
+from template_descriptor.io import load_mesh, save_mesh
+from template_descriptor.mesh import Mesh
 from template_descriptor.storage import file_sha256
 from template_descriptor.template_make import decimate_checked
 

@@ -42,7 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from template_descriptor.mesh import load_mesh, normalize, sphere_mesh
+from template_descriptor.io import load_mesh
+from template_descriptor.mesh import normalize, sphere_mesh
 from template_descriptor.template_make import make_template, save_template, template_problems, tool_versions
 
 ROOT = Path(__file__).resolve().parents[1]

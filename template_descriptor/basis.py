@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import TemplateError
+from .errors import ParameterError, TemplateError
 from .storage import atomic_savez
 
 log = logging.getLogger(__name__)
@@ -114,7 +114,7 @@ class Basis:
         if n == self.n_harmonics:
             return self
         if not 1 <= n < self.n_harmonics:
-            raise ValueError(f"cannot truncate a basis of {self.n_harmonics} harmonics to {n}")
+            raise ParameterError(f"cannot truncate a basis of {self.n_harmonics} harmonics to {n}")
         return Basis(self.vertices, self.faces, self.eigenvalues[:n].copy(), self.eigenvectors[:, :n],
                      self.areas, self.stored)
 

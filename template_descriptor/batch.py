@@ -17,13 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import TemplateDescriptorError
-from .io import load_mesh
-from .mesh import Mesh, normalize, warn_if_several_pieces
+from .descriptor import family_columns
+from .errors import ParameterError, TemplateDescriptorError, UnknownKeyError
+from .mesh import Mesh
+from .pipeline import check_blocks, describe_model
+from .storage import DescriptorCache
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BatchResult", "describe_blocks_batch", "model_names", "suspicious", "check_blocks"]
+__all__ = ["BatchResult", "describe_blocks_batch", "model_names", "progress_bar"]
 
 
 @dataclass
@@ -68,7 +70,8 @@ class BatchResult:
         try:
             return self.descriptors[:, self.family_columns[name]]
         except KeyError:
-            raise KeyError(f"no family {name!r} in this batch; it has {', '.join(self.family_columns)}") from None
+            raise UnknownKeyError(f"no family {name!r} in this batch; it has "
+                                  f"{', '.join(self.family_columns)}") from None
 
 
 def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], list[str], str]:
@@ -107,50 +110,27 @@ def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], l
 
 
 def _compute_blocks(item, blocks, repair: str = "basic") -> tuple[bool, list[np.ndarray] | str, str]:
-    """Load, repair, check and normalize one model and compute its blocks.
+    """:func:`~template_descriptor.pipeline.describe_model` for a batch: never raises.
 
-    Returns ``(True, blocks, repair report as JSON)`` or ``(False, reason, "")``.
-
-    Every exception is caught, including those of native code raised into Python (libigl's
-    ``MemoryError: std::bad_alloc`` on a malformed file), so one bad model never ends a batch.
+    Returns ``(True, blocks, repair report as JSON)`` or ``(False, reason, "")``.  Every exception is
+    caught, including those of native code raised into Python (libigl's ``MemoryError: std::bad_alloc``
+    on a malformed file), so one bad model never ends a batch.
     """
-    from .descriptor import describe_blocks
-    from .repair import repair_for
-
     try:
-        M = item if isinstance(item, Mesh) else load_mesh(item)
-        label = M.name if isinstance(item, Mesh) else str(item)
-        M, rep = repair_for(M, repair, needs_closed=any(b.mean_value_tolerance is not None for b in blocks),
-                            label=label)
-        warn_if_several_pieces(M)
-        return True, describe_blocks(normalize(M), blocks), rep.to_json()
+        values, report = describe_model(item, blocks, repair)
+        return True, values, report.to_json()
     except TemplateDescriptorError as exc:
         return False, str(exc), ""
     except Exception as exc:  # noqa: BLE001 - reported per model, with its type
         return False, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__, ""
 
 
-def suspicious(block: np.ndarray) -> str | None:
-    """Why a descriptor block looks wrong (all zero, constant, not finite), or None."""
-    if not np.all(np.isfinite(block)):
-        return "has non-finite values"
-    if not np.any(block):
-        return "is all zero"
-    if block.size > 1 and np.ptp(block) == 0:
-        return "is constant"
-    return None
+def progress_bar(total: int, *, initial: int = 0, desc: str = "", unit: str = "model", progress: bool = True):
+    """A tqdm bar on stderr, shown only when ``progress`` and stderr is a terminal (never in logs)."""
+    from tqdm.auto import tqdm
 
-
-def check_blocks(name: str, blocks: Sequence, values: Sequence[np.ndarray]) -> list[str]:
-    """Warn (and return the warnings) for each block of one model that looks wrong (see :func:`suspicious`)."""
-    out = []
-    for b, block in zip(blocks, values):
-        why = suspicious(block)
-        if why:
-            what = getattr(getattr(b, "template", None), "name", None) or b.family
-            out.append(f"its {what} descriptor {why} (a flat or degenerate model?)")
-            log.warning("%s: %s", name, out[-1])
-    return out
+    return tqdm(total=total, initial=initial, desc=desc, unit=unit, leave=False,
+                disable=None if progress else True)  # None: tqdm's own check for a terminal
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -253,7 +233,7 @@ def describe_blocks_batch(
         Folder of per-(model file, block tag, block parameters, version) ``.npz`` files; blocks
         already there are not recomputed (an interrupted run resumes).  Entries are checked before use.
     progress : bool, default True
-        A tqdm progress bar.
+        A tqdm progress bar, on a terminal (:func:`progress_bar`).
     on_error : {"collect", "raise"}
         ``"collect"``: record a failing model in ``failures`` and go on;
         ``"raise"``: raise a :class:`TemplateDescriptorError` naming it.
@@ -270,21 +250,16 @@ def describe_blocks_batch(
         ``local:N`` or a Dask scheduler address: one task per model on a Dask cluster instead of
         ``workers`` (:mod:`template_descriptor.cluster`); results are bit-identical.
     repair : {"none", "basic", "full"}, default "basic"
-        Mesh repair before normalization (:func:`~template_descriptor.repair.repair_for`).
+        Mesh repair before normalization (:func:`~template_descriptor.pipeline.describe_model`).
 
     Returns
     -------
     BatchResult
     """
-    from tqdm.auto import tqdm
-
-    from .descriptor import family_columns
-    from .storage import DescriptorCache
-
     if on_error not in ("collect", "raise"):
-        raise ValueError(f"on_error must be 'collect' or 'raise', got {on_error!r}")
+        raise ParameterError(f"on_error must be 'collect' or 'raise', got {on_error!r}")
     if int(workers) < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
+        raise ParameterError(f"workers must be at least 1, got {workers}")
     items = list(items)
     cache = DescriptorCache(cache_dir) if cache_dir is not None else None
     n, nb = len(items), len(blocks)
@@ -319,7 +294,7 @@ def describe_blocks_batch(
             if keys[i][j] is not None:
                 cache.put(keys[i][j], block, Path(items[i]))
 
-    bar = tqdm(total=n, initial=n_cached, desc=desc, unit="model", disable=not progress, leave=False)
+    bar = progress_bar(n, initial=n_cached, desc=desc, progress=progress)
     order = sorted(todo)
     if scheduler and order:
         from .cluster import DaskExecutor

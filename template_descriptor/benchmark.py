@@ -7,7 +7,7 @@ leave-one-out statistics, and writes
 * ``benchmark.json`` -- ``{"table1": {...}, "table2": {...}, "peers": {...}, "table3": {...}, "meta": {...}}``,
   each row ``{NN, FT, ST, DCG, ADR}`` in percent;
 * ``tables.md`` -- both tables beside the paper's numbers, the difference per
-  cell, the peers, Table 3 (fusion and re-ranking, issue 10) and the checks of
+  cell, the peers, Table 3 (fusion and re-ranking) and the checks of
   the paper's claims;
 * ``figure2.png`` -- per-class ADR by template (the paper's Figure 2);
 * ``precision_recall.png``.
@@ -32,7 +32,9 @@ from . import __version__
 from .batch import describe_blocks_batch
 from .datasets import Dataset
 from .descriptor import PeerBlock, TemplateBlock
-from .params import TemplateDescriptor, param
+from .errors import ParameterError
+from .estimator import TemplateDescriptor
+from .params import param
 from .retrieval import (
     METRICS,
     RERANK_ALPHA,
@@ -81,7 +83,7 @@ PAPER_TABLE2 = {
 TABLE2_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
 
 
-#: Sensitivity grid of the re-ranking parameters (issue 10).
+#: Sensitivity grid of the re-ranking parameters.
 GRID_K = (5, 10, 15, 20)
 GRID_ALPHA = (0.7, 0.8, 0.9, 0.95, 0.99)
 
@@ -99,7 +101,7 @@ def _sub(D: dict, idx: np.ndarray) -> dict:
 
 
 #: Selection criteria of :func:`cross_validate_rerank`: FT alone, or the mean of the four statistics
-#: the issue's targets are stated in (NN, FT, ST, DCG); the second is the default.
+#: the targets are stated in (NN, FT, ST, DCG); the second is the default.
 CRITERIA = {"mean4": ("NN", "FT", "ST", "DCG"), "FT": ("FT",)}
 
 
@@ -177,7 +179,7 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
 
 
 def table3(descriptors: dict, labels, *, k: int = RERANK_K, alpha: float = RERANK_ALPHA, seed: int = 0) -> dict:
-    """Table 3 (issue 10): each family, the adaptive hybrid, and their re-ranked forms.
+    """Table 3: each family, the adaptive hybrid, and their re-ranked forms.
 
     Parameters
     ----------
@@ -213,12 +215,12 @@ def table3(descriptors: dict, labels, *, k: int = RERANK_K, alpha: float = RERAN
             "cv": cross_validate_rerank(D, labels, seed=seed), "weights": weights, "k": k, "alpha": alpha}
 
 
-def _family_seconds(paths, est: TemplateDescriptor, n: int = 10) -> dict:
+def _family_seconds(paths, estimator: TemplateDescriptor, n: int = 10) -> dict:
     """Wall seconds per model of each family, on ``n`` models spread over the benchmark, one process, no cache."""
     pick = [paths[i] for i in np.linspace(0, len(paths) - 1, min(n, len(paths))).round().astype(int)]
     out = {}
     for fam in ("template", "shape-dna", "d2"):
-        e = TemplateDescriptor(**{**est.get_params(), "templates": TABLE2_TEMPLATES, "mapping": "mean-value",
+        e = TemplateDescriptor(**{**estimator.get_params(), "templates": TABLE2_TEMPLATES, "mapping": "mean-value",
                                   "families": (fam,), "n_jobs": 1, "verbose": False})
         t = time.perf_counter()
         e.describe_batch(pick, cache_dir=None, on_error="raise")
@@ -237,7 +239,7 @@ def run_benchmark(
     data: str | os.PathLike | None = None,
     out: str | os.PathLike = "results",
     *,
-    params: TemplateDescriptor | None = None,
+    estimator: TemplateDescriptor | None = None,
     cache_dir: str | os.PathLike | None = ".cache/benchmark",
     peers: bool = True,
     limit: int | None = None,
@@ -251,7 +253,7 @@ def run_benchmark(
         Watertight models beside the repository).
     out : path, default "results"
         Output folder.
-    params : TemplateDescriptor, optional
+    estimator : TemplateDescriptor, optional
         Supplies the parameters the paper leaves open: ``tolerance`` (mean-value far field, 0 = exact),
         ``samples`` (Shepard), ``random_state``, ``n_jobs`` (processes; results do not depend on it)
         and ``verbose``.  Templates and mappings are the paper's.
@@ -271,28 +273,28 @@ def run_benchmark(
     if limit is not None:
         ds = ds.subset(range(min(limit, len(ds))))
     if ds.labels is None:
-        raise ValueError(f"{data}: the benchmark needs a .cla class file beside the meshes")
+        raise ParameterError(f"{data}: the benchmark needs a .cla class file beside the meshes")
     labels = list(ds.labels)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    est = params or TemplateDescriptor()
-    tolerance, seed = est.tolerance, est.random_state
-    batch = dict(cache_dir=cache_dir, progress=est.verbose, on_error="raise", workers=est.n_jobs)
-    templates = {name: Template.load(name, n_harmonics=est.n_coefficients) for name in TABLE2_TEMPLATES}
+    estimator = estimator or TemplateDescriptor()
+    tolerance, seed = estimator.tolerance, estimator.random_state
+    batch = dict(cache_dir=cache_dir, progress=estimator.verbose, on_error="raise", workers=estimator.n_jobs)
+    templates = {name: Template.load(name, n_harmonics=estimator.n_harmonics) for name in TABLE2_TEMPLATES}
     sphere = templates["sphere"]
 
     table1_cfg = {
         "projection": TemplateBlock(sphere, "projection"),
         "mean-value": TemplateBlock(sphere, "mean-value", tolerance=tolerance),
-        **{f"shepard-{a}": TemplateBlock(sphere, "shepard", alpha=float(a), samples=est.samples, random_state=seed)
-           for a in (1, 2, 3)},
+        **{f"shepard-{a}": TemplateBlock(sphere, "shepard", alpha=float(a), samples=estimator.samples,
+                                         random_state=seed) for a in (1, 2, 3)},
     }
     table2_cfg = {name: TemplateBlock(T, "mean-value", tolerance=tolerance) for name, T in templates.items()}
     configs = list(table1_cfg.values()) + [c for n, c in table2_cfg.items() if n != "sphere"]
     names = list(table1_cfg) + [f"mv-{n}" for n in table2_cfg if n != "sphere"]
 
-    pcfg = [PeerBlock("shape-dna", est.n_eigenvalues, seed, est.shape_dna_weighting),
-            PeerBlock("d2", est.d2_bins, seed)] if peers else []
+    pcfg = [PeerBlock("shape-dna", estimator.n_eigenvalues, seed, estimator.shape_dna_weighting),
+            PeerBlock("d2", estimator.d2_bins, seed)] if peers else []
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     # one pass over the models for every block: each file is read, repaired and normalized once
@@ -319,8 +321,8 @@ def run_benchmark(
     if peers:
         peer_desc = _split(res.descriptors[:, n_table:], pcfg, [c.family for c in pcfg])
         peer_rows = {k: _stats(v, labels, METRICS.get(k, "euclidean")) for k, v in peer_desc.items()}
-        if est.shape_dna_weighting == "index":  # the comparison this project used before issue 10
-            raw = peer_desc["shape-dna"] * np.arange(1, est.n_eigenvalues + 1)
+        if estimator.shape_dna_weighting == "index":  # beside the raw spectrum, which Euclidean distance swamps
+            raw = peer_desc["shape-dna"] * np.arange(1, estimator.n_eigenvalues + 1)
             peer_rows["shape-dna (raw λ·A)"] = _stats(raw, labels)
         peer_rows["d2 (L2)"] = _stats(peer_desc["d2"], labels)
     t3: dict = {}
@@ -328,7 +330,7 @@ def run_benchmark(
         t2 = time.perf_counter()
         t3 = table3({"template": desc2["combined"], **peer_desc}, labels, seed=seed)
         timings["table3_s"] = time.perf_counter() - t2
-        t3["seconds_per_model"] = _family_seconds(ds.paths, est)
+        t3["seconds_per_model"] = _family_seconds(ds.paths, estimator)
         t3["seconds_fuse_rerank"] = timings["table3_s"]
     timings["total_s"] = time.perf_counter() - t0
 
@@ -337,7 +339,7 @@ def run_benchmark(
         "classes": len(set(labels)),
         "data": str(ds.root) if getattr(ds, "root", None) else str(data),
         "tolerance": tolerance,
-        "shepard_samples": est.samples,
+        "shepard_samples": estimator.samples,
         "random_state": seed,
         "projection_rays": sphere.n_vertices,
         "N": sphere.n_harmonics,
@@ -346,7 +348,7 @@ def run_benchmark(
         "timings": {k: round(v, 2) for k, v in timings.items()},
         "peak_rss_mib": round(_peak_rss_mib(), 1),
         "cpu_count": os.cpu_count(),
-        "workers": est.n_jobs,
+        "workers": estimator.n_jobs,
         "python": platform.python_version(),
     }
     result = {"table1": rows1, "table2": rows2, "peers": peer_rows, "leave_one_template_out": loo,
@@ -471,7 +473,8 @@ def _tables_md(result: dict) -> str:
         lines += _table(result["peers"], {}, "Peers on the same models and statistics", "descriptor")
         lines += ["Shape-DNA: the first 20 non-zero Laplace–Beltrami eigenvalues λ_i of the model (cotangent/Voronoi), "
                   "times the surface area A, compared as Reuter et al. recommend: Euclidean distance of λ_i·A / i "
-                  "(lapy's `reweight_ev`); 'raw λ·A' is the unweighted spectrum, this project's row before. "
+                  "(lapy's `reweight_ev`); 'raw λ·A' is the unweighted spectrum, whose largest eigenvalues swamp "
+                  "a Euclidean distance. "
                   "D2: Osada et al. 2002 shape distribution, 64-bin histogram of distances between seeded random "
                   "surface point pairs, compared by the L1 distance of the histograms as Osada et al. do "
                   "('L2': Euclidean).", ""]
@@ -505,7 +508,7 @@ def _table3_md(t3: dict, m_tol: float) -> list[str]:
     rows, cv = t3["rows"], t3["cv"]
     hr, sd = rows["hybrid+rerank"], rows["shape-dna"]
     beats = all(hr[s] > sd[s] for s in STAT_NAMES)
-    lines = ["### Table 3: fusion and re-ranking (issue 10)", "",
+    lines = ["### Table 3: fusion and re-ranking", "",
              "combined: the six templates' descriptor (Table 2); hybrid: combined, Shape-DNA and D2 fused by "
              "`retrieval.fuse` (each distance matrix divided by the median of its off-diagonal entries; per-query "
              "weights from how sharply the query's 10 nearest neighbours stand out in each family, no labels); "

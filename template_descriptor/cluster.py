@@ -1,7 +1,7 @@
 """Descriptor extraction on a Dask cluster (``dask.distributed``): one task per model.
 
-``scheduler`` (the ``--scheduler`` flag, a :class:`~template_descriptor.params.TemplateDescriptor`
-parameter) names where the tasks run:
+``scheduler`` (the ``--scheduler`` flag, a :class:`~template_descriptor.estimator.TemplateDescriptor`
+parameter, checked by :func:`~template_descriptor.params.check_scheduler`) names where the tasks run:
 
 * ``local:N`` -- a :class:`distributed.LocalCluster` of N worker processes on this machine,
   one thread each, started for the batch and closed after it;
@@ -20,34 +20,15 @@ Needs the optional extra ``cluster``: ``pip install 'template-descriptor[cluster
 from __future__ import annotations
 
 import logging
-import re
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
-from .errors import TemplateDescriptorError
+from .errors import ParameterError, TemplateDescriptorError
+from .params import check_scheduler
 
 log = logging.getLogger(__name__)
 
-__all__ = ["check_scheduler", "DaskExecutor"]
-
-_LOCAL = re.compile(r"^local:(\d+)$")
-_ADDRESS = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s/]+(:\d+)?/?$")
-
-
-def check_scheduler(v: Any) -> str | None:
-    """``None``, ``"local:N"`` (N ≥ 1) or a scheduler address ``PROTOCOL://HOST[:PORT]``; else ``ValueError``."""
-    if v is None or v == "":
-        return None
-    s = str(v).strip()
-    m = _LOCAL.match(s)
-    if m:
-        if int(m.group(1)) < 1:
-            raise ValueError(f"scheduler {s!r}: local:N needs at least one worker")
-        return s
-    if _ADDRESS.match(s):
-        return s
-    raise ValueError(f"scheduler must be local:N or a Dask scheduler address such as tcp://HOST:8786, got {v!r}")
-
+__all__ = ["DaskExecutor"]
 
 def _task(fn: Callable, item: Any, blocks: list, which: list[int]):
     """One model on a worker, on one thread (numba's thread count is per calling thread)."""
@@ -85,15 +66,15 @@ class DaskExecutor:
                                           "pip install 'template-descriptor[cluster]'") from None
         spec = check_scheduler(scheduler)
         if spec is None:
-            raise ValueError("no scheduler given")
+            raise ParameterError("no scheduler given")
         self.spec = spec
         self.cluster = None
-        m = _LOCAL.match(spec)
+        local = spec.startswith("local:")
         try:
             if not log.isEnabledFor(logging.DEBUG):  # Dask's own INFO lines (scheduler, nannies) only with --debug
                 logging.getLogger("distributed").setLevel(logging.WARNING)
-            if m:
-                self.cluster = LocalCluster(n_workers=int(m.group(1)), threads_per_worker=1, processes=True,
+            if local:
+                self.cluster = LocalCluster(n_workers=int(spec.split(":", 1)[1]), threads_per_worker=1, processes=True,
                                             dashboard_address=":0", silence_logs=logging.WARNING)
                 self.client = Client(self.cluster)
             else:

@@ -17,7 +17,8 @@ parent of a hierarchy).  A model id ``N`` names the mesh file with stem ``N``
 
 :func:`read_cla` / :func:`write_cla` read and write such files;
 :class:`ClassFile` keeps the class order and parents for a faithful round trip;
-:class:`Dataset` lists the meshes of a folder with their labels.
+:class:`Dataset` lists the meshes of a folder with their labels;
+:func:`collect_mesh_paths` finds the mesh files of the paths a command is given.
 """
 
 from __future__ import annotations
@@ -25,11 +26,12 @@ from __future__ import annotations
 import logging
 import os
 import re
+from collections import Counter
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ClassFileError, MeshFormatError
+from .errors import ClassFileError, MeshFormatError, ParameterError
 from .io import MESH_SUFFIXES, load_mesh
 from .mesh import Mesh
 
@@ -39,6 +41,7 @@ log = logging.getLogger(__name__)
 DATA_ENV = "TEMPLATE_DESCRIPTOR_DATA"
 
 __all__ = [
+    "collect_mesh_paths",
     "DATA_ENV",
     "ClassFile",
     "read_cla",
@@ -342,9 +345,9 @@ class Dataset:
 
     def __post_init__(self) -> None:
         if len(self.paths) != len(self.names):
-            raise ValueError(f"{len(self.paths)} paths but {len(self.names)} names")
+            raise ParameterError(f"{len(self.paths)} paths but {len(self.names)} names")
         if self.labels is not None and len(self.labels) != len(self.paths):
-            raise ValueError(f"{len(self.paths)} meshes but {len(self.labels)} labels")
+            raise ParameterError(f"{len(self.paths)} meshes but {len(self.labels)} labels")
 
     # ---------------------------------------------------------- construction
 
@@ -405,7 +408,7 @@ class Dataset:
         elif cla is False:
             cla_path = None
         elif cla is True:
-            raise ValueError("cla must be a path, None (find it) or False (no labels), not True")
+            raise ParameterError("cla must be a path, None (find it) or False (no labels), not True")
         else:
             cla_path = Path(cla)
         labels = None
@@ -495,7 +498,7 @@ class Dataset:
     def class_file(self) -> ClassFile:
         """The labels as a :class:`ClassFile` (for :func:`write_cla`)."""
         if self.labels is None:
-            raise ValueError(f"dataset {self.root} has no labels; give a .cla file to from_folder")
+            raise ParameterError(f"dataset {self.root} has no labels; give a .cla file to from_folder")
         return ClassFile.from_labels(dict(zip(self.names, self.labels)))
 
     def __repr__(self) -> str:
@@ -534,3 +537,27 @@ def watertight_root() -> Path:
         f"the Watertight benchmark was not found (looked in {', '.join(map(str, tried))}); "
         f"set {DATA_ENV} to the folder holding off/ and watertight.cla, or pass root="
     )
+
+
+def collect_mesh_paths(inputs: list[str]) -> list[Path]:
+    """Mesh files from files and folders (folders searched recursively, natural order).
+
+    A path that does not exist is kept, so the batch reports it as a failure.
+    """
+    out: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted((q for q in p.rglob("*") if q.suffix.lower() in MESH_SUFFIXES and q.is_file()),
+                           key=natural_key)
+            if not found:
+                log.warning("%s: no mesh files (%s) in this folder", p, ", ".join(MESH_SUFFIXES))
+            other = Counter(q.suffix.lower() or "(none)" for q in p.rglob("*")
+                            if q.is_file() and q.suffix.lower() not in MESH_SUFFIXES and not q.name.startswith("."))
+            if other:  # named, never skipped silently (a .gltf's .bin buffers and .mtl files are among them)
+                log.warning("%s: left out %d files that are not of a readable mesh format (%s)", p,
+                            sum(other.values()), ", ".join(f"{k} {v}" for k, v in sorted(other.items())))
+            out.extend(found)
+        else:
+            out.append(p)
+    return out

@@ -7,31 +7,30 @@ import time
 
 import numpy as np
 
-from .params import TemplateDescriptor
+from .datasets import Dataset
+from .estimator import TemplateDescriptor
+from .retrieval import distance_matrix, retrieval_stats
 
 __all__ = ["run_demo"]
 
 
-def run_demo(est: TemplateDescriptor | None = None, out=None) -> int:
+def run_demo(estimator: TemplateDescriptor | None = None, out=None) -> int:
     """Describe the bundled sample (2 models per Watertight class) and print LOO retrieval.
 
     Parameters
     ----------
-    est : TemplateDescriptor, optional
+    estimator : TemplateDescriptor, optional
         The descriptor's parameters (default: the sphere template, mean-value).
     out : text stream, default sys.stdout
 
     Returns 0 (the exit status of ``template-descriptor demo``).
     """
     out = sys.stdout if out is None else out
-    from .datasets import Dataset
-    from .retrieval import distance_matrix, retrieval_stats
-
-    est = est or TemplateDescriptor()
-    templates, mapping = [t.name for t in est.template_objects()], est.mapping
+    estimator = estimator or TemplateDescriptor()
+    templates, mapping = [t.name for t in estimator.template_objects()], estimator.mapping
     ds = Dataset.sample()
     t0 = time.perf_counter()
-    res = est.describe_batch(ds.paths, on_error="raise")
+    res = estimator.describe_batch(ds.paths, on_error="raise")
     dt = time.perf_counter() - t0
     labels = list(ds.labels)
     D = distance_matrix(res.descriptors)

@@ -13,9 +13,10 @@ For a model S and a template T (paper §2):
 Descriptors for several templates are concatenated in the given order; the
 per-template scale makes their blocks comparable.  Each template (or peer
 family: Shape-DNA, D2) is one *block*: an object with ``family``, ``tag``,
-``width``, ``params()`` and ``compute(S)``, built from a
-:class:`~template_descriptor.params.TemplateDescriptor` by :func:`family_blocks`.
-Batches (cache, workers, failures) are in :mod:`template_descriptor.batch`.
+``width``, ``needs_closed``, ``params()`` and ``compute(S)``, built from a
+:class:`~template_descriptor.estimator.TemplateDescriptor` by :func:`family_blocks`.
+One model goes through :mod:`template_descriptor.pipeline`, many through
+:mod:`template_descriptor.batch`.
 """
 
 from __future__ import annotations
@@ -23,18 +24,20 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from . import mapping as mp
+from .errors import ParameterError
 from .features import get_feature
 from .mesh import Mesh, require_closed_manifold
-from .params import MAPPINGS, TemplateDescriptor, block_params, param
+from .params import MAPPINGS, block_params, param
+from .peers import d2_histogram, shape_dna
 from .template import Template
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MAPPINGS", "map_feature", "describe", "TemplateBlock", "PeerBlock", "family_blocks", "family_columns",
+__all__ = ["MAPPINGS", "map_feature", "TemplateBlock", "PeerBlock", "family_blocks", "family_columns",
            "describe_blocks"]
 
 
@@ -65,7 +68,7 @@ def map_feature(
         vertex, the distance to the farthest intersection with S (0 where the
         ray misses S; Saupe–Vranić 2001).  Uses the feature |p| by definition.
     alpha, samples, random_state, tolerance
-        As in :class:`~template_descriptor.params.TemplateDescriptor`.
+        As in :class:`~template_descriptor.estimator.TemplateDescriptor`.
     feature : str, default "distance"
         Feature name in :data:`template_descriptor.features.FEATURES`.
 
@@ -73,8 +76,6 @@ def map_feature(
     -------
     f_hat : (n_T,) float64
     """
-    from . import mapping as mp
-
     mapping = param("mapping").check(mapping)
     f = get_feature(feature)
     P = template.vertices
@@ -85,50 +86,8 @@ def map_feature(
         pts, _ = mp.sample_surface(S.vertices, S.faces, int(samples), seed=random_state)
         return mp.shepard_interpolation(pts, f(pts), P, alpha=alpha)
     if feature != "distance":
-        raise ValueError("mapping='projection' is defined for the distance feature only")
+        raise ParameterError("mapping='projection' is defined for the distance feature only")
     return mp.ray_projection(S.vertices, S.faces, P)
-
-
-def describe(mesh: Mesh, templates: Any = "sphere", mapping: str = "mean-value", *, normalized: bool = False,
-             **params: Any) -> np.ndarray:
-    """The template based shape descriptor of a model: the one-call form of :class:`TemplateDescriptor`.
-
-    Parameters
-    ----------
-    mesh : Mesh
-        The model S (normalized here unless ``normalized=True``).
-    templates : Template, name, path, or a list of them, default "sphere"
-        One template gives N coefficients; k templates give their N-blocks
-        concatenated in order.
-    mapping : {"mean-value", "shepard", "projection"}
-    normalized : bool, default False
-        Skip normalization because ``mesh`` is already normalized.
-    **params
-        Any other parameter of :class:`~template_descriptor.params.TemplateDescriptor`
-        (``alpha``, ``samples``, ``tolerance``, ``random_state``, ``families``, …).
-
-    Returns
-    -------
-    FV : (d,) float64
-        For each template, scale · (gᵀ R φ_1, …, gᵀ R φ_N) with g = f̂ / f_T
-        (then the other families, if asked for).  The template described
-        against itself gives (1, 0, …, 0).
-
-    Notes
-    -----
-    The paper divides plainly by f_T, and so do we, also where a template
-    vertex lies close to the origin (f_T small), which amplifies f̂ there.
-
-    Examples
-    --------
-    >>> from template_descriptor import Template, describe
-    >>> T = Template.load("sphere")
-    >>> FV = describe(T.mesh, T)
-    >>> bool(abs(FV[0] - 1) < 1e-9 and abs(FV[1:]).max() < 1e-9)
-    True
-    """
-    est = TemplateDescriptor(templates=templates, mapping=mapping, verbose=False, **params)
-    return est.describe_one(mesh, normalized=normalized)
 
 
 # ---------------------------------------------------------------------- blocks
@@ -139,7 +98,8 @@ class TemplateBlock:
     """One template's block of the descriptor: a template, a mapping and its parameters.
 
     Mean-value blocks with the same tolerance are evaluated together by :func:`describe_blocks`
-    (``mean_value_tolerance`` says which can be); the others use :meth:`compute`.
+    (``mean_value_tolerance`` says which can be); the others use :meth:`compute`.  Only the
+    mean-value mapping needs a closed surface (``needs_closed``).
     """
 
     template: Template
@@ -165,7 +125,12 @@ class TemplateBlock:
         return self.template.n_harmonics
 
     @property
+    def needs_closed(self) -> bool:
+        return self.mapping == "mean-value"
+
+    @property
     def mean_value_tolerance(self) -> float | None:
+        """The far-field tolerance of a mean-value block (its group in :func:`describe_blocks`), else None."""
         return self.tolerance if self.mapping == "mean-value" else None
 
     @property
@@ -187,7 +152,8 @@ class TemplateBlock:
 class PeerBlock:
     """A peer family's block (Shape-DNA or D2, :mod:`template_descriptor.peers`), computed on the normalized model.
 
-    Both peers are invariant to similarity transforms, so normalizing first changes nothing but rounding.
+    Both peers are invariant to similarity transforms, so normalizing first changes nothing but rounding,
+    and both are defined on open surfaces too (``needs_closed`` is False).
     """
 
     family: str
@@ -196,11 +162,11 @@ class PeerBlock:
     weighting: str = param("shape_dna_weighting").default
 
     mean_value_tolerance = None
+    needs_closed = False
 
     @property
     def tag(self) -> str:
-        # D2 points are drawn by mapping.shepard.sample_surface since issue 10 (other samples than before)
-        return "peer:d2:sample_surface" if self.family == "d2" else f"peer:{self.family}"
+        return f"peer:{self.family}"
 
     def params(self) -> dict:
         width = {"shape-dna": "n_eigenvalues", "d2": "d2_bins"}[self.family]
@@ -208,24 +174,24 @@ class PeerBlock:
                                           "shape_dna_weighting": self.weighting})
 
     def compute(self, S: Mesh) -> np.ndarray:
-        from .peers import d2_histogram, shape_dna
-
         if self.family == "shape-dna":
             return shape_dna(S, n=self.width, weighting=self.weighting)
         return d2_histogram(S, bins=self.width, seed=self.random_state)
 
 
-def family_blocks(est: TemplateDescriptor) -> list:
-    """The blocks of a parameter object, family by family in ``est.families`` order."""
+def family_blocks(estimator) -> list:
+    """The blocks of a :class:`~template_descriptor.estimator.TemplateDescriptor`, family by family in
+    ``estimator.families`` order."""
+    e = estimator
     out: list = []
-    for fam in est.families:
+    for fam in e.families:
         if fam == "template":
-            out += [TemplateBlock(T, est.mapping, est.alpha, est.samples, est.random_state, est.tolerance)
-                    for T in est.template_objects()]
+            out += [TemplateBlock(T, e.mapping, e.alpha, e.samples, e.random_state, e.tolerance)
+                    for T in e.template_objects()]
         elif fam == "shape-dna":
-            out.append(PeerBlock("shape-dna", est.n_eigenvalues, est.random_state, est.shape_dna_weighting))
+            out.append(PeerBlock("shape-dna", e.n_eigenvalues, e.random_state, e.shape_dna_weighting))
         else:
-            out.append(PeerBlock("d2", est.d2_bins, est.random_state))
+            out.append(PeerBlock("d2", e.d2_bins, e.random_state))
     return out
 
 
@@ -255,16 +221,14 @@ def describe_blocks(S: Mesh, blocks: Sequence) -> list[np.ndarray]:
         The model, already normalized.
     blocks : sequence
         :class:`TemplateBlock`, :class:`PeerBlock`, or any object with ``tag``, ``width``,
-        ``params()``, ``compute(S)`` and ``mean_value_tolerance`` (None, or a tolerance together
-        with ``template`` and ``finish(f_hat)``); optionally ``shepard_samples`` (None, or
-        ``(samples, random_state)`` together with ``template``, ``alpha`` and ``finish``).
+        ``needs_closed``, ``params()``, ``compute(S)`` and ``mean_value_tolerance`` (None, or a
+        tolerance together with ``template`` and ``finish(f_hat)``); optionally ``shepard_samples``
+        (None, or ``(samples, random_state)`` together with ``template``, ``alpha`` and ``finish``).
 
     Returns
     -------
     list of (width_j,) arrays, one per block, in order.
     """
-    from . import mapping as mp
-
     out: list[np.ndarray | None] = [None] * len(blocks)
     mv = [i for i, b in enumerate(blocks) if b.mean_value_tolerance is not None]
     if mv:

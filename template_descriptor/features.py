@@ -13,6 +13,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from .errors import ParameterError
+
 Feature = Callable[[np.ndarray], np.ndarray]
 
 __all__ = ["Feature", "distance_to_origin", "FEATURES", "get_feature"]
@@ -48,4 +50,4 @@ def get_feature(name: str | Feature) -> Feature:
     try:
         return FEATURES[name]
     except KeyError:
-        raise ValueError(f"unknown feature {name!r}; known features: {', '.join(FEATURES)}") from None
+        raise ParameterError(f"unknown feature {name!r}; known features: {', '.join(FEATURES)}") from None

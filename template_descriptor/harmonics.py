@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import eigsh
 
-from .errors import MeshError
+from .errors import MeshError, ParameterError
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +76,7 @@ def fix_signs(phi: np.ndarray) -> np.ndarray:
 
 
 def manifold_harmonics(
-    V: np.ndarray, F: np.ndarray, N: int = 20, *, method: str = "eigsh"
+    V: np.ndarray, F: np.ndarray, n_harmonics: int = 20, *, method: str = "eigsh"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The first N manifold harmonics of a closed triangle mesh.
 
@@ -84,8 +84,8 @@ def manifold_harmonics(
     ----------
     V : (n, 3) float
     F : (m, 3) int
-    N : int, default 20
-        Number of eigenpairs (the paper's N = 20).  Must be < n.
+    n_harmonics : int, default 20
+        N, the number of eigenpairs (the paper's N = 20).  Must be < n.
     method : {"eigsh", "dense"}
         ``"eigsh"``: shift-invert Lanczos around σ = -1e-8·(n / area) (just
         below the zero eigenvalue so the shifted matrix is positive definite);
@@ -115,13 +115,14 @@ def manifold_harmonics(
     --------
     >>> from template_descriptor.mesh import sphere_mesh
     >>> S = sphere_mesh(300)
-    >>> lam, phi, R = manifold_harmonics(S.V, S.F, N=4)
+    >>> lam, phi, R = manifold_harmonics(S.V, S.F, n_harmonics=4)
     >>> np.round(lam, 1).tolist()     # 0, then l(l+1) = 2 three times
     [0.0, 2.0, 2.0, 2.0]
     """
     n = int(np.asarray(V).shape[0])
+    N = int(n_harmonics)
     if not 1 <= N < n:
-        raise ValueError(f"N must be between 1 and n_vertices - 1 = {n - 1}, got N={N}")
+        raise ParameterError(f"n_harmonics must be between 1 and n_vertices - 1 = {n - 1}, got {N}")
     M, R = laplacian(V, F)
     area = float(R.sum())
     if method == "dense":
@@ -133,7 +134,7 @@ def manifold_harmonics(
         v0 = np.random.default_rng(0).standard_normal(n)  # explicit seed: reproducible Lanczos
         lam, phi = eigsh(M, k=N, M=sp.diags(R).tocsc(), sigma=sigma, which="LM", v0=v0)
     else:
-        raise ValueError(f"method must be 'eigsh' or 'dense', got {method!r}")
+        raise ParameterError(f"method must be 'eigsh' or 'dense', got {method!r}")
     order = np.argsort(lam, kind="stable")
     lam = np.asarray(lam[order], dtype=np.float64)
     phi = np.asarray(phi[:, order], dtype=np.float64)

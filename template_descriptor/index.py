@@ -6,15 +6,8 @@ and answers "which models look like this one?": the query model Q is
 described with the *same* parameters and its k nearest descriptors in
 Euclidean distance ‖FV(Q) − FV(S)‖₂ (the paper's §3 measure) are returned.
 
-Search
-------
-Exact search (NumPy/BLAS, :class:`ExactSearch`) is the default.  Above
-:data:`FAISS_MIN_SIZE` descriptors, or on request (``search="faiss"``),
-approximate search through FAISS (``pip install 'template-descriptor[scale]'``,
-:class:`FaissSearch`) is used; its candidates are re-scored exactly, so the
-reported distances are always exact float64 distances.  The threshold and the
-FAISS configuration come from ``benchmarks/bench_search.py``
-(results/search.md).
+Search is :mod:`template_descriptor.search` (exact, or FAISS for large collections); this module
+holds the collection, its files and the check that a query was described like the collection.
 
 On-disk format (version :data:`FORMAT_VERSION`)
 -----------------------------------------------
@@ -30,7 +23,8 @@ An index is a directory::
 
 ``index.json`` holds ``format`` (``"template-descriptor-index"``),
 ``format_version``, ``package_version``, ``identity`` (the JSON parameters that
-change descriptors: templates, mapping, N, …), ``n``, ``dim``, ``data`` (the
+change descriptors: templates and the checksums of their bases, mapping,
+n_harmonics, …), ``template_sources``, ``n``, ``dim``, ``data`` (the
 data file's name) and ``data_sha256`` (its checksum), ``faiss`` (null, or the
 FAISS file's name, checksum and configuration), ``search``, ``created`` and
 ``updated`` (ISO 8601 UTC).  Nothing is pickled: the ``.npz`` is read with
@@ -39,7 +33,9 @@ FAISS file's name, checksum and configuration), ``search``, ``created`` and
 Saving writes a new data file (named by its content) and then replaces
 ``index.json`` atomically (``os.replace``); only then are data files that the
 manifest no longer names removed.  A save killed at any point therefore leaves
-either the previous index or the new one, never a mixture.
+either the previous index or the new one, never a mixture.  Every file is
+written by :func:`template_descriptor.storage.atomic_write` and gets the
+permissions of the user's umask.
 """
 
 from __future__ import annotations
@@ -48,7 +44,6 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -57,283 +52,62 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
-from .errors import TemplateDescriptorError
-from .params import TemplateDescriptor
+from . import __version__, retrieval
+from .batch import model_names
+from .errors import IndexFormatError, IndexMismatchError, ShapeIndexError, TemplateDescriptorError
+from .estimator import TemplateDescriptor
+from .mesh import Mesh
+from .search import FAISS_PARAMS, ExactSearch, FaissSearch, as_queries, resolve_search
+from .storage import atomic_savez, atomic_write, atomic_write_text, file_sha256
 
 log = logging.getLogger(__name__)
 
-__all__ = [
-    "FORMAT",
-    "FORMAT_VERSION",
-    "FAISS_MIN_SIZE",
-    "ShapeIndexError",
-    "IndexFormatError",
-    "IndexMismatchError",
-    "Hit",
-    "ExactSearch",
-    "FaissSearch",
-    "ShapeIndex",
-]
+__all__ = ["FORMAT", "FORMAT_VERSION", "Hit", "ShapeIndex", "check_identity"]
 
 FORMAT = "template-descriptor-index"
 FORMAT_VERSION = 1
 
-#: The FAISS configuration of an index (measured: results/search.md).
-FAISS_PARAMS = dict(method="ivf", nprobe=16)
-
 #: Re-ranking an index of several descriptor families fuses dense (n, n) matrices: up to this many models.
 RERANK_FUSED_MAX = 5_000
-
-#: Collections at least this large are searched with FAISS when it is installed and ``search="auto"``:
-#: exact single queries take more than 5 ms from about 3·10⁴ descriptors on, while IVF-Flat with 16 probes
-#: keeps recall@10 ≥ 0.99 up to 10⁶ (measured: results/search.md).
-FAISS_MIN_SIZE = 50_000
-
-
-class ShapeIndexError(TemplateDescriptorError):
-    """An index cannot be built, read, written or queried."""
-
-
-class IndexFormatError(ShapeIndexError):
-    """An index directory is missing, corrupt, or of another format version."""
-
-
-class IndexMismatchError(ShapeIndexError):
-    """A query (or added model) was described with other parameters than the index."""
-
-
-# ------------------------------------------------------------------- search
-
-
-def _as_queries(Q, dim: int) -> np.ndarray:
-    Q = np.asarray(Q, dtype=np.float64)
-    if Q.ndim == 1:
-        Q = Q[None, :]
-    if Q.ndim != 2 or Q.shape[1] != dim:
-        raise IndexMismatchError(f"query descriptors have shape {Q.shape}, the index holds {dim} values per model")
-    if not np.isfinite(Q).all():
-        raise ShapeIndexError("a query descriptor holds NaN or infinite values")
-    return Q
-
-
-def _rescore(X: np.ndarray, Q: np.ndarray, cand: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Exact distances ‖q − x_j‖₂ (from differences) for candidate rows, the k best, ties by row order.
-
-    ``cand`` is (m, c) with -1 for missing candidates.
-    """
-    m = Q.shape[0]
-    dist = np.full((m, k), np.inf)
-    idx = np.full((m, k), -1, dtype=np.int64)
-    for r in range(m):
-        c = cand[r]
-        c = np.unique(c[c >= 0])  # sorted: ties then go to the earlier row
-        if c.size == 0:
-            continue
-        d = np.sqrt(np.einsum("ij,ij->i", X[c] - Q[r], X[c] - Q[r]))
-        o = np.argsort(d, kind="stable")[:k]
-        dist[r, :o.size], idx[r, :o.size] = d[o], c[o]
-    return dist, idx
-
-
-class ExactSearch:
-    """Exact k-nearest-neighbour search in Euclidean distance (NumPy/BLAS).
-
-    Candidates come from the Gram expansion ‖x‖² − 2 x·q (one matrix product
-    per block of queries); the best ``k + 16`` are then re-scored from the
-    differences, so the returned distances and their order are exact (the
-    expansion alone loses near-equal distances to cancellation).
-
-    Parameters
-    ----------
-    X : (n, d) array_like of float
-        The database descriptors.
-    block_bytes : int, default 2**27
-        Memory for one block of query-database products.
-    """
-
-    name = "exact"
-
-    def __init__(self, X: np.ndarray, *, block_bytes: int = 1 << 27) -> None:
-        self.X = np.ascontiguousarray(X, dtype=np.float64)
-        self.sq = np.einsum("ij,ij->i", self.X, self.X)
-        self.block_bytes = int(block_bytes)
-        self._buf: np.ndarray | None = None
-
-    def search(self, Q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """The k nearest rows of each query: ``(distances (m, k), indices (m, k))``, nearest first.
-
-        With fewer than k rows, the missing entries are ``inf`` / ``-1``.
-        """
-        X = self.X
-        n = X.shape[0]
-        Q = _as_queries(Q, X.shape[1])
-        k = int(k)
-        if k < 1:
-            raise ValueError(f"k must be at least 1, got {k}")
-        if n == 0:
-            return np.full((Q.shape[0], k), np.inf), np.full((Q.shape[0], k), -1, dtype=np.int64)
-        c = min(n, k + 16)
-        step = max(1, min(Q.shape[0], self.block_bytes // (8 * n)))
-        if self._buf is None or self._buf.shape[0] < step or self._buf.shape[1] != n:
-            self._buf = np.empty((step, n))  # kept: fresh pages for every call cost more than the product
-        dists, idxs = [], []
-        for s in range(0, Q.shape[0], step):
-            Qb = Q[s:s + step]
-            G = self._buf[:Qb.shape[0]]
-            np.matmul(Qb, X.T, out=G)  # ‖x‖² − 2 x·q, in place
-            G *= -2.0
-            G += self.sq
-            if c < n:
-                cand = np.argpartition(G, c - 1, axis=1)[:, :c]
-            else:
-                cand = np.broadcast_to(np.arange(n), (Qb.shape[0], n))
-            d, i = _rescore(X, Qb, cand, k)
-            dists.append(d)
-            idxs.append(i)
-        return np.vstack(dists), np.vstack(idxs)
-
-
-def faiss_available() -> bool:
-    try:
-        import faiss  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def _import_faiss():
-    try:
-        import faiss
-    except ImportError:
-        raise ShapeIndexError("approximate search needs FAISS: pip install 'template-descriptor[scale]' "
-                              "(faiss-cpu), or use search='exact'") from None
-    return faiss
-
-
-class FaissSearch:
-    """Approximate k-nearest-neighbour search through FAISS, re-scored exactly.
-
-    Parameters
-    ----------
-    X : (n, d) array_like of float
-        The database descriptors (FAISS holds a float32 copy; re-scoring uses ``X``).
-    method : {"ivf", "hnsw"}, default "ivf"
-        ``"ivf"``: an inverted file of ``nlist`` k-means cells with flat
-        (uncompressed) lists, ``nprobe`` cells visited per query
-        (``IndexIVFFlat``).  ``"hnsw"``: a hierarchical navigable small-world
-        graph with ``M`` links per node (``IndexHNSWFlat``).
-    nlist : int, optional
-        IVF cells; default ``round(sqrt(n))`` (at least 1).
-    nprobe : int, default 16
-        IVF cells visited per query.
-    M, ef_construction, ef_search : int
-        HNSW links per node, build-time and query-time beam widths.
-    candidates : int, optional
-        How many FAISS neighbours to re-score; default ``max(2 k, k + 16)``.
-    seed : int, default 0
-        k-means seed and training sample (IVF), so builds are repeatable.
-    threads : int, optional
-        OpenMP threads for FAISS; default: FAISS's own.
-    """
-
-    name = "faiss"
-
-    def __init__(self, X: np.ndarray, method: str = "ivf", *, nlist: int | None = None, nprobe: int = 16,
-                 M: int = 32, ef_construction: int = 80, ef_search: int = 64, candidates: int | None = None,
-                 seed: int = 0, threads: int | None = None, prebuilt: bytes | None = None) -> None:
-        faiss = _import_faiss()
-        if threads is not None:
-            faiss.omp_set_num_threads(int(threads))
-        self.X = np.ascontiguousarray(X, dtype=np.float64)
-        n, d = self.X.shape
-        self.method = method
-        self.candidates = candidates
-        if prebuilt is not None:
-            index = faiss.deserialize_index(np.frombuffer(prebuilt, dtype=np.uint8))
-            if index.ntotal != n or index.d != d:
-                raise ShapeIndexError(f"the stored FAISS index holds {index.ntotal} × {index.d} vectors, "
-                                      f"the descriptors {n} × {d}")
-            self.index = index
-            self.nlist = int(getattr(index, "nlist", 0))
-            self.set_search_params(nprobe=nprobe, ef_search=ef_search)
-            return
-        X32 = np.ascontiguousarray(self.X, dtype=np.float32)
-        if method == "ivf":
-            self.nlist = int(nlist or max(1, round(np.sqrt(n))))
-            quantizer = faiss.IndexFlatL2(d)
-            index = faiss.IndexIVFFlat(quantizer, d, self.nlist, faiss.METRIC_L2)
-            index.cp.seed = int(seed)
-            rng = np.random.default_rng(seed)
-            n_train = min(n, 64 * self.nlist)
-            train = X32 if n_train == n else X32[np.sort(rng.choice(n, n_train, replace=False))]
-            if n < self.nlist:
-                raise ShapeIndexError(f"IVF with {self.nlist} cells needs at least that many descriptors, got {n}")
-            index.train(train)
-            index.add(X32)
-            index.nprobe = int(nprobe)
-        elif method == "hnsw":
-            index = faiss.IndexHNSWFlat(d, int(M), faiss.METRIC_L2)
-            index.hnsw.efConstruction = int(ef_construction)
-            index.add(X32)
-            index.hnsw.efSearch = int(ef_search)
-        else:
-            raise ValueError(f"method must be 'ivf' or 'hnsw', got {method!r}")
-        self.index = index
-
-    def to_bytes(self) -> bytes:
-        """FAISS's own serialization of the index (``faiss.serialize_index``; not a pickle)."""
-        faiss = _import_faiss()
-        return faiss.serialize_index(self.index).tobytes()
-
-    def set_search_params(self, *, nprobe: int | None = None, ef_search: int | None = None) -> None:
-        """Change the query-time effort (IVF ``nprobe`` or HNSW ``efSearch``)."""
-        if nprobe is not None and self.method == "ivf":
-            self.index.nprobe = int(nprobe)
-        if ef_search is not None and self.method == "hnsw":
-            self.index.hnsw.efSearch = int(ef_search)
-
-    def search(self, Q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """As :meth:`ExactSearch.search`, over FAISS's candidates."""
-        Q = _as_queries(Q, self.X.shape[1])
-        k = int(k)
-        c = self.candidates or max(2 * k, k + 16)
-        _, cand = self.index.search(np.ascontiguousarray(Q, dtype=np.float32), c)
-        return _rescore(self.X, Q, cand, k)
-
-
-def _resolve_search(search: str, n: int) -> str:
-    if search not in ("auto", "exact", "faiss"):
-        raise ValueError(f"search must be 'auto', 'exact' or 'faiss', got {search!r}")
-    if search == "auto":
-        return "faiss" if n >= FAISS_MIN_SIZE and faiss_available() else "exact"
-    return search
-
 
 # --------------------------------------------------------------- parameters
 
 
-def _runtime(est: TemplateDescriptor, **overrides: Any) -> TemplateDescriptor:
-    """A copy of ``est`` with other run-time settings (``n_jobs``, ``scheduler``, ``verbose``)."""
-    return TemplateDescriptor(**{**est.get_params(), **{k: v for k, v in overrides.items() if v is not None}})
-
-
-def _template_sources(est: TemplateDescriptor) -> list[str]:
+def _template_sources(estimator: TemplateDescriptor) -> list[str]:
     """The templates as given (names or files), so that a loaded index finds them again."""
-    return [str(t) if isinstance(t, (str, os.PathLike)) else t.name for t in est.templates]
+    return [str(t) if isinstance(t, (str, os.PathLike)) else t.name for t in estimator.templates]
 
 
-def identity_differences(mine: dict, theirs: dict) -> list[str]:
-    """``"key: index has A, query has B"`` for each descriptor parameter that differs (keys in both)."""
+def check_identity(mine: dict, theirs: dict, what: str = "the query", advice: str = "") -> None:
+    """Raise :class:`~template_descriptor.errors.IndexMismatchError` unless two identities agree.
+
+    Parameters
+    ----------
+    mine : dict
+        The index's identity (:meth:`TemplateDescriptor.identity
+        <template_descriptor.estimator.TemplateDescriptor.identity>`).
+    theirs : dict
+        Another's: a query's, a descriptor file's, or the templates' as they load now.
+    what : str
+        How the message names the other side.
+    advice : str
+        What to do, ending the message (default: describe with the index's parameters).
+
+    The message names every parameter that differs, with both values.  Keys present on one side only
+    are not compared (a descriptor file records only the parameters that change its families).
+    """
     out = []
     for key in sorted(set(mine) & set(theirs)):
         if mine[key] != theirs[key]:
-            out.append(f"{key}: the index has {mine[key]!r}, the query {theirs[key]!r}")
+            out.append(f"{key}: the index has {mine[key]!r}, {what} {theirs[key]!r}")
             if key == "template_bases":
                 out[-1] += (" (the templates' harmonic bases differ, so the descriptors are not comparable: "
                             "load each template with the basis file the index was built with, NAME.basis.npz "
                             "beside NAME.off, or rebuild the index)")
-    return out
+    if out:
+        raise IndexMismatchError(f"{what} differs from the index in its descriptor parameters ({'; '.join(out)}); "
+                                 + (advice or "describe it with the index's parameters (`template-descriptor "
+                                    "index info` lists them), or leave them out to use the index's"))
 
 
 # -------------------------------------------------------------------- index
@@ -350,25 +124,6 @@ class Hit:
 
     def to_dict(self) -> dict:
         return {"name": self.name, "path": self.path, "distance": self.distance}
-
-
-def _sha256_file(p: Path) -> str:
-    from .storage import file_sha256
-
-    return file_sha256(p)
-
-
-def _fsync_dir(p: Path) -> None:
-    try:
-        fd = os.open(p, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _now() -> str:
@@ -419,13 +174,14 @@ class ShapeIndex:
         self.sha256 = [str(s) for s in sha256] if sha256 is not None else [""] * len(self.names)
         if not (len(self.names) == len(self.paths) == len(self.sha256) == D.shape[0]):
             raise ShapeIndexError("descriptors, names, paths and checksums must have one entry per model")
-        _resolve_search(search, 0)
+        resolve_search(search, 0)
         self.search = search
         self.created = created or _now()
         self.failures: list[tuple[str, str]] = []
         self._searcher: Any = None
         self._rr: Any = None  # the re-ranking graph, built on first use
         self._faiss_stored: tuple[Path, dict] | None = None  # (file, manifest entry) of a saved FAISS index
+        self._describer: TemplateDescriptor | None = None  # describes queries; its templates load once
 
     # ------------------------------------------------------------ building
 
@@ -438,8 +194,6 @@ class ShapeIndex:
 
     @staticmethod
     def _sources(items) -> tuple[list[str], list[str]]:
-        from .mesh import Mesh
-
         paths, shas = [], []
         for it in items:
             if isinstance(it, Mesh):
@@ -448,7 +202,7 @@ class ShapeIndex:
             else:
                 p = Path(it)
                 paths.append(str(p.resolve()) if p.exists() else str(p))
-                shas.append(_sha256_file(p) if p.is_file() else "")
+                shas.append(file_sha256(p) if p.is_file() else "")
         return paths, shas
 
     @classmethod
@@ -461,9 +215,9 @@ class ShapeIndex:
         ----------
         paths_or_meshes : iterable of paths or Mesh
         templates, families, **params
-            The descriptor parameters (:class:`~template_descriptor.params.TemplateDescriptor`'s:
-            ``mapping``, ``n_coefficients``, ``tolerance``, …, and the run-time ``n_jobs``,
-            ``scheduler``, ``verbose``), or give ``estimator``.
+            The descriptor parameters (:class:`~template_descriptor.estimator.TemplateDescriptor`'s:
+            ``mapping``, ``n_harmonics``, ``tolerance``, …, and the run-time ``n_jobs``,
+            ``scheduler``, ``verbose``), or give ``estimator`` (with run-time settings in ``params``).
         cache_dir : path, optional
             Per-model descriptor cache (a rerun resumes).
         on_error : {"collect", "raise"}
@@ -477,7 +231,7 @@ class ShapeIndex:
         if estimator is None:
             estimator = TemplateDescriptor(templates=templates, families=families, **params)
         elif params:
-            estimator = _runtime(estimator, **params)
+            estimator = estimator.with_runtime(**params)
         idx = cls(np.zeros((0, sum(b.width for b in estimator.blocks()))), [], [], estimator, search=search)
         idx.add(paths_or_meshes, cache_dir=cache_dir, on_error=on_error)
         return idx
@@ -500,9 +254,7 @@ class ShapeIndex:
         list of str
             The names added.  Models that failed are in ``self.failures``.
         """
-        from .mesh import Mesh
-
-        est = _runtime(self.estimator, n_jobs=n_jobs, scheduler=scheduler, verbose=verbose)
+        estimator = self.estimator.with_runtime(n_jobs=n_jobs, scheduler=scheduler, verbose=verbose)
         items = list(paths_or_meshes)
         paths, shas = self._sources(items)
         have = set(zip(self.paths, self.sha256))
@@ -511,7 +263,7 @@ class ShapeIndex:
             log.info("%d models are already in the index and were skipped", len(items) - len(keep))
         items = [items[i] for i in keep]
         paths, shas = [paths[i] for i in keep], [shas[i] for i in keep]
-        res = est.describe_batch(items, cache_dir=cache_dir, on_error=on_error, desc="index")
+        res = estimator.describe_batch(items, cache_dir=cache_dir, on_error=on_error, desc="index")
         sel = self._succeeded(items, res)
         self.failures = list(res.failures)
         self.descriptors = np.vstack([self.descriptors, res.descriptors]) if sel else self.descriptors
@@ -527,8 +279,6 @@ class ShapeIndex:
     def _succeeded(items, res) -> list[int]:
         """Positions of the items whose rows ``res`` holds (a batch returns the successes' rows in order,
         under the unique names of :func:`~template_descriptor.batch.model_names`)."""
-        from .batch import model_names
-
         failed = {name for name, _ in res.failures}
         sel = [i for i, name in enumerate(model_names(items)[0]) if name not in failed]
         if len(sel) != res.descriptors.shape[0]:
@@ -546,11 +296,12 @@ class ShapeIndex:
         TemplateDescriptorError
             If the model cannot be read or described.
         """
-        est = TemplateDescriptor(**{**self.estimator.get_params(), "n_jobs": 1, "scheduler": None, "verbose": False})
-        return est.describe_batch([mesh_or_path], on_error="raise").descriptors[0]
+        if self._describer is None:  # one for the index's lifetime: templates and bases load once
+            self._describer = self.estimator.with_runtime(n_jobs=1, verbose=False).set_params(scheduler=None)
+        return self._describer.describe_batch([mesh_or_path], on_error="raise").descriptors[0]
 
     def _get_searcher(self, search: str | None = None):
-        mode = _resolve_search(search or self.search, len(self))
+        mode = resolve_search(search or self.search, len(self))
         if self._searcher is None or self._searcher.name != mode:
             if mode == "exact":
                 self._searcher = ExactSearch(self.descriptors)
@@ -558,14 +309,14 @@ class ShapeIndex:
                 prebuilt = None
                 if self._faiss_stored is not None:
                     f, entry = self._faiss_stored
-                    if f.is_file() and _sha256_file(f) == entry.get("sha256"):
+                    if f.is_file() and file_sha256(f) == entry.get("sha256"):
                         prebuilt = f.read_bytes()
                     else:
                         log.warning("%s: the stored FAISS index is missing or corrupt; rebuilding it in memory", f)
                 self._searcher = FaissSearch(self.descriptors, prebuilt=prebuilt, **FAISS_PARAMS)
         return self._searcher
 
-    def query(self, query, k: int = 10, *, rerank: bool = False, params: dict | TemplateDescriptor | None = None,
+    def query(self, query, k: int = 10, *, rerank: bool = False, identity: dict | TemplateDescriptor | None = None,
               search: str | None = None) -> list[Hit]:
         """The k models nearest to a query model.
 
@@ -581,8 +332,9 @@ class ShapeIndex:
             The hits' ``distance`` is then the re-ranked distance-like value in [0, 2]
             (smaller = more similar), not a Euclidean distance.  Raises
             :class:`ShapeIndexError` where :mod:`~template_descriptor.retrieval` has no re-ranking.
-        params : dict or TemplateDescriptor, optional
-            The parameters a given descriptor was made with; refused when they differ from the index's.
+        identity : dict or TemplateDescriptor, optional
+            What a given descriptor was made with (an identity, or the estimator that made it); refused
+            when it differs from the index's (:func:`check_identity`).
         search : {"auto", "exact", "faiss"}, optional
             Override the index's search mode for this query.
 
@@ -594,25 +346,20 @@ class ShapeIndex:
         Raises
         ------
         IndexMismatchError
-            If ``params`` differ from the index's (the message names the parameter) or the
+            If ``identity`` differs from the index's (the message names the parameter) or the
             descriptor has another length.
         TemplateDescriptorError
             If the query model cannot be read or described.
         """
-        return self.query_many([query], k, rerank=rerank, params=params, search=search)[0]
+        return self.query_many([query], k, rerank=rerank, identity=identity, search=search)[0]
 
     def query_many(self, queries: Sequence, k: int = 10, *, rerank: bool = False,
-                   params: dict | TemplateDescriptor | None = None, search: str | None = None) -> list[list[Hit]]:
+                   identity: dict | TemplateDescriptor | None = None, search: str | None = None) -> list[list[Hit]]:
         """:meth:`query` for several queries (one batched search)."""
-        from .mesh import Mesh
-
-        if params is not None:
-            theirs = params.identity() if isinstance(params, TemplateDescriptor) else dict(params)
-            diff = identity_differences(self.identity, theirs)
-            if diff:
-                raise IndexMismatchError("the query was described with other parameters than the index ("
-                                         + "; ".join(diff) + "); describe it with the index's parameters "
-                                         "(see `template-descriptor index info`) or query with the mesh itself")
+        if identity is not None:
+            check_identity(self.identity, identity.identity() if isinstance(identity, TemplateDescriptor)
+                           else dict(identity), "the query", "describe it with the index's parameters "
+                           "(`template-descriptor index info` lists them), or query with the mesh itself")
         if len(self) == 0:
             raise ShapeIndexError("the index is empty; add models with ShapeIndex.add or `index add`")
         rows = []
@@ -622,7 +369,7 @@ class ShapeIndex:
             else:
                 rows.append(np.asarray(q, dtype=np.float64).reshape(-1))
         stacked = np.vstack([r[None, :] if r.ndim == 1 else r for r in rows]) if rows else np.zeros((0, self.dim))
-        Q = _as_queries(stacked, self.dim)
+        Q = as_queries(stacked, self.dim)
         if rerank:
             return [self._reranked(q, int(k), search) for q in Q]
         dist, idx = self._get_searcher(search).search(Q, min(int(k), len(self)))
@@ -637,11 +384,6 @@ class ShapeIndex:
         query-adaptive weights (``retrieval.fuse``), then the graph of the fused matrix; this is
         dense, so for at most :data:`RERANK_FUSED_MAX` models.
         """
-        from . import retrieval
-
-        if not hasattr(retrieval, "Reranker"):
-            raise ShapeIndexError("rerank=True needs the diffusion re-ranking of template_descriptor.retrieval "
-                                  "(Reranker), which this version does not have; query without re-ranking")
         if self._rr is None:
             kk = min(int(retrieval.RERANK_K), len(self) - 1)
             if kk < 1:
@@ -665,8 +407,6 @@ class ShapeIndex:
         return self._rr
 
     def _reranked(self, q: np.ndarray, k: int, search: str | None) -> list[Hit]:
-        from . import retrieval
-
         rr, scales = self._reranker(search)
         if scales is None:
             d = np.sqrt(np.einsum("ij,ij->i", self.descriptors - q, self.descriptors - q))  # to every model, exact
@@ -687,7 +427,7 @@ class ShapeIndex:
             "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
             "n": len(self), "dim": self.dim, "identity": self.identity,
             "template_sources": _template_sources(self.estimator),
-            "search": self.search, "search_used": _resolve_search(self.search, len(self)),
+            "search": self.search, "search_used": resolve_search(self.search, len(self)),
             "created": self.created,
         }
 
@@ -714,61 +454,33 @@ class ShapeIndex:
         p = self.check_target(path)
         p.mkdir(parents=True, exist_ok=True)
         with _Lock(p):
-            fd, tmp = tempfile.mkstemp(prefix=".data.", suffix=".tmp", dir=p)
-            try:
-                with os.fdopen(fd, "wb") as fh:
-                    np.savez(fh, descriptors=self.descriptors,
-                             names=np.array(self.names, dtype=np.str_).reshape(-1),
-                             paths=np.array(self.paths, dtype=np.str_).reshape(-1),
-                             sha256=np.array(self.sha256, dtype=np.str_).reshape(-1))
-                    fh.flush()
-                    os.fsync(fh.fileno())
-                sha = _sha256_file(Path(tmp))
-                data = f"data-{sha[:12]}.npz"
-                os.replace(tmp, p / data)
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
+            tmp = atomic_savez(p / ".data.npz.new", descriptors=self.descriptors,
+                               names=np.array(self.names, dtype=np.str_).reshape(-1),
+                               paths=np.array(self.paths, dtype=np.str_).reshape(-1),
+                               sha256=np.array(self.sha256, dtype=np.str_).reshape(-1))
+            sha = file_sha256(tmp)
+            data = f"data-{sha[:12]}.npz"
+            os.replace(tmp, p / data)  # named by its content: an older manifest never names it
             faiss_entry = None
-            if _resolve_search(self.search, len(self)) == "faiss":
+            if resolve_search(self.search, len(self)) == "faiss":
                 blob = self._get_searcher("faiss").to_bytes()
                 fsha = hashlib.sha256(blob).hexdigest()
                 faiss_entry = {"file": f"faiss-{fsha[:12]}.bin", "sha256": fsha, **FAISS_PARAMS,
                                "faiss_version": __import__("faiss").__version__}
-                fd, tmp = tempfile.mkstemp(prefix=".data.", suffix=".tmp", dir=p)
-                try:
-                    with os.fdopen(fd, "wb") as fh:
-                        fh.write(blob)
-                        fh.flush()
-                        os.fsync(fh.fileno())
-                    os.replace(tmp, p / faiss_entry["file"])
-                except BaseException:
-                    Path(tmp).unlink(missing_ok=True)
-                    raise
+                atomic_write(p / faiss_entry["file"], lambda fh: fh.write(blob))
             manifest = {
                 "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
                 "identity": self.identity, "template_sources": _template_sources(self.estimator),
                 "n": len(self), "dim": self.dim, "search": self.search,
                 "data": data, "data_sha256": sha, "faiss": faiss_entry, "created": self.created, "updated": _now(),
             }
-            fd, tmp = tempfile.mkstemp(prefix=".index.", suffix=".tmp", dir=p)
-            try:
-                with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                    json.dump(manifest, fh, indent=1, sort_keys=True)
-                    fh.write("\n")
-                    fh.flush()
-                    os.fsync(fh.fileno())
-                _fsync_dir(p)
-                os.replace(tmp, p / "index.json")  # the commit point
-                _fsync_dir(p)
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
+            atomic_write_text(p / "index.json", json.dumps(manifest, indent=1, sort_keys=True) + "\n",
+                              sync_dir=True)  # the commit point
             keep = {data, faiss_entry["file"] if faiss_entry else None}
             for q in p.iterdir():  # data of earlier versions, leftovers of killed saves
                 if q.name not in keep and (q.name.startswith("data-") and q.suffix == ".npz"
                                            or q.name.startswith("faiss-") and q.suffix == ".bin"
-                                           or q.name.startswith((".data.", ".index.")) and q.suffix == ".tmp"):
+                                           or q.name.startswith(".") and q.suffix in (".tmp", ".new")):
                     q.unlink(missing_ok=True)
             if faiss_entry:
                 self._faiss_stored = (p / faiss_entry["file"], faiss_entry)
@@ -823,7 +535,7 @@ class ShapeIndex:
                 raise ValueError(f"data file name {m['data']!r}")
             if not data.is_file():
                 raise ValueError(f"its data file {data.name} is missing")
-            if _sha256_file(data) != m["data_sha256"]:
+            if file_sha256(data) != m["data_sha256"]:
                 raise ValueError(f"{data.name} does not match its checksum")
             with np.load(data, allow_pickle=False) as z:
                 D, names, paths, shas = z["descriptors"], z["names"], z["paths"], z["sha256"]
@@ -831,13 +543,13 @@ class ShapeIndex:
                 raise ValueError(f"descriptors of shape {D.shape}, dtype {D.dtype}, "
                                  f"expected ({n}, {dim}) float64, finite")
             sources = m.get("template_sources") or ident["templates"]
-            est = TemplateDescriptor.from_identity({**ident, "templates": sources})
+            estimator = TemplateDescriptor.from_identity({**ident, "templates": sources})
         except IndexFormatError:
             raise
         except (KeyError, TypeError, ValueError, OSError, TemplateDescriptorError) as exc:
             raise IndexFormatError(f"{p}: corrupt index ({type(exc).__name__}: {exc}); "
                                    "rebuild it with `index build`") from None
-        idx = cls(D, names.tolist(), paths.tolist(), est, sha256=shas.tolist(), search=m.get("search", "auto"),
+        idx = cls(D, names.tolist(), paths.tolist(), estimator, sha256=shas.tolist(), search=m.get("search", "auto"),
                   identity=ident, created=m.get("created"))
         entry = m.get("faiss")
         if isinstance(entry, dict) and Path(str(entry.get("file", ""))).name == entry.get("file"):
@@ -845,12 +557,10 @@ class ShapeIndex:
         return idx
 
     def check_templates(self) -> None:
-        """Raise :class:`IndexMismatchError` if a template now loads with other geometry than at build time."""
-        now = self.estimator.identity()
-        diff = identity_differences(self.identity, now)
-        if diff:
-            raise IndexMismatchError(f"the index's templates changed since it was built ({'; '.join(diff)}); "
-                                     "rebuild the index with `index build`")
+        """Raise :class:`~template_descriptor.errors.IndexMismatchError` if a template now loads with other
+        geometry or another basis than at build time."""
+        check_identity(self.identity, self.estimator.identity(), "the templates as they load now",
+                       "rebuild the index with `index build`, or restore the templates it was built with")
 
 
 class _Lock:

@@ -1,7 +1,6 @@
 """Triangle meshes: the :class:`Mesh` type, validation, moments, normalization, topology, primitives.
 
-Reading and writing files is :mod:`template_descriptor.io` (``load_mesh`` and
-``save_mesh`` are also reachable from here, for older imports).
+Reading and writing files is :mod:`template_descriptor.io`.
 
 The paper assumes every model S (and every template T) is normalized: the
 origin moved to the surface's centre of mass, the axes rotated by continuous
@@ -17,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import MeshError
+from .errors import MeshError, ParameterError
 
 log = logging.getLogger(__name__)
 
@@ -285,7 +284,7 @@ def normalization_transform(
     sign that best agrees with the current coordinate axis.
     """
     if sign_rule not in SIGN_RULES:
-        raise ValueError(f"sign_rule must be one of {', '.join(SIGN_RULES)}, got {sign_rule!r}")
+        raise ParameterError(f"sign_rule must be one of {', '.join(SIGN_RULES)}, got {sign_rule!r}")
     V = np.asarray(V, np.float64)
     F = np.asarray(F, np.int64)
     _, centroid, C = area_moments(V, F)
@@ -522,7 +521,7 @@ def sphere_mesh(n: int = 500, radius: float = 1.0) -> Mesh:
     from scipy.spatial import ConvexHull
 
     if n < 4:
-        raise ValueError(f"a sphere mesh needs at least 4 vertices, got n={n}")
+        raise ParameterError(f"a sphere mesh needs at least 4 vertices, got n={n}")
     i = np.arange(n, dtype=np.float64) + 0.5
     z = 1.0 - 2.0 * i / n
     r = np.sqrt(1.0 - z * z)
@@ -534,17 +533,3 @@ def sphere_mesh(n: int = 500, radius: float = 1.0) -> Mesh:
     inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
     F[inward] = F[inward][:, [0, 2, 1]]
     return Mesh(V, F, name="sphere")
-
-
-# ------------------------------------------------------- older import paths
-
-#: Names that moved to :mod:`template_descriptor.io`, still importable from here.
-_MOVED_TO_IO = ("load_mesh", "save_mesh", "MESH_SUFFIXES", "MAX_FILE_BYTES")
-
-
-def __getattr__(name: str):
-    if name in _MOVED_TO_IO:
-        from . import io
-
-        return getattr(io, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

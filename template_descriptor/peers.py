@@ -27,7 +27,7 @@ import logging
 
 import numpy as np
 
-from .errors import MeshError
+from .errors import MeshError, ParameterError
 from .mesh import Mesh, connected_components, face_areas, remove_unreferenced_vertices
 from .retrieval import METRICS  # the distance each family is compared with
 
@@ -119,14 +119,12 @@ def shape_dna(
       precision (a looser one missed copies of repeated eigenvalues).  Meshes
       with too few vertices for ARPACK use a dense solver.
     * Cross-checked against lapy (``TriaMesh``, ``Solver``) in
-      ``tests/test_peers.py``: on benchmark models lapy with a lumped mass
-      matrix agrees to 0.13 % (barycentric lumping there, Voronoi here), and
-      lapy's default consistent mass matrix gives eigenvalues up to about 2 %
-      larger (the first five within 0.4 %).  This implementation is kept as
-      the peer rather than lapy itself: it needs no extra dependency (lapy
-      brings nibabel, plotly, psutil), is reproducible to the bit (fixed
-      ARPACK start vector), and handles zero-area faces and several
-      components explicitly.
+      ``tests/test_peers.py`` (lapy lumps its mass matrix barycentrically,
+      this one with Voronoi areas; docs/DESIGN.md gives the measured
+      agreement).  It is kept as the peer rather than lapy itself because it
+      needs no extra dependency, is reproducible to the bit (fixed ARPACK
+      start vector), and handles zero-area faces and several components
+      explicitly.
 
     Examples
     --------
@@ -145,7 +143,7 @@ def shape_dna(
     label = f"mesh {name!r}" if name else "mesh"
     n = int(n)
     if n < 1:
-        raise ValueError(f"n must be a positive number of eigenvalues, got {n}")
+        raise ParameterError(f"n must be a positive number of eigenvalues, got {n}")
     _check_weighting(weighting)
     A_t = face_areas(V, F)
     keep = A_t > DEGENERATE_AREA * A_t.mean()
@@ -197,7 +195,8 @@ def shape_dna(
 
 def _check_weighting(weighting: str) -> None:
     if weighting not in WEIGHTINGS:
-        raise ValueError(f"Shape-DNA weighting must be one of {', '.join(map(repr, WEIGHTINGS))}, got {weighting!r}")
+        raise ParameterError(f"Shape-DNA weighting must be one of {', '.join(map(repr, WEIGHTINGS))}, "
+                             f"got {weighting!r}")
 
 
 def reweight_spectrum(lam: np.ndarray, weighting: str = "index") -> np.ndarray:
@@ -213,7 +212,7 @@ def reweight_spectrum(lam: np.ndarray, weighting: str = "index") -> np.ndarray:
           with i (Weyl's law, λ_i·A ≈ 4π i), so the division puts every index
           on the same footing; without it the last few, least stable,
           eigenvalues dominate the distance.
-        * ``"raw"``: λ_i·A unchanged (this project's Shape-DNA row before issue 10).
+        * ``"raw"``: λ_i·A unchanged (the largest eigenvalues then dominate a Euclidean distance).
         * ``"log"``: log(λ_i·A): differences become relative differences.
 
     Returns
@@ -231,7 +230,7 @@ def reweight_spectrum(lam: np.ndarray, weighting: str = "index") -> np.ndarray:
         return lam / np.arange(1, lam.shape[-1] + 1)
     if weighting == "log":
         if np.any(lam <= 0):
-            raise ValueError("log weighting needs positive eigenvalues; the spectrum holds a value <= 0")
+            raise ParameterError("log weighting needs positive eigenvalues; the spectrum holds a value <= 0")
         return np.log(lam)
     return lam
 
@@ -307,11 +306,11 @@ def d2_histogram(
     label = f"mesh {name!r}" if name else "mesh"
     bins, n_pairs = int(bins), int(n_pairs)
     if bins < 1:
-        raise ValueError(f"bins must be positive, got {bins}")
+        raise ParameterError(f"bins must be positive, got {bins}")
     if n_pairs < 1:
-        raise ValueError(f"n_pairs must be positive, got {n_pairs}")
+        raise ParameterError(f"n_pairs must be positive, got {n_pairs}")
     if not (np.isfinite(r_max) and r_max > 0):
-        raise ValueError(f"r_max must be a positive number of mean distances, got {r_max}")
+        raise ParameterError(f"r_max must be a positive number of mean distances, got {r_max}")
     from .mapping.shepard import surface_sampler
 
     if not face_areas(V, F).sum() > 0:

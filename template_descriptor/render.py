@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import TemplateError
+from .errors import ParameterError, TemplateError
 from .features import distance_to_origin
 from .io import load_mesh
 from .mesh import Mesh, normalize
@@ -388,7 +388,7 @@ def render_function(
     V = np.asarray(V, np.float64)
     values = np.asarray(values, np.float64)
     if values.shape != (V.shape[0],):
-        raise ValueError(f"values must have one entry per vertex, shape ({V.shape[0]},), got {values.shape}")
+        raise ParameterError(f"values must have one entry per vertex, shape ({V.shape[0]},), got {values.shape}")
     if clim is None:
         if center is not None:
             clim = symmetric_clim(values, center)
@@ -522,7 +522,8 @@ def render_mapping(
         f_hat = map_feature(S, T, mapping, **mapping_options)
     f_hat = np.asarray(f_hat, dtype=np.float64)
     if f_hat.shape != (T.n_vertices,):
-        raise ValueError(f"f_hat must have one value per template vertex, shape ({T.n_vertices},), got {f_hat.shape}")
+        raise ParameterError(f"f_hat must have one value per template vertex, shape ({T.n_vertices},), "
+                             f"got {f_hat.shape}")
     with np.errstate(divide="ignore", invalid="ignore"):
         g = f_hat / T.f_T
     both = np.concatenate([f, f_hat[np.isfinite(f_hat)]])
@@ -623,7 +624,7 @@ def render_meshes(
 
     Raises
     ------
-    ValueError
+    ParameterError
         If the numbers of meshes, values, titles or colours disagree, or a
         value array does not have one entry per vertex of its mesh.
 
@@ -640,20 +641,20 @@ def render_meshes(
              for m in meshes]
     n = len(items)
     if n == 0:
-        raise ValueError("render_meshes needs at least one mesh")
+        raise ParameterError("render_meshes needs at least one mesh")
 
     def per_panel(x, what: str) -> list:
         if x is None or isinstance(x, (str, bool, np.bool_)):
             return [x] * n
         x = list(x)
         if len(x) != n:
-            raise ValueError(f"got {len(x)} {what} for {n} meshes; give one per mesh")
+            raise ParameterError(f"got {len(x)} {what} for {n} meshes; give one per mesh")
         return x
 
     vals = [None if v is None else np.asarray(v, np.float64) for v in per_panel(values, "value arrays")]
     for k, ((V, _), v) in enumerate(zip(items, vals)):
         if v is not None and v.shape != (V.shape[0],):
-            raise ValueError(f"values[{k}] must have one entry per vertex of mesh {k}, shape ({V.shape[0]},), "
+            raise ParameterError(f"values[{k}] must have one entry per vertex of mesh {k}, shape ({V.shape[0]},), "
                              f"got {v.shape}")
     title_list = per_panel(titles if titles is not None else [""] * n, "titles")
     title_col = per_panel(title_colors, "title colours")

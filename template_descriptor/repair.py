@@ -37,7 +37,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .errors import MeshError
+from .errors import MeshError, ParameterError
 from .mesh import Mesh, connected_components, edge_manifold_report, face_areas, remove_unreferenced_vertices
 
 log = logging.getLogger(__name__)
@@ -450,7 +450,7 @@ def repair(mesh: Mesh, level: str = "basic", *, weld_tolerance: float = WELD_TOL
 
     Raises
     ------
-    ValueError
+    ParameterError
         On an unknown level.
     MeshError
         If nothing is left (every face degenerate), or "full" is asked for
@@ -465,9 +465,9 @@ def repair(mesh: Mesh, level: str = "basic", *, weld_tolerance: float = WELD_TOL
     (True, True)
     """
     if level not in LEVELS:
-        raise ValueError(f"unknown repair level {level!r}; choose one of {', '.join(LEVELS)}")
+        raise ParameterError(f"unknown repair level {level!r}; choose one of {', '.join(LEVELS)}")
     if not np.isfinite(weld_tolerance) or weld_tolerance < 0:
-        raise ValueError(f"weld_tolerance must be a finite number >= 0, got {weld_tolerance}")
+        raise ParameterError(f"weld_tolerance must be a finite number >= 0, got {weld_tolerance}")
     rep = RepairReport(level, mesh.n_vertices, mesh.n_faces, mesh.n_vertices, mesh.n_faces)
     needs_basic = level != "none" and _needs_basic(mesh, weld_tolerance)
     if level == "none" or (level == "basic" and not needs_basic):

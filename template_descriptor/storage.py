@@ -1,10 +1,12 @@
-"""Files: descriptor ``.npz`` output, the per-model descriptor cache, atomic writes.
+"""Files: the one atomic writer, checksums, and the per-model descriptor cache.
 
-Everything is written atomically (a temporary file in the same folder, then
-``os.replace``), so an interrupted run leaves either nothing or the previous
-file.  Nothing is ever loaded with pickles (``allow_pickle=False``), and a
-cache entry is used only after its shape, dtype, package version and source
-checksum have been checked.
+Everything the package writes goes through :func:`atomic_write` (a temporary
+file in the same folder, synced, then ``os.replace``), so an interrupted run
+leaves either nothing or the previous file, and every file gets the
+permissions the user's umask gives (``mkstemp`` alone would make them 0600).
+Nothing is ever loaded with pickles (``allow_pickle=False``), and a cache entry
+is used only after its shape, dtype, package version and source checksum have
+been checked.
 """
 
 from __future__ import annotations
@@ -14,29 +16,26 @@ import json
 import logging
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import IO, Any
 
 import numpy as np
 
 from . import __version__
-from .errors import CacheError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .batch import BatchResult
-    from .params import TemplateDescriptor
+from .errors import CacheError, OutputError
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "atomic_write",
     "atomic_savez",
+    "atomic_write_text",
     "check_writable",
     "current_umask",
     "file_sha256",
+    "fsync_dir",
     "default_cache_dir",
-    "save_descriptors",
-    "family_key",
-    "load_descriptors",
     "DescriptorCache",
 ]
 
@@ -72,7 +71,7 @@ def check_writable(path: str | os.PathLike) -> Path:
 
     Raises
     ------
-    OSError
+    OutputError
         Naming the folder and what to do.
     """
     p = Path(path)
@@ -81,21 +80,39 @@ def check_writable(path: str | os.PathLike) -> Path:
         with tempfile.NamedTemporaryFile(prefix=f".{p.name}.", suffix=".probe", dir=p.parent):
             pass
     except OSError as exc:
-        raise OSError(f"cannot write {p} ({exc.strerror or exc}); choose another output path") from None
+        raise OutputError(f"cannot write {p} ({exc.strerror or exc}); choose another output path") from None
     if p.is_dir():
-        raise OSError(f"{p} is a folder; give a file name such as {p / 'descriptors.npz'}")
+        raise OutputError(f"{p} is a folder; give a file name such as {p / 'descriptors.npz'}")
     return p
 
 
-def atomic_savez(path: str | os.PathLike, **arrays: Any) -> Path:
-    """``np.savez`` to ``path`` atomically (temporary file + rename)."""
+def fsync_dir(folder: str | os.PathLike) -> None:
+    """Flush a folder's entries to disk (after a rename in it), where the system allows it."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any], *, sync_dir: bool = False) -> Path:
+    """Write a file atomically: ``write(fh)`` fills a temporary file beside ``path``, which then replaces it.
+
+    The file gets mode ``0o666 & ~umask``, as ``open`` would give it.  With ``sync_dir`` the folder is
+    synced after the rename too (a commit point that must survive a power cut).
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
     try:
         os.fchmod(fd, 0o666 & ~current_umask())  # mkstemp makes 0600; the file gets the user's umask
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
+            write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, p)
@@ -105,59 +122,19 @@ def atomic_savez(path: str | os.PathLike, **arrays: Any) -> Path:
         except FileNotFoundError:
             pass
         raise
+    if sync_dir:
+        fsync_dir(p.parent)
     return p
 
 
-def family_key(family: str) -> str:
-    """The ``.npz`` key of one family's descriptors: ``family_template``, ``family_shape_dna``, ``family_d2``."""
-    return "family_" + family.replace("-", "_")
+def atomic_savez(path: str | os.PathLike, **arrays: Any) -> Path:
+    """``np.savez`` to ``path`` atomically (:func:`atomic_write`)."""
+    return atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
 
-def save_descriptors(path: str | os.PathLike, result: BatchResult, est: TemplateDescriptor) -> Path:
-    """Write a batch's descriptors, readable with ``np.load(path, allow_pickle=False)``.
-
-    Fields: ``descriptors`` (n × d float64, every family concatenated), one ``family_<name>`` array
-    per family (:func:`family_key`), ``families``, ``names`` (n, unique, unicode), ``paths`` (n, relative to
-    ``root``, the inputs' common folder), ``templates`` (k, unicode),
-    ``mapping`` (str), ``N`` (int), ``version`` (str), ``params`` (JSON str of
-    :meth:`TemplateDescriptor.identity`), ``failed_names`` and ``failed_reasons`` (unicode, possibly empty),
-    ``repairs`` (n, JSON of each row's repair report; ``""`` for rows from the cache).
-    """
-    failures = result.failures or []
-    families = {family_key(f): np.asarray(result.family(f), dtype=np.float64) for f in result.family_columns}
-    return atomic_savez(
-        path,
-        descriptors=np.asarray(result.descriptors, dtype=np.float64),
-        **families,
-        families=np.array(list(result.family_columns), dtype=np.str_),
-        names=np.array(result.names, dtype=np.str_).reshape(-1),
-        paths=np.array(result.paths, dtype=np.str_).reshape(-1),
-        root=np.array(result.root),
-        templates=np.array([t.name for t in est.template_objects()] if "template" in est.families else [],
-                           dtype=np.str_),
-        mapping=np.array(est.mapping),
-        N=np.array(int(est.n_coefficients)),
-        version=np.array(__version__),
-        params=np.array(json.dumps(est.identity(), sort_keys=True)),
-        failed_names=np.array([f[0] for f in failures], dtype=np.str_).reshape(-1),
-        failed_reasons=np.array([f[1] for f in failures], dtype=np.str_).reshape(-1),
-        repairs=np.array(result.repairs or [""] * len(result.names), dtype=np.str_).reshape(-1),
-    )
-
-
-def load_descriptors(path: str | os.PathLike) -> dict:
-    """Read a file written by :func:`save_descriptors` (no pickles)."""
-    with np.load(path, allow_pickle=False) as z:
-        out = {k: z[k] for k in z.files}
-    for k in ("mapping", "version", "params", "root"):
-        if k in out:
-            out[k] = str(out[k])
-    if "N" in out:
-        out["N"] = int(out["N"])
-    out["names"] = [str(s) for s in out.get("names", [])]
-    out["paths"] = [str(s) for s in out.get("paths", [])]
-    out["repairs"] = [str(s) for s in out.get("repairs", [])]
-    return out
+def atomic_write_text(path: str | os.PathLike, text: str, *, sync_dir: bool = False) -> Path:
+    """UTF-8 text to ``path`` atomically (:func:`atomic_write`)."""
+    return atomic_write(path, lambda fh: fh.write(text.encode("utf-8")), sync_dir=sync_dir)
 
 
 class DescriptorCache:

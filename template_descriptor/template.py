@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .basis import Basis, basis_path, load_basis
-from .errors import MeshError, TemplateError
+from .errors import ArgumentTypeError, MeshError, ParameterError, TemplateError
 from .features import distance_to_origin
 from .harmonics import expand
 from .io import MESH_SUFFIXES, load_mesh
@@ -107,7 +107,7 @@ class Template:
         basis: Basis | None = None,
     ) -> None:
         if not isinstance(mesh, Mesh):
-            raise TypeError(f"Template needs a Mesh, got {type(mesh).__name__}; use Mesh(V, F)")
+            raise ArgumentTypeError(f"Template needs a Mesh, got {type(mesh).__name__}; use Mesh(V, F)")
         self.name = name or mesh.name or "template"
         try:
             require_closed_manifold(mesh, purpose="a template (its Laplace–Beltrami basis)",
@@ -182,7 +182,7 @@ class Template:
         """Scaled coefficients scale · (gᵀ R φ_1, …, gᵀ R φ_N) of a function g on T's vertices."""
         g = np.asarray(g, dtype=np.float64)
         if g.shape[0] != self.n_vertices:
-            raise ValueError(f"g has {g.shape[0]} values; template {self.name!r} has {self.n_vertices} vertices")
+            raise ParameterError(f"g has {g.shape[0]} values; template {self.name!r} has {self.n_vertices} vertices")
         return self.scale * expand(g, self.eigenvectors, self.areas)
 
     def with_harmonics(self, n_harmonics: int) -> Template:

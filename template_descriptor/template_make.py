@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshError, TemplateError
+from .errors import MeshError, ParameterError, TemplateError
 from .io import load_mesh, save_mesh
 from .mesh import (
     Mesh,
@@ -274,7 +274,7 @@ def decimate(V: np.ndarray, F: np.ndarray, target_faces: int, *, agg: float = 7.
     V = np.array(V, dtype=np.float64, order="C")  # writable C copies (Mesh arrays are read-only)
     F = np.array(F, dtype=np.int64, order="C")
     if not 0 < target_faces <= F.shape[0]:
-        raise ValueError(f"target_faces must be in 1..{F.shape[0]}, got {target_faces}")
+        raise ParameterError(f"target_faces must be in 1..{F.shape[0]}, got {target_faces}")
     P, T = fast_simplification.simplify(V, F, target_count=int(target_faces), agg=agg)
     P = np.asarray(P, dtype=np.float64)
     T = np.asarray(T, dtype=np.int64).reshape(-1, 3)

@@ -13,8 +13,8 @@ from scipy.linalg import subspace_angles
 from template_descriptor import harmonics
 from template_descriptor.basis import Basis, basis_checksum, basis_path, load_basis, save_basis
 from template_descriptor.cli import main
-from template_descriptor.errors import TemplateError
-from template_descriptor.index import IndexMismatchError, ShapeIndex
+from template_descriptor.errors import IndexMismatchError, TemplateError
+from template_descriptor.index import ShapeIndex
 from template_descriptor.io import load_mesh, save_mesh
 from template_descriptor.template import Template, bundled_template_dir
 
@@ -145,7 +145,7 @@ def test_cli_template_basis_writes_what_load_uses(tmp_path, capsys):
     from template_descriptor.mesh import sphere_mesh
 
     off = save_mesh(tmp_path / "ball.off", sphere_mesh(200))
-    assert main(["template", "basis", str(off), "-N", "12"]) == 0
+    assert main(["template", "basis", str(off), "--n-harmonics", "12"]) == 0
     assert "12 harmonics" in capsys.readouterr().out
     T = Template.load(off, n_harmonics=12)
     assert T.basis.stored
@@ -166,7 +166,7 @@ def test_index_records_the_bases_and_refuses_others(sphere_copy, tmp_path, capsy
     out = tmp_path / "ball.index"
     models = [str(SAMPLE / f"{i}.off") for i in (1, 2, 21, 22)]
     assert main(["index", "build", *models[:3], "--out", str(out), "-t", str(sphere_copy), "--no-cache",
-                 "--no-progress"]) == 0
+                 "--quiet"]) == 0
     checksum = Template.load(sphere_copy).basis.checksum
     assert main(["index", "info", str(out)]) == 0
     assert checksum in capsys.readouterr().out

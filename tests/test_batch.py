@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 
 from template_descriptor import Mesh, TemplateDescriptor
-from template_descriptor.batch import model_names, suspicious
+from template_descriptor.batch import model_names
 from template_descriptor.cli import main
 from template_descriptor.datasets import Dataset
-from template_descriptor.storage import load_descriptors
+from template_descriptor.descriptor_file import load_descriptors
+from template_descriptor.pipeline import suspicious
 
 SAMPLE = Dataset.sample().paths
 #: An OFF header announcing 3 vertices and 1 face, then 4 vertex lines: libigl raises std::bad_alloc.
@@ -51,7 +52,7 @@ def test_cli_batch_writes_the_good_and_names_the_bad_once(tmp_path, capsys):
     bad.write_text(MALFORMED)
     good = Path(shutil.copy(SAMPLE[0], tmp_path / "in" / "sub"))
     out = tmp_path / "d.npz"
-    assert main(["describe", str(tmp_path / "in"), "--no-cache", "--no-progress", "--out", str(out)]) == 1
+    assert main(["describe", str(tmp_path / "in"), "--no-cache", "--quiet", "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert sum("bad" in line for line in err.splitlines() if "error" in line.lower()) == 1, err
     z = load_descriptors(out)
@@ -63,9 +64,10 @@ def test_cli_single_bad_input_exits_2_and_writes_nothing(tmp_path, capsys):
     bad = tmp_path / "bad.off"
     bad.write_text(MALFORMED)
     out = tmp_path / "d.npz"
-    assert main(["describe", str(bad), "--no-cache", "--no-progress", "--out", str(out)]) == 2
+    assert main(["describe", str(bad), "--no-cache", "--quiet", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: bad:"), err
+    assert len(err) == 1 and err[0].startswith(f"error: {bad}: line 6:"), err  # the model named once, by its file
+    assert err[0].count("bad.off") == 1 and "error: bad:" not in err[0]
     assert not out.exists()
 
 
@@ -82,7 +84,7 @@ def test_files_get_the_umask(tmp_path):
     old = os.umask(0o022)
     try:
         out = tmp_path / "d.npz"
-        assert main(["describe", str(SAMPLE[0]), "--cache", str(tmp_path / "c"), "--no-progress",
+        assert main(["describe", str(SAMPLE[0]), "--cache", str(tmp_path / "c"), "--quiet",
                      "--out", str(out)]) == 0
     finally:
         os.umask(old)
@@ -118,7 +120,7 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 def test_workers_end_when_the_parent_is_killed(tmp_path):
     cmd = [sys.executable, "-m", "template_descriptor", "describe", *map(str, SAMPLE * 3), "-t", "sphere,hand",
-           "--workers", "2", "--no-cache", "--no-progress", "--out", str(tmp_path / "d.npz")]
+           "--workers", "2", "--no-cache", "--quiet", "--out", str(tmp_path / "d.npz")]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 60

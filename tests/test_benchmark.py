@@ -25,7 +25,7 @@ SHEPARD_SAMPLES = 2_000
 def run(tmp_path_factory) -> dict:
     base = tmp_path_factory.mktemp("benchmark")
     params = TemplateDescriptor(samples=SHEPARD_SAMPLES, n_jobs=1, verbose=False)
-    kw = dict(data=Dataset.sample().root, params=params, peers=True, cache_dir=base / "cache", limit=LIMIT)
+    kw = dict(data=Dataset.sample().root, estimator=params, peers=True, cache_dir=base / "cache", limit=LIMIT)
     first = run_benchmark(out=base / "out", **kw)
     again = run_benchmark(out=base / "again", **kw)  # every descriptor from the cache
     return {"out": base / "out", "again": base / "again", "cache": base / "cache", "result": first,

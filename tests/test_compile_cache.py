@@ -41,7 +41,8 @@ CHILD = textwrap.dedent("""
     from template_descriptor.peers import d2_histogram
     d2_histogram((V, F), n_pairs=1000)
     from template_descriptor.datasets import Dataset
-    from template_descriptor.mesh import load_mesh, normalize
+    from template_descriptor.mesh import normalize
+    from template_descriptor.io import load_mesh
     normalize(load_mesh(Dataset.sample().paths[0]))
     ray_projection(V, F, V / np.linalg.norm(V, axis=1)[:, None])
     misses = {}

@@ -18,7 +18,8 @@ from template_descriptor.datasets import (
     write_cla,
 )
 from template_descriptor.errors import ClassFileError, MeshError, MeshFormatError, TemplateDescriptorError
-from template_descriptor.mesh import Mesh, load_mesh, save_mesh
+from template_descriptor.io import load_mesh, save_mesh
+from template_descriptor.mesh import Mesh
 
 TETRA = Mesh(
     np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float),

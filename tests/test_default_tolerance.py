@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from template_descriptor import TemplateDescriptor
+from template_descriptor.io import load_mesh
 from template_descriptor.mapping import mean_value as mv
-from template_descriptor.mesh import load_mesh
 from template_descriptor.params import param
 from template_descriptor.template import Template
 
@@ -20,10 +20,6 @@ STATED_BOUND = 3e-5
 SIX = ("sphere", "hand", "fish", "fourleg", "plier", "teddy")
 #: 125: the smallest benchmark model (2,682 faces); 305: the largest (55,644); 101 (a chair), 201, 1 (a human).
 MODELS = (1, 101, 125, 201, 305)
-
-
-def test_default_tolerance_is_far_field():
-    assert param("tolerance").default > 0
 
 
 def test_default_descriptor_within_the_stated_error_of_exact(watertight):

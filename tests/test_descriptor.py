@@ -9,7 +9,8 @@ from scipy.spatial.transform import Rotation
 from template_descriptor import Template, TemplateDescriptor, describe
 from template_descriptor.descriptor import TemplateBlock, describe_blocks, map_feature
 from template_descriptor.errors import MeshError
-from template_descriptor.mesh import Mesh, load_mesh, normalize, sphere_mesh
+from template_descriptor.io import load_mesh
+from template_descriptor.mesh import Mesh, normalize, sphere_mesh
 
 
 @pytest.fixture(scope="module")

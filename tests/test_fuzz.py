@@ -8,8 +8,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from template_descriptor.errors import MeshError
+from template_descriptor.io import load_mesh
 from template_descriptor.mapping import mean_value_interpolation
-from template_descriptor.mesh import Mesh, load_mesh, sphere_mesh
+from template_descriptor.mesh import Mesh, sphere_mesh
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -34,12 +35,16 @@ def test_reader_never_fails_unexpectedly(tmp_path, head, body, suffix):
 @SETTINGS
 @given(data=st.binary(max_size=300), suffix=st.sampled_from([".off", ".obj", ".ply", ".stl"]))
 def test_reader_on_random_bytes(tmp_path, data, suffix):
+    """Any bytes give either a MeshError naming the file or a valid Mesh (never another exception)."""
     p = tmp_path / f"b{suffix}"
     p.write_bytes(data)
     try:
-        load_mesh(p)
-    except MeshError:
-        pass
+        M = load_mesh(p)
+    except MeshError as exc:
+        assert str(p) in str(exc) or p.name in str(exc), exc
+        return
+    assert np.isfinite(M.vertices).all() and M.n_faces > 0
+    assert M.faces.min() >= 0 and M.faces.max() < M.n_vertices
 
 
 _BASE = sphere_mesh(60)

@@ -27,7 +27,7 @@ def test_laplacian_properties(sphere):
 
 def test_sphere_spectrum_multiplicities(sphere):
     """Eigenvalues of the unit sphere: l(l+1) with multiplicity 2l+1 (1, 3, 5, 7)."""
-    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, N=16)
+    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, n_harmonics=16)
     expected = np.repeat([0, 2, 6, 12], [1, 3, 5, 7]).astype(float)
     np.testing.assert_allclose(lam, expected, rtol=0.01, atol=1e-9)
     # the groups are separated: within-group spread far below the gaps
@@ -45,7 +45,7 @@ def ellipsoid() -> Mesh:
 
 def test_basis_solves_the_eigenproblem(sphere):
     """Every column, φ_1 included, is an R-orthonormal eigenvector of M φ = λ R φ, in order."""
-    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, N=20)
+    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, n_harmonics=20)
     assert_harmonic_basis(sphere.V, sphere.F, lam, phi, R)
 
 
@@ -54,7 +54,7 @@ def test_solver_finds_the_constant_that_replaces_phi1(sphere, monkeypatch):
     (else the overwrite hides a wrong solve), and the re-orthonormalized φ_2..φ_N stay the solver's vectors."""
     raw: dict = {}
     monkeypatch.setattr(harmonics, "eigsh", _spy(raw))
-    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, N=12)
+    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, n_harmonics=12)
     order = np.argsort(raw["lam"], kind="stable")
     lam_raw, phi_raw = raw["lam"][order], raw["phi"][:, order]
     assert abs(lam_raw[0]) < 1e-10 * lam_raw[-1]
@@ -79,8 +79,8 @@ def _spy(store: dict):
 
 def test_eigsh_matches_dense(ellipsoid):
     S = ellipsoid
-    l1, p1, R = manifold_harmonics(S.V, S.F, N=10, method="eigsh")
-    l2, p2, _ = manifold_harmonics(S.V, S.F, N=10, method="dense")
+    l1, p1, R = manifold_harmonics(S.V, S.F, n_harmonics=10, method="eigsh")
+    l2, p2, _ = manifold_harmonics(S.V, S.F, n_harmonics=10, method="dense")
     assert_harmonic_basis(S.V, S.F, l1, p1, R)
     assert_harmonic_basis(S.V, S.F, l2, p2, R)
     np.testing.assert_allclose(l1, l2, rtol=1e-9, atol=1e-10)
@@ -128,8 +128,8 @@ def test_basis_check_catches_a_corrupted_template(mutation, monkeypatch):
 
 
 def test_sign_rule_is_reproducible(sphere):
-    _, p1, _ = manifold_harmonics(sphere.V, sphere.F, N=12)
-    _, p2, _ = manifold_harmonics(sphere.V, sphere.F, N=12)
+    _, p1, _ = manifold_harmonics(sphere.V, sphere.F, n_harmonics=12)
+    _, p2, _ = manifold_harmonics(sphere.V, sphere.F, n_harmonics=12)
     np.testing.assert_array_equal(p1, p2)
     for j in range(12):
         a = np.abs(p1[:, j])
@@ -138,7 +138,7 @@ def test_sign_rule_is_reproducible(sphere):
 
 
 def test_expansion_reconstructs_basis_functions(sphere):
-    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, N=10)
+    lam, phi, R = manifold_harmonics(sphere.V, sphere.F, n_harmonics=10)
     g = 2.0 * phi[:, 0] - 0.5 * phi[:, 3] + phi[:, 7]
     c = expand(g, phi, R)
     np.testing.assert_allclose(c, [2, 0, 0, -0.5, 0, 0, 0, 1, 0, 0], atol=1e-10)
@@ -146,5 +146,5 @@ def test_expansion_reconstructs_basis_functions(sphere):
 
 
 def test_bad_N(sphere):
-    with pytest.raises(ValueError, match="N must be"):
-        manifold_harmonics(sphere.V, sphere.F, N=0)
+    with pytest.raises(ValueError, match="n_harmonics must be"):
+        manifold_harmonics(sphere.V, sphere.F, n_harmonics=0)

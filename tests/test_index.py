@@ -16,15 +16,11 @@ import numpy as np
 import pytest
 
 from template_descriptor.cli import main
-from template_descriptor.errors import TemplateDescriptorError
-from template_descriptor.index import (
-    FORMAT_VERSION,
-    ExactSearch,
-    IndexFormatError,
-    IndexMismatchError,
-    ShapeIndex,
-)
-from template_descriptor.mesh import Mesh, is_closed_manifold, load_mesh, save_mesh
+from template_descriptor.errors import IndexFormatError, IndexMismatchError, TemplateDescriptorError
+from template_descriptor.index import FORMAT_VERSION, ShapeIndex
+from template_descriptor.io import load_mesh, save_mesh
+from template_descriptor.mesh import Mesh, is_closed_manifold
+from template_descriptor.search import ExactSearch
 
 SAMPLE = Path(__file__).resolve().parents[1] / "template_descriptor" / "sample"
 REPO = Path(__file__).resolve().parents[1]
@@ -97,7 +93,7 @@ def test_exact_search_with_fewer_rows_than_k():
 
 def test_faiss_exhaustive_equals_exact():
     pytest.importorskip("faiss")
-    from template_descriptor.index import FaissSearch
+    from template_descriptor.search import FaissSearch
 
     rng = np.random.default_rng(0)
     centres = rng.normal(size=(20, 16))
@@ -112,8 +108,8 @@ def test_faiss_exhaustive_equals_exact():
 
 def test_faiss_index_is_saved_and_used_after_load(tmp_path):
     pytest.importorskip("faiss")
-    from template_descriptor.index import FaissSearch
-    from template_descriptor.params import TemplateDescriptor
+    from template_descriptor.estimator import TemplateDescriptor
+    from template_descriptor.search import FaissSearch
 
     rng = np.random.default_rng(1)
     X = rng.normal(size=(30, 20))[rng.integers(0, 30, 4000)] + 0.02 * rng.normal(size=(4000, 20))
@@ -138,8 +134,8 @@ def test_build_save_load_round_trip(built):
     assert len(idx) == 38 and idx.dim == 20
     assert idx.names == [p.stem for p in sample_paths()]
     assert all(Path(p).is_file() for p in idx.paths)
-    assert idx.identity["templates"] == ["sphere"] and idx.identity["n_coefficients"] == 20
-    from template_descriptor.params import TemplateDescriptor
+    assert idx.identity["templates"] == ["sphere"] and idx.identity["n_harmonics"] == 20
+    from template_descriptor.estimator import TemplateDescriptor
 
     ref = TemplateDescriptor(verbose=False).transform(sample_paths()[:3])
     np.testing.assert_array_equal(idx.descriptors[:3], ref)
@@ -168,11 +164,11 @@ def test_query_described_with_other_parameters_is_refused(built):
     idx = ShapeIndex.load(built)
     fv = idx.descriptors[0]
     for other, key in [({**idx.identity, "templates": ["hand"]}, "templates"),
-                       ({**idx.identity, "n_coefficients": 30}, "n_coefficients"),
+                       ({**idx.identity, "n_harmonics": 30}, "n_harmonics"),
                        ({**idx.identity, "mapping": "shepard"}, "mapping")]:
         with pytest.raises(IndexMismatchError, match=key):
-            idx.query(fv, params=other)
-    assert idx.query(fv, params=dict(idx.identity))[0].name == idx.names[0]  # the same parameters pass
+            idx.query(fv, identity=other)
+    assert idx.query(fv, identity=dict(idx.identity))[0].name == idx.names[0]  # the same parameters pass
     with pytest.raises(IndexMismatchError, match="20 values"):
         idx.query(np.zeros(40))
 
@@ -289,7 +285,7 @@ def test_unreadable_query_mesh_is_a_clear_error(built, tmp_path):
 
 def test_build_checks_the_output_before_describing(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
-    assert main(["index", "build", str(SAMPLE / "1.off"), "--out", str(tmp_path / "file"), "--no-progress",
+    assert main(["index", "build", str(SAMPLE / "1.off"), "--out", str(tmp_path / "file"), "--quiet",
                  "--cache", str(tmp_path / "c")]) == 2
     assert "is a file" in capsys.readouterr().err and not (tmp_path / "c").exists()  # nothing was described
 
@@ -376,7 +372,7 @@ def test_scheduler_local_2_is_bit_identical_resumes_and_reports_failures(built, 
     bad.write_text("OFF\n3 1 0\n0 0 0\n")
     out, cache = tmp_path / "dask.index", tmp_path / "dask-cache"
     argv = ["index", "build", str(SAMPLE), str(bad), "--out", str(out), "--scheduler", "local:2",
-            "--cache", str(cache), "--no-progress"]
+            "--cache", str(cache), "--quiet"]
     assert main(argv) == 1  # one model failed, the others are indexed
     assert "broken" in capsys.readouterr().err
     ref, got = ShapeIndex.load(built), ShapeIndex.load(out)
@@ -385,8 +381,8 @@ def test_scheduler_local_2_is_bit_identical_resumes_and_reports_failures(built, 
     assert len(list(cache.glob("*.npz"))) == 38  # every model cached: a rerun resumes
     d1, d2 = tmp_path / "one.npz", tmp_path / "dask.npz"
     five = [str(p) for p in sample_paths()[:5]]
-    assert main(["describe", *five, "--no-cache", "--no-progress", "--out", str(d1)]) == 0
-    assert main(["describe", *five, "--no-cache", "--no-progress", "--scheduler", "local:2", "--out", str(d2)]) == 0
+    assert main(["describe", *five, "--no-cache", "--quiet", "--out", str(d1)]) == 0
+    assert main(["describe", *five, "--no-cache", "--quiet", "--scheduler", "local:2", "--out", str(d2)]) == 0
     with np.load(d1) as a, np.load(d2) as b:
         assert np.array_equal(a["descriptors"], b["descriptors"])
 
@@ -402,9 +398,9 @@ def test_bad_scheduler_address_is_refused_before_work(tmp_path, capsys):
 def test_cli_build_info_add(tmp_path, capsys, cache):
     out = tmp_path / "cli.index"
     assert main(["index", "build", str(SAMPLE / "1.off"), str(SAMPLE / "2.off"), "--out", str(out),
-                 "--cache", str(cache), "--no-progress"]) == 0
-    assert main(["index", "build", str(SAMPLE / "1.off"), "--out", str(out), "--no-progress"]) == 2  # exists
-    assert main(["index", "add", str(out), str(SAMPLE / "21.off"), "--cache", str(cache), "--no-progress"]) == 0
+                 "--cache", str(cache), "--quiet"]) == 0
+    assert main(["index", "build", str(SAMPLE / "1.off"), "--out", str(out), "--quiet"]) == 2  # exists
+    assert main(["index", "add", str(out), str(SAMPLE / "21.off"), "--cache", str(cache), "--quiet"]) == 0
     capsys.readouterr()
     assert main(["index", "info", str(out), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
@@ -416,7 +412,7 @@ def test_cli_build_with_a_bad_model_exits_1_and_indexes_the_rest(tmp_path, cache
     bad.write_text("garbage")
     out = tmp_path / "i"
     assert main(["index", "build", str(SAMPLE / "1.off"), str(bad), "--out", str(out), "--cache", str(cache),
-                 "--no-progress"]) == 1
+                 "--quiet"]) == 1
     assert "bad" in capsys.readouterr().err and ShapeIndex.load(out).names == ["1"]
 
 
@@ -435,13 +431,13 @@ def test_query_json(built, capsys):
 
 def test_query_accepts_a_describe_file_and_refuses_other_parameters(built, tmp_path, capsys):
     same, other = tmp_path / "same.npz", tmp_path / "other.npz"
-    assert main(["describe", str(SAMPLE / "22.off"), "--out", str(same), "--no-progress"]) == 0
-    assert main(["describe", str(SAMPLE / "22.off"), "-N", "12", "--out", str(other), "--no-progress"]) == 0
+    assert main(["describe", str(SAMPLE / "22.off"), "--out", str(same), "--quiet"]) == 0
+    assert main(["describe", str(SAMPLE / "22.off"), "--n-harmonics", "12", "--out", str(other), "--quiet"]) == 0
     capsys.readouterr()
     assert main(["query", str(same), "--index", str(built), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["hits"][0]["name"] == "22"
     assert main(["query", str(other), "--index", str(built)]) == 2
-    assert "n_coefficients" in capsys.readouterr().err
+    assert "n_harmonics" in capsys.readouterr().err
 
 
 def test_query_render_writes_a_png(built, tmp_path, capsys):
@@ -475,7 +471,49 @@ def test_cli_errors_exit_2_and_leave_the_index_untouched(index_copy, tmp_path, c
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and len(err.strip().splitlines()) == 1
-    add = ["index", "add", argv[3], str(SAMPLE / "2.off"), "--no-progress"]
+    add = ["index", "add", argv[3], str(SAMPLE / "2.off"), "--quiet"]
     if case in ("missing-index", "corrupt-index", "other-version"):
         assert main(add) == 2
     assert tree_digest(target) == before
+
+
+def test_index_files_get_the_umask_like_descriptor_files(tmp_path, cache):
+    """Every file of an index is created with the mode the umask gives, like a describe output."""
+    old = os.umask(0o027)
+    try:
+        idx = ShapeIndex.build(sample_paths()[:3], templates=["sphere"], cache_dir=cache, verbose=False,
+                               search="faiss" if _has_faiss() else "exact")
+        out = idx.save(tmp_path / "perm.index")
+        assert main(["describe", str(sample_paths()[0]), "--out", str(tmp_path / "d.npz"), "--quiet",
+                     "--cache", str(cache)]) == 0
+    finally:
+        os.umask(old)
+    modes = {p.name: p.stat().st_mode & 0o777 for p in out.iterdir() if p.name != ".lock"}
+    assert len(modes) >= 2 and set(modes.values()) == {0o640}, modes
+    assert (tmp_path / "d.npz").stat().st_mode & 0o777 == 0o640
+
+
+def _has_faiss() -> bool:
+    from template_descriptor.search import faiss_available
+
+    return faiss_available()
+
+
+def test_the_index_loads_its_templates_once_for_every_query(built, monkeypatch):
+    """Queries reuse one describer: its templates (and their bases) are loaded for the first query only."""
+    from template_descriptor.template import Template
+
+    idx = ShapeIndex.load(built)
+    calls = []
+    real = Template.load.__func__
+
+    def counting(cls, *a, **k):
+        calls.append(a[0] if a else k)
+        return real(cls, *a, **k)
+
+    monkeypatch.setattr(Template, "load", classmethod(counting))
+    mesh = load_mesh(sample_paths()[5])
+    first = idx.query(mesh, k=3)
+    n_first = len(calls)
+    assert [idx.query(mesh, k=3) for _ in range(3)] == [first] * 3
+    assert len(calls) == n_first <= 1

@@ -202,14 +202,8 @@ def test_zero_area_mesh_refused(tmp_path):
         load_mesh(p)
 
 
-def test_old_import_path_still_works():
-    from template_descriptor import mesh
-
-    assert mesh.load_mesh is load_mesh and mesh.MESH_SUFFIXES is MESH_SUFFIXES
-
-
 def test_folder_files_of_other_formats_are_named_not_skipped_silently(tmp_path, caplog, model):
-    from template_descriptor.cli import collect_mesh_paths
+    from template_descriptor.datasets import collect_mesh_paths
 
     save_mesh(tmp_path / "a.off", model)
     (tmp_path / "b.glb").write_bytes(b"")  # a readable suffix: kept, the batch reports it if it fails

@@ -19,9 +19,10 @@ import numpy as np
 import pytest
 
 from template_descriptor.errors import MeshError
+from template_descriptor.io import load_mesh
 from template_descriptor.mapping import mean_value as mv
 from template_descriptor.mapping import mean_value_interpolation, mean_value_reference
-from template_descriptor.mesh import load_mesh, normalize
+from template_descriptor.mesh import normalize
 
 # ------------------------------------------------------------------ meshes
 

@@ -7,15 +7,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from template_descriptor.errors import MeshError, MeshFormatError
+from template_descriptor.io import load_mesh, save_mesh
 from template_descriptor.mesh import (
     Mesh,
     area_moments,
     edge_manifold_report,
     is_closed_manifold,
-    load_mesh,
     normalization_transform,
     normalize,
-    save_mesh,
     sphere_mesh,
 )
 

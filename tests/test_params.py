@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ PKG = Path(__file__).resolve().parents[1] / "template_descriptor"
 def test_defaults_are_the_table():
     est = TemplateDescriptor()
     assert est.get_params() == {p.name: p.check(p.default) for p in PARAMS}
-    assert est.templates == ("sphere",) and est.mapping == "mean-value" and est.n_coefficients == 20
+    assert est.templates == ("sphere",) and est.mapping == "mean-value" and est.n_harmonics == 20
 
 
 def test_set_params_returns_self_and_checks():
@@ -83,7 +82,7 @@ def test_block_cache_parameters_follow_the_table():
 
 def test_template_objects_keep_their_own_N():
     T8 = Template.load("sphere", n_harmonics=8)
-    est = TemplateDescriptor(templates=[T8, "hand"], n_coefficients=12)
+    est = TemplateDescriptor(templates=[T8, "hand"], n_harmonics=12)
     assert [t.n_harmonics for t in est.template_objects()] == [8, 12]
     assert est.family_slices() == {"template": slice(0, 20)}
 
@@ -127,28 +126,24 @@ def test_every_parameter_flag_comes_from_the_table():
     assert seen > 20
 
 
-def test_no_flag_is_written_twice_in_the_cli_sources():
-    """Flags are literal strings only once across the CLI modules (the parameters' live in params.py)."""
-    flags: dict[str, list[str]] = {}
+def test_no_command_declares_a_parameter_under_another_flag():
+    """A parameter reaches a command only through the table: no option of another spelling has its name as dest."""
     table = {f for p in PARAMS for f in p.flags}
-    for src in sorted(PKG.glob("cli*.py")):
-        for m in re.finditer(r'add_argument\(\s*((?:"-[^"]+",\s*)+)', src.read_text()):
-            for flag in re.findall(r'"(-[^"]+)"', m.group(1)):
-                assert flag not in table, f"{src.name} re-declares the parameter flag {flag}"
-                flags.setdefault(flag, []).append(src.name)
-    assert "--out" in flags  # the scan sees the sources
-    for flag, where in flags.items():
-        if flag not in ("--out", "-o", "--cache", "--no-cache"):  # per-command meanings, declared once per command
-            assert len(where) == 1 or len(set(where)) == len(where), (flag, where)
+    names = {p.name for p in PARAMS}
+    for name, sub in _subparsers(build_parser()):
+        for action in sub._actions:
+            if action.dest in names and action.option_strings:
+                assert set(action.option_strings) <= table, (name, action.option_strings)
+                assert tuple(action.option_strings) == param(action.dest).flags, (name, action.option_strings)
 
 
 def test_cli_describe_writes_identity_as_params(tmp_path):
     from template_descriptor.cli import main
-    from template_descriptor.storage import load_descriptors
+    from template_descriptor.descriptor_file import load_descriptors
 
     paths = [str(p) for p in Dataset.sample().paths[:2]]
     out = tmp_path / "d.npz"
-    assert main(["describe", *paths, "-t", "sphere", "--family", "template,d2", "--no-progress",
+    assert main(["describe", *paths, "-t", "sphere", "--family", "template,d2", "--quiet",
                  "--no-cache", "--out", str(out)]) == 0
     z = load_descriptors(out)
     est = TemplateDescriptor(templates="sphere", families=["template", "d2"])

@@ -94,7 +94,7 @@ def test_index_weighting_is_lapys_reweight_ev():
 @pytest.mark.parametrize("model", [1, 41, 201, 351])  # human, glasses, plier, bearing (20 zero-area faces)
 def test_shape_dna_agrees_with_lapy_on_benchmark_models(watertight, model):
     lapy = pytest.importorskip("lapy")
-    from template_descriptor.mesh import load_mesh
+    from template_descriptor.io import load_mesh
 
     m = load_mesh(watertight / "off" / f"{model}.off")
     ours = shape_dna(m, n=20, weighting="raw")
@@ -196,7 +196,8 @@ def test_d2_overflow_goes_to_last_bin_and_errors():
 
 
 def test_shape_dna_weighting_is_a_parameter_of_the_descriptor():
-    from template_descriptor.params import SHAPE_DNA_WEIGHTINGS, TemplateDescriptor
+    from template_descriptor.estimator import TemplateDescriptor
+    from template_descriptor.params import SHAPE_DNA_WEIGHTINGS
 
     assert SHAPE_DNA_WEIGHTINGS == WEIGHTINGS
     raw = TemplateDescriptor(families=["shape-dna"], shape_dna_weighting="raw", verbose=False)

@@ -184,7 +184,8 @@ def test_input_validation():
 @pytest.mark.parametrize("model", ["56", "351"])
 def test_agrees_with_brute_force_and_libigl_on_benchmark_models(watertight, model):
     # 56: glasses (centre of mass outside, many misses); 351: 7 zero-area and 20 near-zero faces
-    from template_descriptor.mesh import load_mesh, normalize
+    from template_descriptor.io import load_mesh
+    from template_descriptor.mesh import normalize
 
     S = normalize(load_mesh(watertight / "off" / f"{model}.off"))
     V, F = np.ascontiguousarray(S.V), np.ascontiguousarray(S.F)

@@ -10,7 +10,8 @@ import pytest
 
 from template_descriptor.cli import main
 from template_descriptor.errors import TemplateError
-from template_descriptor.mesh import load_mesh, normalize, sphere_mesh
+from template_descriptor.io import load_mesh
+from template_descriptor.mesh import normalize, sphere_mesh
 from template_descriptor.render import (
     PANEL_SIZE,
     Rendering,

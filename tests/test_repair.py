@@ -221,9 +221,9 @@ def test_describe_repairs_by_default_and_logs_one_line(model, caplog):
 
 
 def test_batch_records_repair_reports_in_the_npz(tmp_path, model):
+    from template_descriptor.descriptor_file import load_descriptors, save_descriptors
+    from template_descriptor.estimator import TemplateDescriptor
     from template_descriptor.io import save_mesh
-    from template_descriptor.params import TemplateDescriptor
-    from template_descriptor.storage import load_descriptors, save_descriptors
 
     clean = save_mesh(tmp_path / "clean.off", model)
     flipped = save_mesh(tmp_path / "flipped.off", model.copy_with(faces=model.F[:, [0, 2, 1]]))

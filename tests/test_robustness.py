@@ -15,7 +15,8 @@ import pytest
 from template_descriptor import Template, describe
 from template_descriptor.datasets import Dataset
 from template_descriptor.errors import MeshError, MeshFormatError
-from template_descriptor.mesh import Mesh, load_mesh, sphere_mesh
+from template_descriptor.io import load_mesh
+from template_descriptor.mesh import Mesh, sphere_mesh
 
 
 def _cli(*args, env=None, **kw):
@@ -100,7 +101,7 @@ def test_batch_with_bad_files(tmp_path):
     (folder / "zz_empty.off").write_text("")
     (folder / "zz_junk.off").write_text("junk\n")
     out = tmp_path / "d.npz"
-    r = _cli("describe", str(folder), "--out", str(out), "--no-progress")
+    r = _cli("describe", str(folder), "--out", str(out), "--quiet")
     assert r.returncode == 1
     assert "zz_empty" in r.stderr and "zz_junk" in r.stderr
     with np.load(out, allow_pickle=False) as z:
@@ -131,7 +132,7 @@ def _signal_when_cached(args: list[str], cache: Path, n_entries: int, sig: int) 
 
 def _describe_args(folder: str, out: Path, cache: Path) -> list[str]:
     return [sys.executable, "-m", "template_descriptor", "describe", folder, "--out", str(out),
-            "--cache", str(cache), "--no-progress"]
+            "--cache", str(cache), "--quiet"]
 
 
 def test_interrupted_run_resumes_bit_identical(tmp_path):
@@ -141,7 +142,7 @@ def test_interrupted_run_resumes_bit_identical(tmp_path):
         (tmp_path / "in" / p.name).write_bytes(p.read_bytes())
     folder = str(tmp_path / "in")
     ref = tmp_path / "ref.npz"
-    assert _cli("describe", folder, "--out", str(ref), "--no-cache", "--no-progress").returncode == 0
+    assert _cli("describe", folder, "--out", str(ref), "--no-cache", "--quiet").returncode == 0
     out, cache = tmp_path / "out.npz", tmp_path / "cache"
     args = _describe_args(folder, out, cache)
     proc = _signal_when_cached(args, cache, 5, signal.SIGKILL)
@@ -175,7 +176,7 @@ def test_deterministic_across_runs_and_threads(tmp_path):
     outs = []
     for threads in ("1", "2", "2"):
         o = tmp_path / f"d{len(outs)}.npz"
-        r = _cli("describe", *paths, "-t", "sphere,hand", "--out", str(o), "--no-cache", "--no-progress",
+        r = _cli("describe", *paths, "-t", "sphere,hand", "--out", str(o), "--no-cache", "--quiet",
                  env={"NUMBA_NUM_THREADS": threads})
         assert r.returncode == 0, r.stderr
         with np.load(o, allow_pickle=False) as z:

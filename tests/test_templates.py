@@ -12,12 +12,12 @@ from conftest import assert_harmonic_basis, benchmark_model
 from template_descriptor import template_make as tm
 from template_descriptor.cli import main
 from template_descriptor.errors import TemplateError
+from template_descriptor.io import load_mesh
 from template_descriptor.mesh import (
     Mesh,
     area_moments,
     connected_components,
     is_closed_manifold,
-    load_mesh,
     normalize,
     sphere_mesh,
 )
@@ -142,7 +142,7 @@ def test_load_by_name_and_by_path(tmp_path):
     hand = Template.load("hand")
     assert hand.name == "hand" and hand.n_vertices == 500
     p = tmp_path / "ball.off"
-    from template_descriptor.mesh import save_mesh
+    from template_descriptor.io import save_mesh
 
     save_mesh(p, sphere_mesh(300))
     ball = Template.load(p)
@@ -326,7 +326,7 @@ def test_cli_errors(tmp_path, capsys):
 
 
 def test_cli_template_show_text(capsys):
-    assert main(["template", "show", "sphere", "--harmonics", "4"]) == 0
+    assert main(["template", "show", "sphere", "--n-harmonics", "4"]) == 0
     out = capsys.readouterr().out
     assert "500 vertices" in out and "defects: none" in out
     lam = [float(x) for x in next(line for line in out.splitlines() if line.startswith("lambda")).split()[1:]]

@@ -60,7 +60,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _compile
-from ..errors import MeshError
+from ..errors import MeshError, ParameterError
 from . import _bvh
 from . import _mvc_kernels as K
 from ._prepared import EPS_DEGENERATE, EPS_SNAP, EPS_VERTEX, EXACT_CHUNK_FACES, exact_ranges, prepare
@@ -132,29 +132,30 @@ def _check_inputs(V, F, f, points, tolerance) -> tuple[np.ndarray, np.ndarray, n
     try:
         f = np.array(f, dtype=np.float64, order="C", copy=True)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"mean-value interpolation: values f are not numeric ({exc})") from None
+        raise ParameterError(f"mean-value interpolation: values f are not numeric ({exc})") from None
     if f.ndim != 1 or f.shape[0] != V.shape[0]:
-        raise ValueError(
+        raise ParameterError(
             f"mean-value interpolation: f must hold one value per vertex, shape ({V.shape[0]},), got {f.shape}"
         )
     if not np.isfinite(f).all():
-        raise ValueError("mean-value interpolation: f holds NaN or infinite values")
+        raise ParameterError("mean-value interpolation: f holds NaN or infinite values")
     try:
         points = np.array(points, dtype=np.float64, order="C", copy=True)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"mean-value interpolation: points are not numeric ({exc})") from None
+        raise ParameterError(f"mean-value interpolation: points are not numeric ({exc})") from None
     if points.ndim == 1 and points.shape[0] == 3:
         points = points[None, :].copy()
     if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"mean-value interpolation: points must have shape (k, 3), got {points.shape}")
+        raise ParameterError(f"mean-value interpolation: points must have shape (k, 3), got {points.shape}")
     if not np.isfinite(points).all():
-        raise ValueError("mean-value interpolation: points hold NaN or infinite coordinates")
+        raise ParameterError("mean-value interpolation: points hold NaN or infinite coordinates")
     try:
         tolerance = float(tolerance)
     except (TypeError, ValueError):
-        raise ValueError(f"mean-value interpolation: tolerance must be a number, got {tolerance!r}") from None
+        raise ParameterError(f"mean-value interpolation: tolerance must be a number, got {tolerance!r}") from None
     if not (tolerance >= 0.0) or not np.isfinite(tolerance):
-        raise ValueError(f"mean-value interpolation: tolerance must be finite and >= 0 (0 = exact), got {tolerance!r}")
+        raise ParameterError("mean-value interpolation: tolerance must be finite and >= 0 (0 = exact), "
+                             f"got {tolerance!r}")
     return V, F, f, points, tolerance
 
 
@@ -206,7 +207,7 @@ def mean_value_interpolation(
     ------
     MeshError
         If V or F is malformed (shapes, non-finite coordinates, bad indices).
-    ValueError
+    ParameterError
         If f does not hold one finite value per vertex, points are not a finite
         (k, 3) array, or tolerance is negative or not finite.
 

@@ -21,6 +21,7 @@ import math
 import numba
 import numpy as np
 
+from ..errors import ParameterError
 from ..mesh import Mesh
 
 log = logging.getLogger(__name__)
@@ -70,7 +71,7 @@ def ray_projection(
     ------
     MeshError
         If (V, F) is not a valid triangle mesh.
-    ValueError
+    ParameterError
         If ``directions`` has the wrong shape, non-finite entries or a zero
         vector, or ``miss_value`` is not a number.
 
@@ -111,7 +112,7 @@ def ray_projection(
     try:
         miss = float(miss_value)
     except (TypeError, ValueError):
-        raise ValueError(f"miss_value must be a number (or NaN), got {miss_value!r}") from None
+        raise ParameterError(f"miss_value must be a number (or NaN), got {miss_value!r}") from None
     if U.shape[0] == 0:
         return np.empty(0, dtype=np.float64)
     tri = _triangle_data(mesh.V, mesh.F)
@@ -130,15 +131,15 @@ def _unit_directions(directions) -> np.ndarray:
     try:
         D = np.asarray(directions, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"directions must be a numeric (k, 3) array ({exc})") from None
+        raise ParameterError(f"directions must be a numeric (k, 3) array ({exc})") from None
     if D.ndim != 2 or D.shape[1] != 3:
-        raise ValueError(f"directions must have shape (k, 3), got {D.shape}")
+        raise ParameterError(f"directions must have shape (k, 3), got {D.shape}")
     if not np.isfinite(D).all():
-        raise ValueError("directions holds NaN or infinite entries; pass finite ray directions")
+        raise ParameterError("directions holds NaN or infinite entries; pass finite ray directions")
     norms = np.linalg.norm(D, axis=1)
     zero = np.flatnonzero(norms == 0)
     if zero.size:
-        raise ValueError(
+        raise ParameterError(
             f"{zero.size} direction(s) are zero vectors (first: row {int(zero[0])}); a ray needs a "
             "non-zero direction"
         )

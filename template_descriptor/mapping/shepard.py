@@ -25,7 +25,7 @@ import numba
 import numpy as np
 
 from .._compile import announce
-from ..errors import MeshError
+from ..errors import MeshError, ParameterError
 from ..mesh import Mesh, face_areas
 
 log = logging.getLogger(__name__)
@@ -79,7 +79,7 @@ def sample_surface(
     ------
     MeshError
         If (V, F) is not a valid triangle mesh or its total area is zero.
-    ValueError
+    ParameterError
         If ``n`` is not a positive integer.
 
     Notes
@@ -183,7 +183,7 @@ class SurfaceSampler:
         points.  ``out``: an optional float64 array of shape (n,) to write the distances into.
         """
         if out is not None and (out.shape != (n,) or out.dtype != np.float64 or not out.flags.writeable):
-            raise ValueError(f"out must be a writable float64 array of shape ({n},), got {out.dtype} {out.shape}")
+            raise ParameterError(f"out must be a writable float64 array of shape ({n},), got {out.dtype} {out.shape}")
         announce(_sample_kernel, _pair_distance_kernel)
         u = np.empty(n)
         r = np.empty((n, 2))
@@ -274,7 +274,7 @@ def shepard_interpolation(
 
     Raises
     ------
-    ValueError
+    ParameterError
         On a non-positive or non-finite ``alpha``, shapes that do not match,
         no samples, or NaN / infinite inputs.
 
@@ -305,18 +305,18 @@ def shepard_interpolation(
     several = np.ndim(alpha) > 0
     alphas = np.array([_check_alpha(a) for a in (alpha if several else [alpha])], dtype=np.float64)
     if alphas.size == 0:
-        raise ValueError("alpha is an empty sequence: give at least one exponent")
+        raise ParameterError("alpha is an empty sequence: give at least one exponent")
     samples = _points_array(samples, "samples")
     points = _points_array(points, "points")
     if samples.shape[0] == 0:
-        raise ValueError("samples is empty: Shepard interpolation needs at least one sample p_i")
+        raise ParameterError("samples is empty: Shepard interpolation needs at least one sample p_i")
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 1 or values.shape[0] != samples.shape[0]:
-        raise ValueError(
+        raise ParameterError(
             f"values must have shape ({samples.shape[0]},) (one f(p_i) per sample), got {values.shape}"
         )
     if not np.isfinite(values).all():
-        raise ValueError("values holds NaN or infinite entries; every f(p_i) must be finite")
+        raise ParameterError("values holds NaN or infinite entries; every f(p_i) must be finite")
     if points.shape[0] == 0:
         return np.empty((alphas.size, 0) if several else 0, dtype=np.float64)
 
@@ -411,15 +411,15 @@ def _check_alpha(alpha) -> float:
     try:
         a = float(alpha)
     except (TypeError, ValueError):
-        raise ValueError(f"alpha must be a positive number, got {alpha!r}") from None
+        raise ParameterError(f"alpha must be a positive number, got {alpha!r}") from None
     if not math.isfinite(a) or a <= 0:
-        raise ValueError(f"alpha must be a finite number > 0 (the paper uses 1, 2, 3), got {alpha!r}")
+        raise ParameterError(f"alpha must be a finite number > 0 (the paper uses 1, 2, 3), got {alpha!r}")
     return a
 
 
 def _positive_int(n, name: str) -> int:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ValueError(f"{name} must be a positive integer, got {n!r}")
+        raise ParameterError(f"{name} must be a positive integer, got {n!r}")
     return int(n)
 
 
@@ -427,9 +427,9 @@ def _points_array(x, name: str) -> np.ndarray:
     try:
         a = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric (k, 3) array ({exc})") from None
+        raise ParameterError(f"{name} must be a numeric (k, 3) array ({exc})") from None
     if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (k, 3), got {a.shape}")
+        raise ParameterError(f"{name} must have shape (k, 3), got {a.shape}")
     if not np.isfinite(a).all():
-        raise ValueError(f"{name} holds NaN or infinite coordinates; pass finite points")
+        raise ParameterError(f"{name} holds NaN or infinite coordinates; pass finite points")
     return a

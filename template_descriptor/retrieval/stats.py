@@ -42,6 +42,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..errors import RetrievalError
+
 log = logging.getLogger(__name__)
 
 #: The statistics :func:`retrieval_stats` returns, in the paper's order.
@@ -72,14 +74,14 @@ def _as_descriptors(X, what: str) -> np.ndarray:
     try:
         A = np.asarray(X, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be a numeric (n, d) array ({exc})") from None
+        raise RetrievalError(f"{what} must be a numeric (n, d) array ({exc})") from None
     if A.ndim == 1:
         A = A[:, None]
     if A.ndim != 2:
-        raise ValueError(f"{what} must be a 2-D array of descriptor rows, got shape {A.shape}")
+        raise RetrievalError(f"{what} must be a 2-D array of descriptor rows, got shape {A.shape}")
     if not np.isfinite(A).all():
         bad = np.flatnonzero(~np.isfinite(A).all(axis=1))
-        raise ValueError(
+        raise RetrievalError(
             f"{what}: {bad.size} descriptor rows hold NaN or infinite values (first: row {int(bad[0])}); "
             "recompute or drop those models"
         )
@@ -107,7 +109,7 @@ def distance_matrix(X: np.ndarray, Y: np.ndarray | None = None, metric: str = "e
 
     Raises
     ------
-    ValueError
+    RetrievalError
         If the rows hold NaN/inf or the two sets differ in dimension.
 
     Notes
@@ -125,7 +127,7 @@ def distance_matrix(X: np.ndarray, Y: np.ndarray | None = None, metric: str = "e
     from scipy.spatial.distance import cdist, pdist, squareform
 
     if metric not in DISTANCE_METRICS:
-        raise ValueError(f"metric must be one of {', '.join(DISTANCE_METRICS)}, got {metric!r}")
+        raise RetrievalError(f"metric must be one of {', '.join(DISTANCE_METRICS)}, got {metric!r}")
     X = _as_descriptors(X, "X")
     if Y is None:
         if X.shape[0] < 2:
@@ -133,7 +135,7 @@ def distance_matrix(X: np.ndarray, Y: np.ndarray | None = None, metric: str = "e
         return squareform(pdist(X, metric))
     Y = _as_descriptors(Y, "Y")
     if X.shape[1] != Y.shape[1]:
-        raise ValueError(f"X has {X.shape[1]}-dimensional rows but Y has {Y.shape[1]}-dimensional rows")
+        raise RetrievalError(f"X has {X.shape[1]}-dimensional rows but Y has {Y.shape[1]}-dimensional rows")
     return cdist(X, Y, metric)
 
 
@@ -144,15 +146,16 @@ def _check_inputs(D, labels) -> tuple[np.ndarray, np.ndarray, list]:
     """Validate ``D`` and ``labels``; return D, integer class codes and the classes in first-seen order."""
     D = np.asarray(D, dtype=np.float64)
     if D.ndim != 2 or D.shape[0] != D.shape[1]:
-        raise ValueError(f"D must be a square (n, n) distance matrix for leave-one-out queries, got shape {D.shape}")
+        raise RetrievalError("D must be a square (n, n) distance matrix for leave-one-out queries, "
+                             f"got shape {D.shape}")
     n = D.shape[0]
     if n < 2:
-        raise ValueError(f"leave-one-out retrieval needs at least 2 models, got {n}")
+        raise RetrievalError(f"leave-one-out retrieval needs at least 2 models, got {n}")
     if not np.isfinite(D).all():
-        raise ValueError("D holds NaN or infinite distances; recompute the descriptors of the affected models")
+        raise RetrievalError("D holds NaN or infinite distances; recompute the descriptors of the affected models")
     labels = list(labels.tolist() if isinstance(labels, np.ndarray) else labels)
     if len(labels) != n:
-        raise ValueError(f"got {len(labels)} labels for a {n} x {n} distance matrix; give one label per model")
+        raise RetrievalError(f"got {len(labels)} labels for a {n} x {n} distance matrix; give one label per model")
     classes: dict = {}
     codes = np.empty(n, dtype=np.int64)
     for i, lab in enumerate(labels):
@@ -252,7 +255,7 @@ def _warn_singletons(C: np.ndarray, codes: np.ndarray, classes: list) -> np.ndar
         log.warning(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=3)
     if not valid.any():
-        raise ValueError("every class has a single member, so no query has a relevant model; check the labels")
+        raise RetrievalError("every class has a single member, so no query has a relevant model; check the labels")
     return valid
 
 
@@ -280,7 +283,7 @@ def retrieval_stats(D: np.ndarray, labels: Sequence, *, per_class: bool = False)
 
     Raises
     ------
-    ValueError
+    RetrievalError
         For a non-square or non-finite ``D``, a wrong number of labels, or labels
         in which every class has a single member.
 
@@ -361,7 +364,7 @@ def precision_recall(
     """
     levels_arr = RECALL_LEVELS.copy() if levels is None else np.asarray(levels, dtype=np.float64).ravel()
     if levels_arr.size == 0 or np.any(levels_arr <= 0) or np.any(levels_arr > 1):
-        raise ValueError(f"recall levels must lie in (0, 1], got {levels_arr.tolist()}")
+        raise RetrievalError(f"recall levels must lie in (0, 1], got {levels_arr.tolist()}")
     rel, C, codes, classes = _relevance(D, labels)
     valid = _warn_singletons(C, codes, classes)
     L = rel.shape[1]

@@ -1,4 +1,4 @@
-"""``template-descriptor index build|add|info`` and ``template-descriptor query``.
+"""``template-descriptor index build|add|info`` and ``template-descriptor query``: search a collection.
 
 Registered by :func:`template_descriptor.cli.build_parser`::
 
@@ -20,8 +20,9 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import TemplateDescriptorError
-from .params import PARAMS, TemplateDescriptor
+from ..errors import TemplateDescriptorError
+from ..params import PARAMS, add_arguments
+from ._common import cache_dir, cache_flags, report_failures
 
 __all__ = ["register"]
 
@@ -29,44 +30,33 @@ __all__ = ["register"]
 RENDER_HITS = 7
 
 
-def _cache(args):
-    from .storage import default_cache_dir
-
-    return None if args.no_cache else (args.cache or default_cache_dir() / "descriptors")
-
-
-def _report_failures(failures, n_ok: int, what: str) -> None:
-    for name, reason in failures:
-        print(f"error: {name}: {reason}", file=sys.stderr)
-    print(f"{what} {n_ok} models" + (f"; {len(failures)} models failed" if failures else ""), file=sys.stderr)
-
-
 def _cmd_build(args) -> int:
-    from .cli import collect_mesh_paths
-    from .index import ShapeIndex
+    from ..datasets import collect_mesh_paths
+    from ..estimator import TemplateDescriptor
+    from ..index import ShapeIndex
 
     out = Path(args.out)
     if (out / "index.json").exists() and not args.force:
         raise TemplateDescriptorError(f"{out} is an index already; add models with `index add {out} ...`, "
                                       "or give --force to replace it")
     ShapeIndex.check_target(out)
-    est = TemplateDescriptor.from_args(args)  # every value checked before any work
-    est.template_objects()
+    estimator = TemplateDescriptor.from_args(args)  # every value checked before any work
+    estimator.template_objects()
     paths = collect_mesh_paths(args.inputs)
     if not paths:
         raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
-    idx = ShapeIndex.build(paths, estimator=est, cache_dir=_cache(args), search=args.search)
+    idx = ShapeIndex.build(paths, estimator=estimator, cache_dir=cache_dir(args), search=args.search)
     if len(idx) == 0:
-        _report_failures(idx.failures, 0, "indexed")
+        report_failures(idx.failures, 0, "indexed")
         raise TemplateDescriptorError("no model could be described; nothing was written")
     idx.save(out)
-    _report_failures(idx.failures, len(idx), f"wrote {out}: indexed")
+    report_failures(idx.failures, len(idx), f"wrote {out}: indexed")
     return 1 if idx.failures else 0
 
 
 def _cmd_add(args) -> int:
-    from .cli import collect_mesh_paths
-    from .index import ShapeIndex
+    from ..datasets import collect_mesh_paths
+    from ..index import ShapeIndex
 
     idx = ShapeIndex.load(args.index)
     idx.check_templates()
@@ -74,16 +64,16 @@ def _cmd_add(args) -> int:
     if not paths:
         raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
     n0 = len(idx)
-    added = idx.add(paths, cache_dir=_cache(args), n_jobs=args.n_jobs, scheduler=args.scheduler,
+    added = idx.add(paths, cache_dir=cache_dir(args), n_jobs=args.n_jobs, scheduler=args.scheduler,
                     verbose=args.verbose)
     if added:
         idx.save(args.index)
-    _report_failures(idx.failures, len(added), f"{args.index}: {n0} + added")
+    report_failures(idx.failures, len(added), f"{args.index}: {n0} + added")
     return 1 if idx.failures else 0
 
 
 def _cmd_info(args) -> int:
-    from .index import ShapeIndex
+    from ..index import ShapeIndex
 
     idx = ShapeIndex.load(args.index, allow_other_version=True)
     info = idx.info()
@@ -106,12 +96,12 @@ def _query_identity(args, idx) -> dict | None:
              if p.applies is not None and getattr(args, p.name, None) is not None}
     if not given:
         return None
-    return TemplateDescriptor(**{**idx.estimator.get_params(), **given}).identity()
+    return idx.estimator.with_runtime().set_params(**given).identity()
 
 
 def _npz_queries(path: Path) -> tuple[list[str], object, dict]:
     """Rows of a ``describe`` output file and the parameters recorded in it (its ``params``: the identity)."""
-    from .storage import load_descriptors
+    from ..descriptor_file import load_descriptors
 
     try:
         z = load_descriptors(path)
@@ -124,7 +114,8 @@ def _npz_queries(path: Path) -> tuple[list[str], object, dict]:
 
 
 def _cmd_query(args) -> int:
-    from .index import IndexMismatchError, ShapeIndex, identity_differences
+    from ..index import ShapeIndex, check_identity
+    from ..io import load_mesh
 
     idx = ShapeIndex.load(args.index)
     idx.check_templates()
@@ -132,10 +123,7 @@ def _cmd_query(args) -> int:
         raise TemplateDescriptorError(f"--top must be at least 1, got {args.top}")
     given = _query_identity(args, idx)
     if given is not None:  # refuse before describing anything
-        diff = identity_differences(idx.identity, given)
-        if diff:
-            raise IndexMismatchError("the query parameters differ from the index's (" + "; ".join(diff)
-                                     + "); leave them out to use the index's")
+        check_identity(idx.identity, given, "the query's parameters", "leave them out to use the index's")
     labels: list[str] = []
     rows = []
     meshes = []
@@ -143,17 +131,12 @@ def _cmd_query(args) -> int:
         p = Path(q)
         if p.suffix.lower() == ".npz":
             names, D, ident = _npz_queries(p)
-            diff = identity_differences(idx.identity, ident)
-            if diff:
-                raise IndexMismatchError(f"{p} was described with other parameters than the index ("
-                                         + "; ".join(diff) + "); describe the meshes with the index's parameters "
-                                         "or query with the meshes themselves")
+            check_identity(idx.identity, ident, str(p), "describe the meshes with the index's parameters, "
+                           "or query with the meshes themselves")
             labels += names
             rows += list(D)
             meshes += [None] * len(names)
         else:
-            from .mesh import load_mesh
-
             M = load_mesh(p)  # unreadable → MeshFormatError (exit 2), before any output
             labels.append(str(q))
             rows.append(idx.describe(M))
@@ -175,8 +158,9 @@ def _cmd_query(args) -> int:
 
 def _render(out: str, labels, meshes, hits) -> None:
     """One row per query: the query, then its first hits, distances in the titles."""
-    from .mesh import load_mesh, sphere_mesh
-    from .render import render_meshes
+    from ..io import load_mesh
+    from ..mesh import sphere_mesh
+    from ..render import render_meshes
 
     if any(m is None for m in meshes):
         raise TemplateDescriptorError("--render needs mesh queries (a descriptor file has no surface to draw)")
@@ -212,11 +196,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     isub = ip.add_subparsers(dest="index_command", metavar="ACTION")
     ip.set_defaults(func=lambda args: (ip.print_help(sys.stderr), 2)[1])
 
-    def cache_flags(p):
-        p.add_argument("--cache", metavar="DIR",
-                       help="per-model cache folder, so an interrupted run resumes (default: as for describe)")
-        p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
-
     def search_flag(p, default, help):
         p.add_argument("--search", choices=("auto", "exact", "faiss"), default=default, help=help)
 
@@ -229,7 +208,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "directory (index.json + a data .npz; see template_descriptor.index).")
     p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
     p.add_argument("--out", "-o", required=True, metavar="INDEX", help="index directory to write")
-    TemplateDescriptor.add_arguments(p)
+    add_arguments(p)
     cache_flags(p)
     search_flag(p, "auto", "search method stored in the index (default auto: FAISS for large indexes when installed)")
     p.add_argument("--force", action="store_true", help="replace an existing index at --out")
@@ -238,7 +217,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = isub.add_parser("add", help="describe more meshes with the index's parameters and add them")
     p.add_argument("index", metavar="INDEX")
     p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
-    TemplateDescriptor.add_arguments(p, only=run_time)
+    add_arguments(p, only=run_time)
     cache_flags(p)
     p.set_defaults(func=_cmd_add)
 
@@ -260,5 +239,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="re-rank by diffusion on the collection's k-NN graph (distances become re-ranked values)")
     g = p.add_argument_group("descriptor parameters (optional: the index's are used; others are refused)")
     descriptor = [q.name for q in PARAMS if q.applies is not None and q.flags]
-    TemplateDescriptor.add_arguments(g, only=descriptor, defaults={name: None for name in descriptor})
+    add_arguments(g, only=descriptor, defaults={name: None for name in descriptor})
     p.set_defaults(func=_cmd_query)

@@ -1,9 +1,9 @@
-"""``template-descriptor template make|list|show`` and ``template-descriptor render``.
+"""``template-descriptor template make|basis|list|show`` and ``template-descriptor render``.
 
 Registered by :func:`template_descriptor.cli.build_parser`::
 
     template-descriptor template make MODEL --vertices 500 --name NAME [--out DIR] [--rotate AXIS:DEGREES]
-    template-descriptor template basis MESH... [-N 20]
+    template-descriptor template basis MESH... [--n-harmonics 20]
     template-descriptor template list [--eigenvalues K]
     template-descriptor template show NAME [--eigenfunctions 1-8] [--out eig.png]
     template-descriptor render MESH --template NAME [--mapping mean-value] [--out f.png]
@@ -16,8 +16,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .errors import TemplateDescriptorError
-from .params import TemplateDescriptor
+from ..errors import TemplateDescriptorError
+from ..params import add_arguments
 
 __all__ = ["register"]
 
@@ -30,7 +30,7 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
 
 def _need_out_or_display(args, what: str) -> bool:
     """True for an interactive window; raises when there is neither --out nor a display."""
-    from .render import has_display
+    from ..render import has_display
 
     if args.out:
         return False
@@ -43,15 +43,15 @@ def _need_out_or_display(args, what: str) -> bool:
 
 
 def _cmd_make(args) -> int:
-    from .basis import basis_path
-    from .template_make import make_template, save_template
+    from ..basis import basis_path
+    from ..template_make import make_template, save_template
 
     T, info = make_template(args.model, vertices=args.vertices, name=args.name, rotate=args.rotate,
                              seed=args.random_state, repair=args.repair)
-    off = save_template(args.out, T, info, n_harmonics=args.n_coefficients)
+    off = save_template(args.out, T, info, n_harmonics=args.n_harmonics)
     n_try = len(info["attempts"])
     print(f"wrote {off}, {off.with_suffix('.json').name} and {basis_path(off).name}: "
-          f"{T.n_vertices} vertices, {T.n_faces} faces, {args.n_coefficients} harmonics "
+          f"{T.n_vertices} vertices, {T.n_faces} faces, {args.n_harmonics} harmonics "
           f"from {info['source']} ({n_try} decimation{'s' if n_try != 1 else ''}"
           f"{', rotated ' + info['rotation'] if info['rotation'] else ''}); "
           f"load it with Template.load({str(off)!r})")
@@ -59,18 +59,18 @@ def _cmd_make(args) -> int:
 
 
 def _cmd_basis(args) -> int:
-    from .basis import load_basis
-    from .template_make import store_basis
+    from ..basis import load_basis
+    from ..template_make import store_basis
 
     for mesh in args.meshes:
-        path = store_basis(mesh, args.n_coefficients)
+        path = store_basis(mesh, args.n_harmonics)
         b = load_basis(path)
         print(f"wrote {path}: {b.n_harmonics} harmonics of {b.vertices.shape[0]} vertices, checksum {b.checksum}")
     return 0
 
 
 def _cmd_list(args) -> int:
-    from .template import Template
+    from ..template import Template
 
     k = int(args.eigenvalues or 0)
     if k < 0:
@@ -90,12 +90,12 @@ def _cmd_list(args) -> int:
 def _cmd_show(args) -> int:
     import numpy as np
 
-    from .mesh import edge_manifold_report
-    from .render import parse_indices, render_eigenfunctions
-    from .template import Template
+    from ..mesh import edge_manifold_report
+    from ..render import parse_indices, render_eigenfunctions
+    from ..template import Template
 
     idx = parse_indices(args.eigenfunctions) if args.eigenfunctions else []
-    n = max([args.n_coefficients, *idx])
+    n = max([args.n_harmonics, *idx])
     T = Template.load(args.name, n_harmonics=n)
     rep = edge_manifold_report(T.faces)
     defects = ", ".join(f"{v} {k}" for k, v in rep.items() if v) or "none"
@@ -107,7 +107,7 @@ def _cmd_show(args) -> int:
         f"mesh       {T.n_vertices} vertices, {T.faces.shape[0]} faces; closed-manifold defects: {defects}",
         f"rotation   {info.get('rotation') or 'none'}",
         f"min |v|    {float(np.linalg.norm(T.vertices, axis=1).min()):.4f}  (where f_T is smallest)",
-        "lambda     " + " ".join(f"{x:.4f}" for x in T.eigenvalues[: args.n_coefficients]),
+        "lambda     " + " ".join(f"{x:.4f}" for x in T.eigenvalues[: args.n_harmonics]),
         f"basis      {'stored' if T.basis.stored else 'computed on this machine'}, checksum {T.basis.checksum}",
     ]
     print("\n".join(lines))
@@ -124,16 +124,17 @@ def _cmd_show(args) -> int:
 
 
 def _cmd_render(args) -> int:
-    from .render import render_mapping
+    from ..estimator import TemplateDescriptor
+    from ..render import render_mapping
 
-    est = TemplateDescriptor.from_args(args)
-    if len(est.templates) != 1:
-        names = ", ".join(map(str, est.templates))
-        raise TemplateDescriptorError(f"render draws one template; got {len(est.templates)} ({names})")
+    estimator = TemplateDescriptor.from_args(args)
+    if len(estimator.templates) != 1:
+        names = ", ".join(map(str, estimator.templates))
+        raise TemplateDescriptorError(f"render draws one template; got {len(estimator.templates)} ({names})")
     interactive = _need_out_or_display(args, "view")
-    opts = {k: getattr(est, k) for k in ("alpha", "samples", "random_state", "tolerance")}
-    res = render_mapping(args.mesh, est.template_objects()[0], est.mapping, out=args.out, interactive=interactive,
-                         **opts)
+    opts = {k: getattr(estimator, k) for k in ("alpha", "samples", "random_state", "tolerance")}
+    res = render_mapping(args.mesh, estimator.template_objects()[0], estimator.mapping, out=args.out,
+                         interactive=interactive, **opts)
     if interactive:
         res.show()
     else:
@@ -146,7 +147,7 @@ def _cmd_render(args) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``template`` and ``render`` subcommands to the main parser."""
-    from .template_make import DEFAULT_VERTICES
+    from ..template_make import DEFAULT_VERTICES
 
     tp = subparsers.add_parser("template", help="make, list and inspect templates")
     tsub = tp.add_subparsers(dest="template_command", metavar="ACTION")
@@ -164,7 +165,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rotate", metavar="AXIS:DEGREES",
                    help="rotation after normalization, e.g. x:90 or x:90,z:-30 (default: none)")
     # seeds the perturbed retries; source repair; harmonics stored
-    TemplateDescriptor.add_arguments(p, only=("random_state", "repair", "n_coefficients"))
+    add_arguments(p, only=("random_state", "repair", "n_harmonics"))
     p.set_defaults(func=_cmd_make)
 
     p = tsub.add_parser("basis", help="compute template meshes' harmonics here and store them beside each",
@@ -173,7 +174,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "Every machine that loads the template then expands in the same basis, so descriptors "
                         "made on different machines stay comparable.")
     p.add_argument("meshes", nargs="+", metavar="MESH", help="template mesh files")
-    TemplateDescriptor.add_arguments(p, only=("n_coefficients",))
+    add_arguments(p, only=("n_harmonics",))
     p.set_defaults(func=_cmd_basis)
 
     p = tsub.add_parser("list", help="the bundled templates: name, source, vertex count")
@@ -186,11 +187,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--eigenfunctions", "-e", metavar="RANGE",
                    help="draw these eigenfunctions (1-based), e.g. 1-8 or 2,5,9")
     p.add_argument("--out", "-o", help="PNG file (default: an interactive window, where there is a display)")
-    TemplateDescriptor.add_arguments(p, only=("n_coefficients",))
+    add_arguments(p, only=("n_harmonics",))
     p.set_defaults(func=_cmd_show)
 
     p = subparsers.add_parser("render", help="picture of a model's f, and f_hat and g = f_hat / f_T on a template")
     p.add_argument("mesh", metavar="MESH", help="model mesh file (it is normalized first)")
-    TemplateDescriptor.add_arguments(p, only=("templates", "mapping", "alpha", "samples", "random_state", "tolerance"))
+    add_arguments(p, only=("templates", "mapping", "alpha", "samples", "random_state", "tolerance"))
     p.add_argument("--out", "-o", help="PNG file (default: an interactive window, where there is a display)")
     p.set_defaults(func=_cmd_render)

@@ -1,0 +1,37 @@
+"""What several commands share: the cache flags, failure lines, the order of a batch's report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["cache_flags", "cache_dir", "failure_line", "report_failures"]
+
+
+def cache_flags(p: argparse.ArgumentParser) -> None:
+    """``--cache DIR`` and ``--no-cache``."""
+    p.add_argument("--cache", metavar="DIR",
+                   help="per-model cache folder, so an interrupted run resumes and reruns skip finished models "
+                        "(default: $TEMPLATE_DESCRIPTOR_CACHE or ~/.cache/template-descriptor/descriptors)")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
+
+
+def cache_dir(args: argparse.Namespace) -> Path | None:
+    """The cache folder the flags of :func:`cache_flags` ask for (None: no cache)."""
+    from ..storage import default_cache_dir
+
+    return None if args.no_cache else Path(args.cache) if args.cache else default_cache_dir() / "descriptors"
+
+
+def failure_line(name: str, reason: str) -> str:
+    """``error: NAME: REASON``, the name left out where the reason already starts with the model's file."""
+    head = reason.split(": ", 1)[0]
+    return f"error: {reason}" if head == name or Path(head).stem == name else f"error: {name}: {reason}"
+
+
+def report_failures(failures, n_ok: int, what: str) -> None:
+    """One ``error:`` line per failed model, then one summary line, on stderr."""
+    for name, reason in failures:
+        print(failure_line(name, reason), file=sys.stderr)
+    print(f"{what} {n_ok} models" + (f"; {len(failures)} models failed" if failures else ""), file=sys.stderr)

@@ -1,0 +1,94 @@
+"""One model through the method: load → repair → normalize → descriptor blocks.
+
+This is the only place a single model is described.  The estimator
+(:meth:`TemplateDescriptor.describe_one <template_descriptor.estimator.TemplateDescriptor.describe_one>`),
+the batches and their worker processes (:mod:`template_descriptor.batch`) and the Dask tasks
+(:mod:`template_descriptor.cluster`) all call :func:`describe_model`.
+
+Input repair sits before normalization, at the mesh boundary: each block says whether it needs a
+closed surface (``needs_closed``: the mean-value mapping does), and the model is checked for that
+after repair.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+from .descriptor import describe_blocks
+from .errors import ArgumentTypeError
+from .io import load_mesh
+from .mesh import Mesh, normalize, warn_if_several_pieces
+from .repair import RepairReport, repair_for
+
+log = logging.getLogger(__name__)
+
+__all__ = ["needs_closed", "describe_model", "suspicious", "check_blocks"]
+
+
+def needs_closed(blocks: Sequence) -> bool:
+    """Whether any of the blocks needs a closed, edge-manifold surface."""
+    return any(b.needs_closed for b in blocks)
+
+
+def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str = "basic", *,
+                   normalized: bool = False) -> tuple[list[np.ndarray], RepairReport]:
+    """The blocks of one model, and what repair did to it.
+
+    Parameters
+    ----------
+    item : Mesh or path
+        The model S, or its file (read with :func:`~template_descriptor.io.load_mesh`).
+    blocks : sequence
+        Descriptor blocks (:func:`~template_descriptor.descriptor.family_blocks`).
+    repair : {"none", "basic", "full"}, default "basic"
+        :func:`~template_descriptor.repair.repair_for`; a mesh that needs none is used as it is.
+    normalized : bool, default False
+        S is already normalized: skip normalization.
+
+    Returns
+    -------
+    blocks : list of (width_j,) float64 arrays
+    report : RepairReport
+
+    Raises
+    ------
+    TemplateDescriptorError
+        If the model cannot be read, repaired or described (the message names it).
+    """
+    if isinstance(item, Mesh):
+        M, label = item, item.name or "mesh"
+    elif isinstance(item, (str, os.PathLike)):
+        M, label = load_mesh(item), str(item)
+    else:
+        raise ArgumentTypeError(f"need a Mesh or a mesh file, got {type(item).__name__}; "
+                                "use load_mesh(path) or Mesh(V, F)")
+    M, report = repair_for(M, repair, needs_closed=needs_closed(blocks), label=label)
+    warn_if_several_pieces(M)
+    return describe_blocks(M if normalized else normalize(M), blocks), report
+
+
+def suspicious(block: np.ndarray) -> str | None:
+    """Why a descriptor block looks wrong (all zero, constant, not finite), or None."""
+    if not np.all(np.isfinite(block)):
+        return "has non-finite values"
+    if not np.any(block):
+        return "is all zero"
+    if block.size > 1 and np.ptp(block) == 0:
+        return "is constant"
+    return None
+
+
+def check_blocks(name: str, blocks: Sequence, values: Sequence[np.ndarray]) -> list[str]:
+    """Warn (and return the warnings) for each block of one model that looks wrong (see :func:`suspicious`)."""
+    out = []
+    for b, block in zip(blocks, values):
+        why = suspicious(block)
+        if why:
+            what = getattr(getattr(b, "template", None), "name", None) or b.family
+            out.append(f"its {what} descriptor {why} (a flat or degenerate model?)")
+            log.warning("%s: %s", name, out[-1])
+    return out
