@@ -9,6 +9,7 @@ not depend on the number of workers: every kernel sums in a fixed order.
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import os
 from collections.abc import Sequence
@@ -25,7 +26,7 @@ from .storage import DescriptorCache
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BatchResult", "describe_blocks_batch", "model_names", "progress_bar"]
+__all__ = ["BatchResult", "describe_blocks_batch", "model_names", "progress_bar", "repair_steps", "repair_summary"]
 
 
 @dataclass
@@ -51,8 +52,8 @@ class BatchResult:
     root : str
         The inputs' common folder, to which ``paths`` are relative.
     repairs : list of str
-        For each row, what repair changed (:meth:`RepairReport.to_json
-        <template_descriptor.repair.RepairReport.to_json>`); ``""`` for a row served from the cache.
+        For each row, what repair did (:meth:`RepairReport.to_json
+        <template_descriptor.repair.RepairReport.to_json>`; a row from the cache has its stored record).
     """
 
     descriptors: np.ndarray
@@ -65,6 +66,10 @@ class BatchResult:
     root: str = ""
     repairs: list[str] = field(default_factory=list)
 
+    def repair_summary(self) -> str:
+        """One line counting the models per repair step (:func:`repair_summary`)."""
+        return repair_summary(self.repairs)
+
     def family(self, name: str) -> np.ndarray:
         """The (n_ok, d_family) descriptors of one family."""
         try:
@@ -72,6 +77,28 @@ class BatchResult:
         except KeyError:
             raise UnknownKeyError(f"no family {name!r} in this batch; it has "
                                   f"{', '.join(self.family_columns)}") from None
+
+
+_STEP_WORDS = {"none": "as they were", "basic": "cleaned (basic)", "meshfix": "closed by MeshFix",
+               "remesh": "remeshed watertight", "unrecorded": "without a record"}
+
+
+def repair_steps(records: Sequence[str]) -> dict[str, int]:
+    """How many of the repair records (JSON) took each step: ``{"none": …, "basic": …, "meshfix": …, …}``."""
+    from .repair import RepairReport
+
+    out: dict[str, int] = {}
+    for r in records:
+        step = RepairReport.from_dict(json.loads(r)).step if r else "unrecorded"
+        out[step] = out.get(step, 0) + 1
+    return out
+
+
+def repair_summary(records: Sequence[str]) -> str:
+    """``repair: 143 as they were, 35 remeshed watertight, …``: the models per repair step, in one line."""
+    steps = repair_steps(records)
+    order = [k for k in _STEP_WORDS if k in steps] + sorted(k for k in steps if k not in _STEP_WORDS)
+    return "repair: " + ", ".join(f"{steps[k]} {_STEP_WORDS.get(k, k)}" for k in order)
 
 
 def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], list[str], str]:
@@ -109,7 +136,7 @@ def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], l
     return names, paths, str(root) if files else ""
 
 
-def _compute_blocks(item, blocks, repair: str = "basic") -> tuple[bool, list[np.ndarray] | str, str]:
+def _compute_blocks(item, blocks, repair: str = "auto") -> tuple[bool, list[np.ndarray] | str, str]:
     """:func:`~template_descriptor.pipeline.describe_model` for a batch: never raises.
 
     Returns ``(True, blocks, repair report as JSON)`` or ``(False, reason, "")``.  Every exception is
@@ -209,6 +236,36 @@ def _compute_in_worker(item, which: list[int], repair: str):
     return _compute_blocks(item, [_WORKER_BLOCKS[j] for j in which], repair)
 
 
+def _run_in_workers(order, items, todo, blocks, repair, workers, store, bar, names) -> None:
+    """The models ``order`` in ``workers`` loky processes (joblib's), one model each at a time.
+
+    loky starts its workers without re-running the caller's script, so a script without an
+    ``if __name__ == "__main__":`` guard works; a worker that dies (killed, a crash in native code) ends
+    the batch with an error naming the model, never a wait for ever.  The blocks (templates and
+    their bases) go to each worker once, not with every model.
+    """
+    from concurrent.futures import as_completed
+
+    from joblib.externals.loky import ProcessPoolExecutor
+    from joblib.externals.loky.process_executor import BrokenProcessPool, TerminatedWorkerError
+
+    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,
+                             initargs=(os.getpid(), prepare_blocks(blocks))) as pool:
+        futures = {pool.submit(_compute_in_worker, items[i], todo[i], repair): i for i in order}
+        try:
+            for fut in as_completed(futures):
+                store(futures[fut], fut.result())
+                bar.update()
+        except (BrokenProcessPool, TerminatedWorkerError) as exc:
+            busy = [names[futures[f]] for f in futures if not f.done() or f.exception() is not None][:3]
+            for f in futures:
+                f.cancel()
+            raise TemplateDescriptorError(
+                f"a worker process died while describing {', '.join(busy) or 'a model'} ({type(exc).__name__}: "
+                f"{str(exc).splitlines()[0] if str(exc) else 'no message'}); the models finished before are "
+                "kept in the cache; rerun with one worker (--workers 1) to see that model's own error") from None
+
+
 def describe_blocks_batch(
     items: Sequence[Mesh | str | os.PathLike],
     blocks: Sequence,
@@ -220,7 +277,7 @@ def describe_blocks_batch(
     workers: int = 1,
     families: Sequence[str] | None = None,
     scheduler: str | None = None,
-    repair: str = "basic",
+    repair: str = "auto",
 ) -> BatchResult:
     """Blocks (:func:`~template_descriptor.descriptor.describe_blocks`) of many models.
 
@@ -249,7 +306,7 @@ def describe_blocks_batch(
     scheduler : str, optional
         ``local:N`` or a Dask scheduler address: one task per model on a Dask cluster instead of
         ``workers`` (:mod:`template_descriptor.cluster`); results are bit-identical.
-    repair : {"none", "basic", "full"}, default "basic"
+    repair : {"none", "basic", "auto", "full"}, default "auto"
         Mesh repair before normalization (:func:`~template_descriptor.pipeline.describe_model`).
 
     Returns
@@ -263,6 +320,7 @@ def describe_blocks_batch(
     items = list(items)
     cache = DescriptorCache(cache_dir) if cache_dir is not None else None
     n, nb = len(items), len(blocks)
+    cached_reports: dict[int, str] = {}
     out: list[list[np.ndarray | None]] = [[None] * nb for _ in range(n)]
     keys: list[list[str | None]] = [[None] * nb for _ in range(n)]
     if cache is not None:
@@ -271,12 +329,15 @@ def describe_blocks_batch(
                 continue
             for j, b in enumerate(blocks):
                 keys[i][j] = cache.key(Path(item), b.tag, {**b.params(), "repair": repair})
-                out[i][j] = cache.get(keys[i][j], Path(item), b.width)
+                hit = cache.get(keys[i][j], Path(item), b.width)
+                if hit is not None:
+                    out[i][j] = hit[0]
+                    cached_reports.setdefault(i, hit[1])
     todo = {i: [j for j in range(nb) if out[i][j] is None] for i in range(n)}
     todo = {i: js for i, js in todo.items() if js}
     n_cached = n - len(todo)
     errors: dict[int, str] = {}
-    reports: dict[int, str] = {}
+    reports: dict[int, str] = {i: r for i, r in cached_reports.items() if i not in todo}
 
     names, rel_paths, root = model_names(items)
 
@@ -292,7 +353,7 @@ def describe_blocks_batch(
         for j, block in zip(todo[i], value):
             out[i][j] = block
             if keys[i][j] is not None:
-                cache.put(keys[i][j], block, Path(items[i]))
+                cache.put(keys[i][j], block, Path(items[i]), reports[i])
 
     bar = progress_bar(n, initial=n_cached, desc=desc, progress=progress)
     order = sorted(todo)
@@ -311,16 +372,7 @@ def describe_blocks_batch(
             store(i, _compute_blocks(items[i], [blocks[j] for j in todo[i]], repair))
             bar.update()
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        # the blocks (templates and their bases) go to each worker once, not with every model
-        with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init, initargs=(os.getpid(), prepare_blocks(blocks))) as pool:
-            futures = [pool.submit(_compute_in_worker, items[i], todo[i], repair) for i in order]
-            for i, fut in zip(order, futures):
-                store(i, fut.result())
-                bar.update()
+        _run_in_workers(order, items, todo, blocks, repair, int(workers), store, bar, names)
     bar.close()
 
     rows, ok_names, ok_paths, failures, warnings, ok_repairs = [], [], [], [], [], []

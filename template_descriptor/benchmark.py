@@ -24,29 +24,28 @@ import os
 import platform
 import resource
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .batch import describe_blocks_batch
+from .batch import describe_blocks_batch, repair_steps
 from .datasets import Dataset
 from .descriptor import PeerBlock, TemplateBlock
 from .errors import ParameterError
 from .estimator import TemplateDescriptor
-from .params import param
+from .params import HYBRID_FAMILIES, HYBRID_TEMPLATES, param
 from .retrieval import (
     METRICS,
-    RERANK_ALPHA,
-    RERANK_K,
     STAT_NAMES,
     distance_matrix,
     fuse,
-    fusion_weights,
     precision_recall,
     rerank,
     retrieval_stats,
 )
+from .search import QueryConfig, Retriever
 from .template import Template
 
 log = logging.getLogger(__name__)
@@ -80,15 +79,15 @@ PAPER_TABLE2 = {
 }
 
 #: The bundled templates of Table 2, in the paper's order.
-TABLE2_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
+TABLE2_TEMPLATES = HYBRID_TEMPLATES
 
 
 #: Sensitivity grid of the re-ranking parameters.
 GRID_K = (5, 10, 15, 20)
 GRID_ALPHA = (0.7, 0.8, 0.9, 0.95, 0.99)
 
-#: The families fused into the hybrid of Table 3.
-HYBRID = ("template", "shape-dna", "d2")
+#: The families fused into the hybrid of Table 3 (the index defaults).
+HYBRID = HYBRID_FAMILIES
 
 
 def _stat_row(D: np.ndarray, labels) -> dict:
@@ -178,41 +177,63 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
             "default": (GRID_K[best[0]], GRID_ALPHA[best[1]])}
 
 
-def table3(descriptors: dict, labels, *, k: int = RERANK_K, alpha: float = RERANK_ALPHA, seed: int = 0) -> dict:
-    """Table 3: each family, the adaptive hybrid, and their re-ranked forms.
+def _loo(descriptors: dict, families: Sequence[str], reranked: bool, config: QueryConfig
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Leave-one-out through the index's query path (the :class:`~template_descriptor.search.Retriever` a
+    :class:`~template_descriptor.index.ShapeIndex` answers with): each model queried with its own descriptor,
+    itself dropped from its hits.  Returns (rank matrix, the queries' family weights)."""
+    r = Retriever({f: descriptors[f] for f in families}, config)
+    _, _, W = r.fused.search(r.fused.X, 1)
+    return r.leave_one_out(rerank=reranked), W
+
+
+def table3(descriptors: dict, labels, *, config: QueryConfig | None = None, seed: int = 0) -> dict:
+    """Table 3: each family, the adaptive hybrid, and their re-ranked forms, as ``query`` returns them.
+
+    Every row is leave-one-out through :meth:`ShapeIndex.query <template_descriptor.index.ShapeIndex.query>`'s
+    path (:meth:`~template_descriptor.index.ShapeIndex.leave_one_out`): the table is what a user of the index
+    gets.  The sensitivity grid and the cross-validation of (k, α) re-rank dense matrices of the
+    collection's halves (:func:`rerank_grid`, :func:`cross_validate_rerank`).
 
     Parameters
     ----------
     descriptors : dict
         ``{"template": (n, 120), "shape-dna": (n, 20), "d2": (n, 64)}``: the 6-template combined
-        descriptor and the peers, compared by :data:`~template_descriptor.retrieval.METRICS`.
+        descriptor and the peers.
     labels : sequence of n class labels
-    k, alpha : re-ranking parameters (the library defaults).
+    config : QueryConfig, optional
+        The query path's settings (default: the index defaults).
     seed : seed of the class split of :func:`cross_validate_rerank`.
 
     Returns
     -------
     dict
-        ``rows`` (name -> statistics), ``distances`` (name -> (n, n), not written to JSON),
+        ``rows`` (name -> statistics), ``distances`` (name -> (n, n) rank matrix, not written to JSON),
         ``grid`` (FT over GRID_K × GRID_ALPHA), ``cv`` (:func:`cross_validate_rerank`),
         ``weights`` (class -> mean adaptive weight per hybrid family), ``k``, ``alpha``.
     """
-    D = {f: distance_matrix(X, metric=METRICS.get(f, "euclidean")) for f, X in descriptors.items()}
-    H = fuse({f: D[f] for f in HYBRID})
-    dists = {"combined": D["template"], "shape-dna": D["shape-dna"], "d2": D["d2"], "hybrid": H,
-             "combined+rerank": rerank(D["template"], k=k, alpha=alpha),
-             "shape-dna+rerank": rerank(D["shape-dna"], k=k, alpha=alpha),
-             "hybrid+rerank": rerank(H, k=k, alpha=alpha),
-             # two families only (an earlier hybrid; shown for comparison)
-             "template+shape-dna+rerank": rerank(fuse({f: D[f] for f in ("template", "shape-dna")}), k=k,
-                                                 alpha=alpha)}
+    config = config or QueryConfig()
+    rows_cfg = {"combined": (("template",), False), "shape-dna": (("shape-dna",), False), "d2": (("d2",), False),
+                "hybrid": (HYBRID, False), "combined+rerank": (("template",), True),
+                "shape-dna+rerank": (("shape-dna",), True), "hybrid+rerank": (HYBRID, True),
+                # two families only (an earlier hybrid; shown for comparison)
+                "template+shape-dna+rerank": (("template", "shape-dna"), True)}
+    dists, W = {}, None
+    for name, (fams, rr) in rows_cfg.items():
+        dists[name], w = _loo(descriptors, fams, rr, config)
+        if fams == HYBRID:
+            W = w
     rows = {name: _stat_row(M, labels) for name, M in dists.items()}
-    W = fusion_weights({f: D[f] for f in HYBRID})
+    per_class = {name: {c: {s: float(v[s]) for s in ("NN", "FT")} for c, v in
+                        retrieval_stats(dists[name], labels, per_class=True)["per_class"].items()}
+                 for name in ("combined", "shape-dna", "d2", "hybrid+rerank")}
     lab = np.asarray(labels)
     weights = {c: {f: float(W[lab == c, i].mean()) for i, f in enumerate(HYBRID)} for c in dict.fromkeys(lab.tolist())}
+    D = {f: distance_matrix(X, metric=METRICS.get(f, "euclidean")) for f, X in descriptors.items()}
     grid = rerank_grid(D, labels)
     return {"rows": rows, "distances": dists, "grid": {st: grid[st].tolist() for st in ("NN", "FT")},
-            "cv": cross_validate_rerank(D, labels, seed=seed), "weights": weights, "k": k, "alpha": alpha}
+            "cv": cross_validate_rerank(D, labels, seed=seed), "weights": weights, "per_class": per_class,
+            "k": config.rerank_k, "alpha": config.rerank_alpha}
 
 
 def _family_seconds(paths, estimator: TemplateDescriptor, n: int = 10) -> dict:
@@ -279,7 +300,8 @@ def run_benchmark(
     out.mkdir(parents=True, exist_ok=True)
     estimator = estimator or TemplateDescriptor()
     tolerance, seed = estimator.tolerance, estimator.random_state
-    batch = dict(cache_dir=cache_dir, progress=estimator.verbose, on_error="raise", workers=estimator.n_jobs)
+    batch = dict(cache_dir=cache_dir, progress=estimator.verbose, on_error="raise", workers=estimator.n_jobs,
+                 repair=estimator.repair)
     templates = {name: Template.load(name, n_harmonics=estimator.n_harmonics) for name in TABLE2_TEMPLATES}
     sphere = templates["sphere"]
 
@@ -345,6 +367,8 @@ def run_benchmark(
         "N": sphere.n_harmonics,
         "version": __version__,
         "cached_rows": res.cached,
+        "repair_steps": repair_steps(res.repairs),
+        "paper_data": _is_paper_data(ds, labels),
         "timings": {k: round(v, 2) for k, v in timings.items()},
         "peak_rss_mib": round(_peak_rss_mib(), 1),
         "cpu_count": os.cpu_count(),
@@ -391,6 +415,12 @@ def _rounded(obj):
 
 
 # ------------------------------------------------------------------ reports
+
+
+def _is_paper_data(ds, labels) -> bool:
+    """Whether the benchmark runs on the paper's set (400 models, the Watertight classes), so its numbers apply."""
+    names = set(labels)
+    return len(labels) == 400 and {"Human", "Cup", "Octopus", "Bearing", "Fourleg"} <= names
 
 
 def _table(rows: dict, paper: dict, title: str, label: str) -> list[str]:
@@ -467,8 +497,11 @@ def _tables_md(result: dict) -> str:
         f"Mean-value: {_mean_value_mode(m['tolerance'])}.",
         "",
     ]
-    lines += _table(result["table1"], PAPER_TABLE1, "Table 1: mapping methods on the sphere", "mapping")
-    lines += _table(result["table2"], PAPER_TABLE2, "Table 2: templates, mean-value", "template")
+    on_paper = m.get("paper_data", True)
+    lines += _table(result["table1"], PAPER_TABLE1 if on_paper else {}, "Table 1: mapping methods on the sphere",
+                    "mapping")
+    lines += _table(result["table2"], PAPER_TABLE2 if on_paper else {}, "Table 2: templates, mean-value",
+                    "template")
     if result["peers"]:
         lines += _table(result["peers"], {}, "Peers on the same models and statistics", "descriptor")
         lines += ["Shape-DNA: the first 20 non-zero Laplace–Beltrami eigenvalues λ_i of the model (cotangent/Voronoi), "
@@ -486,7 +519,21 @@ def _tables_md(result: dict) -> str:
     for k, r in loo.items():
         lines.append(f"| {k} | " + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + " |")
     lines.append("")
-    lines += _claims(result)
+    if result.get("table3", {}).get("per_class"):
+        pc = result["table3"]["per_class"]
+        cols = list(pc)
+        lines += ["### Per class (FT)", "", "| class | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+        for c in next(iter(pc.values())):
+            lines.append(f"| {c} | " + " | ".join(f"{pc[k][c]['FT']:.1f}" for k in cols) + " |")
+        lines.append("")
+    if m.get("repair_steps"):
+        lines += ["### Repair", "", "`repair=\"auto\"` (the default), per model: "
+                  + ", ".join(f"{v} {k}" for k, v in sorted(m["repair_steps"].items()))
+                  + " (none: used as it was; basic: welded or cleaned; meshfix: closed by MeshFix for the "
+                  "mean-value mapping; remesh: a watertight remesh for the mean-value mapping, the other families "
+                  "on the mesh as it was).", ""]
+    if on_paper:
+        lines += _claims(result)
     t = m["timings"]
     what = "tables 1–3, peers included" if "table3" in result else "tables 1–2"
     lines += ["## Run", "",

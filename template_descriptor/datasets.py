@@ -359,8 +359,8 @@ class Dataset:
         ----------
         folder : str or path-like
             A folder holding mesh files (suffixes :data:`~template_descriptor.io.MESH_SUFFIXES`),
-            or, Watertight-style, a folder whose ``off/`` subfolder holds them
-            (used when the folder itself holds none).
+            or, Watertight-style, a folder whose ``off/`` (or ``obj/``, ``meshes/``) subfolder holds
+            them (used when the folder itself holds none).
         cla : path, bool or None, default None
             The class file.  None: use the single ``*.cla`` file in ``folder``
             if there is exactly one (none: no labels; several: an error).
@@ -383,11 +383,13 @@ class Dataset:
         if not root.is_dir():
             raise MeshFormatError(f"{root}: no such folder of meshes")
         files = _mesh_files(root)
-        if not files and (root / "off").is_dir():
-            files = _mesh_files(root / "off")
+        for sub in ("off", "obj", "meshes"):
+            if not files and (root / sub).is_dir():
+                files = _mesh_files(root / sub)
         if not files:
             raise MeshFormatError(
-                f"{root}: holds no mesh files ({', '.join(MESH_SUFFIXES)}), neither directly nor under off/"
+                f"{root}: holds no mesh files ({', '.join(MESH_SUFFIXES)}), neither directly nor under off/, obj/ "
+                "or meshes/"
             )
         files.sort(key=lambda p: natural_key(p.stem))
         names = [p.stem for p in files]

@@ -213,11 +213,15 @@ class TemplateDescriptor:
     add_arguments = staticmethod(add_arguments)
 
     @classmethod
-    def from_args(cls, args: argparse.Namespace, **overrides: Any) -> TemplateDescriptor:
+    def from_args(cls, args: argparse.Namespace, *, defaults: dict[str, Any] | None = None,
+                  **overrides: Any) -> TemplateDescriptor:
         """The object from parsed flags (those :func:`~template_descriptor.params.add_arguments` added).
 
+        ``defaults`` stand for parameters not given (a command's own defaults, e.g.
+        :data:`~template_descriptor.params.INDEX_DEFAULTS`), ``overrides`` replace given ones.
         Invalid values raise :class:`~template_descriptor.errors.ParameterError`."""
-        kw = {p.name: getattr(args, p.name) for p in PARAMS if getattr(args, p.name, None) is not None}
+        kw = dict(defaults or {})
+        kw.update({p.name: getattr(args, p.name) for p in PARAMS if getattr(args, p.name, None) is not None})
         kw.update(overrides)
         return cls(**kw)
 

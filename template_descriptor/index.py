@@ -40,7 +40,6 @@ permissions of the user's umask.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -52,23 +51,21 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__, retrieval
+from . import __version__
 from .batch import model_names
 from .errors import IndexFormatError, IndexMismatchError, ShapeIndexError, TemplateDescriptorError
 from .estimator import TemplateDescriptor
 from .mesh import Mesh
-from .search import FAISS_PARAMS, ExactSearch, FaissSearch, as_queries, resolve_search
-from .storage import atomic_savez, atomic_write, atomic_write_text, file_sha256
+from .params import HYBRID_FAMILIES, HYBRID_TEMPLATES
+from .search import FAISS_PARAMS, FaissSearch, FusionState, QueryConfig, Retriever, as_queries, resolve_search
+from .storage import atomic_write, atomic_write_text, file_sha256
 
 log = logging.getLogger(__name__)
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "Hit", "ShapeIndex", "check_identity"]
 
 FORMAT = "template-descriptor-index"
-FORMAT_VERSION = 1
-
-#: Re-ranking an index of several descriptor families fuses dense (n, n) matrices: up to this many models.
-RERANK_FUSED_MAX = 5_000
+FORMAT_VERSION = 2
 
 # --------------------------------------------------------------- parameters
 
@@ -115,15 +112,39 @@ def check_identity(mine: dict, theirs: dict, what: str = "the query", advice: st
 
 @dataclass(frozen=True)
 class Hit:
-    """One result of :meth:`ShapeIndex.query`: a model of the index and its distance ‖FV(Q) − FV(S)‖₂."""
+    """One result of :meth:`ShapeIndex.query`: a model of the index, its fused distance and its re-ranking score.
+
+    Attributes
+    ----------
+    name, path : str
+    distance : float
+        The fused distance D(Q, S) = Σ_f w_f(Q) d_f(Q, S) / s_f (:class:`~template_descriptor.search.FusedSearch`);
+        with one family, that family's own distance (Euclidean for the template descriptor, the paper's §3).
+        0 for a model whose descriptor equals the query's.
+    index : int
+        The model's row in the index.
+    score : float or None
+        With re-ranking, the model's diffusion score relative to the highest (1 for the highest, 0 for a
+        model the diffusion did not reach); None without re-ranking.
+    repair : str
+        What repair did to the model when it was indexed (JSON of a
+        :class:`~template_descriptor.repair.RepairReport`; "" where not recorded).
+    """
 
     name: str
     path: str
     distance: float
     index: int
+    score: float | None = None
+    repair: str = ""
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "path": self.path, "distance": self.distance}
+        out = {"name": self.name, "path": self.path, "distance": self.distance}
+        if self.score is not None:
+            out["rerank_score"] = self.score
+        if self.repair:
+            out["repair"] = json.loads(self.repair)
+        return out
 
 
 def _now() -> str:
@@ -134,12 +155,15 @@ class ShapeIndex:
     """Descriptors of a collection of models, their names and paths, and the parameters that made them.
 
     Build one with :meth:`build` (or :meth:`load` a saved one), grow it with
-    :meth:`add`, search it with :meth:`query`, write it with :meth:`save`.
+    :meth:`add`, search it with :meth:`query`, write it with :meth:`save`.  A query is answered by the
+    collection's query path (:class:`~template_descriptor.search.Retriever`): the families' own searches,
+    fused with query-adaptive weights, then re-ranked by diffusion on the collection's fused k-NN graph,
+    as ``config`` says.
 
     Parameters
     ----------
     descriptors : (n, d) array_like of float
-        FV(S) of each model, one per row.
+        FV(S) of each model, one per row (every family, concatenated).
     names, paths : sequences of str
         Each model's name (file stem) and source path ("" for in-memory meshes).
     estimator : TemplateDescriptor
@@ -147,19 +171,25 @@ class ShapeIndex:
     sha256 : sequence of str, optional
         Checksums of the source files ("" for in-memory meshes).
     search : {"auto", "exact", "faiss"}, default "auto"
-        ``"auto"``: FAISS from :data:`FAISS_MIN_SIZE` models on when installed, else exact.
+        Each family's search; ``"auto"``: FAISS from :data:`~template_descriptor.search.FAISS_MIN_SIZE`
+        models on when installed, else exact.
+    config : QueryConfig, optional
+        How the index is queried (default: fused, re-ranked).
+    repairs : sequence of str, optional
+        Each model's repair record (JSON), as ``describe`` wrote it.
 
     Examples
     --------
     >>> from template_descriptor.index import ShapeIndex
-    >>> idx = ShapeIndex.build(paths, templates=["sphere"])      # doctest: +SKIP
+    >>> idx = ShapeIndex.build(paths)                             # doctest: +SKIP
     >>> idx.save("shapes.index")                                  # doctest: +SKIP
     >>> [h.name for h in ShapeIndex.load("shapes.index").query("chair.off", k=3)]  # doctest: +SKIP
     """
 
     def __init__(self, descriptors, names: Sequence[str], paths: Sequence[str], estimator: TemplateDescriptor, *,
                  sha256: Sequence[str] | None = None, search: str = "auto", identity: dict | None = None,
-                 created: str | None = None) -> None:
+                 created: str | None = None, config: QueryConfig | None = None,
+                 repairs: Sequence[str] | None = None) -> None:
         D = np.asarray(descriptors, dtype=np.float64)
         self.estimator = estimator
         self.identity = identity if identity is not None else estimator.identity()
@@ -172,16 +202,18 @@ class ShapeIndex:
         self.names = [str(s) for s in names]
         self.paths = [str(s) for s in paths]
         self.sha256 = [str(s) for s in sha256] if sha256 is not None else [""] * len(self.names)
-        if not (len(self.names) == len(self.paths) == len(self.sha256) == D.shape[0]):
-            raise ShapeIndexError("descriptors, names, paths and checksums must have one entry per model")
+        self.repairs = [str(s) for s in repairs] if repairs is not None else [""] * len(self.names)
+        if not (len(self.names) == len(self.paths) == len(self.sha256) == len(self.repairs) == D.shape[0]):
+            raise ShapeIndexError("descriptors, names, paths, checksums and repairs must have one entry per model")
         resolve_search(search, 0)
         self.search = search
+        self.config = config or QueryConfig()
         self.created = created or _now()
         self.failures: list[tuple[str, str]] = []
-        self._searcher: Any = None
-        self._rr: Any = None  # the re-ranking graph, built on first use
-        self._faiss_stored: tuple[Path, dict] | None = None  # (file, manifest entry) of a saved FAISS index
-        self._describer: TemplateDescriptor | None = None  # describes queries; its templates load once
+        self._retriever: Retriever | None = None
+        self._stored: dict = {}  # what a loaded index brings: fusion state, graph, FAISS indexes
+        self._describers: dict[str, TemplateDescriptor] = {}  # describe queries (by repair level), built once
+        self.last_query_repairs: list[str] = []
 
     # ------------------------------------------------------------ building
 
@@ -191,6 +223,16 @@ class ShapeIndex:
     @property
     def dim(self) -> int:
         return self.descriptors.shape[1]
+
+    @property
+    def families(self) -> dict[str, slice]:
+        """The columns of each descriptor family."""
+        return self.estimator.family_slices()
+
+    def blocks(self, rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Each family's descriptors (of some rows)."""
+        D = self.descriptors if rows is None else np.atleast_2d(rows)
+        return {f: D[:, sl] for f, sl in self.families.items()}
 
     @staticmethod
     def _sources(items) -> tuple[list[str], list[str]]:
@@ -206,10 +248,11 @@ class ShapeIndex:
         return paths, shas
 
     @classmethod
-    def build(cls, paths_or_meshes, templates: Any = ("sphere",), families: Sequence[str] = ("template",), *,
+    def build(cls, paths_or_meshes, templates: Any = HYBRID_TEMPLATES, families: Sequence[str] = HYBRID_FAMILIES, *,
               estimator: TemplateDescriptor | None = None, cache_dir: str | os.PathLike | None = None,
-              on_error: str = "collect", search: str = "auto", **params: Any) -> ShapeIndex:
-        """Describe a collection and index it.
+              on_error: str = "collect", search: str = "auto", config: QueryConfig | None = None,
+              **params: Any) -> ShapeIndex:
+        """Describe a collection and index it: its descriptors, fusion state and re-ranking graph.
 
         Parameters
         ----------
@@ -218,11 +261,16 @@ class ShapeIndex:
             The descriptor parameters (:class:`~template_descriptor.estimator.TemplateDescriptor`'s:
             ``mapping``, ``n_harmonics``, ``tolerance``, …, and the run-time ``n_jobs``,
             ``scheduler``, ``verbose``), or give ``estimator`` (with run-time settings in ``params``).
+            The defaults are the best measured retrieval: the six bundled templates and the template,
+            Shape-DNA and D2 families (:data:`~template_descriptor.params.HYBRID_TEMPLATES`,
+            :data:`~template_descriptor.params.HYBRID_FAMILIES`; Table 3's best row).
         cache_dir : path, optional
             Per-model descriptor cache (a rerun resumes).
         on_error : {"collect", "raise"}
             Models that fail are left out and listed in ``index.failures`` (or raise).
         search : {"auto", "exact", "faiss"}
+        config : QueryConfig, optional
+            How the index is meant to be queried (default: fused, re-ranked).
 
         Returns
         -------
@@ -232,7 +280,8 @@ class ShapeIndex:
             estimator = TemplateDescriptor(templates=templates, families=families, **params)
         elif params:
             estimator = estimator.with_runtime(**params)
-        idx = cls(np.zeros((0, sum(b.width for b in estimator.blocks()))), [], [], estimator, search=search)
+        idx = cls(np.zeros((0, sum(b.width for b in estimator.blocks()))), [], [], estimator, search=search,
+                  config=config)
         idx.add(paths_or_meshes, cache_dir=cache_dir, on_error=on_error)
         return idx
 
@@ -240,7 +289,10 @@ class ShapeIndex:
             n_jobs: int | None = None, scheduler: str | None = None, verbose: bool | None = None) -> list[str]:
         """Describe more models with the index's parameters and append them.
 
-        Files already in the index (same path and checksum) are skipped.
+        Files already in the index (same path and checksum) are skipped.  The fusion state (scales,
+        reference sample) stays as it was fixed; the re-ranking graph gains the new models and is
+        updated where they change a model's neighbours (:meth:`Retriever.extend
+        <template_descriptor.search.Retriever.extend>`).
 
         Parameters
         ----------
@@ -266,14 +318,30 @@ class ShapeIndex:
         res = estimator.describe_batch(items, cache_dir=cache_dir, on_error=on_error, desc="index")
         sel = self._succeeded(items, res)
         self.failures = list(res.failures)
-        self.descriptors = np.vstack([self.descriptors, res.descriptors]) if sel else self.descriptors
-        self.names += list(res.names)
-        self.paths += [paths[i] for i in sel]
-        self.sha256 += [shas[i] for i in sel]
-        self._searcher = None
-        self._rr = None
-        self._faiss_stored = None
+        self.append(res.descriptors, res.names, [paths[i] for i in sel], [shas[i] for i in sel], res.repairs)
         return list(res.names)
+
+    def append(self, descriptors, names: Sequence[str], paths: Sequence[str], sha256: Sequence[str] | None = None,
+               repairs: Sequence[str] | None = None) -> None:
+        """Append described models (rows of this index's width) and bring the query path up to date."""
+        D = np.asarray(descriptors, dtype=np.float64).reshape(-1, self.dim)
+        if len(D) == 0:
+            return
+        k = len(D)
+        self.descriptors = np.vstack([self.descriptors, D])
+        self.names += [str(s) for s in names]
+        self.paths += [str(s) for s in paths]
+        self.sha256 += [str(s) for s in sha256] if sha256 is not None else [""] * k
+        self.repairs += [str(s) for s in repairs] if repairs else [""] * k
+        if self._retriever is not None:
+            self._retriever.extend(self.blocks(D))
+        elif self._stored:  # a loaded index: its state and graph, then the new rows
+            self._retriever = self._make_retriever(len(self) - k)
+            self._retriever.extend(self.blocks(D))
+        if len(self) >= 2:
+            r = self.retriever()
+            if self.config.rerank:
+                r.ensure_graph()
 
     @staticmethod
     def _succeeded(items, res) -> list[int]:
@@ -286,38 +354,52 @@ class ShapeIndex:
                                   f"{res.descriptors.shape[0]} rows")
         return sel
 
-    # ------------------------------------------------------------ queries
+    # ------------------------------------------------------------ the query path
 
-    def describe(self, mesh_or_path) -> np.ndarray:
-        """FV of one model with the index's parameters.
+    def _make_retriever(self, n: int | None = None) -> Retriever:
+        """The query path of the first n rows, from what a loaded index stored (else fitted now)."""
+        n = len(self) if n is None else n
+        st = self._stored
+        self._stored = {}
+        return Retriever(self.blocks(self.descriptors[:n]), self.config, state=st.get("state"),
+                         graph=st.get("graph"), search=self.search, prebuilt=st.get("faiss"))
+
+    def retriever(self) -> Retriever:
+        """The collection's query path, built once (the fusion state is fitted then, unless stored)."""
+        if len(self) < 2:
+            raise ShapeIndexError(f"the index holds {len(self)} model(s); a search needs at least two")
+        if self._retriever is None:
+            self._retriever = self._make_retriever()
+        return self._retriever
+
+    def describe(self, mesh_or_path, *, repair: str | None = None) -> np.ndarray:
+        """FV of one model with the index's parameters (:meth:`describe_with_record`)."""
+        return self.describe_with_record(mesh_or_path, repair=repair)[0]
+
+    def describe_with_record(self, mesh_or_path, *, repair: str | None = None) -> tuple[np.ndarray, str]:
+        """FV of one model with the index's parameters, and its repair record (JSON).
+
+        Parameters
+        ----------
+        repair : str, optional
+            The repair level for this model (default: the index's).  Repair prepares the input; it is
+            not part of the descriptor's identity, so a query may be repaired more than the index's
+            models were.
 
         Raises
         ------
         TemplateDescriptorError
             If the model cannot be read or described.
         """
-        if self._describer is None:  # one for the index's lifetime: templates and bases load once
-            self._describer = self.estimator.with_runtime(n_jobs=1, verbose=False).set_params(scheduler=None)
-        return self._describer.describe_batch([mesh_or_path], on_error="raise").descriptors[0]
+        level = repair or self.estimator.repair
+        if level not in self._describers:  # one per level for the index's lifetime: templates load once
+            self._describers[level] = self.estimator.with_runtime(n_jobs=1, verbose=False,
+                                                                  repair=level).set_params(scheduler=None)
+        res = self._describers[level].describe_batch([mesh_or_path], on_error="raise")
+        return res.descriptors[0], res.repairs[0] if res.repairs else ""
 
-    def _get_searcher(self, search: str | None = None):
-        mode = resolve_search(search or self.search, len(self))
-        if self._searcher is None or self._searcher.name != mode:
-            if mode == "exact":
-                self._searcher = ExactSearch(self.descriptors)
-            else:
-                prebuilt = None
-                if self._faiss_stored is not None:
-                    f, entry = self._faiss_stored
-                    if f.is_file() and file_sha256(f) == entry.get("sha256"):
-                        prebuilt = f.read_bytes()
-                    else:
-                        log.warning("%s: the stored FAISS index is missing or corrupt; rebuilding it in memory", f)
-                self._searcher = FaissSearch(self.descriptors, prebuilt=prebuilt, **FAISS_PARAMS)
-        return self._searcher
-
-    def query(self, query, k: int = 10, *, rerank: bool = False, identity: dict | TemplateDescriptor | None = None,
-              search: str | None = None) -> list[Hit]:
+    def query(self, query, k: int = 10, *, rerank: bool | None = None,
+              identity: dict | TemplateDescriptor | None = None, repair: str | None = None) -> list[Hit]:
         """The k models nearest to a query model.
 
         Parameters
@@ -325,23 +407,20 @@ class ShapeIndex:
         query : Mesh, path, or (d,) array_like
             A model (described here with the index's parameters) or a descriptor.
         k : int, default 10
-        rerank : bool, default False
-            Re-rank by diffusion on the k-NN graph of the collection
-            (:class:`template_descriptor.retrieval.Reranker`, built on first use from the index's own
-            search; with several descriptor families, on their fused distances, ``retrieval.fuse``).
-            The hits' ``distance`` is then the re-ranked distance-like value in [0, 2]
-            (smaller = more similar), not a Euclidean distance.  Raises
-            :class:`ShapeIndexError` where :mod:`~template_descriptor.retrieval` has no re-ranking.
+        rerank : bool, optional
+            Re-rank by diffusion on the collection's fused k-NN graph (default: as the index's
+            ``config`` says, which is yes unless it was built otherwise).
         identity : dict or TemplateDescriptor, optional
             What a given descriptor was made with (an identity, or the estimator that made it); refused
             when it differs from the index's (:func:`check_identity`).
-        search : {"auto", "exact", "faiss"}, optional
-            Override the index's search mode for this query.
+        repair : str, optional
+            The repair level of a query model (default: the index's; see :meth:`describe_with_record`).
 
         Returns
         -------
         list of Hit
-            Nearest first; ties in database order.
+            Best first: without re-ranking by fused distance (ties in index order); with it, models
+            whose descriptor equals the query's first, then by diffusion score.
 
         Raises
         ------
@@ -351,10 +430,10 @@ class ShapeIndex:
         TemplateDescriptorError
             If the query model cannot be read or described.
         """
-        return self.query_many([query], k, rerank=rerank, identity=identity, search=search)[0]
+        return self.query_many([query], k, rerank=rerank, identity=identity, repair=repair)[0]
 
-    def query_many(self, queries: Sequence, k: int = 10, *, rerank: bool = False,
-                   identity: dict | TemplateDescriptor | None = None, search: str | None = None) -> list[list[Hit]]:
+    def query_many(self, queries: Sequence, k: int = 10, *, rerank: bool | None = None,
+                   identity: dict | TemplateDescriptor | None = None, repair: str | None = None) -> list[list[Hit]]:
         """:meth:`query` for several queries (one batched search)."""
         if identity is not None:
             check_identity(self.identity, identity.identity() if isinstance(identity, TemplateDescriptor)
@@ -362,74 +441,59 @@ class ShapeIndex:
                            "(`template-descriptor index info` lists them), or query with the mesh itself")
         if len(self) == 0:
             raise ShapeIndexError("the index is empty; add models with ShapeIndex.add or `index add`")
-        rows = []
+        if int(k) < 1:
+            raise ShapeIndexError(f"k must be at least 1, got {k}")
+        rows, shas, records = [], [], []
         for q in queries:
             if isinstance(q, (Mesh, str, os.PathLike)):
-                rows.append(self.describe(q))
+                row, record = self.describe_with_record(q, repair=repair)
+                rows.append(row)
+                records.append(record)
             else:
                 rows.append(np.asarray(q, dtype=np.float64).reshape(-1))
+                records.append("")
+            shas.append(file_sha256(q) if isinstance(q, (str, os.PathLike)) and Path(q).is_file() else "")
         stacked = np.vstack([r[None, :] if r.ndim == 1 else r for r in rows]) if rows else np.zeros((0, self.dim))
         Q = as_queries(stacked, self.dim)
-        if rerank:
-            return [self._reranked(q, int(k), search) for q in Q]
-        dist, idx = self._get_searcher(search).search(Q, min(int(k), len(self)))
-        return [[Hit(self.names[j], self.paths[j], float(d), int(j)) for d, j in zip(dr, ir) if j >= 0]
-                for dr, ir in zip(dist, idx)]
+        self.last_query_repairs = records  # what repair did to each query model ("" for a descriptor)
+        if len(self) == 1:  # nothing to fuse or diffuse: the one model
+            d = [float(np.linalg.norm(q - self.descriptors[0])) for q in Q]
+            return [[Hit(self.names[0], self.paths[0], x, 0)] for x in d]
+        own = [sum(1 for x in self.sha256 if x == sha) if sha else 0 for sha in shas]  # the query's own file(s)
+        ranked = self.retriever().query(self.blocks(Q), int(k) + max(own, default=0), rerank=rerank)
+        out = []
+        for r, sha in zip(ranked, shas):
+            hits = [Hit(self.names[j], self.paths[j], float(d), int(j), None if r.scores is None else float(s),
+                        self.repairs[j])
+                    for j, d, s in zip(r.indices, r.distances,
+                                       r.scores if r.scores is not None else np.zeros(r.indices.size))]
+            same = [i for i, h in enumerate(hits) if h.distance == 0 and sha and self.sha256[h.index] == sha]
+            if same:  # the query's own file first among the models with its very descriptor (identical files)
+                hits.insert(0, hits.pop(same[0]))
+            out.append(hits[:int(k)])
+        return out
 
-    def _reranker(self, search: str | None):
-        """The diffusion re-ranker on the collection's k-NN graph, built once.
-
-        One family: the neighbours come from the index's own (Euclidean) search.  Several families:
-        each family's distance matrix with its metric (``retrieval.METRICS``), fused with
-        query-adaptive weights (``retrieval.fuse``), then the graph of the fused matrix; this is
-        dense, so for at most :data:`RERANK_FUSED_MAX` models.
-        """
-        if self._rr is None:
-            kk = min(int(retrieval.RERANK_K), len(self) - 1)
-            if kk < 1:
-                raise ShapeIndexError("re-ranking needs at least two models in the index")
-            slices = self.estimator.family_slices()
-            if len(slices) > 1:
-                if len(self) > RERANK_FUSED_MAX:
-                    raise ShapeIndexError(f"re-ranking fused families needs dense {len(self)}² distance matrices; "
-                                          f"it is limited to {RERANK_FUSED_MAX} models (query without rerank)")
-                mats = retrieval.family_distances({f: self.descriptors[:, sl] for f, sl in slices.items()})
-                scales = [retrieval.robust_scale(D) for D in mats.values()]
-                self._rr = (retrieval.Reranker(kk, retrieval.RERANK_ALPHA).fit(retrieval.fuse(mats)), scales)
-                return self._rr
-            dist, idx = self._get_searcher(search).search(self.descriptors, kk + 1)
-            keep = (idx != np.arange(len(self))[:, None]) & (idx >= 0)
-            order = np.argsort(~keep, axis=1, kind="stable")[:, :kk]  # each row's first kk others, in order
-            nb_idx, nb_dist = np.take_along_axis(idx, order, 1), np.take_along_axis(dist, order, 1)
-            if (nb_idx < 0).any():
-                raise ShapeIndexError("the search returned fewer neighbours than the re-ranking graph needs")
-            self._rr = (retrieval.Reranker(kk, retrieval.RERANK_ALPHA).fit_neighbors(nb_idx, nb_dist), None)
-        return self._rr
-
-    def _reranked(self, q: np.ndarray, k: int, search: str | None) -> list[Hit]:
-        rr, scales = self._reranker(search)
-        if scales is None:
-            d = np.sqrt(np.einsum("ij,ij->i", self.descriptors - q, self.descriptors - q))  # to every model, exact
-        else:
-            slices = self.estimator.family_slices()
-            blocks = {f: retrieval.distance_matrix(q[None, sl], self.descriptors[:, sl],
-                                                   metric=retrieval.METRICS.get(f, "euclidean"))
-                      for f, sl in slices.items()}
-            d = retrieval.fuse(blocks, scales=scales)[0]
-        order, values = rr.query(d, top=min(k, len(self)))
-        return [Hit(self.names[j], self.paths[j], float(v), int(j)) for j, v in zip(order, values)]
+    def leave_one_out(self, *, rerank: bool | None = None) -> np.ndarray:
+        """Each model queried with its own descriptor against the others: an (n, n) rank matrix
+        (:meth:`Retriever.leave_one_out <template_descriptor.search.Retriever.leave_one_out>`), the path of
+        :meth:`query` for descriptors.  ``benchmark`` computes Table 3 this way."""
+        return self.retriever().leave_one_out(rerank=rerank)
 
     # ------------------------------------------------------------ files
 
     def info(self) -> dict:
-        """What ``index info`` prints: size, parameters, format."""
-        return {
+        """What ``index info`` prints: size, parameters, format, how it is queried."""
+        out = {
             "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
             "n": len(self), "dim": self.dim, "identity": self.identity,
             "template_sources": _template_sources(self.estimator),
             "search": self.search, "search_used": resolve_search(self.search, len(self)),
-            "created": self.created,
+            "query": self.config.to_dict(), "created": self.created,
         }
+        st = self._retriever.state if self._retriever is not None else self._stored.get("state")
+        if st is not None:
+            out["fusion_scales"] = dict(zip(st.families, st.scales.tolist()))
+        return out
 
     @staticmethod
     def check_target(path: str | os.PathLike) -> Path:
@@ -444,46 +508,59 @@ class ShapeIndex:
             raise ShapeIndexError(f"{parent} is not writable; choose another place for the index")
         return p
 
+    def _content_file(self, p: Path, stem: str, write) -> tuple[str, str]:
+        """Write a file named by its content (``stem-<sha12><suffix>``); returns (name, sha256)."""
+        tmp = atomic_write(p / f".{stem}.new", write)
+        sha = file_sha256(tmp)
+        name = f"{stem.split('.')[0]}-{sha[:12]}.{stem.split('.', 1)[1]}"
+        os.replace(tmp, p / name)  # named by its content: an older manifest never names it
+        return name, sha
+
     def save(self, path: str | os.PathLike) -> Path:
         """Write the index to a directory (see the module docstring), atomically.
 
-        The data file is written first under a name derived from its content,
+        The data files are written first under names derived from their content,
         then ``index.json`` is replaced in one ``os.replace``; a save that is
         killed leaves the previous index readable.
         """
         p = self.check_target(path)
         p.mkdir(parents=True, exist_ok=True)
         with _Lock(p):
-            tmp = atomic_savez(p / ".data.npz.new", descriptors=self.descriptors,
-                               names=np.array(self.names, dtype=np.str_).reshape(-1),
-                               paths=np.array(self.paths, dtype=np.str_).reshape(-1),
-                               sha256=np.array(self.sha256, dtype=np.str_).reshape(-1))
-            sha = file_sha256(tmp)
-            data = f"data-{sha[:12]}.npz"
-            os.replace(tmp, p / data)  # named by its content: an older manifest never names it
-            faiss_entry = None
-            if resolve_search(self.search, len(self)) == "faiss":
-                blob = self._get_searcher("faiss").to_bytes()
-                fsha = hashlib.sha256(blob).hexdigest()
-                faiss_entry = {"file": f"faiss-{fsha[:12]}.bin", "sha256": fsha, **FAISS_PARAMS,
-                               "faiss_version": __import__("faiss").__version__}
-                atomic_write(p / faiss_entry["file"], lambda fh: fh.write(blob))
+            data, sha = self._content_file(p, "data.npz", lambda fh: np.savez(
+                fh, descriptors=self.descriptors, names=np.array(self.names, dtype=np.str_).reshape(-1),
+                paths=np.array(self.paths, dtype=np.str_).reshape(-1),
+                sha256=np.array(self.sha256, dtype=np.str_).reshape(-1),
+                repairs=np.array(self.repairs, dtype=np.str_).reshape(-1)))
+            fusion_entry, faiss_entries = None, {}
+            if len(self) >= 2:
+                r = self.retriever()
+                arrays = r.state.to_arrays()
+                if r.graph is not None:
+                    gi, gd, gr = r.graph
+                    arrays.update(graph_indices=gi, graph_distances=gd, graph_radii=gr)
+                name, fsha = self._content_file(p, "fusion.npz", lambda fh: np.savez(fh, **arrays))
+                fusion_entry = {"file": name, "sha256": fsha}
+                for fam, searcher in r.fused.searchers.items():
+                    if isinstance(searcher, FaissSearch):
+                        blob = searcher.to_bytes()
+                        name, bsha = self._content_file(p, f"faiss.{fam}.bin", lambda fh, b=blob: fh.write(b))
+                        faiss_entries[fam] = {"file": name, "sha256": bsha, "metric": searcher.metric,
+                                              **FAISS_PARAMS, "faiss_version": __import__("faiss").__version__}
             manifest = {
                 "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
                 "identity": self.identity, "template_sources": _template_sources(self.estimator),
-                "n": len(self), "dim": self.dim, "search": self.search,
-                "data": data, "data_sha256": sha, "faiss": faiss_entry, "created": self.created, "updated": _now(),
+                "n": len(self), "dim": self.dim, "search": self.search, "query": self.config.to_dict(),
+                "data": data, "data_sha256": sha, "fusion": fusion_entry, "faiss": faiss_entries or None,
+                "created": self.created, "updated": _now(),
             }
             atomic_write_text(p / "index.json", json.dumps(manifest, indent=1, sort_keys=True) + "\n",
                               sync_dir=True)  # the commit point
-            keep = {data, faiss_entry["file"] if faiss_entry else None}
+            keep = {data, *(e["file"] for e in faiss_entries.values()), fusion_entry["file"] if fusion_entry else None}
             for q in p.iterdir():  # data of earlier versions, leftovers of killed saves
-                if q.name not in keep and (q.name.startswith("data-") and q.suffix == ".npz"
+                if q.name not in keep and (q.name.startswith(("data-", "fusion-")) and q.suffix == ".npz"
                                            or q.name.startswith("faiss-") and q.suffix == ".bin"
                                            or q.name.startswith(".") and q.suffix in (".tmp", ".new")):
                     q.unlink(missing_ok=True)
-            if faiss_entry:
-                self._faiss_stored = (p / faiss_entry["file"], faiss_entry)
         return p
 
     @classmethod
@@ -527,33 +604,44 @@ class ShapeIndex:
                                    f"this is {__version__}, "
                                    "whose descriptors may differ; rebuild the index with `index build` "
                                    "(the per-model cache is per version too)")
+
+        def checked(entry: dict, what: str) -> Path:
+            f = p / str(entry["file"])
+            problem = (f"{what} file name {entry['file']!r}" if Path(entry["file"]).name != entry["file"]
+                       else f"its {what} file {f.name} is missing" if not f.is_file()
+                       else f"{f.name} does not match its checksum" if file_sha256(f) != entry["sha256"] else "")
+            if problem:
+                raise IndexFormatError(f"{p}: corrupt index ({problem}); rebuild it with `index build`")
+            return f
+
+        stored: dict = {}
         try:
-            data = p / str(m["data"])
             ident = m["identity"]
             n, dim = int(m["n"]), int(m["dim"])
-            if Path(m["data"]).name != m["data"]:
-                raise ValueError(f"data file name {m['data']!r}")
-            if not data.is_file():
-                raise ValueError(f"its data file {data.name} is missing")
-            if file_sha256(data) != m["data_sha256"]:
-                raise ValueError(f"{data.name} does not match its checksum")
-            with np.load(data, allow_pickle=False) as z:
+            with np.load(checked({"file": m["data"], "sha256": m["data_sha256"]}, "data"), allow_pickle=False) as z:
                 D, names, paths, shas = z["descriptors"], z["names"], z["paths"], z["sha256"]
+                repairs = z["repairs"] if "repairs" in z.files else None
             if D.dtype != np.float64 or D.shape != (n, dim) or not np.isfinite(D).all():
                 raise ValueError(f"descriptors of shape {D.shape}, dtype {D.dtype}, "
                                  f"expected ({n}, {dim}) float64, finite")
+            if m.get("fusion"):
+                with np.load(checked(m["fusion"], "fusion"), allow_pickle=False) as z:
+                    stored["state"] = FusionState.from_arrays(z)
+                    if "graph_indices" in z.files:
+                        stored["graph"] = (z["graph_indices"], z["graph_distances"], z["graph_radii"])
+            stored["faiss"] = {fam: checked(e, "FAISS").read_bytes() for fam, e in (m.get("faiss") or {}).items()}
             sources = m.get("template_sources") or ident["templates"]
             estimator = TemplateDescriptor.from_identity({**ident, "templates": sources})
+            config = QueryConfig.from_dict(m.get("query") or {})
         except IndexFormatError:
             raise
         except (KeyError, TypeError, ValueError, OSError, TemplateDescriptorError) as exc:
             raise IndexFormatError(f"{p}: corrupt index ({type(exc).__name__}: {exc}); "
                                    "rebuild it with `index build`") from None
         idx = cls(D, names.tolist(), paths.tolist(), estimator, sha256=shas.tolist(), search=m.get("search", "auto"),
-                  identity=ident, created=m.get("created"))
-        entry = m.get("faiss")
-        if isinstance(entry, dict) and Path(str(entry.get("file", ""))).name == entry.get("file"):
-            idx._faiss_stored = (p / entry["file"], entry)
+                  identity=ident, created=m.get("created"), config=config,
+                  repairs=None if repairs is None else repairs.tolist())
+        idx._stored = stored
         return idx
 
     def check_templates(self) -> None:

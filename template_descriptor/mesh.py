@@ -39,6 +39,7 @@ __all__ = [
     "require_closed_manifold",
     "connected_components",
     "sphere_mesh",
+    "decimate",
 ]
 
 
@@ -477,10 +478,10 @@ def require_closed_manifold(mesh: Mesh, purpose: str = "mean-value interpolation
 
 
 def warn_if_several_pieces(mesh: Mesh) -> int:
-    """Log a warning when a mesh has several connected pieces (allowed); returns their number."""
+    """Log (at info level) when a mesh has several connected pieces (allowed); returns their number."""
     n = int(np.unique(connected_components(mesh.faces, mesh.n_vertices)).size)
     if n > 1:
-        log.warning("%s has %d connected pieces; they are described together as one surface",
+        log.info("%s has %d connected pieces; they are described together as one surface",
                     f"mesh {mesh.name!r}" if mesh.name else "the mesh", n)
     return n
 
@@ -533,3 +534,34 @@ def sphere_mesh(n: int = 500, radius: float = 1.0) -> Mesh:
     inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
     F[inward] = F[inward][:, [0, 2, 1]]
     return Mesh(V, F, name="sphere")
+
+
+def decimate(V: np.ndarray, F: np.ndarray, target_faces: int, *, agg: float = 7.0) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric edge-collapse decimation (fast-simplification) to ``target_faces`` triangles.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+    target_faces : int
+        Number of faces to reduce to (0 < target_faces <= m).
+    agg : float, default 7.0
+        fast-simplification's aggressiveness (its default).
+
+    Returns
+    -------
+    V : (n', 3) float64
+    F : (m', 3) int64
+        Unreferenced vertices removed.  Nothing is checked here: see
+        :func:`template_problems`.
+    """
+    import fast_simplification
+
+    V = np.array(V, dtype=np.float64, order="C")  # writable C copies (Mesh arrays are read-only)
+    F = np.array(F, dtype=np.int64, order="C")
+    if not 0 < target_faces <= F.shape[0]:
+        raise ParameterError(f"target_faces must be in 1..{F.shape[0]}, got {target_faces}")
+    P, T = fast_simplification.simplify(V, F, target_count=int(target_faces), agg=agg)
+    P = np.asarray(P, dtype=np.float64)
+    T = np.asarray(T, dtype=np.int64).reshape(-1, 3)
+    return remove_unreferenced_vertices(P, T)[:2]

@@ -30,7 +30,8 @@ import numpy as np
 
 from .errors import ParameterError
 
-__all__ = ["Param", "PARAMS", "MAPPINGS", "FAMILIES", "SHAPE_DNA_WEIGHTINGS", "REPAIR_LEVELS", "param",
+__all__ = ["Param", "PARAMS", "MAPPINGS", "FAMILIES", "SHAPE_DNA_WEIGHTINGS", "REPAIR_LEVELS", "HYBRID_TEMPLATES",
+           "HYBRID_FAMILIES", "INDEX_DEFAULTS", "param",
            "block_params", "check_scheduler", "add_arguments"]
 
 #: The mapping schemes (paper §2.2), by the names used in the API and the CLI.
@@ -42,8 +43,15 @@ FAMILIES = ("template", "shape-dna", "d2")
 #: Shape-DNA weightings (:func:`template_descriptor.peers.reweight_spectrum`), the default first.
 SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
 
-#: Mesh repair levels (:func:`template_descriptor.repair.repair`), the least invasive first.
-REPAIR_LEVELS = ("none", "basic", "full")
+#: The best measured retrieval (Table 3's best row, results/tables.md): the templates and families an index is
+#: built with unless told otherwise, and the hybrid the benchmark reports.
+HYBRID_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
+HYBRID_FAMILIES = FAMILIES
+#: The parameters an index is built with where they are not given (``index build``, ``ShapeIndex.build``).
+INDEX_DEFAULTS = {"templates": HYBRID_TEMPLATES, "families": HYBRID_FAMILIES}
+
+#: Mesh repair levels (:func:`template_descriptor.repair.repair`), the least invasive first but "full" last.
+REPAIR_LEVELS = ("none", "basic", "auto", "full")
 
 
 # ------------------------------------------------------------------ checks
@@ -218,10 +226,12 @@ PARAMS: tuple[Param, ...] = (
           "Shape-DNA: weighting of λ_i·A for the Euclidean distance: index (λ_i·A / i, Reuter et al.), raw, log",
           ("--shape-dna-weighting",), ("shape-dna",), choices=SHAPE_DNA_WEIGHTINGS),
     Param("d2_bins", 64, _integer("d2_bins", 2), "D2: histogram bins", ("--d2-bins",), ("d2",), cli_type=int),
-    Param("repair", "basic", _choice("repair", REPAIR_LEVELS),
-          "mesh repair before describing: none; basic (weld, drop duplicate/degenerate/unused, orient outward: "
-          "what mean-value needs); full (also close holes, non-manifold edges, self-intersections: MeshFix)",
-          ("--repair",), (*_ALL,), choices=REPAIR_LEVELS),
+    Param("repair", "auto", _choice("repair", REPAIR_LEVELS),
+          "mesh repair before describing: none; basic (weld, drop duplicate/degenerate/unused, orient outward); "
+          "auto (basic, then for mean-value only, where still open: MeshFix for a nearly closed mesh, else a "
+          "watertight remesh, each checked to keep the model); full (basic, then MeshFix on anything open). "
+          "Repair prepares the input and is not part of the descriptor's identity",
+          ("--repair",), None, choices=REPAIR_LEVELS),
     Param("n_jobs", 1, _integer("n_jobs", 1),
           "worker processes, one model each (1: one model at a time, all cores in the compiled kernels)",
           ("--workers", "-j", "--n-jobs"), None, cli_type=int, metavar="N"),

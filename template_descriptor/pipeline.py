@@ -6,8 +6,8 @@ the batches and their worker processes (:mod:`template_descriptor.batch`) and th
 (:mod:`template_descriptor.cluster`) all call :func:`describe_model`.
 
 Input repair sits before normalization, at the mesh boundary: each block says whether it needs a
-closed surface (``needs_closed``: the mean-value mapping does), and the model is checked for that
-after repair.
+closed surface (``needs_closed``: the mean-value mapping does), and gets the least-changed mesh it
+can use (:func:`~template_descriptor.repair.prepare`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ from .descriptor import describe_blocks
 from .errors import ArgumentTypeError
 from .io import load_mesh
 from .mesh import Mesh, normalize, warn_if_several_pieces
-from .repair import RepairReport, repair_for
+from .repair import RepairReport
+from .repair import prepare as repair_mesh
 
 log = logging.getLogger(__name__)
 
@@ -34,9 +35,14 @@ def needs_closed(blocks: Sequence) -> bool:
     return any(b.needs_closed for b in blocks)
 
 
-def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str = "basic", *,
+def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str = "auto", *,
                    normalized: bool = False) -> tuple[list[np.ndarray], RepairReport]:
     """The blocks of one model, and what repair did to it.
+
+    Each block gets the least-changed mesh it can use (:func:`~template_descriptor.repair.prepare`): the
+    blocks that need a closed surface (the mean-value mapping) the mesh closed where it must be, the
+    others (Shape-DNA, D2, Shepard, projection) the repaired mesh as it is.  A mesh that needs no repair
+    is the one mesh of every block.
 
     Parameters
     ----------
@@ -44,8 +50,7 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
         The model S, or its file (read with :func:`~template_descriptor.io.load_mesh`).
     blocks : sequence
         Descriptor blocks (:func:`~template_descriptor.descriptor.family_blocks`).
-    repair : {"none", "basic", "full"}, default "basic"
-        :func:`~template_descriptor.repair.repair_for`; a mesh that needs none is used as it is.
+    repair : {"none", "basic", "auto", "full"}, default "auto"
     normalized : bool, default False
         S is already normalized: skip normalization.
 
@@ -66,9 +71,18 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     else:
         raise ArgumentTypeError(f"need a Mesh or a mesh file, got {type(item).__name__}; "
                                 "use load_mesh(path) or Mesh(V, F)")
-    M, report = repair_for(M, repair, needs_closed=needs_closed(blocks), label=label)
-    warn_if_several_pieces(M)
-    return describe_blocks(M if normalized else normalize(M), blocks), report
+    closed_idx = [i for i, b in enumerate(blocks) if b.needs_closed]
+    open_idx = [i for i, b in enumerate(blocks) if not b.needs_closed]
+    R, C, report = repair_mesh(M, repair, needs_closed=bool(closed_idx), needs_open=bool(open_idx), label=label)
+    out: list[np.ndarray | None] = [None] * len(blocks)
+    warn_if_several_pieces(R)
+    for idx, mesh in ((closed_idx, C), (open_idx, R)):
+        if not idx:
+            continue
+        S = mesh if normalized else normalize(mesh)
+        for i, v in zip(idx, describe_blocks(S, [blocks[i] for i in idx])):
+            out[i] = v
+    return out, report  # type: ignore[return-value]
 
 
 def suspicious(block: np.ndarray) -> str | None:

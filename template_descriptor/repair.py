@@ -17,12 +17,23 @@ it can at one of three levels and reports what it changed:
     closed piece outward (positive signed volume; a piece enclosed by another,
     a cavity, inward).  All of it in NumPy/SciPy; the vertex coordinates are
     never moved (a welded group keeps its first vertex).
+``"auto"`` (the default)
+    ``basic``; then, only for the families that need a closed surface (the
+    mean-value mapping) and only when the mesh is not closed after ``basic``,
+    the least invasive step that closes it (:func:`close_surface`): MeshFix
+    (Attene 2010, through pymeshfix) for a nearly closed mesh of one piece (a
+    few holes, a non-manifold edge), else a watertight remesh (Huang, Su, Guibas
+    2018, through point-cloud-utils) for polygon soups, open single-sided
+    surfaces and multi-part models.  Every step's result is checked against its
+    input (:func:`survival`: the area it keeps, its bounding box, the Hausdorff
+    distance); a step that loses the model is not taken, and when none keeps it
+    the model is refused.  The other families get the ``basic`` mesh as it is.
 ``"full"``
     ``basic``, then, if the mesh is still not closed and edge-manifold or has
     self-intersecting triangles: small open pieces (below
-    ``TINY_PIECE_AREA`` of the area) are dropped and MeshFix (Attene 2010,
-    through pymeshfix, the optional ``repair`` extra) fills the holes, removes
-    non-manifold parts and self-intersections.
+    ``TINY_PIECE_AREA`` of the area) are dropped and MeshFix fills the holes,
+    removes non-manifold parts and self-intersections; a result that does not
+    keep the model (:func:`survival`) is refused.
 
 A mesh that needs no repair -- closed, edge-manifold, consistently oriented
 outward, no degenerate, duplicate or unused elements -- is returned as the
@@ -38,12 +49,24 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .errors import MeshError, ParameterError
-from .mesh import Mesh, connected_components, edge_manifold_report, face_areas, remove_unreferenced_vertices
+from .mesh import (
+    Mesh,
+    connected_components,
+    decimate,
+    edge_manifold_report,
+    face_areas,
+    remove_unreferenced_vertices,
+)
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "LEVELS",
+    "KEPT_AREA",
+    "BBOX_CHANGE",
+    "close_surface",
+    "prepare",
+    "survival",
     "WELD_TOLERANCE",
     "TINY_PIECE_AREA",
     "RepairReport",
@@ -56,7 +79,23 @@ __all__ = [
 ]
 
 #: Repair levels, from none to most.
-LEVELS = ("none", "basic", "full")
+LEVELS = ("none", "basic", "auto", "full")
+
+#: A repair keeps the model when at least this fraction of the input's area lies near its result...
+KEPT_AREA = 0.9
+#: ...and its bounding-box diagonal changes by at most this fraction.
+BBOX_CHANGE = 0.1
+#: "Near" for MeshFix and for the remesh: these fractions of the input's bounding-box diagonal.
+NEAR_MESHFIX = 0.01
+NEAR_REMESH = 0.05
+#: MeshFix is tried for one piece whose boundary edges are at most this fraction of its edges; else the remesh.
+NEARLY_CLOSED = 0.02
+#: Octree resolution of the watertight remesh (point-cloud-utils' ``make_mesh_watertight``).
+REMESH_RESOLUTION = 2_000
+#: The remesh is decimated to at most this many faces (or the input's face count, if larger).
+REMESH_FACES = 10_000
+#: Surface samples of :func:`survival` (seeded).
+SURVIVAL_SAMPLES = 4_000
 
 #: Vertices closer than this fraction of the bounding-box diagonal are welded by "basic".
 WELD_TOLERANCE = 1e-6
@@ -89,11 +128,21 @@ class RepairReport:
     dropped_pieces : int
         Small open pieces dropped ("full").
     meshfix : bool
-        Whether MeshFix was run ("full").
+        Whether MeshFix was run ("full", or "auto" for the closed surface).
     self_intersections : int
         Intersecting triangles found before MeshFix (-1: not checked).
     remaining : list of str
         Defects still present (empty when the mesh is closed and edge-manifold).
+    closed_by : str
+        How the closed surface of the mean-value mapping was made: ``""`` (the mesh itself, or none
+        needed), ``"meshfix"`` or ``"remesh"`` (``"auto"``).
+    closed_faces : int
+        Faces of that closed surface (0 when it is the mesh itself).
+    kept_area, bbox_change, hausdorff : float
+        :func:`survival` of the closed surface against its input (NaN when no step ran); the
+        Hausdorff distance as a fraction of the input's bounding-box diagonal.
+    tried : list of str
+        Steps tried and not taken, with the reason.
     """
 
     level: str
@@ -110,28 +159,57 @@ class RepairReport:
     meshfix: bool = False
     self_intersections: int = -1
     remaining: list[str] = field(default_factory=list)
+    closed_by: str = ""
+    closed_faces: int = 0
+    kept_area: float = float("nan")
+    bbox_change: float = float("nan")
+    hausdorff: float = float("nan")
+    tried: list[str] = field(default_factory=list)
 
     _COUNTS = ("welded_vertices", "degenerate_faces", "duplicate_faces", "unreferenced_vertices",
                "flipped_faces", "dropped_pieces")
 
     @property
     def changed(self) -> bool:
-        """True when the mesh was modified."""
-        return self.meshfix or any(getattr(self, k) for k in self._COUNTS)
+        """True when the mesh was modified (or a closed surface made for the mean-value mapping)."""
+        return self.meshfix or bool(self.closed_by) or any(getattr(self, k) for k in self._COUNTS)
+
+    @property
+    def step(self) -> str:
+        """The most invasive step taken: ``"none"`` (unchanged), ``"basic"``, ``"meshfix"`` or ``"remesh"``."""
+        if self.closed_by:
+            return self.closed_by
+        if self.meshfix:
+            return "meshfix"
+        return "basic" if any(getattr(self, k) for k in self._COUNTS) else "none"
 
     def summary(self) -> str:
         """One line naming what changed (and what remains)."""
         parts = [f"{getattr(self, k)} {k.replace('_', ' ')}" for k in self._COUNTS if getattr(self, k)]
-        if self.meshfix:
+        if self.meshfix and not self.closed_by:
             parts.append(f"MeshFix ({self.vertices_after} vertices, {self.faces_after} faces)")
+        if self.closed_by:
+            how = "MeshFix" if self.closed_by == "meshfix" else "a watertight remesh"
+            parts.append(f"closed for mean-value by {how} ({self.closed_faces} faces, "
+                         f"{100 * self.kept_area:.0f} % of the area kept, "
+                         f"Hausdorff {100 * self.hausdorff:.1f} % of the diagonal)")
         text = f"repair {self.level}: " + (", ".join(parts) if parts else "nothing to repair")
         if self.remaining:
             text += f"; still {', '.join(self.remaining)}"
         return text
 
     def to_dict(self) -> dict:
-        """A JSON-able dict of every field."""
-        return asdict(self)
+        """A JSON-able dict of every field (NaN as None), with the step taken."""
+        d = {k: (None if isinstance(v, float) and v != v else v) for k, v in asdict(self).items()}
+        d["step"] = self.step
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RepairReport:
+        """The report of :meth:`to_dict` (keys of other versions ignored)."""
+        names = {f for f in cls.__dataclass_fields__}
+        return cls(**{k: (float("nan") if v is None and k in ("kept_area", "bbox_change", "hausdorff") else v)
+                      for k, v in d.items() if k in names})
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -392,8 +470,8 @@ def _meshfix(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     try:
         import pymeshfix
     except ImportError:
-        raise MeshError("repair='full' needs pymeshfix (pip install 'template-descriptor[repair]' "
-                        "or pip install pymeshfix)") from None
+        raise MeshError("repair='auto'/'full' needs pymeshfix, a dependency of template-descriptor: "
+                        "reinstall the package or run pip install pymeshfix") from None
     t = pymeshfix.PyTMesh()
     t.set_quiet(True)
     t.load_array(np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int32))
@@ -403,29 +481,188 @@ def _meshfix(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(P, np.float64), np.asarray(T, np.int64).reshape(-1, 3)
 
 
+# ------------------------------------------------------------- closing ("auto")
+
+
+def _surface_samples(V: np.ndarray, F: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """n area-uniform samples of a triangle mesh (seeded)."""
+    A = face_areas(V, F)
+    rng = np.random.default_rng(seed)
+    t = rng.choice(F.shape[0], n, p=A / A.sum())
+    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
+    a, b, c = V[F[t, 0]], V[F[t, 1]], V[F[t, 2]]
+    return (1 - r1)[:, None] * a + (r1 * (1 - r2))[:, None] * b + (r1 * r2)[:, None] * c
+
+
+def _distances_to(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    import igl
+
+    d2, _, _ = igl.point_mesh_squared_distance(np.ascontiguousarray(P, np.float64), np.ascontiguousarray(V, np.float64),
+                                               np.ascontiguousarray(F, np.int64))
+    return np.sqrt(np.maximum(np.asarray(d2, np.float64), 0.0))
+
+
+def survival(before: Mesh, after: Mesh, near: float) -> tuple[float, float, float]:
+    """How much of a mesh a repair kept: ``(kept area, bounding-box change, Hausdorff)``.
+
+    Parameters
+    ----------
+    before, after : Mesh
+    near : float
+        A fraction of ``before``'s bounding-box diagonal.
+
+    Returns
+    -------
+    kept_area : float
+        The fraction of ``before``'s area within ``near`` × diagonal of ``after``'s surface
+        (:data:`SURVIVAL_SAMPLES` area-uniform samples, seeded).
+    bbox_change : float
+        |diag(after) / diag(before) − 1|.
+    hausdorff : float
+        The symmetric Hausdorff distance of the two surfaces' samples, over ``before``'s diagonal.
+    """
+    diag = float(np.linalg.norm(np.ptp(before.vertices, axis=0)))
+    Pb = _surface_samples(before.vertices, before.faces, SURVIVAL_SAMPLES)
+    Pa = _surface_samples(after.vertices, after.faces, SURVIVAL_SAMPLES, seed=1)
+    db = _distances_to(Pb, after.vertices, after.faces)
+    da = _distances_to(Pa, before.vertices, before.faces)
+    kept = float(np.mean(db <= near * diag))
+    change = abs(float(np.linalg.norm(np.ptp(after.vertices, axis=0))) / diag - 1.0)
+    return kept, change, float(max(db.max(), da.max()) / diag)
+
+
+def _kept(rep: RepairReport, before: Mesh, after: Mesh, near: float, what: str) -> bool:
+    kept, change, haus = survival(before, after, near)
+    if kept >= KEPT_AREA and change <= BBOX_CHANGE:
+        rep.kept_area, rep.bbox_change, rep.hausdorff = kept, change, haus
+        return True
+    rep.tried.append(f"{what}: kept {100 * kept:.0f} % of the area and changed the bounding box by "
+                     f"{100 * change:.0f} % (needs >= {100 * KEPT_AREA:.0f} % and <= {100 * BBOX_CHANGE:.0f} %)")
+    return False
+
+
+def _remesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A watertight manifold remesh (point-cloud-utils' ``make_mesh_watertight``), decimated to the face budget."""
+    try:
+        import point_cloud_utils as pcu
+    except ImportError:
+        raise MeshError("closing a polygon soup needs point-cloud-utils (pip install point-cloud-utils)") from None
+    Vw, Fw = pcu.make_mesh_watertight(np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int32),
+                                      resolution=REMESH_RESOLUTION, seed=0)
+    Vw, Fw = np.asarray(Vw, np.float64), np.asarray(Fw, np.int64)
+    budget = max(REMESH_FACES, F.shape[0])
+    if Fw.shape[0] > budget:
+        for agg in (7.0, 5.0, 3.0):  # decimation can leave a non-manifold edge: retry gentler, else keep all
+            Vd, Fd = decimate(Vw, Fw, budget, agg=agg)
+            if not closed_defects(Fd):
+                return Vd, Fd
+    return Vw, Fw
+
+
+def _nearly_closed(F: np.ndarray, n_vertices: int) -> bool:
+    if np.unique(connected_components(F, n_vertices)).size != 1:
+        return False
+    rep = edge_manifold_report(F)
+    return (rep["boundary_edges"] + rep["nonmanifold_edges"]) <= NEARLY_CLOSED * 1.5 * F.shape[0]
+
+
+def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
+    """A closed, edge-manifold surface of a mesh that ``basic`` left open, by the least invasive step that keeps it.
+
+    MeshFix first for a nearly closed mesh of one piece (:data:`NEARLY_CLOSED`), then the watertight
+    remesh; each result must keep the model (:func:`survival`: :data:`KEPT_AREA` of the area within
+    :data:`NEAR_MESHFIX` or :data:`NEAR_REMESH` of the diagonal, the bounding box within
+    :data:`BBOX_CHANGE`).  ``rep`` records the step taken, the steps refused and the survival figures.
+
+    Raises
+    ------
+    MeshError
+        When no step keeps the model, naming what each step lost.
+    """
+    if not closed_defects(mesh.faces):
+        return mesh
+    V, F = mesh.vertices, mesh.faces
+    if _nearly_closed(F, mesh.n_vertices):
+        V2, F2, _ = _drop_tiny_open_pieces(V, F)
+        V2, F2 = _meshfix(V2, F2)
+        if F2.shape[0] and not closed_defects(F2):
+            out = Mesh(V2, F2, mesh.name)
+            if _kept(rep, mesh, out, NEAR_MESHFIX, "MeshFix"):
+                rep.closed_by, rep.closed_faces, rep.meshfix = "meshfix", out.n_faces, True
+                return out
+        else:
+            rep.tried.append("MeshFix: left the mesh open")
+    V2, F2 = _remesh(V, F)
+    if F2.shape[0] and not closed_defects(F2):
+        out = Mesh(V2, F2, mesh.name)
+        if _kept(rep, mesh, out, NEAR_REMESH, "the watertight remesh"):
+            rep.closed_by, rep.closed_faces = "remesh", out.n_faces
+            return out
+    else:
+        rep.tried.append("the watertight remesh: no closed surface came out")
+    label = f"mesh {mesh.name!r}" if mesh.name else "mesh"
+    raise MeshError(f"{label}: no repair closes it without losing the model ({'; '.join(rep.tried)}), and the "
+                    "mean-value mapping needs a closed surface; fix the model in a mesh editor, or describe it "
+                    "with families and mappings that take open meshes (--family shape-dna,d2, or -m shepard)")
+
+
 # -------------------------------------------------------------------- entry
 
 
-def repair_for(mesh: Mesh, level: str, *, needs_closed: bool, label: str | None = None) -> tuple[Mesh, RepairReport]:
-    """:func:`repair` as the pipeline uses it: log one line when something changed, then check closedness.
+def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = True,
+            label: str | None = None) -> tuple[Mesh, Mesh | None, RepairReport]:
+    """What the pipeline describes: the repaired mesh, the closed surface of the mean-value blocks, the report.
 
     Parameters
     ----------
     mesh : Mesh
-    level : {"none", "basic", "full"}
+    level : {"none", "basic", "auto", "full"}
     needs_closed : bool
-        The mapping needs a closed surface (mean-value): raise :class:`MeshError` naming what remains
-        and advice that fits ``level`` (see :func:`require_closed`).
+        Some block needs a closed surface (the mean-value mapping).
+    needs_open : bool
+        Some block takes the mesh as it is (Shape-DNA, D2, Shepard, projection).
     label : str, optional
-        How the log line names the model (default: the mesh's name).
+        How messages name the model (default: the mesh's name).
+
+    Returns
+    -------
+    mesh : Mesh
+        The mesh after :func:`repair` (``"auto"``: after ``"basic"``), for the blocks that take open meshes.
+    closed : Mesh or None
+        For the blocks that need a closed surface: the mesh itself where it is closed, else (``"auto"``)
+        :func:`close_surface`'s; None when no block needs one.
+    report : RepairReport
+
+    Raises
+    ------
+    MeshError
+        If the model cannot be made usable: degenerate (fewer than 4 faces, or no area), or not
+        closed where it must be (with advice that fits ``level``).
     """
     R, rep = repair(mesh, level)
-    if rep.changed:
-        log.warning("%s: %s", label or mesh.name or "mesh", rep.summary())
+    name = label or mesh.name or "mesh"
+    if R.n_faces < 4 or not R.area > 0:
+        raise MeshError(f"{name}: {R.n_faces} faces of total area {R.area:.3g} after repair; a model needs a "
+                        "surface (at least 4 faces with area): is it a point set, a single triangle or a line?")
+    closed = None
     if needs_closed:
-        require_closed(R, level)
-    return R, rep
+        if level == "auto":
+            closed = close_surface(R, rep)
+        else:
+            require_closed(R, level)
+            closed = R
+    if rep.changed:
+        log.info("%s: %s", name, rep.summary())
+    return R, closed, rep
 
+
+def repair_for(mesh: Mesh, level: str, *, needs_closed: bool, label: str | None = None) -> tuple[Mesh, RepairReport]:
+    """:func:`repair` with one line logged when something changed, then closedness checked.
+
+    ``"auto"`` closes the mesh where it must be (:func:`prepare`); the closed mesh is returned then.
+    """
+    R, closed, rep = prepare(mesh, level, needs_closed=needs_closed, label=label)
+    return (closed if closed is not None else R), rep
 
 
 def repair(mesh: Mesh, level: str = "basic", *, weld_tolerance: float = WELD_TOLERANCE) -> tuple[Mesh, RepairReport]:
@@ -435,8 +672,9 @@ def repair(mesh: Mesh, level: str = "basic", *, weld_tolerance: float = WELD_TOL
     ----------
     mesh : Mesh
         The model S.
-    level : {"none", "basic", "full"}, default "basic"
-        See the module notes.
+    level : {"none", "basic", "auto", "full"}, default "basic"
+        See the module notes (``"auto"`` repairs as ``"basic"`` here; :func:`prepare` closes the
+        surface where a mapping needs it).
     weld_tolerance : float, default 1e-6
         Welding distance as a fraction of the bounding-box diagonal ("basic" and "full").
 
@@ -470,7 +708,7 @@ def repair(mesh: Mesh, level: str = "basic", *, weld_tolerance: float = WELD_TOL
         raise ParameterError(f"weld_tolerance must be a finite number >= 0, got {weld_tolerance}")
     rep = RepairReport(level, mesh.n_vertices, mesh.n_faces, mesh.n_vertices, mesh.n_faces)
     needs_basic = level != "none" and _needs_basic(mesh, weld_tolerance)
-    if level == "none" or (level == "basic" and not needs_basic):
+    if level == "none" or (level in ("basic", "auto") and not needs_basic):
         rep.remaining = closed_defects(mesh.faces) if level == "none" else []
         return mesh, rep
     V, F = np.array(mesh.vertices), np.array(mesh.faces)
@@ -480,10 +718,14 @@ def repair(mesh: Mesh, level: str = "basic", *, weld_tolerance: float = WELD_TOL
         rep.self_intersections = _self_intersections(V, F)
         if closed_defects(F) or rep.self_intersections:
             V, F, rep.dropped_pieces = _drop_tiny_open_pieces(V, F)
+            before = Mesh(V, F, mesh.name)
             V, F = _meshfix(V, F)
             if F.shape[0] == 0:
                 raise MeshError("repair full: MeshFix left no faces (the mesh is too broken to repair)")
             rep.meshfix = True
+            if not _kept(rep, before, Mesh(V, F, mesh.name), NEAR_MESHFIX, "MeshFix"):
+                raise MeshError(f"repair full: MeshFix did not keep the model ({rep.tried[-1]}); "
+                                "use repair='auto', which remeshes polygon soups instead")
             if _needs_basic(Mesh(V, F), weld_tolerance):
                 V, F = _basic(V, F, RepairReport(level), weld_tolerance)
     if not rep.changed:

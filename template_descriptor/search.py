@@ -1,19 +1,30 @@
-"""Nearest-neighbour search over descriptor rows: exact (NumPy/BLAS) or approximate (FAISS), re-scored exactly.
+"""Nearest-neighbour search over descriptor rows: per family (exact or FAISS), and fused over families.
 
-:class:`ExactSearch` is the default.  Above :data:`FAISS_MIN_SIZE` rows, or on request,
-:class:`FaissSearch` (``pip install 'template-descriptor[scale]'``) finds candidates that are then
-re-scored in float64, so the distances reported are always exact.  The threshold and the FAISS
-configuration were measured by ``benchmarks/bench_search.py`` (results/search.md).
+* :class:`ExactSearch` (NumPy/BLAS) and :class:`FaissSearch` (``pip install 'template-descriptor[scale]'``)
+  find one family's nearest rows in that family's metric (:data:`~template_descriptor.retrieval.METRICS`:
+  Euclidean, or L1 for D2); FAISS's candidates are re-scored in float64, so the distances reported are
+  exact.  :func:`family_search` picks FAISS from :data:`FAISS_MIN_SIZE` rows on (measured by
+  ``benchmarks/bench_search.py``, results/search.md).
+* :class:`FusedSearch` searches several families at once without an n × n matrix: each family's own
+  search gives candidates, their union is re-scored by the fused distance
+  ``D(q, j) = Σ_f w_f(q) d_f(q, j) / s_f`` (:func:`~template_descriptor.retrieval.fuse`'s definition), the
+  robust scales s_f being fixed when the collection is indexed (:class:`FusionState`) and the
+  query-adaptive weights w_f(q) needing only each family's nearest rows and a fixed reference sample.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
 import numpy as np
 
 from .errors import IndexMismatchError, ParameterError, ShapeIndexError
+from .retrieval import FUSION_K, LOCAL_NODES, METRICS, RERANK_ALPHA, RERANK_K
 
-__all__ = ["FAISS_PARAMS", "FAISS_MIN_SIZE", "ExactSearch", "FaissSearch", "as_queries", "faiss_available",
-           "resolve_search"]
+__all__ = ["FAISS_PARAMS", "FAISS_MIN_SIZE", "CANDIDATES", "REFERENCE_SIZE", "ExactSearch", "FaissSearch",
+           "FusionState", "FusedSearch", "QueryConfig", "Ranked", "Retriever", "as_queries", "faiss_available",
+           "family_search", "resolve_search", "row_distances"]
 
 #: The FAISS configuration of an index (measured: results/search.md).
 FAISS_PARAMS = dict(method="ivf", nprobe=16)
@@ -21,6 +32,22 @@ FAISS_PARAMS = dict(method="ivf", nprobe=16)
 #: exact single queries take more than 5 ms from about 3·10⁴ descriptors on, while IVF-Flat with 16 probes
 #: keeps recall@10 ≥ 0.99 up to 10⁶ (measured: results/search.md).
 FAISS_MIN_SIZE = 50_000
+#: Candidates each family contributes to a fused query (at least k + 1 of them), up to CANDIDATES_GROW models;
+#: above, the number grows as √n (202 at 10⁶): a denser collection needs a deeper look into each family to hold
+#: the fused nearest (benchmarks/bench_fused.py: 64 give fused recall@10 0.77 at 10⁶, 0.97 at 10⁵).
+CANDIDATES = 64
+CANDIDATES_GROW = 100_000
+#: With re-ranking, the nearest model stays first when nearer than this fraction of the next (QueryConfig).
+CLEAR_MATCH = 0.5
+#: Models of the collection whose distances give each query's typical distance (all of them when fewer).
+REFERENCE_SIZE = 1024
+#: Up to this many models the fusion scales are the medians of all pairwise distances; above, of a sample.
+SCALE_ALL_PAIRS = 2_000
+#: Pairs sampled for the scales of a larger collection.
+SCALE_PAIRS = 200_000
+
+_METRICS = ("euclidean", "cityblock")
+
 
 def as_queries(Q, dim: int) -> np.ndarray:
     """Query descriptors as a finite (m, dim) float64 array (one row is made two-dimensional)."""
@@ -34,53 +61,82 @@ def as_queries(Q, dim: int) -> np.ndarray:
     return Q
 
 
-def _rescore(X: np.ndarray, Q: np.ndarray, cand: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Exact distances ‖q − x_j‖₂ (from differences) for candidate rows, the k best, ties by row order.
+def _check_metric(metric: str) -> str:
+    if metric not in _METRICS:
+        raise ParameterError(f"metric must be one of {', '.join(_METRICS)}, got {metric!r}")
+    return metric
 
-    ``cand`` is (m, c) with -1 for missing candidates.
+
+def row_distances(X: np.ndarray, Q: np.ndarray, rows: np.ndarray, metric: str = "euclidean") -> np.ndarray:
+    """Exact distances from each query to some rows of X, from the differences (no cancellation).
+
+    Parameters
+    ----------
+    X : (n, d) float64
+    Q : (m, d) float64
+    rows : (m, c) int
+        For each query, the rows of X to measure; -1 marks no row (distance ``inf``).
+    metric : {"euclidean", "cityblock"}
+
+    Returns
+    -------
+    (m, c) float64
     """
-    m = Q.shape[0]
-    dist = np.full((m, k), np.inf)
-    idx = np.full((m, k), -1, dtype=np.int64)
-    for r in range(m):
-        c = cand[r]
-        c = np.unique(c[c >= 0])  # sorted: ties then go to the earlier row
-        if c.size == 0:
-            continue
-        d = np.sqrt(np.einsum("ij,ij->i", X[c] - Q[r], X[c] - Q[r]))
-        o = np.argsort(d, kind="stable")[:k]
-        dist[r, :o.size], idx[r, :o.size] = d[o], c[o]
-    return dist, idx
+    ok = rows >= 0
+    diff = X[np.where(ok, rows, 0)] - Q[:, None, :]
+    d = np.sqrt(np.einsum("mcd,mcd->mc", diff, diff)) if metric == "euclidean" else np.abs(diff).sum(axis=2)
+    return np.where(ok, d, np.inf)
+
+
+def _cdist(Q: np.ndarray, X: np.ndarray, metric: str) -> np.ndarray:
+    """(m, n) exact distances between the rows of Q and of X (from differences: scipy's cdist)."""
+    from scipy.spatial.distance import cdist
+
+    return cdist(Q, X, metric)
+
+
+def _best(d: np.ndarray, rows: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k smallest of each row of ``d`` with their ``rows``, ties by row number (then -1 entries last)."""
+    key = np.where(rows >= 0, rows, np.iinfo(np.int64).max)
+    order = np.lexsort((key, d), axis=1)[:, :k]
+    dist, idx = np.take_along_axis(d, order, 1), np.take_along_axis(rows, order, 1)
+    if dist.shape[1] < k:  # fewer rows than asked for
+        pad = k - dist.shape[1]
+        dist = np.pad(dist, ((0, 0), (0, pad)), constant_values=np.inf)
+        idx = np.pad(idx, ((0, 0), (0, pad)), constant_values=-1)
+    return dist, np.where(np.isfinite(dist), idx, -1)
 
 
 class ExactSearch:
-    """Exact k-nearest-neighbour search in Euclidean distance (NumPy/BLAS).
+    """Exact k-nearest-neighbour search (NumPy/BLAS) in Euclidean or L1 distance.
 
-    Candidates come from the Gram expansion ‖x‖² − 2 x·q (one matrix product
-    per block of queries); the best ``k + 16`` are then re-scored from the
-    differences, so the returned distances and their order are exact (the
-    expansion alone loses near-equal distances to cancellation).
+    Euclidean candidates come from the Gram expansion ‖x‖² − 2 x·q (one matrix product per block of
+    queries), L1 ones from the distances themselves; the best ``k + 16`` are then re-scored from the
+    differences, so the returned distances and their order are exact (the expansion alone loses
+    near-equal distances to cancellation).
 
     Parameters
     ----------
     X : (n, d) array_like of float
         The database descriptors.
+    metric : {"euclidean", "cityblock"}, default "euclidean"
     block_bytes : int, default 2**27
         Memory for one block of query-database products.
     """
 
     name = "exact"
 
-    def __init__(self, X: np.ndarray, *, block_bytes: int = 1 << 27) -> None:
+    def __init__(self, X: np.ndarray, metric: str = "euclidean", *, block_bytes: int = 1 << 27) -> None:
         self.X = np.ascontiguousarray(X, dtype=np.float64)
-        self.sq = np.einsum("ij,ij->i", self.X, self.X)
+        self.metric = _check_metric(metric)
+        self.sq = np.einsum("ij,ij->i", self.X, self.X) if metric == "euclidean" else None
         self.block_bytes = int(block_bytes)
         self._buf: np.ndarray | None = None
 
     def search(self, Q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The k nearest rows of each query: ``(distances (m, k), indices (m, k))``, nearest first.
 
-        With fewer than k rows, the missing entries are ``inf`` / ``-1``.
+        Ties go to the lower row.  With fewer than k rows, the missing entries are ``inf`` / ``-1``.
         """
         X = self.X
         n = X.shape[0]
@@ -98,14 +154,17 @@ class ExactSearch:
         for s in range(0, Q.shape[0], step):
             Qb = Q[s:s + step]
             G = self._buf[:Qb.shape[0]]
-            np.matmul(Qb, X.T, out=G)  # ‖x‖² − 2 x·q, in place
-            G *= -2.0
-            G += self.sq
+            if self.metric == "euclidean":
+                np.matmul(Qb, X.T, out=G)  # ‖x‖² − 2 x·q, in place
+                G *= -2.0
+                G += self.sq
+            else:
+                G[:] = _cdist(Qb, X, "cityblock")
             if c < n:
                 cand = np.argpartition(G, c - 1, axis=1)[:, :c]
             else:
                 cand = np.broadcast_to(np.arange(n), (Qb.shape[0], n))
-            d, i = _rescore(X, Qb, cand, k)
+            d, i = _best(row_distances(X, Qb, cand, self.metric), cand, k)
             dists.append(d)
             idxs.append(i)
         return np.vstack(dists), np.vstack(idxs)
@@ -139,7 +198,9 @@ class FaissSearch:
         ``"ivf"``: an inverted file of ``nlist`` k-means cells with flat
         (uncompressed) lists, ``nprobe`` cells visited per query
         (``IndexIVFFlat``).  ``"hnsw"``: a hierarchical navigable small-world
-        graph with ``M`` links per node (``IndexHNSWFlat``).
+        graph with ``M`` links per node (``IndexHNSWFlat``, Euclidean only).
+    metric : {"euclidean", "cityblock"}, default "euclidean"
+        FAISS's ``METRIC_L2`` or ``METRIC_L1``; candidates are re-scored in this metric.
     nlist : int, optional
         IVF cells; default ``round(sqrt(n))`` (at least 1).
     nprobe : int, default 16
@@ -152,17 +213,21 @@ class FaissSearch:
         k-means seed and training sample (IVF), so builds are repeatable.
     threads : int, optional
         OpenMP threads for FAISS; default: FAISS's own.
+    prebuilt : bytes, optional
+        A serialized FAISS index of these rows (:meth:`to_bytes`), used instead of training one.
     """
 
     name = "faiss"
 
-    def __init__(self, X: np.ndarray, method: str = "ivf", *, nlist: int | None = None, nprobe: int = 16,
-                 M: int = 32, ef_construction: int = 80, ef_search: int = 64, candidates: int | None = None,
-                 seed: int = 0, threads: int | None = None, prebuilt: bytes | None = None) -> None:
+    def __init__(self, X: np.ndarray, method: str = "ivf", *, metric: str = "euclidean", nlist: int | None = None,
+                 nprobe: int = 16, M: int = 32, ef_construction: int = 80, ef_search: int = 64,
+                 candidates: int | None = None, seed: int = 0, threads: int | None = None,
+                 prebuilt: bytes | None = None) -> None:
         faiss = _import_faiss()
         if threads is not None:
             faiss.omp_set_num_threads(int(threads))
         self.X = np.ascontiguousarray(X, dtype=np.float64)
+        self.metric = _check_metric(metric)
         n, d = self.X.shape
         self.method = method
         self.candidates = candidates
@@ -176,10 +241,11 @@ class FaissSearch:
             self.set_search_params(nprobe=nprobe, ef_search=ef_search)
             return
         X32 = np.ascontiguousarray(self.X, dtype=np.float32)
+        fmetric = faiss.METRIC_L2 if metric == "euclidean" else faiss.METRIC_L1
         if method == "ivf":
             self.nlist = int(nlist or max(1, round(np.sqrt(n))))
-            quantizer = faiss.IndexFlatL2(d)
-            index = faiss.IndexIVFFlat(quantizer, d, self.nlist, faiss.METRIC_L2)
+            quantizer = faiss.IndexFlat(d, fmetric)
+            index = faiss.IndexIVFFlat(quantizer, d, self.nlist, fmetric)
             index.cp.seed = int(seed)
             rng = np.random.default_rng(seed)
             n_train = min(n, 64 * self.nlist)
@@ -190,7 +256,9 @@ class FaissSearch:
             index.add(X32)
             index.nprobe = int(nprobe)
         elif method == "hnsw":
-            index = faiss.IndexHNSWFlat(d, int(M), faiss.METRIC_L2)
+            if metric != "euclidean":
+                raise ParameterError("FAISS's HNSW index here is Euclidean; use method='ivf' for L1")
+            index = faiss.IndexHNSWFlat(d, int(M), fmetric)
             index.hnsw.efConstruction = int(ef_construction)
             index.add(X32)
             index.hnsw.efSearch = int(ef_search)
@@ -214,9 +282,9 @@ class FaissSearch:
         """As :meth:`ExactSearch.search`, over FAISS's candidates."""
         Q = as_queries(Q, self.X.shape[1])
         k = int(k)
-        c = self.candidates or max(2 * k, k + 16)
+        c = max(self.candidates or max(2 * k, k + 16), k)
         _, cand = self.index.search(np.ascontiguousarray(Q, dtype=np.float32), c)
-        return _rescore(self.X, Q, cand, k)
+        return _best(row_distances(self.X, Q, cand.astype(np.int64), self.metric), cand.astype(np.int64), k)
 
 
 def resolve_search(search: str, n: int) -> str:
@@ -226,3 +294,449 @@ def resolve_search(search: str, n: int) -> str:
     if search == "auto":
         return "faiss" if n >= FAISS_MIN_SIZE and faiss_available() else "exact"
     return search
+
+
+def family_search(X: np.ndarray, metric: str = "euclidean", search: str = "auto", *,
+                  prebuilt: bytes | None = None) -> ExactSearch | FaissSearch:
+    """The searcher of one family's rows: exact, or FAISS (:data:`FAISS_PARAMS`) as :func:`resolve_search` says."""
+    if resolve_search(search, len(X)) == "exact":
+        return ExactSearch(X, metric)
+    return FaissSearch(X, metric=metric, prebuilt=prebuilt, **FAISS_PARAMS)
+
+
+# ------------------------------------------------------------------ fused search
+
+
+@dataclass(frozen=True)
+class FusionState:
+    """What a fused search fixes when a collection is indexed, so that every query is measured alike.
+
+    Attributes
+    ----------
+    families : tuple of str
+    metrics : tuple of str
+        Each family's metric (:data:`~template_descriptor.retrieval.METRICS`).
+    scales : (F,) float64
+        s_f, the median of the family's distances between distinct models (of a seeded sample of
+        pairs above :data:`SCALE_ALL_PAIRS` models); 1 for a single family, whose fused distance is
+        then its own.
+    reference : (r,) int64
+        The models whose distances give a query's typical distance in each family (all of them up
+        to :data:`REFERENCE_SIZE` models, else a seeded sample).
+    k : int
+        The neighbourhood of the query-adaptive weights (:data:`~template_descriptor.retrieval.FUSION_K`).
+    """
+
+    families: tuple[str, ...]
+    metrics: tuple[str, ...]
+    scales: np.ndarray
+    reference: np.ndarray
+    k: int = FUSION_K
+
+    @classmethod
+    def fit(cls, blocks: Mapping[str, np.ndarray], metrics: Mapping[str, str] | None = None, *,
+            k: int = FUSION_K, seed: int = 0) -> FusionState:
+        """The state of a collection: its families' scales and its reference sample."""
+        from scipy.spatial.distance import pdist
+
+        names = tuple(blocks)
+        table = {**METRICS, **(metrics or {})}
+        mets = tuple(_check_metric(table.get(f, "euclidean")) for f in names)
+        n = len(next(iter(blocks.values())))
+        if n < 2:
+            raise ShapeIndexError(f"a fused search needs at least two models, got {n}")
+        rng = np.random.default_rng(seed)
+        if len(names) == 1:
+            scales = np.ones(1)
+        elif n <= SCALE_ALL_PAIRS:
+            scales = np.array([np.median(pdist(np.asarray(blocks[f], np.float64), m)) for f, m in zip(names, mets)])
+        else:
+            i = rng.integers(0, n, SCALE_PAIRS)
+            j = (i + rng.integers(1, n, SCALE_PAIRS)) % n  # j ≠ i
+            scales = np.array([np.median(row_distances(np.asarray(blocks[f], np.float64),
+                                                       np.asarray(blocks[f], np.float64)[i], j[:, None], m)[:, 0])
+                               for f, m in zip(names, mets)])
+        bad = [f for f, s in zip(names, scales) if not s > 0]
+        if bad:
+            raise ShapeIndexError(f"family {bad[0]!r}: the median distance between models is 0 (are most of its "
+                                  "descriptors identical?), so it cannot be fused")
+        reference = np.arange(n) if n <= REFERENCE_SIZE else np.sort(rng.choice(n, REFERENCE_SIZE, replace=False))
+        return cls(names, mets, np.asarray(scales, np.float64), reference.astype(np.int64), int(k))
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The state as plain arrays (for an ``.npz``)."""
+        return {"families": np.array(self.families, dtype=np.str_), "metrics": np.array(self.metrics, dtype=np.str_),
+                "scales": self.scales, "reference": self.reference, "k": np.array(self.k)}
+
+    @classmethod
+    def from_arrays(cls, z: Mapping[str, np.ndarray]) -> FusionState:
+        return cls(tuple(str(s) for s in z["families"]), tuple(str(s) for s in z["metrics"]),
+                   np.asarray(z["scales"], np.float64), np.asarray(z["reference"], np.int64), int(z["k"]))
+
+
+class FusedSearch:
+    """Nearest models in the fused distance of several families, without an n × n matrix.
+
+    For a query q with family distances d_f(q, j), the fused distance is
+
+        D(q, j) = Σ_f w_f(q) · d_f(q, j) / s_f,
+
+    with the scales s_f of :class:`FusionState` and the query-adaptive weights of
+    :func:`~template_descriptor.retrieval.fusion_weights` (rule ``"excess"``): w_f(q) ∝ max(r_f − 1, 0),
+    r_f = (median distance from q to the reference models) / (mean distance to its k nearest), an exact
+    match (distance 0: q itself, when it is in the collection) left out of both.  The candidates are
+    the union of each family's nearest :data:`CANDIDATES` (at least k + 1; more in a collection of over
+    :data:`CANDIDATES_GROW` models, :meth:`candidates_for`) models, which are then re-scored exactly.
+    With the reference set the whole collection (up to :data:`REFERENCE_SIZE` models) and candidates
+    covering it, this is :func:`~template_descriptor.retrieval.fuse` exactly.
+
+    Parameters
+    ----------
+    blocks : mapping family -> (n, d_f) array
+        Each family's descriptors of the same n models.
+    state : FusionState, optional
+        Default: :meth:`FusionState.fit` of the blocks.
+    search : {"auto", "exact", "faiss"}
+        Each family's own search (:func:`family_search`).
+    candidates : int, default :data:`CANDIDATES`
+    prebuilt : mapping family -> bytes, optional
+        Serialized FAISS indexes of the families (from a saved index).
+    """
+
+    def __init__(self, blocks: Mapping[str, np.ndarray], state: FusionState | None = None, *, search: str = "auto",
+                 candidates: int = CANDIDATES, prebuilt: Mapping[str, bytes] | None = None) -> None:
+        self.state = state or FusionState.fit(blocks)
+        if tuple(blocks) != self.state.families:
+            raise ShapeIndexError(f"the fusion state is for families {self.state.families}, got {tuple(blocks)}")
+        self.X = {f: np.ascontiguousarray(blocks[f], dtype=np.float64) for f in self.state.families}
+        self.n = len(self.X[self.state.families[0]])
+        self.candidates = int(candidates)
+        self.searchers = {f: family_search(self.X[f], m, search, prebuilt=(prebuilt or {}).get(f))
+                          for f, m in zip(self.state.families, self.state.metrics)}
+
+    # ------------------------------------------------------------------ pieces
+    def candidates_for(self, n: int) -> int:
+        """Candidates per family in a collection of n models: ``candidates``, growing as √n above
+        :data:`CANDIDATES_GROW` models."""
+        return int(round(self.candidates * max(1.0, np.sqrt(n / CANDIDATES_GROW))))
+
+    def family_neighbours(self, Q: Mapping[str, np.ndarray], c: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Each family's c nearest models of each query: family -> (distances (m, c), indices (m, c))."""
+        return {f: self.searchers[f].search(Q[f], min(c, self.n)) for f in self.state.families}
+
+    def weights(self, Q: Mapping[str, np.ndarray], near: Mapping[str, np.ndarray]) -> np.ndarray:
+        """(m, F) query-adaptive weights from each family's nearest distances ``near[f]`` (m, c), ascending."""
+        st = self.state
+        if len(st.families) == 1:
+            return np.ones((len(near[st.families[0]]), 1))
+        sep = []
+        for f, m in zip(st.families, st.metrics):
+            d = near[f]
+            keep = np.isfinite(d) & (d > 0)  # an exact match is the query itself
+            first = keep & (np.cumsum(keep, axis=1) <= st.k)
+            mean_near = (np.where(first, d, 0.0).sum(axis=1) / np.maximum(first.sum(axis=1), 1))
+            R = _cdist(Q[f], self.X[f][st.reference], m)
+            med = np.nanmedian(np.where(R > 0, R, np.nan), axis=1)
+            med = np.where(np.isfinite(med), med, 0.0)
+            ratio = med / np.maximum(mean_near, 1e-12 * np.maximum(med, 1e-300))
+            sep.append(np.maximum(np.minimum(ratio, 1e12) - 1.0, 0.0))
+        S = np.stack(sep, axis=1)
+        total = S.sum(axis=1, keepdims=True)
+        return np.where(total > 0, S / np.where(total > 0, total, 1.0), 1.0 / len(st.families))
+
+    def fused_distances(self, Q: Mapping[str, np.ndarray], W: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """D(q, j) for the given rows (m, c) of each query (-1: none, distance inf)."""
+        st = self.state
+        ok = rows >= 0
+        out = np.zeros(rows.shape)
+        for i, (f, m) in enumerate(zip(st.families, st.metrics)):
+            out += W[:, i:i + 1] * np.where(ok, row_distances(self.X[f], Q[f], rows, m), 0.0) / st.scales[i]
+        return np.where(ok, out, np.inf)
+
+    # ------------------------------------------------------------------ queries
+    def search(self, Q: Mapping[str, np.ndarray], k: int, *, batch: int = 256
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The k models nearest to each query in the fused distance.
+
+        Parameters
+        ----------
+        Q : mapping family -> (m, d_f) array
+        k : int
+        batch : int
+            Queries handled together (memory: about batch · F · candidates · d values).
+
+        Returns
+        -------
+        distances : (m, k) float64
+            Fused distances, ascending (ties: the lower model first); ``inf`` past the collection.
+        indices : (m, k) int64
+            The models (-1 past the collection).
+        weights : (m, F) float64
+            Each query's family weights.
+        """
+        st = self.state
+        Q = {f: np.asarray(Q[f], dtype=np.float64) for f in st.families}
+        m = len(Q[st.families[0]])
+        k = int(k)
+        if k < 1:
+            raise ParameterError(f"k must be at least 1, got {k}")
+        c = max(self.candidates_for(self.n), k + 1, st.k + 1)
+        dist, idx, wts, rad = [], [], [], []
+        for s in range(0, m, batch):
+            Qb = {f: Q[f][s:s + batch] for f in st.families}
+            nb = self.family_neighbours(Qb, c)
+            W = self.weights(Qb, {f: nb[f][0] for f in st.families})
+            rows = np.concatenate([nb[f][1] for f in st.families], axis=1)
+            rows = np.sort(rows, axis=1)
+            rows[:, 1:][rows[:, 1:] == rows[:, :-1]] = -1  # each candidate once
+            d, i = _best(self.fused_distances(Qb, W, rows), rows, k)
+            dist.append(d)
+            idx.append(i)
+            wts.append(W)
+            rad.append(np.stack([nb[f][0][:, -1] if nb[f][0].shape[1] == c else np.full(len(W), np.inf)
+                                 for f in st.families], axis=1))
+        self.last_radii = np.vstack(rad)  # each family's c-th candidate distance (inf: every model a candidate)
+        return np.vstack(dist), np.vstack(idx), np.vstack(wts)
+
+    def exact_search(self, Q: Mapping[str, np.ndarray], k: int, *, batch: int = 64
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The same fused distance to every model (O(n) per query): the reference the candidates are measured by."""
+        st = self.state
+        Q = {f: np.asarray(Q[f], dtype=np.float64) for f in st.families}
+        m = len(Q[st.families[0]])
+        c = max(self.candidates_for(self.n), k + 1, st.k + 1)
+        dist, idx = [], []
+        for s in range(0, m, batch):
+            Qb = {f: Q[f][s:s + batch] for f in st.families}
+            W = self.weights(Qb, {f: self.family_neighbours(Qb, c)[f][0] for f in st.families})
+            D = sum(W[:, i:i + 1] * _cdist(Qb[f], self.X[f], met) / st.scales[i]
+                    for i, (f, met) in enumerate(zip(st.families, st.metrics)))
+            rows = np.broadcast_to(np.arange(self.n), D.shape)
+            d, i = _best(D, rows, k)
+            dist.append(d)
+            idx.append(i)
+        return np.vstack(dist), np.vstack(idx)
+
+    def knn_graph(self, k: int, rows: Sequence[int] | np.ndarray | None = None, *, batch: int = 256
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each model's k nearest other models in the fused distance (its own weights): the re-ranking graph.
+
+        Parameters
+        ----------
+        k : int
+        rows : sequence of int, optional
+            The models whose neighbours are wanted (default: all).
+
+        Returns
+        -------
+        indices, distances : (len(rows), k) arrays, nearest first.
+        radii : (len(rows), F) float64
+            Each family's distance to the model's last candidate: a new model closer than that in
+            some family can change the model's neighbours (:meth:`Retriever.extend`).
+        """
+        rows = np.arange(self.n) if rows is None else np.asarray(rows, dtype=np.int64)
+        Q = {f: self.X[f][rows] for f in self.state.families}
+        d, i, _ = self.search(Q, k + 1, batch=batch)
+        other = i != rows[:, None]
+        first = other & (np.cumsum(other, axis=1) <= k)  # drop the model itself, wherever its 0 ranks
+        out_i = i[first].reshape(len(rows), k)
+        out_d = d[first].reshape(len(rows), k)
+        if (out_i < 0).any():
+            raise ShapeIndexError(f"the collection has too few models for a {k}-nearest-neighbour graph")
+        return out_i, out_d, self.last_radii
+
+
+# ------------------------------------------------------------------ the query path
+
+
+@dataclass(frozen=True)
+class QueryConfig:
+    """How a collection is queried: fused search, then re-ranking.  An index records it (``index.json``).
+
+    Attributes
+    ----------
+    rerank : bool, default True
+        Re-rank by diffusion on the collection's fused k-NN graph (the best measured retrieval).
+    rerank_k, rerank_alpha : int, float
+        The graph's neighbours per model and the diffusion parameter
+        (:data:`~template_descriptor.retrieval.RERANK_K`, :data:`~template_descriptor.retrieval.RERANK_ALPHA`).
+    fusion_k : int
+        Neighbourhood of the query-adaptive weights (:data:`~template_descriptor.retrieval.FUSION_K`).
+    candidates : int
+        Candidates per family (:data:`CANDIDATES`).
+    local_nodes : int
+        Subgraph of a query's diffusion (:data:`~template_descriptor.retrieval.LOCAL_NODES`).
+    clear_match : float
+        With re-ranking, the nearest model (after exact matches) stays first when it is nearer than
+        this fraction of the next one's distance: a copy of an indexed model (moved, rescaled,
+        re-meshed) is not demoted by the diffusion.  0 turns it off.
+    """
+
+    rerank: bool = True
+    rerank_k: int = RERANK_K
+    rerank_alpha: float = RERANK_ALPHA
+    fusion_k: int = FUSION_K
+    candidates: int = CANDIDATES
+    local_nodes: int = LOCAL_NODES
+    clear_match: float = CLEAR_MATCH
+
+    def to_dict(self) -> dict:
+        return {"fusion": "adaptive", **{k: getattr(self, k) for k in self.__dataclass_fields__}}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> QueryConfig:
+        return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
+
+
+@dataclass(frozen=True)
+class Ranked:
+    """One query's ranked models: their rows, fused distances and (re-ranked) diffusion scores."""
+
+    indices: np.ndarray
+    distances: np.ndarray
+    scores: np.ndarray | None = None
+
+
+class Retriever:
+    """A collection's query path: :class:`FusedSearch`, then diffusion on the collection's fused k-NN graph.
+
+    The graph is the sparse k-NN graph of the fused distance (:meth:`FusedSearch.knn_graph`), built with
+    the same search as the queries; a query's diffusion runs on the subgraph around its nearest models
+    (:meth:`~template_descriptor.retrieval.Reranker.query_local`), so its cost does not grow with the
+    collection.  Ranking with re-ranking: exact matches (fused distance 0) first, then the models the
+    diffusion reaches by their scores, then the other candidates by fused distance.
+
+    Parameters
+    ----------
+    blocks : mapping family -> (n, d_f) array
+    config : QueryConfig
+    state : FusionState, optional
+        Fixed scales and reference sample (default: fitted to the blocks).
+    graph : (indices, distances, radii), optional
+        A stored graph (default: built on first re-ranked query, or by :meth:`ensure_graph`).
+    search : {"auto", "exact", "faiss"}
+    prebuilt : mapping family -> bytes, optional
+        Serialized FAISS indexes.
+    """
+
+    def __init__(self, blocks: Mapping[str, np.ndarray], config: QueryConfig = QueryConfig(), *,
+                 state: FusionState | None = None, graph: tuple | None = None, search: str = "auto",
+                 prebuilt: Mapping[str, bytes] | None = None) -> None:
+        self.config = config
+        self.search_mode = search
+        state = state or FusionState.fit(blocks, k=config.fusion_k)
+        self.fused = FusedSearch(blocks, state, search=search, candidates=config.candidates, prebuilt=prebuilt)
+        self.graph = graph
+        self._reranker = None
+
+    @property
+    def n(self) -> int:
+        return self.fused.n
+
+    @property
+    def state(self) -> FusionState:
+        return self.fused.state
+
+    def ensure_graph(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fused k-NN graph (built now if missing): ``(indices, distances, radii)``."""
+        if self.graph is None:
+            self.graph = self.fused.knn_graph(min(self.config.rerank_k, self.n - 1))
+            self._reranker = None
+        return self.graph
+
+    def reranker(self):
+        from .retrieval import Reranker
+
+        if self._reranker is None:
+            idx, dist, _ = self.ensure_graph()
+            self._reranker = Reranker(idx.shape[1], self.config.rerank_alpha).fit_neighbors(idx, dist)
+        return self._reranker
+
+    def query(self, Q: Mapping[str, np.ndarray], k: int, *, rerank: bool | None = None) -> list[Ranked]:
+        """The k best models of each query (:class:`Ranked`, one per query row)."""
+        rerank = self.config.rerank if rerank is None else bool(rerank)
+        k = min(int(k), self.n)
+        first = Q[self.state.families[0]]
+        m = len(first)
+        kc = max(k, self.config.rerank_k) if rerank else k
+        d, i, W = self.fused.search(Q, kc)
+        if not rerank:
+            return [Ranked(i[r][i[r] >= 0][:k], d[r][i[r] >= 0][:k]) for r in range(m)]
+        R = self.reranker()
+        nodes = max(self.config.local_nodes, 2 * k)
+        out = []
+        for r in range(m):
+            ok = i[r] >= 0
+            cand, cd = i[r][ok], d[r][ok]
+            kk = min(R.k, cand.size)
+            sub, f = R.query_local(cand[:kk], cd[:kk], nodes=nodes)
+            pos = f > 0
+            by_f = sub[pos][np.lexsort((sub[pos], -f[pos]))]
+            lead = cand[cd == 0]  # exact matches
+            rest = np.flatnonzero(cd > 0)
+            if rest.size >= 2 and cd[rest[0]] < self.config.clear_match * cd[rest[1]]:
+                lead = np.r_[lead, cand[rest[0]]]  # a clear nearest match (a copy of a model) stays first
+            ranked = np.concatenate([lead, by_f, cand])  # leading matches, diffused, other candidates
+            _, first_seen = np.unique(ranked, return_index=True)
+            order = ranked[np.sort(first_seen)][:k]
+            dist = np.full(order.size, np.nan)
+            known = dict(zip(cand.tolist(), cd.tolist()))
+            for j, o in enumerate(order.tolist()):
+                dist[j] = known.get(o, np.nan)
+            need = np.flatnonzero(np.isnan(dist))
+            if need.size:
+                Qr = {fam: Q[fam][r:r + 1] for fam in self.state.families}
+                dist[need] = self.fused.fused_distances(Qr, W[r:r + 1], order[need][None, :])[0]
+            fmax = float(f.max()) if f.size and f.max() > 0 else 1.0
+            score = dict(zip(sub.tolist(), (f / fmax).tolist()))
+            out.append(Ranked(order, dist, np.array([max(score.get(o, 0.0), 0.0) for o in order.tolist()])))
+        return out
+
+    def leave_one_out(self, *, rerank: bool | None = None) -> np.ndarray:
+        """Each model queried against the others through :meth:`query`: an (n, n) rank matrix.
+
+        ``R[q, j]`` is the position of model j in model q's ranking, the model itself dropped (its own
+        entry is 0); :func:`~template_descriptor.retrieval.retrieval_stats` reads it like a distance matrix.
+        """
+        n = self.n
+        ranked = self.query({f: X for f, X in self.fused.X.items()}, n, rerank=rerank)
+        R = np.zeros((n, n))
+        for q, r in enumerate(ranked):
+            others = r.indices[r.indices != q]
+            R[q, others] = np.arange(1, others.size + 1)
+            missing = np.setdiff1d(np.arange(n), np.r_[others, q])
+            R[q, missing] = others.size + 1 + np.arange(missing.size)
+        return R
+
+    def extend(self, blocks: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Add models (their blocks, in the state's family order); returns the graph rows recomputed.
+
+        The scales and the reference sample stay as they were fixed.  The graph gains the new models'
+        rows, and every old model that a new one comes closer to, in some family, than the old model's
+        last candidate gets its row recomputed: the graph is then the one :meth:`ensure_graph` would
+        build on the whole collection with the same state.
+        """
+        st = self.state
+        old_n = self.n
+        new = {f: np.asarray(blocks[f], dtype=np.float64) for f in st.families}
+        joined = {f: np.vstack([self.fused.X[f], new[f]]) for f in st.families}
+        had_graph = self.graph is not None
+        self.fused = FusedSearch(joined, st, search=self.search_mode, candidates=self.config.candidates)
+        self._reranker = None
+        if not had_graph:
+            return np.arange(0)
+        idx, dist, radii = self.graph
+        hit = np.zeros(old_n, dtype=bool)
+        for fi, (f, met) in enumerate(zip(st.families, st.metrics)):
+            for s in range(0, old_n, 4096):
+                e = min(s + 4096, old_n)
+                hit[s:e] |= (_cdist(joined[f][s:e], new[f], met) < radii[s:e, fi:fi + 1]).any(axis=1)
+        rows = np.concatenate([np.flatnonzero(hit), np.arange(old_n, self.n)])
+        kk = idx.shape[1]
+        ni, nd, nr = self.fused.knn_graph(kk, rows)
+        idx = np.vstack([idx, np.zeros((self.n - old_n, kk), dtype=idx.dtype)])
+        dist = np.vstack([dist, np.zeros((self.n - old_n, kk))])
+        radii = np.vstack([radii, np.zeros((self.n - old_n, radii.shape[1]))])
+        idx[rows], dist[rows], radii[rows] = ni, nd, nr
+        self.graph = (idx, dist, radii)
+        return rows

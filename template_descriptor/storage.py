@@ -178,7 +178,8 @@ class DescriptorCache:
     def path(self, key: str) -> Path:
         return self.folder / f"{key}.npz"
 
-    def get(self, key: str, source: Path, N: int) -> np.ndarray | None:
+    def get(self, key: str, source: Path, N: int) -> tuple[np.ndarray, str] | None:
+        """The cached block ``(descriptor, repair record JSON)`` of a key, or None when missing or unusable."""
         p = self.path(key)
         if not p.is_file():
             return None
@@ -186,6 +187,7 @@ class DescriptorCache:
             with np.load(p, allow_pickle=False) as z:
                 d = z["descriptor"]
                 version, sha = str(z["version"]), str(z["source_sha256"])
+                repair = str(z["repair"]) if "repair" in z.files else ""
             if d.dtype != np.float64 or d.shape != (N,):
                 raise CacheError(f"shape {d.shape} / dtype {d.dtype}, expected ({N},) float64")
             if version != __version__:
@@ -194,15 +196,17 @@ class DescriptorCache:
                 raise CacheError("source checksum differs")
             if not np.all(np.isfinite(d)):
                 raise CacheError("non-finite values")
-            return d
+            return d, repair
         except Exception as exc:  # any unreadable entry (corrupt zip, a pickle, a plain .npy) is recomputed
             log.warning("cache entry %s ignored (%s: %s); recomputing", p.name, type(exc).__name__, exc)
             return None
 
-    def put(self, key: str, descriptor: np.ndarray, source: Path) -> None:
+    def put(self, key: str, descriptor: np.ndarray, source: Path, repair: str = "") -> None:
+        """Store one block of a model with the model's repair record (JSON)."""
         atomic_savez(
             self.path(key),
             descriptor=np.asarray(descriptor, dtype=np.float64),
             version=np.array(__version__),
             source_sha256=np.array(self._source_sha(source)),
+            repair=np.array(repair),
         )

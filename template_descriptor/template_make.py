@@ -29,16 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshError, ParameterError, TemplateError
+from .errors import MeshError, TemplateError
 from .io import load_mesh, save_mesh
 from .mesh import (
     Mesh,
     connected_components,
+    decimate,
     edge_manifold_report,
     face_areas,
     geometry_sha256,
     normalize,
-    remove_unreferenced_vertices,
 )
 from .storage import file_sha256
 from .template import DEFAULT_N, Template
@@ -250,37 +250,6 @@ def template_problems(
 # --------------------------------------------------------------- decimation
 
 
-def decimate(V: np.ndarray, F: np.ndarray, target_faces: int, *, agg: float = 7.0) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric edge-collapse decimation (fast-simplification) to ``target_faces`` triangles.
-
-    Parameters
-    ----------
-    V : (n, 3) float
-    F : (m, 3) int
-    target_faces : int
-        Number of faces to reduce to (0 < target_faces <= m).
-    agg : float, default 7.0
-        fast-simplification's aggressiveness (its default).
-
-    Returns
-    -------
-    V : (n', 3) float64
-    F : (m', 3) int64
-        Unreferenced vertices removed.  Nothing is checked here: see
-        :func:`template_problems`.
-    """
-    import fast_simplification
-
-    V = np.array(V, dtype=np.float64, order="C")  # writable C copies (Mesh arrays are read-only)
-    F = np.array(F, dtype=np.int64, order="C")
-    if not 0 < target_faces <= F.shape[0]:
-        raise ParameterError(f"target_faces must be in 1..{F.shape[0]}, got {target_faces}")
-    P, T = fast_simplification.simplify(V, F, target_count=int(target_faces), agg=agg)
-    P = np.asarray(P, dtype=np.float64)
-    T = np.asarray(T, dtype=np.int64).reshape(-1, 3)
-    return remove_unreferenced_vertices(P, T)[:2]
-
-
 def _euler_characteristic(F: np.ndarray, n_vertices: int) -> int:
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=0)
     n_edges = np.unique(np.sort(E, axis=1), axis=0).shape[0]
@@ -480,9 +449,10 @@ def make_template(
         Target offsets (vertices) tried by the retries, in order.
     aggressiveness : tuple of float, default (7.0, 5.0, 3.0)
         fast-simplification aggressiveness values tried at each target.
-    repair : {"none", "basic", "full"}, default "basic"
-        Repair of the source before it is checked (:func:`~template_descriptor.repair.repair`); a
-        source that needs none is used as it is.  What was repaired is recorded as ``repair``.
+    repair : {"none", "basic", "auto", "full"}, default "basic"
+        Repair of the source before it is checked (:func:`~template_descriptor.repair.prepare`;
+        ``"auto"`` closes an open source by MeshFix or a watertight remesh); a source that needs none is
+        used as it is.  What was repaired is recorded as ``repair``.
 
     Returns
     -------
@@ -546,13 +516,14 @@ def make_template(
     terms = parse_rotation(rotate)  # fail on a bad spec before any work
     n_min, n_max = _vertex_range(vertices, tolerance)
     label = str(source_path) if source_path else (f"mesh {mesh.name!r}" if mesh.name else "the mesh")
-    from .repair import LEVELS, repair_advice
-    from .repair import repair as repair_mesh
+    from .repair import LEVELS, prepare, repair_advice
 
     if repair not in LEVELS:
         raise TemplateError(f"unknown repair level {repair!r}; choose one of {', '.join(LEVELS)}")
     try:
-        mesh, report = repair_mesh(mesh, repair)
+        repaired, closed, report = prepare(mesh, repair, needs_closed=repair == "auto", needs_open=False,
+                                           label=label)
+        mesh = closed if closed is not None else repaired
     except MeshError as exc:
         raise TemplateError(f"cannot make a template from {label}: {exc}") from None
     if report.changed:

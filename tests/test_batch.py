@@ -93,8 +93,11 @@ def test_files_get_the_umask(tmp_path):
 
 
 def test_flat_model_is_flagged(tmp_path):
-    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
-    flat = Mesh(V, np.array([[0, 1, 2], [1, 3, 2]]), name="flat")
+    g = np.arange(3.0)
+    V = np.array([[x, y, 0.0] for y in g for x in g])  # a flat 3 × 3 plate: 8 faces, no volume
+    F = np.array([[r * 3 + c, r * 3 + c + 1, r * 3 + c + 3] for r in range(2) for c in range(2)]
+                 + [[r * 3 + c + 1, r * 3 + c + 4, r * 3 + c + 3] for r in range(2) for c in range(2)])
+    flat = Mesh(V, F, name="flat")
     res = TemplateDescriptor(mapping="projection", verbose=False).describe_batch([flat])
     assert res.warnings and res.warnings[0][0] == "flat" and "all zero" in res.warnings[0][1]
     assert suspicious(np.ones(3)) == "is constant" and suspicious(np.arange(3.0)) is None
@@ -127,7 +130,7 @@ def test_workers_end_when_the_parent_is_killed(tmp_path):
         workers: list[int] = []
         while time.time() < deadline and len(workers) < 2:
             time.sleep(0.2)
-            workers = [c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+            workers = [c for c in _children(proc.pid) if "popen_loky" in Path(f"/proc/{c}/cmdline").read_text()]
         assert len(workers) >= 2, "the workers did not start"
         others = [c for c in _children(proc.pid) if c not in workers]  # the resource tracker
         proc.send_signal(signal.SIGKILL)

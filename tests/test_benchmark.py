@@ -98,7 +98,9 @@ def test_tables_md_numbers_match_the_json(run):
     js = run["json"]
     md = _md_rows((run["out"] / "tables.md").read_text())
     sections = {"table1": ("Table 1", PAPER_TABLE1), "table2": ("Table 2", PAPER_TABLE2), "peers": ("Peers", {})}
+    assert js["meta"]["paper_data"] is False  # 8 models: the paper's figures do not apply, and are not shown
     for table, (prefix, paper) in sections.items():
+        paper = paper if js["meta"]["paper_data"] else {}
         (title,) = [t for t in md if t.startswith(prefix)]
         rows = md[title]
         assert [r for r in rows if r not in ("mapping", "template", "descriptor")] == list(js[table])
@@ -131,3 +133,34 @@ def test_figures_are_real_pictures(run, name):
     rgb = (img * 255).astype(np.uint32)
     assert np.unique(rgb[..., 0] << 16 | rgb[..., 1] << 8 | rgb[..., 2]).size > 20, "too few colours for a plot"
     assert Path(run["again"] / name).is_file()
+
+
+def test_table3_is_what_the_index_query_returns(run):
+    """Table 3's hybrid rows are leave-one-out through ShapeIndex.query: the same NN, FT, ST, DCG as querying an
+    index of the same models with each model's own file (itself dropped from its hits)."""
+    from template_descriptor.index import ShapeIndex
+
+    paths = Dataset.sample().paths[:LIMIT]
+    labels = list(Dataset.sample().labels)[:LIMIT]
+    idx = ShapeIndex.build(paths, verbose=False, cache_dir=run["cache"])  # the defaults: the hybrid
+    n = len(idx)
+    for rerank, row in ((False, "hybrid"), (True, "hybrid+rerank")):
+        hits = idx.query_many([str(p) for p in paths], k=n, rerank=rerank)
+        R = np.zeros((n, n))
+        for q, hs in enumerate(hits):
+            assert hs[0].index == q  # each model first in its own hits
+            R[q, [h.index for h in hs[1:]]] = np.arange(1, n)
+        got = retrieval_stats(R, labels)
+        want = run["json"]["table3"]["rows"][row]
+        for stat in ("NN", "FT", "ST", "DCG"):
+            assert got[stat] == pytest.approx(want[stat], abs=0.051), (row, stat)
+
+
+def test_paper_columns_give_the_difference_and_flag_large_ones():
+    from template_descriptor.benchmark import _table
+
+    ours = {"mean-value": {**PAPER_TABLE1["mean-value"], "NN": PAPER_TABLE1["mean-value"]["NN"] + 6.0}}
+    (row,) = [ln for ln in _table(ours, PAPER_TABLE1, "Table 1", "mapping") if ln.startswith("| mean-value")]
+    cells = [c.strip() for c in row.strip("|").split("|")][1:]
+    assert cells[:3] == [f"{ours['mean-value']['NN']:.1f}", f"{PAPER_TABLE1['mean-value']['NN']:.1f}", "+6.0 **!**"]
+    assert cells[3:6] == [f"{PAPER_TABLE1['mean-value']['FT']:.1f}"] * 2 + ["+0.0"]

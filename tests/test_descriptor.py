@@ -66,8 +66,9 @@ def test_mean_value_needs_closed_mesh(sphere_T):
     S = sphere_mesh(200)
     open_mesh = Mesh(S.V, S.F[2:])
     with pytest.raises(MeshError, match="shepard"):
-        describe(open_mesh, sphere_T)
-    assert np.all(np.isfinite(describe(open_mesh, sphere_T, "shepard")))
+        describe(open_mesh, sphere_T, repair="basic")  # basic repair leaves it open
+    assert np.all(np.isfinite(describe(open_mesh, sphere_T, "shepard", repair="basic")))
+    assert np.all(np.isfinite(describe(open_mesh, sphere_T)))  # auto, the default, closes it for mean-value
 
 
 def test_unknown_mapping(model, sphere_T):

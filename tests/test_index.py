@@ -45,7 +45,8 @@ def cache(tmp_path_factory) -> Path:
 def built(tmp_path_factory, cache) -> Path:
     """The sample's 38 models, sphere template, saved once for the module."""
     out = tmp_path_factory.mktemp("idx") / "sample.index"
-    ShapeIndex.build(sample_paths(), templates=["sphere"], cache_dir=cache, verbose=False).save(out)
+    ShapeIndex.build(sample_paths(), templates=["sphere"], families=["template"], cache_dir=cache,
+                     verbose=False).save(out)
     return out
 
 
@@ -116,12 +117,15 @@ def test_faiss_index_is_saved_and_used_after_load(tmp_path):
     idx = ShapeIndex(X, [f"m{i}" for i in range(4000)], [""] * 4000, TemplateDescriptor(), search="faiss")
     idx.save(tmp_path / "f")
     manifest = json.loads((tmp_path / "f" / "index.json").read_text())
-    assert manifest["faiss"]["method"] == "ivf" and (tmp_path / "f" / manifest["faiss"]["file"]).is_file()
+    entry = manifest["faiss"]["template"]
+    assert entry["method"] == "ivf" and (tmp_path / "f" / entry["file"]).is_file()
     loaded = ShapeIndex.load(tmp_path / "f")
     Q = X[:40] + 1e-4
-    got = loaded.query_many(list(Q), 5)
-    assert isinstance(loaded._searcher, FaissSearch) and loaded._searcher.index.ntotal == 4000
-    exact = loaded.query_many(list(Q), 5, search="exact")
+    got = loaded.query_many(list(Q), 5, rerank=False)
+    searcher = loaded.retriever().fused.searchers["template"]
+    assert isinstance(searcher, FaissSearch) and searcher.index.ntotal == 4000
+    loaded.search, loaded._retriever = "exact", None
+    exact = loaded.query_many(list(Q), 5, rerank=False)
     assert [h[0].name for h in got] == [f"m{i}" for i in range(40)]
     assert np.mean([len({a.name for a in g} & {b.name for b in e}) / 5 for g, e in zip(got, exact)]) > 0.9
 
@@ -142,22 +146,29 @@ def test_build_save_load_round_trip(built):
     manifest = json.loads((built / "index.json").read_text())
     assert manifest["format_version"] == FORMAT_VERSION and manifest["n"] == 38
     with np.load(built / manifest["data"], allow_pickle=False) as z:  # no pickles in the data file
-        assert set(z.files) == {"descriptors", "names", "paths", "sha256"}
+        assert set(z.files) == {"descriptors", "names", "paths", "sha256", "repairs"}
+    with np.load(built / manifest["fusion"]["file"], allow_pickle=False) as z:  # the fusion state and the graph
+        assert z["graph_indices"].shape == (38, manifest["query"]["rerank_k"]) and z["scales"].tolist() == [1.0]
+    assert manifest["query"]["rerank"] is True and manifest["query"]["fusion"] == "adaptive"
 
 
 @pytest.mark.parametrize("model,seed", [("21", 1), ("242", 2)])
 def test_transformed_copy_ranks_its_model_first(built, model, seed):
     idx = ShapeIndex.load(built)
-    hits = idx.query(transformed_copy(SAMPLE / f"{model}.off", seed), k=5)
+    q = transformed_copy(SAMPLE / f"{model}.off", seed)
+    hits = idx.query(q, k=5, rerank=False)
     assert hits[0].name == model
     assert [h.distance for h in hits] == sorted(h.distance for h in hits)
     assert hits[0].distance < 0.5 * hits[1].distance
+    assert idx.query(q, k=5)[0].name == model  # re-ranked (the default) too
 
 
 def test_query_of_an_indexed_model_returns_it_at_distance_zero(built):
     idx = ShapeIndex.load(built)
-    hits = idx.query(str(SAMPLE / "101.off"), k=3)
-    assert hits[0].name == "101" and hits[0].distance == 0.0 and len(hits) == 3
+    for rerank in (False, True):
+        hits = idx.query(str(SAMPLE / "101.off"), k=3, rerank=rerank)
+        assert hits[0].name == "101" and hits[0].distance == 0.0 and len(hits) == 3
+    assert hits[0].score is not None and hits[1].distance > 0  # re-ranked hits show both numbers
 
 
 def test_query_described_with_other_parameters_is_refused(built):
@@ -173,38 +184,34 @@ def test_query_described_with_other_parameters_is_refused(built):
         idx.query(np.zeros(40))
 
 
-def test_rerank_equals_the_retrieval_reranker_or_says_it_is_unavailable(built):
+def test_rerank_is_the_full_diffusion_of_the_retrieval_reranker(built):
+    """One family, 38 models: the local diffusion covers the graph, so it is the dense Reranker's ranking."""
     from template_descriptor import retrieval
+    from template_descriptor.search import QueryConfig
 
     idx = ShapeIndex.load(built)
     q = transformed_copy(SAMPLE / "21.off", 1)
-    if not hasattr(retrieval, "Reranker"):
-        with pytest.raises(TemplateDescriptorError, match="re-ranking"):
-            idx.query(q, k=5, rerank=True)
-        return
-    hits = idx.query(q, k=8, rerank=True)
-    values = [h.distance for h in hits]
-    assert values == sorted(values) and 0 <= values[0] and values[-1] <= 2 and len({h.name for h in hits}) == 8
-    # the graph built from the index's own k-NN search is the one retrieval builds from the dense matrix
-    X = idx.descriptors
-    ref = retrieval.Reranker(retrieval.RERANK_K, retrieval.RERANK_ALPHA).fit(retrieval.distance_matrix(X))
+    assert idx.query(q, k=8)[0].name == "21"  # the copy's model, kept first as a clear match
+    idx.config, idx._retriever = QueryConfig(clear_match=0.0), None  # the diffusion's own order
+    hits = idx.query(q, k=8)
     fv = idx.describe(q)
-    order, vals = ref.query(np.sqrt(((X - fv) ** 2).sum(axis=1)), top=8)
+    X = idx.descriptors
+    d = np.sqrt(((X - fv) ** 2).sum(axis=1))
+    ref = retrieval.Reranker(retrieval.RERANK_K, retrieval.RERANK_ALPHA).fit(retrieval.distance_matrix(X))
+    order, _ = ref.query(d, top=8)
     assert [h.index for h in hits] == order.tolist()
-    np.testing.assert_allclose(values, vals, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([h.distance for h in hits], d[order], rtol=0, atol=1e-12)  # plain distances
+    scores = [h.score for h in hits]
+    assert scores[0] == 1.0 and scores == sorted(scores, reverse=True) and min(scores) >= 0
 
 
 def test_rerank_fuses_several_families(tmp_path, cache):
-    from template_descriptor import retrieval
-
-    if not hasattr(retrieval, "fuse"):
-        pytest.skip("no fusion in this version of retrieval")
     paths = sample_paths()[:16]
     idx = ShapeIndex.build(paths, families=["template", "d2"], cache_dir=cache, verbose=False)
-    assert idx.dim == 20 + 64
-    hits = idx.query(paths[5], k=4, rerank=True)
-    assert hits[0].name == paths[5].stem and [h.distance for h in hits] == sorted(h.distance for h in hits)
-    _, scales = idx._rr
+    assert idx.dim == 6 * 20 + 64  # six templates: the default
+    hits = idx.query(paths[5], k=4)
+    assert hits[0].name == paths[5].stem and hits[0].distance == 0.0
+    scales = idx.retriever().state.scales
     assert len(scales) == 2 and all(s > 0 for s in scales)
 
 
@@ -372,7 +379,7 @@ def test_scheduler_local_2_is_bit_identical_resumes_and_reports_failures(built, 
     bad.write_text("OFF\n3 1 0\n0 0 0\n")
     out, cache = tmp_path / "dask.index", tmp_path / "dask-cache"
     argv = ["index", "build", str(SAMPLE), str(bad), "--out", str(out), "--scheduler", "local:2",
-            "--cache", str(cache), "--quiet"]
+            "-t", "sphere", "--family", "template", "--cache", str(cache), "--quiet"]
     assert main(argv) == 1  # one model failed, the others are indexed
     assert "broken" in capsys.readouterr().err
     ref, got = ShapeIndex.load(built), ShapeIndex.load(out)
@@ -396,6 +403,9 @@ def test_bad_scheduler_address_is_refused_before_work(tmp_path, capsys):
 
 
 def test_cli_build_info_add(tmp_path, capsys, cache):
+    """`index build` defaults to the best measured retrieval: the six templates and three families, fused, re-ranked."""
+    from template_descriptor.params import HYBRID_FAMILIES, HYBRID_TEMPLATES
+
     out = tmp_path / "cli.index"
     assert main(["index", "build", str(SAMPLE / "1.off"), str(SAMPLE / "2.off"), "--out", str(out),
                  "--cache", str(cache), "--quiet"]) == 0
@@ -404,7 +414,9 @@ def test_cli_build_info_add(tmp_path, capsys, cache):
     capsys.readouterr()
     assert main(["index", "info", str(out), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["n"] == 3 and info["identity"]["templates"] == ["sphere"]
+    assert info["n"] == 3 and info["identity"]["templates"] == list(HYBRID_TEMPLATES)
+    assert info["identity"]["families"] == list(HYBRID_FAMILIES) and info["query"]["rerank"] is True
+    assert set(info["fusion_scales"]) == set(HYBRID_FAMILIES)
 
 
 def test_cli_build_with_a_bad_model_exits_1_and_indexes_the_rest(tmp_path, cache, capsys):
@@ -423,10 +435,15 @@ def test_query_json(built, capsys):
     objs = [json.loads(s) for s in lines]
     assert [o["query"] for o in objs] == [str(SAMPLE / "21.off"), str(SAMPLE / "341.off")]
     for o, name in zip(objs, ["21", "341"]):
-        assert len(o["hits"]) == 4 and set(o["hits"][0]) == {"name", "path", "distance"}
+        assert len(o["hits"]) == 4 and set(o["hits"][0]) == {"name", "path", "distance", "rerank_score", "repair"}
+        assert o["repair"]["step"] == "none" and o["hits"][0]["repair"]["step"] == "none"
         assert o["hits"][0]["name"] == name and o["hits"][0]["distance"] == 0.0
-        d = [h["distance"] for h in o["hits"]]
-        assert d == sorted(d)
+        s = [h["rerank_score"] for h in o["hits"][1:]]
+        assert s == sorted(s, reverse=True)  # re-ranked by default: by score after the exact match
+    assert main(["query", str(SAMPLE / "21.off"), "--index", str(built), "--top", "4", "--json", "--no-rerank"]) == 0
+    (o,) = [json.loads(s) for s in capsys.readouterr().out.strip().splitlines()]
+    d = [h["distance"] for h in o["hits"]]
+    assert d == sorted(d) and "rerank_score" not in o["hits"][0]
 
 
 def test_query_accepts_a_describe_file_and_refuses_other_parameters(built, tmp_path, capsys):

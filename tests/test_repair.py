@@ -208,7 +208,7 @@ def test_describe_repairs_by_default_and_logs_one_line(model, caplog):
     T = Template.load("sphere")
     clean = describe(model, T)
     inverted = model.copy_with(faces=model.F[:, [0, 2, 1]])
-    with caplog.at_level("WARNING"):
+    with caplog.at_level("INFO"):
         again = describe(inverted, T)
     assert again.tobytes() == clean.tobytes()  # the faces are flipped back exactly
     lines = [r.getMessage() for r in caplog.records if "repair" in r.getMessage()]
@@ -228,8 +228,8 @@ def test_batch_records_repair_reports_in_the_npz(tmp_path, model):
     clean = save_mesh(tmp_path / "clean.off", model)
     flipped = save_mesh(tmp_path / "flipped.off", model.copy_with(faces=model.F[:, [0, 2, 1]]))
     holed = save_mesh(tmp_path / "holed.off", model.copy_with(faces=model.F[5:]))
-    est = TemplateDescriptor(verbose=False)
-    assert est.identity()["repair"] == "basic"
+    est = TemplateDescriptor(verbose=False, repair="basic")
+    assert "repair" not in est.identity()  # repair prepares the input; it is not part of the descriptor
     res = est.describe_batch([clean, flipped, holed])
     assert res.names == ["clean", "flipped"] and res.descriptors[0].tobytes() == res.descriptors[1].tobytes()
     reports = [json.loads(r) for r in res.repairs]
@@ -241,6 +241,10 @@ def test_batch_records_repair_reports_in_the_npz(tmp_path, model):
     if HAVE_MESHFIX:
         full = TemplateDescriptor(verbose=False, repair="full").describe_batch([holed])
         assert full.names == ["holed"] and json.loads(full.repairs[0])["meshfix"]
+        auto = TemplateDescriptor(verbose=False).describe_batch([clean, flipped, holed])  # the default
+        assert auto.names == ["clean", "flipped", "holed"]
+        assert [json.loads(r)["step"] for r in auto.repairs] == ["none", "basic", "meshfix"]
+        assert auto.repair_summary() == "repair: 1 as they were, 1 cleaned (basic), 1 closed by MeshFix"
 
 
 def test_back_to_back_pair_left_by_an_edge_collapse_is_removed(ball):

@@ -80,16 +80,17 @@ def test_open_mesh_rejected_for_mean_value_only():
     S = sphere_mesh(300)
     holed = Mesh(S.V, S.F[5:])
     with pytest.raises(MeshError, match="shepard.*projection"):
-        describe(holed, T, "mean-value")
+        describe(holed, T, "mean-value", repair="basic")
     for mapping in ("shepard", "projection"):
-        assert np.isfinite(describe(holed, T, mapping)).all()
+        assert np.isfinite(describe(holed, T, mapping, repair="basic")).all()
 
 
 def test_several_pieces_allowed_with_warning(caplog):
     a = sphere_mesh(200)
     b = Mesh(a.V + [3.0, 0, 0], a.F)
     two = Mesh(np.vstack([a.V, b.V]), np.vstack([a.F, b.F + a.n_vertices]), "two")
-    FV = describe(two, "sphere")
+    with caplog.at_level("INFO"):
+        FV = describe(two, "sphere")
     assert np.isfinite(FV).all() and "2 connected pieces" in caplog.text
 
 

@@ -30,8 +30,11 @@ def failure_line(name: str, reason: str) -> str:
     return f"error: {reason}" if head == name or Path(head).stem == name else f"error: {name}: {reason}"
 
 
-def report_failures(failures, n_ok: int, what: str) -> None:
-    """One ``error:`` line per failed model, then one summary line, on stderr."""
+def report_failures(failures, n_ok: int, what: str, repairs=None) -> None:
+    """One ``error:`` line per failed model, then one summary line (with the repair steps), on stderr."""
+    from ..batch import repair_summary
+
     for name, reason in failures:
         print(failure_line(name, reason), file=sys.stderr)
-    print(f"{what} {n_ok} models" + (f"; {len(failures)} models failed" if failures else ""), file=sys.stderr)
+    print(f"{what} {n_ok} models" + (f"; {len(failures)} models failed" if failures else "")
+          + (f"; {repair_summary(repairs)}" if repairs else ""), file=sys.stderr)

@@ -37,7 +37,7 @@ def register(sub) -> None:
     p.add_argument("--cache", default=".cache/benchmark", help="descriptor cache folder (default: .cache/benchmark)")
     p.add_argument("--no-cache", action="store_true", help="compute everything, cache nothing")
     p.add_argument("--clean-cache", action="store_true", help="empty the cache first (a run from a clean cache)")
-    add_arguments(p, only=("tolerance", "samples", "n_jobs", "verbose"))
+    add_arguments(p, only=("tolerance", "samples", "repair", "n_jobs", "verbose"))
     p.add_argument("--no-peers", action="store_true", help="skip Shape-DNA and D2")
     p.add_argument("--limit", type=int, default=None, help="first LIMIT models only (smoke test)")
     p.set_defaults(func=_cmd_benchmark)

@@ -34,7 +34,8 @@ def _cmd_describe(args) -> int:
         return 2
     save_descriptors(args.out, res, estimator)
     print(f"wrote {len(res.names)} descriptors ({res.descriptors.shape[1]} values each) to {args.out}"
-          + (f"; {len(res.failures)} models failed" if res.failures else ""), file=sys.stderr)
+          + (f"; {len(res.failures)} models failed" if res.failures else "") + f"; {res.repair_summary()}",
+          file=sys.stderr)
     return 1 if res.failures else 0
 
 

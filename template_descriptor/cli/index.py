@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from ..errors import TemplateDescriptorError
-from ..params import PARAMS, add_arguments
+from ..params import INDEX_DEFAULTS, PARAMS, add_arguments
 from ._common import cache_dir, cache_flags, report_failures
 
 __all__ = ["register"]
@@ -40,7 +40,7 @@ def _cmd_build(args) -> int:
         raise TemplateDescriptorError(f"{out} is an index already; add models with `index add {out} ...`, "
                                       "or give --force to replace it")
     ShapeIndex.check_target(out)
-    estimator = TemplateDescriptor.from_args(args)  # every value checked before any work
+    estimator = TemplateDescriptor.from_args(args, defaults=INDEX_DEFAULTS)  # every value checked before any work
     estimator.template_objects()
     paths = collect_mesh_paths(args.inputs)
     if not paths:
@@ -50,7 +50,7 @@ def _cmd_build(args) -> int:
         report_failures(idx.failures, 0, "indexed")
         raise TemplateDescriptorError("no model could be described; nothing was written")
     idx.save(out)
-    report_failures(idx.failures, len(idx), f"wrote {out}: indexed")
+    report_failures(idx.failures, len(idx), f"wrote {out}: indexed", idx.repairs)
     return 1 if idx.failures else 0
 
 
@@ -68,7 +68,7 @@ def _cmd_add(args) -> int:
                     verbose=args.verbose)
     if added:
         idx.save(args.index)
-    report_failures(idx.failures, len(added), f"{args.index}: {n0} + added")
+    report_failures(idx.failures, len(added), f"{args.index}: {n0} + added", idx.repairs[n0:])
     return 1 if idx.failures else 0
 
 
@@ -119,14 +119,15 @@ def _cmd_query(args) -> int:
 
     idx = ShapeIndex.load(args.index)
     idx.check_templates()
+    if args.search:
+        idx.search = args.search
     if args.top < 1:
         raise TemplateDescriptorError(f"--top must be at least 1, got {args.top}")
     given = _query_identity(args, idx)
     if given is not None:  # refuse before describing anything
         check_identity(idx.identity, given, "the query's parameters", "leave them out to use the index's")
     labels: list[str] = []
-    rows = []
-    meshes = []
+    queries: list = []
     for q in args.queries:
         p = Path(q)
         if p.suffix.lower() == ".npz":
@@ -134,26 +135,45 @@ def _cmd_query(args) -> int:
             check_identity(idx.identity, ident, str(p), "describe the meshes with the index's parameters, "
                            "or query with the meshes themselves")
             labels += names
-            rows += list(D)
-            meshes += [None] * len(names)
+            queries += list(D)
         else:
-            M = load_mesh(p)  # unreadable → MeshFormatError (exit 2), before any output
             labels.append(str(q))
-            rows.append(idx.describe(M))
-            meshes.append(M)
-    hits = idx.query_many(rows, args.top, search=args.search, rerank=args.rerank)
+            queries.append(str(q))  # described (and repaired) by the index: unreadable → exit 2, no output
+    hits = idx.query_many(queries, args.top, rerank=args.rerank, repair=args.repair)
+    meshes = [load_mesh(q) if isinstance(q, str) else None for q in queries] if args.render or args.html else []
     if args.render:
         _render(args.render, labels, meshes, hits)
-    for label, hs in zip(labels, hits):
+    if args.html:
+        _html(args, idx, labels, meshes, hits)
+    for label, hs, record in zip(labels, hits, idx.last_query_repairs):
         if args.json:
-            print(json.dumps({"query": label, "hits": [h.to_dict() for h in hs]}))
-        else:
-            print(f"{label}:")
-            for r, h in enumerate(hs, 1):
-                print(f"  {r:>3}. {h.name:<24} {h.distance:.6g}  {h.path}")
-    if args.render:
-        print(f"wrote {args.render}", file=sys.stderr)
+            print(json.dumps({"query": label, **({"repair": json.loads(record)} if record else {}),
+                              "hits": [h.to_dict() for h in hs]}))
+            continue
+        reranked = bool(hs) and hs[0].score is not None
+        print(f"{label}:" + ("  (distance: fused; score: re-ranking, 1 = highest)" if reranked else ""))
+        for r, h in enumerate(hs, 1):
+            score = f"  score {h.score:.3f}" if h.score is not None else ""
+            print(f"  {r:>3}. {h.name:<24} distance {h.distance:.6g}{score}  {h.path}")
+    for out in (args.render, args.html):
+        if out:
+            print(f"wrote {out}", file=sys.stderr)
     return 0
+
+
+def _html(args, idx, labels, meshes, hits) -> None:
+    from ..datasets import read_cla
+    from ..hits_page import write_hits_page
+    from ..io import load_mesh
+
+    def load(h):
+        try:
+            return load_mesh(h.path) if h.path else None
+        except TemplateDescriptorError:
+            return None
+
+    classes = read_cla(args.classes) if args.classes else None
+    write_hits_page(args.html, list(zip(labels, meshes)), hits, load, classes=classes, repairs=idx.repairs)
 
 
 def _render(out: str, labels, meshes, hits) -> None:
@@ -208,9 +228,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "directory (index.json + a data .npz; see template_descriptor.index).")
     p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
     p.add_argument("--out", "-o", required=True, metavar="INDEX", help="index directory to write")
-    add_arguments(p)
+    add_arguments(p, defaults=INDEX_DEFAULTS)
     cache_flags(p)
-    search_flag(p, "auto", "search method stored in the index (default auto: FAISS for large indexes when installed)")
+    search_flag(p, "auto", "each family's search, stored in the index (default auto: FAISS for large indexes when "
+                "installed)")
     p.add_argument("--force", action="store_true", help="replace an existing index at --out")
     p.set_defaults(func=_cmd_build)
 
@@ -232,11 +253,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("queries", nargs="+", metavar="MESH")
     p.add_argument("--index", "-i", required=True, metavar="INDEX")
     p.add_argument("--top", "-k", type=int, default=10, help="hits per query (default: 10)")
-    json_flag(p, 'one JSON object per query: {"query": ..., "hits": [{"name", "path", "distance"}, ...]}')
+    json_flag(p, 'one JSON object per query: {"query": ..., "hits": [{"name", "path", "distance", '
+                 '"rerank_score"}, ...]}')
     p.add_argument("--render", metavar="PNG", help=f"write a picture: each query and its first {RENDER_HITS} hits")
+    p.add_argument("--html", metavar="HTML", help="write one self-contained page: each query and its hits as 3D "
+                   "views to turn, with names, distances, scores, classes (--classes) and repair records")
+    p.add_argument("--classes", metavar="CLA", help="a Princeton .cla class file: the page shows each hit's class")
     search_flag(p, None, "override the index's search method")
-    p.add_argument("--rerank", action="store_true",
-                   help="re-rank by diffusion on the collection's k-NN graph (distances become re-ranked values)")
+    p.add_argument("--rerank", action=argparse.BooleanOptionalAction, default=None,
+                   help="re-rank by diffusion on the collection's fused k-NN graph (default: as the index says, "
+                        "which is yes unless it was built otherwise); hits keep their fused distances and show "
+                        "the re-ranking score beside them")
+    add_arguments(p, only=("repair",), defaults={"repair": None})  # prepares the query; not part of the identity
     g = p.add_argument_group("descriptor parameters (optional: the index's are used; others are refused)")
     descriptor = [q.name for q in PARAMS if q.applies is not None and q.flags]
     add_arguments(g, only=descriptor, defaults={name: None for name in descriptor})

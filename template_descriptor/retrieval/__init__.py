@@ -10,7 +10,7 @@ Every public name is importable from here (``from template_descriptor.retrieval 
 from __future__ import annotations
 
 from .fusion import FUSION_K, METRICS, SCALES, WEIGHT_RULES, family_distances, fuse, fusion_weights, robust_scale
-from .rerank import RERANK_ALPHA, RERANK_K, Reranker, knn_euclidean, rerank
+from .rerank import LOCAL_NODES, RERANK_ALPHA, RERANK_K, Reranker, knn_euclidean, rerank
 from .stats import (
     DISTANCE_METRICS,
     RECALL_LEVELS,
@@ -41,6 +41,7 @@ __all__ = [
     "fuse",
     "RERANK_K",
     "RERANK_ALPHA",
+    "LOCAL_NODES",
     "Reranker",
     "rerank",
     "knn_euclidean",

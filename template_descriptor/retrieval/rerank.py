@@ -22,6 +22,8 @@ log = logging.getLogger(__name__)
 #: (scripts/fusion_study.py, results/fusion_study.md).
 RERANK_K = 5
 RERANK_ALPHA = 0.9
+#: Nodes of the subgraph a query's diffusion runs on (:meth:`Reranker.query_local`).
+LOCAL_NODES = 2_000
 
 
 def _check_alpha(alpha) -> float:
@@ -180,10 +182,69 @@ class Reranker:
         inv = np.where(deg > 0, 1.0 / np.sqrt(np.where(deg > 0, deg, 1.0)), 0.0)
         S = sp.diags(inv) @ W @ sp.diags(inv)
         self.A_ = (sp.identity(n, format="csr") - self.alpha * S).tocsr()
+        self.adjacency_ = W
         self.sigma_ = sigma
         self.n_ = n
         self.components_ = connected_components(W, directed=False)[1]
         return self
+
+    def query_local(self, seeds: np.ndarray, distances: np.ndarray, *, nodes: int = LOCAL_NODES
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Diffusion scores of one query on the subgraph around its nearest models, in O(nodes).
+
+        Parameters
+        ----------
+        seeds : (k,) int
+            The query's k nearest models, nearest first (for a model of the collection: itself, then
+            its k − 1 nearest), as :meth:`query_distances` takes them from a full row.
+        distances : (k,) float
+            Their distances.
+        nodes : int, default :data:`LOCAL_NODES`
+            Size of the subgraph: the models reached first by a breadth-first walk of the graph from
+            the seeds.  Outside it the scores are taken as 0 (the diffusion is solved with that
+            boundary).  A subgraph that holds the seeds' whole connected components gives the full
+            diffusion's scores there.
+
+        Returns
+        -------
+        models : (p,) int64
+            The subgraph's models, p ≤ ``nodes`` (more where the seeds alone exceed it).
+        scores : (p,) float64
+            Their scores f (the solution of (I − αS) f = y on the subgraph); larger is more similar.
+        """
+        import scipy.sparse.linalg as sla
+
+        self._fitted()
+        seeds = np.asarray(seeds, dtype=np.int64)
+        d = np.asarray(distances, dtype=np.float64)
+        if seeds.ndim != 1 or seeds.shape != d.shape or seeds.size == 0:
+            raise RetrievalError(f"seeds {seeds.shape} and distances {d.shape} must be two equal 1-D arrays")
+        sq = max(float(d[-1]), float(self.sigma_.min()))
+        y = np.exp(-(d ** 2) / (sq * self.sigma_[seeds]))
+        start = seeds[y > 0]
+        W = self.adjacency_
+        seen = np.zeros(self.n_, dtype=bool)
+        seen[seeds] = True
+        order = [seeds]
+        frontier, total = np.unique(start), seeds.size
+        while frontier.size and total < nodes:
+            nb = np.unique(W[frontier].indices)
+            nb = nb[~seen[nb]]
+            if nb.size == 0:
+                break
+            nb = nb[: max(nodes - total, 0)]
+            seen[nb] = True
+            order.append(nb)
+            total += nb.size
+            frontier = nb
+        sub = np.concatenate(order)
+        rhs = np.zeros(sub.size)
+        rhs[: seeds.size] = y
+        A = self.A_[sub][:, sub]
+        f, info = sla.cg(A, rhs, rtol=self.tol, maxiter=self.maxiter)
+        if info > 0:
+            log.warning("re-ranking: conjugate gradients stopped at %d iterations before tol=%g", info, self.tol)
+        return sub, f
 
     def _fitted(self) -> int:
         if self.n_ is None:

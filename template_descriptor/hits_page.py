@@ -1,0 +1,207 @@
+"""A page a person can turn: each query and its hits as 3D views in one self-contained HTML file.
+
+:func:`write_hits_page` writes one file that needs nothing else (no network, no library, no GPU): the
+meshes are embedded (decimated to at most :data:`VIEW_FACES` faces, base64 float32 / uint32), and a
+small script draws each one on its own ``<canvas>`` with a depth-sorted, flat-shaded 2D painter
+(robust where WebGL contexts are scarce, as in a headless browser or a page of fifty views).  Drag
+to rotate a view, scroll to zoom, double-click to reset.  Each view is captioned with the model's
+name, its fused distance, its re-ranking score, its class where a class file was given, and its
+repair record.
+
+After drawing, the script records on ``<body>`` how many views it drew (``data-views``), how many
+came out blank (``data-blank``) and any script error (``data-errors``), which is what
+``tests/test_hits_page.py`` reads back from a headless Chromium.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .mesh import Mesh
+from .repair import RepairReport
+from .storage import atomic_write_text
+
+__all__ = ["VIEW_FACES", "write_hits_page"]
+
+#: Faces kept per view (a larger mesh is decimated for the page only).
+VIEW_FACES = 4_000
+
+
+def _view_mesh(M: Mesh) -> dict:
+    """A mesh for the page: at most VIEW_FACES faces, centred and scaled into the unit ball, base64."""
+    V, F = np.asarray(M.vertices, np.float64), np.asarray(M.faces, np.int64)
+    if F.shape[0] > VIEW_FACES:
+        from .template_make import decimate
+
+        V, F = decimate(V, F, VIEW_FACES)
+    V = V - (V.min(axis=0) + V.max(axis=0)) / 2
+    V = V / max(float(np.linalg.norm(V, axis=1).max()), 1e-12)
+    enc = lambda a: base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")  # noqa: E731
+    return {"v": enc(V.astype("<f4")), "f": enc(F.astype("<u4")), "nv": int(V.shape[0]), "nf": int(F.shape[0])}
+
+
+def _repair_text(record: str) -> str:
+    if not record:
+        return "repair: none recorded"
+    try:
+        r = json.loads(record)
+    except ValueError:
+        return f"repair: {record}"
+    try:
+        return RepairReport(**r).summary()
+    except TypeError:  # a record of another version
+        return f"repair: {record}"
+
+
+_SCRIPT = r"""
+(function () {
+  const body = document.body, errors = [];
+  window.addEventListener("error", e => { errors.push(String(e.message)); body.dataset.errors = errors.join(" | "); });
+  function decode(b64, Type) {
+    const s = atob(b64), buf = new ArrayBuffer(s.length), u8 = new Uint8Array(buf);
+    for (let i = 0; i < s.length; i++) u8[i] = s.charCodeAt(i);
+    return new Type(buf);
+  }
+  function rot(ax, ay) {
+    const cx = Math.cos(ax), sx = Math.sin(ax), cy = Math.cos(ay), sy = Math.sin(ay);
+    return [cy, 0, sy, sx * sy, cx, -sx * cy, -cx * sy, sx, cx * cy];
+  }
+  function View(canvas, mesh, color) {
+    const V = decode(mesh.v, Float32Array), F = decode(mesh.f, Uint32Array);
+    const ctx = canvas.getContext("2d"), P = new Float32Array(V.length), order = new Uint32Array(mesh.nf);
+    const depth = new Float32Array(mesh.nf);
+    let ax = -0.5, ay = 0.6, zoom = 1, drag = null;
+    function draw() {
+      const R = rot(ax, ay), w = canvas.width, h = canvas.height, s = 0.45 * Math.min(w, h) * zoom;
+      for (let i = 0; i < mesh.nv; i++) {
+        const x = V[3 * i], y = V[3 * i + 1], z = V[3 * i + 2];
+        P[3 * i] = R[0] * x + R[1] * y + R[2] * z;
+        P[3 * i + 1] = R[3] * x + R[4] * y + R[5] * z;
+        P[3 * i + 2] = R[6] * x + R[7] * y + R[8] * z;
+      }
+      for (let t = 0; t < mesh.nf; t++) {
+        order[t] = t;
+        depth[t] = P[3 * F[3 * t] + 2] + P[3 * F[3 * t + 1] + 2] + P[3 * F[3 * t + 2] + 2];
+      }
+      order.sort((a, b) => depth[a] - depth[b]);
+      ctx.fillStyle = "#ffffff"; ctx.fillRect(0, 0, w, h);
+      for (const t of order) {
+        const a = 3 * F[3 * t], b = 3 * F[3 * t + 1], c = 3 * F[3 * t + 2];
+        const ux = P[b] - P[a], uy = P[b + 1] - P[a + 1], uz = P[b + 2] - P[a + 2];
+        const vx = P[c] - P[a], vy = P[c + 1] - P[a + 1], vz = P[c + 2] - P[a + 2];
+        const nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
+        const shade = 0.35 + 0.65 * Math.abs(nz) / (Math.hypot(nx, ny, nz) || 1);
+        const [r, g, bl] = color.map(x => Math.round(x * shade));
+        ctx.fillStyle = `rgb(${r},${g},${bl})`;
+        ctx.beginPath();
+        ctx.moveTo(w / 2 + s * P[a], h / 2 - s * P[a + 1]);
+        ctx.lineTo(w / 2 + s * P[b], h / 2 - s * P[b + 1]);
+        ctx.lineTo(w / 2 + s * P[c], h / 2 - s * P[c + 1]);
+        ctx.closePath(); ctx.fill();
+      }
+    }
+    canvas.addEventListener("mousedown", e => { drag = [e.clientX, e.clientY, ax, ay]; });
+    window.addEventListener("mouseup", () => { drag = null; });
+    window.addEventListener("mousemove", e => {
+      if (!drag) return;
+      ay = drag[3] + (e.clientX - drag[0]) * 0.01; ax = drag[2] + (e.clientY - drag[1]) * 0.01; draw();
+    });
+    canvas.addEventListener("wheel", e => { e.preventDefault(); zoom *= Math.exp(-e.deltaY * 0.001); draw(); });
+    canvas.addEventListener("dblclick", () => { ax = -0.5; ay = 0.6; zoom = 1; draw(); });
+    draw();
+    const px = ctx.getImageData(0, 0, canvas.width, canvas.height).data;
+    let ink = 0;
+    for (let i = 0; i < px.length; i += 16) if (px[i] < 250 || px[i + 1] < 250 || px[i + 2] < 250) ink++;
+    return ink;
+  }
+  const meshes = JSON.parse(document.getElementById("meshes").textContent);
+  let drawn = 0, blank = 0;
+  for (const canvas of document.querySelectorAll("canvas.view")) {
+    const role = canvas.dataset.role;
+    const color = role === "query" ? [217, 164, 65] : [120, 150, 185];
+    const ink = View(canvas, meshes[canvas.dataset.mesh], color);
+    drawn++; if (ink === 0) blank++;
+  }
+  body.dataset.views = String(drawn);
+  body.dataset.blank = String(blank);
+  body.dataset.ready = "1";
+})();
+"""
+
+_STYLE = """
+body { font: 14px system-ui, sans-serif; margin: 1.5em; color: #222; }
+h1 { font-size: 1.3em; } h2 { font-size: 1.1em; margin-top: 1.5em; }
+.row { display: flex; flex-wrap: wrap; gap: 12px; }
+figure { margin: 0; width: 220px; } canvas { border: 1px solid #ccc; border-radius: 4px; cursor: grab; }
+figcaption { font-size: 12px; line-height: 1.35; } figcaption b { font-size: 13px; }
+.query canvas { border-color: #d9a441; } .meta { color: #666; }
+"""
+
+
+def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh | None]], hits: Sequence[Sequence],
+                    load, *, classes: dict[str, str] | None = None, repairs: Sequence[str] | None = None,
+                    title: str = "template-descriptor: query hits") -> Path:
+    """Write the page.
+
+    Parameters
+    ----------
+    path : path
+        The ``.html`` file (written atomically).
+    queries : sequence of (label, Mesh or None)
+        Each query's label and mesh (None: a descriptor without a surface; no view then).
+    hits : sequence of sequences of :class:`~template_descriptor.index.Hit`
+        Each query's hits, best first.
+    load : callable
+        ``load(hit) -> Mesh | None``: a hit's mesh (None when its file is gone).
+    classes : dict, optional
+        Model name -> class, shown where known.
+    repairs : sequence of str, optional
+        Each indexed model's repair record (JSON, by row), shown under its view.
+
+    Returns
+    -------
+    Path
+    """
+    meshes: dict[str, dict] = {}
+    parts = [f"<h1>{html.escape(title)}</h1>",
+             "<p class='meta'>Drag a view to turn it, scroll to zoom, double-click to reset. distance: the fused "
+             "distance to the query; score: the re-ranking (diffusion) score, 1 for the highest.</p>"]
+    for qi, ((label, Q), hs) in enumerate(zip(queries, hits)):
+        parts.append(f"<h2>{html.escape(str(label))}</h2><div class='row'>")
+        if Q is not None:
+            key = f"q{qi}"
+            meshes[key] = _view_mesh(Q)
+            parts.append(f"<figure class='query'><canvas class='view' data-role='query' data-mesh='{key}' "
+                         f"width='220' height='220'></canvas><figcaption><b>query</b><br>"
+                         f"{html.escape(Path(str(label)).name)}</figcaption></figure>")
+        for r, h in enumerate(hs, 1):
+            M = load(h)
+            cap = [f"<b>{r}. {html.escape(h.name)}</b>", f"distance {h.distance:.4g}"
+                   + (f" · score {h.score:.3f}" if h.score is not None else "")]
+            if classes and h.name in classes:
+                cap.append(f"class {html.escape(classes[h.name])}")
+            if repairs is not None and 0 <= h.index < len(repairs):
+                cap.append(html.escape(_repair_text(repairs[h.index])))
+            if M is None:
+                parts.append(f"<figure><p>(file missing: {html.escape(h.path)})</p>"
+                             f"<figcaption>{'<br>'.join(cap)}</figcaption></figure>")
+                continue
+            key = f"m{h.index}"
+            if key not in meshes:
+                meshes[key] = _view_mesh(M)
+            parts.append(f"<figure><canvas class='view' data-role='hit' data-mesh='{key}' width='220' "
+                         f"height='220'></canvas><figcaption>{'<br>'.join(cap)}</figcaption></figure>")
+        parts.append("</div>")
+    doc = ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+           f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>"
+           + "".join(parts)
+           + f"<script id='meshes' type='application/json'>{json.dumps(meshes)}</script>"
+           + f"<script>{_SCRIPT}</script></body></html>")
+    return atomic_write_text(path, doc)

@@ -1,0 +1,216 @@
+"""repair="auto", the default: meshes as the world has them are described, each family on the mesh it can use."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import template_descriptor as td
+from template_descriptor import TemplateDescriptor
+from template_descriptor import repair as rp
+from template_descriptor.cli import main
+from template_descriptor.errors import MeshError
+from template_descriptor.io import load_mesh, save_mesh
+from template_descriptor.mesh import Mesh, is_closed_manifold, normalize, sphere_mesh
+from template_descriptor.peers import d2_histogram, shape_dna
+from template_descriptor.repair import RepairReport, prepare, survival
+
+SAMPLE = Path(td.__file__).parent / "sample"
+SIX = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
+
+
+def holed(M: Mesh, k: int, seed: int = 0) -> Mesh:
+    """The mesh with k faces removed (small holes), unreferenced vertices kept out."""
+    from template_descriptor.mesh import remove_unreferenced_vertices
+
+    keep = np.ones(M.n_faces, dtype=bool)
+    keep[np.random.default_rng(seed).choice(M.n_faces, k, replace=False)] = False
+    V, F, _ = remove_unreferenced_vertices(M.vertices, M.faces[keep])
+    return Mesh(V, F, M.name)
+
+
+def soup(seed: int = 0) -> Mesh:
+    """A polygon soup: two open hemispheres apart, a flat sheet between them, each piece its own vertices."""
+    rng = np.random.default_rng(seed)
+    S = sphere_mesh(400)
+    top = S.faces[(S.vertices[S.faces].mean(axis=1)[:, 2] > 0.1)]
+    V1 = S.vertices.copy()
+    parts_V, parts_F, off = [], [], 0
+    for shift in ((-1.6, 0, 0), (1.6, 0, 0)):
+        parts_V.append(V1 + shift)
+        parts_F.append(top + off)
+        off += V1.shape[0]
+    g = np.linspace(-0.6, 0.6, 8)
+    X, Y = np.meshgrid(g, g)
+    Vs = np.column_stack([X.ravel(), Y.ravel(), 0.05 * rng.standard_normal(X.size)])
+    idx = np.arange(64).reshape(8, 8)
+    Fs = np.vstack([np.column_stack([idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel()]),
+                    np.column_stack([idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()])])
+    parts_V.append(Vs)
+    parts_F.append(Fs + off)
+    from template_descriptor.mesh import remove_unreferenced_vertices
+
+    V, F, _ = remove_unreferenced_vertices(np.vstack(parts_V), np.vstack(parts_F))
+    return Mesh(V, F, "soup")
+
+
+@pytest.fixture(scope="module")
+def model() -> Mesh:
+    return load_mesh(SAMPLE / "1.off")
+
+
+def test_auto_is_the_default_and_not_part_of_the_identity():
+    est = TemplateDescriptor()
+    assert est.repair == "auto" and "repair" not in est.identity()
+    assert TemplateDescriptor(repair="full").identity() == est.identity()
+
+
+@pytest.mark.parametrize("name", ["1.off", "101.off", "201.off", "281.off", "341.off"])
+def test_clean_models_are_described_bit_identically_under_auto_and_basic(name):
+    paths = [SAMPLE / name]
+    kw = dict(templates=SIX, families=("template", "shape-dna", "d2"), verbose=False)
+    a = TemplateDescriptor(repair="auto", **kw).transform(paths)
+    b = TemplateDescriptor(repair="basic", **kw).transform(paths)
+    assert a.tobytes() == b.tobytes()
+
+
+def test_small_holes_are_closed_for_mean_value_and_the_peers_see_the_mesh_as_it_is(model):
+    M = holed(model, 6)
+    R, C, rep = prepare(M, "auto", needs_closed=True)
+    assert rep.step == "meshfix" and rep.closed_by == "meshfix" and is_closed_manifold(C.faces)
+    assert R is M and not is_closed_manifold(R.faces)  # the peers' mesh: untouched
+    assert rep.kept_area >= 0.99 and rep.bbox_change < 0.01 and rep.hausdorff < 0.05
+    est = TemplateDescriptor(families=("template", "shape-dna", "d2"), verbose=False)
+    res = est.describe_batch([M], on_error="raise")
+    S = normalize(M)  # the holed mesh itself, not the closed one
+    np.testing.assert_array_equal(res.family("shape-dna")[0], shape_dna(S, n=20))
+    np.testing.assert_array_equal(res.family("d2")[0], d2_histogram(S, bins=64, seed=0))
+    record = json.loads(res.repairs[0])
+    assert record["step"] == "meshfix" and record["closed_faces"] == C.n_faces
+
+
+def test_a_polygon_soup_is_remeshed_watertight_for_mean_value():
+    M = soup()
+    R, C, rep = prepare(M, "auto", needs_closed=True)
+    assert rep.step == "remesh" and is_closed_manifold(C.faces) and C.n_faces <= max(rp.REMESH_FACES, M.n_faces)
+    assert rep.kept_area >= rp.KEPT_AREA and rep.bbox_change <= rp.BBOX_CHANGE
+    assert any("MeshFix" not in t for t in rep.tried) or not rep.tried  # one piece? no: MeshFix not tried
+    FV = TemplateDescriptor(templates=["sphere"], verbose=False).describe_one(M)
+    assert np.isfinite(FV).all() and FV[0] > 0
+
+
+def test_survival_sees_a_repair_that_keeps_a_fragment(model):
+    """The guitar case: a result that keeps one piece of the model is caught by the kept area and the bounding box."""
+    keep = model.vertices[model.faces].mean(axis=1)[:, 0] > np.quantile(model.vertices[:, 0], 0.8)
+    from template_descriptor.mesh import remove_unreferenced_vertices
+
+    V, F, _ = remove_unreferenced_vertices(model.vertices, model.faces[keep])
+    kept, change, haus = survival(model, Mesh(V, F), rp.NEAR_MESHFIX)
+    assert kept < 0.5 and change > rp.BBOX_CHANGE and haus > 0.2
+    kept, change, haus = survival(model, model, rp.NEAR_MESHFIX)
+    assert kept == 1.0 and change == 0.0 and haus < 1e-9
+
+
+def test_a_repair_that_loses_the_model_is_an_error_never_a_description(model, monkeypatch):
+    """MeshFix and the remesh both return a fragment (as MeshFix did to a guitar soup): the model is refused."""
+    M = holed(model, 6)
+    small = sphere_mesh(200)
+    frag = Mesh(small.vertices * 0.05 + model.vertices.mean(axis=0), small.faces, "frag")
+    monkeypatch.setattr(rp, "_meshfix", lambda V, F: (frag.vertices, frag.faces))
+    monkeypatch.setattr(rp, "_remesh", lambda V, F: (frag.vertices, frag.faces))
+    with pytest.raises(MeshError, match="without losing the model") as exc:
+        prepare(M, "auto", needs_closed=True)
+    assert "MeshFix: kept" in str(exc.value) and "remesh: kept" in str(exc.value)
+    res = TemplateDescriptor(verbose=False).describe_batch([M])
+    assert not res.names and "losing the model" in res.failures[0][1]
+    with pytest.raises(MeshError, match="did not keep the model"):
+        rp.repair(M, "full")  # "full" refuses too
+
+
+def test_the_shrunken_bounding_box_alone_is_refused(model, monkeypatch):
+    """A closed result covering the input's area but 20 % larger (a bad remesh) is caught by the bounding box."""
+    M = holed(model, 6)
+    big = Mesh((model.vertices - model.vertices.mean(0)) * 1.2 + model.vertices.mean(0), model.faces)
+    monkeypatch.setattr(rp, "_meshfix", lambda V, F: (big.vertices, big.faces))
+    monkeypatch.setattr(rp, "_remesh", lambda V, F: (big.vertices, big.faces))
+    with pytest.raises(MeshError, match="bounding box"):
+        prepare(M, "auto", needs_closed=True)
+
+
+@pytest.mark.parametrize("what, write, message", [
+    ("a single triangle", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "at least 4 faces"),
+    ("a line of collinear faces", "v 0 0 0\nv 1 0 0\nv 2 0 0\nv 3 0 0\nv 4 0 0\nv 5 0 0\n"
+     "f 1 2 3\nf 2 3 4\nf 3 4 5\nf 4 5 6\nf 1 3 5\n", "area"),
+    ("a point set", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n", "face"),
+])
+def test_models_no_step_can_use_are_refused_clearly(tmp_path, what, write, message):
+    p = tmp_path / "bad.obj"
+    p.write_text(write)
+    res = TemplateDescriptor(families=("template", "shape-dna", "d2"), verbose=False).describe_batch([p])
+    assert not res.names, what
+    assert message in res.failures[0][1], (what, res.failures[0][1])
+
+
+def test_a_holed_query_runs_against_a_default_index_from_the_command_line(tmp_path, capsys, model):
+    models = [str(SAMPLE / f"{i}.off") for i in (1, 2, 21, 22, 41, 42)]
+    out = tmp_path / "i"
+    assert main(["index", "build", *models, "--out", str(out), "--no-cache", "--quiet"]) == 0
+    q = tmp_path / "q.off"
+    save_mesh(q, holed(model, 5, seed=3))
+    capsys.readouterr()
+    assert main(["query", str(q), "--index", str(out), "--top", "3", "--json"]) == 0
+    o = json.loads(capsys.readouterr().out)
+    assert o["hits"][0]["name"] == "1" and o["repair"]["step"] == "meshfix"
+    assert o["hits"][0]["repair"]["step"] == "none"  # the indexed model: as it was
+    assert main(["query", str(q), "--index", str(out), "--top", "3", "--repair", "full"]) == 0  # accepted
+
+
+def test_a_script_without_a_main_guard_finishes_with_two_workers(tmp_path):
+    script = tmp_path / "noguard.py"
+    script.write_text(textwrap.dedent(f"""
+        from template_descriptor import TemplateDescriptor
+        paths = {[str(SAMPLE / f"{i}.off") for i in (1, 2, 21, 22)]!r}
+        X = TemplateDescriptor(n_jobs=2, verbose=False).describe_batch(paths).descriptors
+        print("rows", X.shape[0])
+    """))
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0 and "rows 4" in r.stdout, r.stderr[-2000:]
+
+
+def test_a_worker_that_dies_is_an_error_not_a_hang(tmp_path, monkeypatch):
+    """A model that kills its worker process ends the batch with a message naming the models, promptly."""
+    script = tmp_path / "crash.py"
+    script.write_text(textwrap.dedent(f"""
+        import os, sys
+        from template_descriptor import TemplateDescriptor, batch
+        from template_descriptor.errors import TemplateDescriptorError
+        def crash(item, which, repair):
+            if str(item).endswith("21.off"):
+                os._exit(3)
+            return batch._compute_blocks(item, [batch._WORKER_BLOCKS[j] for j in which], repair)
+        batch._compute_in_worker = crash
+        paths = {[str(SAMPLE / f"{i}.off") for i in (1, 2, 21, 22)]!r}
+        try:
+            TemplateDescriptor(n_jobs=2, verbose=False).describe_batch(paths)
+        except TemplateDescriptorError as exc:
+            print("error:", exc)
+            sys.exit(0)
+        sys.exit(1)
+    """))
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0 and "worker process died" in r.stdout, (r.stdout, r.stderr[-2000:])
+
+
+def test_the_report_round_trips_and_names_its_step():
+    rep = RepairReport("auto", closed_by="remesh", closed_faces=9000, kept_area=0.97, bbox_change=0.01,
+                       hausdorff=0.03)
+    d = json.loads(rep.to_json())
+    assert d["step"] == "remesh" and RepairReport.from_dict(d) == rep
+    assert "watertight remesh" in rep.summary()
+    assert RepairReport("auto").step == "none" and RepairReport.from_dict(RepairReport("auto").to_dict()).step == "none"
