@@ -556,10 +556,11 @@ def _table3_md(t3: dict, m_tol: float) -> list[str]:
     hr, sd = rows["hybrid+rerank"], rows["shape-dna"]
     beats = all(hr[s] > sd[s] for s in STAT_NAMES)
     lines = ["### Table 3: fusion and re-ranking", "",
-             "combined: the six templates' descriptor (Table 2); hybrid: combined, Shape-DNA and D2 fused by "
-             "`retrieval.fuse` (each distance matrix divided by the median of its off-diagonal entries; per-query "
+             "Every row is computed by the search `query` runs (`ShapeIndex` / `search.Retriever`, leave-one-out: "
+             "each model queried against the others). combined: the six templates' descriptor (Table 2); hybrid: "
+             "combined, Shape-DNA and D2 fused (each family's distances divided by its median distance; per-query "
              "weights from how sharply the query's 10 nearest neighbours stand out in each family, no labels); "
-             f"+rerank: `retrieval.rerank`, diffusion on the symmetric k-NN graph, k = {t3['k']}, α = {t3['alpha']} "
+             f"+rerank: diffusion on the symmetric fused k-NN graph, k = {t3['k']}, α = {t3['alpha']} "
              "(the library defaults, chosen by the cross-validation below in scripts/fusion_study.py); "
              "template+shape-dna+rerank: the hybrid without D2, for comparison.", "",
              "| descriptor | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
