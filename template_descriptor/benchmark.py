@@ -33,7 +33,7 @@ from . import __version__
 from .batch import describe_blocks_batch, repair_steps
 from .datasets import Dataset
 from .descriptor import PeerBlock, TemplateBlock
-from .errors import ParameterError
+from .errors import MeshError, ParameterError
 from .estimator import TemplateDescriptor
 from .params import HYBRID_FAMILIES, HYBRID_TEMPLATES, param
 from .retrieval import (
@@ -300,7 +300,7 @@ def run_benchmark(
     out.mkdir(parents=True, exist_ok=True)
     estimator = estimator or TemplateDescriptor()
     tolerance, seed = estimator.tolerance, estimator.random_state
-    batch = dict(cache_dir=cache_dir, progress=estimator.verbose, on_error="raise", workers=estimator.n_jobs,
+    batch = dict(cache_dir=cache_dir, progress=estimator.verbose, on_error="collect", workers=estimator.n_jobs,
                  repair=estimator.repair)
     templates = {name: Template.load(name, n_harmonics=estimator.n_harmonics) for name in TABLE2_TEMPLATES}
     sphere = templates["sphere"]
@@ -321,6 +321,9 @@ def run_benchmark(
     t0 = time.perf_counter()
     # one pass over the models for every block: each file is read, repaired and normalized once
     res = describe_blocks_batch(ds.paths, configs + pcfg, desc="descriptors", **batch)
+    if res.failures:  # every model or none: the statistics are over the whole collection
+        raise MeshError(f"{len(res.failures)} of {len(ds)} models could not be described, so the benchmark "
+                        "stops:\n" + "\n".join(f"  {n}: {why}" for n, why in res.failures))
     timings["descriptors_s"] = time.perf_counter() - t0
     n_table = sum(c.width for c in configs)
     blocks = _split(res.descriptors[:, :n_table], configs, names)

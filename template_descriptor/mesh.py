@@ -40,6 +40,7 @@ __all__ = [
     "connected_components",
     "sphere_mesh",
     "decimate",
+    "subdivide_midpoints",
 ]
 
 
@@ -409,6 +410,43 @@ def geometry_sha256(V: np.ndarray, F: np.ndarray, *extra: bytes) -> str:
 
 def _edges(F: np.ndarray) -> np.ndarray:
     return np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=0)
+
+
+def subdivide_midpoints(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split every triangle 1:4 at its edge midpoints; the surface (and each face's orientation) is unchanged.
+
+    Unlike ``igl.upsample`` it takes any triangle set: an edge shared by three or more faces (non-manifold)
+    gets one midpoint like any other.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+    F : (m, 3) int array
+
+    Returns
+    -------
+    V2 : (n + e, 3) float64
+        ``V`` followed by the midpoints of the e distinct edges.
+    F2 : (4m, 3) int64
+
+    Examples
+    --------
+    >>> V = np.eye(3); F = np.array([[0, 1, 2]])
+    >>> V2, F2 = subdivide_midpoints(V, F)
+    >>> V2.shape, F2.shape, float(face_areas(V2, F2).sum() / face_areas(V, F).sum())
+    ((6, 3), (4, 3), 1.0)
+    """
+    V = np.asarray(V, np.float64)
+    F = np.asarray(F, np.int64)
+    m = F.shape[0]
+    E = np.sort(_edges(F), axis=1)  # edges (a, b), (b, c), (c, a) of every face, in that order
+    uniq, inv = np.unique(E, axis=0, return_inverse=True)
+    mid = V.shape[0] + inv.reshape(3, m)  # mid[0]: ab, mid[1]: bc, mid[2]: ca
+    V2 = np.vstack([V, 0.5 * (V[uniq[:, 0]] + V[uniq[:, 1]])])
+    a, b, c = F.T
+    ab, bc, ca = mid
+    F2 = np.vstack([np.column_stack(t) for t in ((a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca))])
+    return V2, F2
 
 
 def edge_manifold_report(F: np.ndarray) -> dict:

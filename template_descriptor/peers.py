@@ -28,13 +28,19 @@ import logging
 import numpy as np
 
 from .errors import MeshError, ParameterError
-from .mesh import Mesh, connected_components, face_areas, remove_unreferenced_vertices
+from .mesh import Mesh, connected_components, face_areas, remove_unreferenced_vertices, subdivide_midpoints
 from .retrieval import METRICS  # the distance each family is compared with
 
 log = logging.getLogger(__name__)
 
 #: Faces with area at most this fraction of the mean face area are left out of the Laplacian.
 DEGENERATE_AREA = 1e-12
+
+#: When the Laplacian is singular with DEGENERATE_AREA (slivers), faces below this fraction are left out too.
+SLIVER_AREA = 1e-6
+
+#: A mesh with fewer vertices than this many per eigenvalue asked for is refined (edge midpoints) first.
+REFINE_BELOW = 10
 
 #: Shift of the shift-invert eigensolver, in units of 1 / area (the eigenvalues are area-normalized).
 SHIFT = -1e-6
@@ -50,7 +56,7 @@ WEIGHTINGS = ("index", "raw", "log")
 
 
 __all__ = ["shape_dna", "reweight_spectrum", "d2_histogram", "METRICS", "WEIGHTINGS",
-           "DEGENERATE_AREA", "SHIFT", "D2_RANGE", "D2_PAIRS"]
+           "DEGENERATE_AREA", "REFINE_BELOW", "SHIFT", "D2_RANGE", "D2_PAIRS"]
 
 
 def _as_VF(mesh_or_VF) -> tuple[np.ndarray, np.ndarray, str]:
@@ -95,8 +101,7 @@ def shape_dna(
     Raises
     ------
     MeshError
-        If the mesh has too few vertices for n eigenvalues, or the eigensolver
-        does not converge.
+        If every face has zero area, or the eigensolver does not converge.
 
     Notes
     -----
@@ -107,7 +112,12 @@ def shape_dna(
     * Faces of area ≤ :data:`DEGENERATE_AREA` × the mean face area (e.g. the 20
       collinear triangles of Watertight ``351.off``) are left out of L and M:
       their cotangents are infinite (libigl returns NaN) and their area is 0.
-      Vertices no longer used are dropped.
+      Vertices no longer used are dropped.  Where the Laplacian is still singular (slivers of a web
+      model, area ~10⁻⁹ of the mean), faces below :data:`SLIVER_AREA` × the mean are left out too.
+    * A mesh with fewer than :data:`REFINE_BELOW` vertices per eigenvalue asked for (counting the
+      zero ones) is subdivided at its edge midpoints (:func:`~template_descriptor.mesh.subdivide_midpoints`:
+      the surface stays the same) until it has them: the linear finite elements of a low-poly model (a
+      web model of a few dozen vertices) cannot resolve the n-th eigenfunction.
     * One zero eigenvalue per connected component (of the remaining faces) is
       skipped, so "non-zero" is decided by topology, not by a threshold.
     * ``scipy.sparse.linalg.eigsh`` in shift-invert mode with σ = :data:`SHIFT`
@@ -135,9 +145,6 @@ def shape_dna(
     >>> shape_dna(Mesh(V, F), n=3).shape
     (3,)
     """
-    import igl
-    import scipy.linalg
-    import scipy.sparse.linalg as sla
 
     V, F, name = _as_VF(mesh_or_VF)
     label = f"mesh {name!r}" if name else "mesh"
@@ -145,8 +152,27 @@ def shape_dna(
     if n < 1:
         raise ParameterError(f"n must be a positive number of eigenvalues, got {n}")
     _check_weighting(weighting)
+    lam, n_comp = _spectrum(V, F, n, label, DEGENERATE_AREA)
+    if lam is None:  # slivers (area ~1e-9 of the mean: cotangents ~1e9) in a web model
+        log.info("%s: the Laplacian is singular; faces below %g of the mean area left out", label, SLIVER_AREA)
+        lam, n_comp = _spectrum(V, F, n, label, SLIVER_AREA, last=True)
+    k = n + n_comp
+    return reweight_spectrum(lam[n_comp:k], weighting)
+
+
+def _spectrum(V: np.ndarray, F: np.ndarray, n: int, label: str, degenerate: float, *,
+              last: bool = False) -> tuple[np.ndarray | None, int]:
+    """The k = n + (components) smallest eigenvalues of L φ = λ M φ on the unit-area mesh, and the component count.
+
+    Faces of area ≤ ``degenerate`` × the mean face area are left out first.  ``None`` for the eigenvalues
+    when L − σM is exactly singular, unless ``last`` (then a MeshError).
+    """
+    import igl
+    import scipy.linalg
+    import scipy.sparse.linalg as sla
+
     A_t = face_areas(V, F)
-    keep = A_t > DEGENERATE_AREA * A_t.mean()
+    keep = A_t > degenerate * A_t.mean()
     if not keep.all():
         log.debug("%s: %d degenerate faces left out of the Laplacian", label, int((~keep).sum()))
     F = F[keep]
@@ -158,12 +184,9 @@ def shape_dna(
     F = np.ascontiguousarray(F, dtype=np.int64)
     n_comp = int(connected_components(F, V.shape[0]).max()) + 1
     k = n + n_comp
+    while V.shape[0] < REFINE_BELOW * k:  # a coarse (web, low-poly) model: refine the same surface
+        V, F = subdivide_midpoints(V, F)
     n_v = V.shape[0]
-    if k > n_v:
-        raise MeshError(
-            f"{label}: {n_v} vertices give at most {n_v - n_comp} non-zero eigenvalues, fewer than n = {n}; "
-            "use a finer mesh or a smaller n"
-        )
     L = -igl.cotmatrix(V, F)
     M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
     if n_v <= 2 * k + 1:  # too small for ARPACK's Lanczos basis: dense solve
@@ -181,7 +204,11 @@ def shape_dna(
             # ARPACK's tol stays 0 (machine precision): at 1e-10 Lanczos stopped before it had found
             # every copy of a repeated eigenvalue (the 7-fold l = 3 of a sphere; tests/test_peers.py)
             lam = sla.eigsh(L, k=k, M=M, sigma=SHIFT, which="LM", v0=v0, OPinv=OPinv, return_eigenvectors=False)
-        except (sla.ArpackNoConvergence, sla.ArpackError, RuntimeError) as exc:
+        except RuntimeError as exc:
+            if "singular" in str(exc) and not last:
+                return None, n_comp
+            raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
+        except (sla.ArpackNoConvergence, sla.ArpackError) as exc:
             raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
     lam = np.sort(np.asarray(lam, dtype=np.float64))
     gap = lam[n_comp]
@@ -190,7 +217,7 @@ def shape_dna(
             "%s: the %d smallest eigenvalues (%s) are not clearly zero next to the first non-zero one (%g)",
             label, n_comp, np.array2string(lam[:n_comp], precision=3), gap,
         )
-    return reweight_spectrum(lam[n_comp:k], weighting)
+    return lam, n_comp
 
 
 def _check_weighting(weighting: str) -> None:

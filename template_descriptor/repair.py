@@ -63,6 +63,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "LEVELS",
     "KEPT_AREA",
+    "LOST_AREA",
     "BBOX_CHANGE",
     "close_surface",
     "prepare",
@@ -85,6 +86,10 @@ LEVELS = ("none", "basic", "auto", "full")
 KEPT_AREA = 0.9
 #: ...and its bounding-box diagonal changes by at most this fraction.
 BBOX_CHANGE = 0.1
+#: A watertight remesh that keeps less than KEPT_AREA but at least this fraction (bounding box kept) is
+#: taken as the last step with a warning in the record and the log (the lost part is typically geometry
+#: inside the closed hull: interior walls, parts sunk into others); below it the model is refused.
+LOST_AREA = 0.5
 #: "Near" for MeshFix and for the remesh: these fractions of the input's bounding-box diagonal.
 NEAR_MESHFIX = 0.01
 NEAR_REMESH = 0.05
@@ -143,6 +148,8 @@ class RepairReport:
         Hausdorff distance as a fraction of the input's bounding-box diagonal.
     tried : list of str
         Steps tried and not taken, with the reason.
+    warnings : list of str
+        What a user should know about a step taken (a remesh that kept less than :data:`KEPT_AREA`).
     """
 
     level: str
@@ -165,6 +172,7 @@ class RepairReport:
     bbox_change: float = float("nan")
     hausdorff: float = float("nan")
     tried: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
     _COUNTS = ("welded_vertices", "degenerate_faces", "duplicate_faces", "unreferenced_vertices",
                "flipped_faces", "dropped_pieces")
@@ -196,6 +204,8 @@ class RepairReport:
         text = f"repair {self.level}: " + (", ".join(parts) if parts else "nothing to repair")
         if self.remaining:
             text += f"; still {', '.join(self.remaining)}"
+        if self.warnings:
+            text += f"; warning: {'; '.join(self.warnings)}"
         return text
 
     def to_dict(self) -> dict:
@@ -531,13 +541,20 @@ def survival(before: Mesh, after: Mesh, near: float) -> tuple[float, float, floa
     return kept, change, float(max(db.max(), da.max()) / diag)
 
 
-def _kept(rep: RepairReport, before: Mesh, after: Mesh, near: float, what: str) -> bool:
+def _kept(rep: RepairReport, before: Mesh, after: Mesh, near: float, what: str, *, last: bool = False) -> bool:
+    """Whether a step's result keeps the model (:func:`survival`); ``last``: the last step, taken with a
+    warning when it keeps at least :data:`LOST_AREA` of the area and the bounding box."""
     kept, change, haus = survival(before, after, near)
-    if kept >= KEPT_AREA and change <= BBOX_CHANGE:
+    lower = LOST_AREA if last else KEPT_AREA
+    if kept >= lower and change <= BBOX_CHANGE:
         rep.kept_area, rep.bbox_change, rep.hausdorff = kept, change, haus
+        if kept < KEPT_AREA:
+            rep.warnings.append(f"{what} kept only {100 * kept:.0f} % of the area within "
+                                f"{100 * near:.0f} % of the diagonal (the rest is likely inside the closed "
+                                "hull); check the model")
         return True
     rep.tried.append(f"{what}: kept {100 * kept:.0f} % of the area and changed the bounding box by "
-                     f"{100 * change:.0f} % (needs >= {100 * KEPT_AREA:.0f} % and <= {100 * BBOX_CHANGE:.0f} %)")
+                     f"{100 * change:.0f} % (needs >= {100 * lower:.0f} % and <= {100 * BBOX_CHANGE:.0f} %)")
     return False
 
 
@@ -572,7 +589,8 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     MeshFix first for a nearly closed mesh of one piece (:data:`NEARLY_CLOSED`), then the watertight
     remesh; each result must keep the model (:func:`survival`: :data:`KEPT_AREA` of the area within
     :data:`NEAR_MESHFIX` or :data:`NEAR_REMESH` of the diagonal, the bounding box within
-    :data:`BBOX_CHANGE`).  ``rep`` records the step taken, the steps refused and the survival figures.
+    :data:`BBOX_CHANGE`).  The remesh, the last step, is also taken when it keeps between
+    :data:`LOST_AREA` and :data:`KEPT_AREA` of the area, with a warning in ``rep.warnings`` and the log.  ``rep`` records the step taken, the steps refused and the survival figures.
 
     Raises
     ------
@@ -595,7 +613,7 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     V2, F2 = _remesh(V, F)
     if F2.shape[0] and not closed_defects(F2):
         out = Mesh(V2, F2, mesh.name)
-        if _kept(rep, mesh, out, NEAR_REMESH, "the watertight remesh"):
+        if _kept(rep, mesh, out, NEAR_REMESH, "the watertight remesh", last=True):
             rep.closed_by, rep.closed_faces = "remesh", out.n_faces
             return out
     else:
@@ -651,7 +669,9 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
         else:
             require_closed(R, level)
             closed = R
-    if rep.changed:
+    if rep.warnings:
+        log.warning("%s: %s", name, rep.summary())
+    elif rep.changed:
         log.info("%s: %s", name, rep.summary())
     return R, closed, rep
 

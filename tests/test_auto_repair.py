@@ -133,6 +133,25 @@ def test_a_repair_that_loses_the_model_is_an_error_never_a_description(model, mo
         rp.repair(M, "full")  # "full" refuses too
 
 
+def test_a_remesh_that_keeps_most_of_the_area_is_described_loudly(model, monkeypatch, caplog):
+    """Between LOST_AREA and KEPT_AREA (e.g. interior walls that a hull drops) the remesh is taken, never silently."""
+    M = holed(model, 6)
+    S = sphere_mesh(300)
+    hull = Mesh(S.vertices * 0.5 * np.ptp(model.vertices, axis=0) + model.vertices.mean(axis=0), S.faces, "hull")
+    monkeypatch.setattr(rp, "_nearly_closed", lambda F, n: False)
+    monkeypatch.setattr(rp, "_remesh", lambda V, F: (hull.vertices, hull.faces))
+    monkeypatch.setattr(rp, "survival", lambda a, b, near: (0.7, 0.01, 0.08))
+    with caplog.at_level("WARNING", logger="template_descriptor.repair"):
+        _, closed, rep = prepare(M, "auto", needs_closed=True)
+    assert closed.n_faces == hull.n_faces and rep.step == "remesh" and rep.kept_area == 0.7
+    assert rep.warnings and "70 %" in rep.warnings[0] and "warning" in rep.summary()
+    assert any("70 %" in r.getMessage() for r in caplog.records if r.levelname == "WARNING")
+    assert RepairReport.from_dict(json.loads(rep.to_json())).warnings == rep.warnings
+    monkeypatch.setattr(rp, "survival", lambda a, b, near: (rp.LOST_AREA - 0.01, 0.01, 0.08))
+    with pytest.raises(MeshError, match="without losing the model"):
+        prepare(M, "auto", needs_closed=True)
+
+
 def test_the_shrunken_bounding_box_alone_is_refused(model, monkeypatch):
     """A closed result covering the input's area but 20 % larger (a bad remesh) is caught by the bounding box."""
     M = holed(model, 6)

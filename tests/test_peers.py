@@ -148,12 +148,26 @@ def test_shape_dna_closed_mesh_with_zero_area_face():
     np.testing.assert_allclose(lam, shape_dna(SPHERE, n=8), rtol=0.02)
 
 
+def test_a_coarse_mesh_is_refined_on_the_same_surface():
+    """A 12-vertex icosahedron has 11 non-zero eigenvalues; Shape-DNA refines it at the edge midpoints, which
+    keeps the surface, so the icosahedron and its once-subdivided copy give the same descriptor, and the
+    refined polyhedron's spectrum lies near the sphere's (it is inscribed in it: 4π l(l+1) within 25 %)."""
+    from template_descriptor.mesh import subdivide_midpoints
+
+    ico = icosphere(0)
+    lam = shape_dna(ico, n=20, weighting="raw")
+    V2, F2 = subdivide_midpoints(ico.vertices, ico.faces)
+    np.testing.assert_allclose(shape_dna(Mesh(V2, F2), n=20, weighting="raw"), lam, rtol=1e-9)
+    expected = np.concatenate([np.full(2 * l + 1, 4 * math.pi * l * (l + 1)) for l in (1, 2, 3, 4)])[:20]
+    np.testing.assert_allclose(lam, expected, rtol=0.25)
+    T = Mesh(ico.vertices, np.vstack([ico.faces, [[0, 11, 2]]]))  # a fin on edge (0, 11): non-manifold
+    assert np.isfinite(shape_dna(T, n=20)).all()
+
+
 def test_shape_dna_errors():
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
     tet = Mesh(V, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
     assert shape_dna(tet, n=3).shape == (3,)
-    with pytest.raises(MeshError, match="at most 3 non-zero eigenvalues"):
-        shape_dna(tet, n=4)
     with pytest.raises(ValueError, match="positive"):
         shape_dna(tet, n=0)
 
