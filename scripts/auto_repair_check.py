@@ -40,15 +40,15 @@ def timed_model(path: str) -> dict:
     M = load_mesh(path)
     t1 = time.perf_counter()
     try:
-        R, C, rep = prepare(M, "auto", needs_closed=True)
+        R, C, rep = prepare(M, "auto", needs_closed=True, closes_soups=True)
     except Exception as exc:  # noqa: BLE001
         return {**out, "error": f"{type(exc).__name__}: {exc}"}
     t2 = time.perf_counter()
-    SC, SR = normalize(C), normalize(R)
+    SC, SR = normalize(C), normalize(C if rep.closed_by == "remesh" else R)  # the peers' mesh (pipeline.py)
     t3 = time.perf_counter()
     describe_blocks(SC, [b for b in blocks if b.needs_closed])
     t4 = time.perf_counter()
-    describe_blocks(SR, [b for b in blocks if not b.needs_closed])
+    describe_blocks(SR, [b for b in blocks if not b.needs_closed])  # the peers: Shape-DNA, D2
     t5 = time.perf_counter()
     return {**out, "faces": M.n_faces, "closed_faces": C.n_faces, "step": rep.step, "read": t1 - t0,
             "repair": t2 - t1, "normalize": t3 - t2, "template": t4 - t3, "peers": t5 - t4, "total": t5 - t0}

@@ -89,12 +89,19 @@ def main(argv: list[str] | None = None) -> int:
     rows = Parallel(n_jobs=args.workers)(delayed(one)(str(p)) for p in ds.paths)
     wall = time.perf_counter() - t0
     labels = list(ds.labels)
-    variants = ["shape-dna as is", "shape-dna closed", "shape-dna robust as is", "d2 as is", "d2 closed"]
     ok = [i for i, r in enumerate(rows) if "error" not in r]
+    for i in ok:  # the remeshed surface for soups (step "remesh"), the mesh as it is for the rest
+        r = rows[i]
+        for fam in ("shape-dna", "d2"):
+            r[f"{fam} closed if remeshed"] = r[f"{fam} closed" if r["step"] == "remesh" else f"{fam} as is"]
+    variants = ["shape-dna as is", "shape-dna closed", "shape-dna closed if remeshed", "shape-dna robust as is",
+                "d2 as is", "d2 closed", "d2 closed if remeshed"]
     L = ["# Peer families on polygon soups: which mesh, which Laplacian", "",
          f"Written by `python scripts/peer_meshes.py --data {args.data} --workers {args.workers} --out {args.out}` "
          f"({len(ds)} models, {wall:.0f} s on {args.workers} workers).  'as is': the mesh after `basic` repair "
          "(welded, open, in pieces); 'closed': the surface `repair=\"auto\"` gives the mean-value mapping; "
+         "'closed if remeshed': the remeshed surface for the models `auto` remeshes (soups, open surfaces, "
+         "several pieces), the mesh as it is for the others (closed, or nearly closed: MeshFix); "
          "'robust': Sharp & Crane's Laplacian.  Leave-one-out over the models every variant could describe.", "",
          f"Models not described at all: {len(rows) - len(ok)}.", "",
          "| variant | models failed | NN | FT | ST |", "|---|---:|---:|---:|---:|"]

@@ -48,6 +48,16 @@ def perturbations(M, rng) -> dict:
     return out
 
 
+def same_shape(a: Path, b: Path) -> bool:
+    """Whether two files hold one shape: normalized surfaces within 1 % of the diagonal (Hausdorff)."""
+    from template_descriptor.io import load_mesh
+    from template_descriptor.mesh import normalize
+    from template_descriptor.repair import repair, survival
+
+    A, B = (normalize(repair(load_mesh(p), "basic")[0]) for p in (a, b))
+    return survival(A, B, 0.01)[2] <= 0.01
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "shapedb-dev")
@@ -84,22 +94,29 @@ def main(argv: list[str] | None = None) -> int:
                     ok, got, step = hit.name == src.stem, hit.name, json.loads(idx.last_query_repairs[0])["step"]
                 except Exception as exc:  # noqa: BLE001 - a copy that cannot be described counts as a miss
                     ok, got, step = False, f"{type(exc).__name__}: {exc}", "-"
+                dup = (not ok and got in ds.names and same_shape(src, ds.paths[list(ds.names).index(got)]))
                 rows.append({"model": src.stem, "class": labels[i], "copy": kind, "first": got, "ok": ok,
-                             "repair": step})
+                             "duplicate": bool(dup), "repair": step})
                 hits_ok.setdefault(kind, []).append(ok)
     total = np.mean([r["ok"] for r in rows])
     L = ["# Perturbed copies of shapedb-dev models against the default index", "",
          f"Written by `python scripts/shapedb_copies.py --data {args.data} --workers {args.workers} --out {args.out}`. "
          f"{len(picks)} models ({args.per_class} per class, seed {args.seed}), four copies each, queried against the "
          f"default index of all {len(ds)} models (built in {t_build:.0f} s; {idx.info()['n']} indexed).", "",
-         f"**Original first: {100 * total:.0f} %** ({sum(r['ok'] for r in rows)} of {len(rows)} copies).", "",
+         f"**Original first: {100 * total:.0f} %** ({sum(r['ok'] for r in rows)} of {len(rows)} copies); the original "
+         f"or a file of the same shape first (another file of the collection whose normalized surface lies within 1 % "
+         f"of the diagonal of the original's, Hausdorff: the collection holds duplicates): "
+         f"{100 * np.mean([r['ok'] or r['duplicate'] for r in rows]):.0f} % "
+         f"({sum(r['ok'] or r['duplicate'] for r in rows)} of {len(rows)}).", "",
          "| copy | original first |", "|---|---:|"]
     for kind, v in hits_ok.items():
         L.append(f"| {kind} | {sum(v)} / {len(v)} |")
     misses = [r for r in rows if not r["ok"]]
     if misses:
-        L += ["", "Misses:", "", "| model | class | copy | first hit | repair of the copy |", "|---|---|---|---|---|"]
-        L += [f"| {r['model']} | {r['class']} | {r['copy']} | {r['first']} | {r['repair']} |" for r in misses]
+        L += ["", "Misses:", "", "| model | class | copy | first hit | same shape | repair of the copy |",
+              "|---|---|---|---|---|---|"]
+        L += [f"| {r['model']} | {r['class']} | {r['copy']} | {r['first']} | {'yes' if r['duplicate'] else 'no'} | "
+              f"{r['repair']} |" for r in misses]
     L.append("")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(L))

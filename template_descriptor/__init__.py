@@ -24,7 +24,7 @@ The names below are importable from here; the heavier ones are loaded on first u
 
 from __future__ import annotations
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 from .errors import (  # noqa: E402
     ClassFileError,

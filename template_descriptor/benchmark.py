@@ -533,8 +533,9 @@ def _tables_md(result: dict) -> str:
         lines += ["### Repair", "", "`repair=\"auto\"` (the default), per model: "
                   + ", ".join(f"{v} {k}" for k, v in sorted(m["repair_steps"].items()))
                   + " (none: used as it was; basic: welded or cleaned; meshfix: closed by MeshFix for the "
-                  "mean-value mapping; remesh: a watertight remesh for the mean-value mapping, the other families "
-                  "on the mesh as it was).", ""]
+                  "mean-value mapping, the other families on the mesh as it was; remesh: a polygon soup, whose "
+                  "watertight remesh every family but the Shepard and projection mappings takes; docs/repair.md).",
+                  ""]
     if on_paper:
         lines += _claims(result)
     t = m["timings"]

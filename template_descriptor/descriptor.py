@@ -13,7 +13,8 @@ For a model S and a template T (paper §2):
 Descriptors for several templates are concatenated in the given order; the
 per-template scale makes their blocks comparable.  Each template (or peer
 family: Shape-DNA, D2) is one *block*: an object with ``family``, ``tag``,
-``width``, ``needs_closed``, ``params()`` and ``compute(S)``, built from a
+``width``, ``needs_closed``, ``params()`` and ``compute(S)`` (and optionally ``closes_soups``: takes the
+watertight remesh of a polygon soup, :mod:`template_descriptor.pipeline`), built from a
 :class:`~template_descriptor.estimator.TemplateDescriptor` by :func:`family_blocks`.
 One model goes through :mod:`template_descriptor.pipeline`, many through
 :mod:`template_descriptor.batch`.
@@ -153,7 +154,9 @@ class PeerBlock:
     """A peer family's block (Shape-DNA or D2, :mod:`template_descriptor.peers`), computed on the normalized model.
 
     Both peers are invariant to similarity transforms, so normalizing first changes nothing but rounding,
-    and both are defined on open surfaces too (``needs_closed`` is False).
+    and both are defined on open surfaces too (``needs_closed`` is False).  Under ``repair="auto"`` they
+    take the watertight remesh of a polygon soup (``closes_soups``; a closed or nearly closed mesh they
+    take as it is), which retrieves better on soups (results/shapedb/peer_meshes.md).
     """
 
     family: str
@@ -163,6 +166,7 @@ class PeerBlock:
 
     mean_value_tolerance = None
     needs_closed = False
+    closes_soups = True
 
     @property
     def tag(self) -> str:

@@ -40,9 +40,10 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     """The blocks of one model, and what repair did to it.
 
     Each block gets the least-changed mesh it can use (:func:`~template_descriptor.repair.prepare`): the
-    blocks that need a closed surface (the mean-value mapping) the mesh closed where it must be, the
-    others (Shape-DNA, D2, Shepard, projection) the repaired mesh as it is.  A mesh that needs no repair
-    is the one mesh of every block.
+    blocks that need a closed surface (the mean-value mapping) the mesh closed where it must be; the
+    peers (Shape-DNA, D2; ``closes_soups``) the watertight remesh of a polygon soup under ``"auto"``
+    and otherwise the repaired mesh as it is; the others (Shepard, projection) the repaired mesh.  A mesh
+    that needs no repair is the one mesh of every block.
 
     Parameters
     ----------
@@ -72,11 +73,14 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
         raise ArgumentTypeError(f"need a Mesh or a mesh file, got {type(item).__name__}; "
                                 "use load_mesh(path) or Mesh(V, F)")
     closed_idx = [i for i, b in enumerate(blocks) if b.needs_closed]
-    open_idx = [i for i, b in enumerate(blocks) if not b.needs_closed]
-    R, C, report = repair_mesh(M, repair, needs_closed=bool(closed_idx), needs_open=bool(open_idx), label=label)
+    soup_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and getattr(b, "closes_soups", False)]
+    open_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and i not in soup_idx]
+    R, C, report = repair_mesh(M, repair, needs_closed=bool(closed_idx), needs_open=bool(open_idx),
+                               closes_soups=bool(soup_idx), label=label)
     out: list[np.ndarray | None] = [None] * len(blocks)
     warn_if_several_pieces(R)
-    for idx, mesh in ((closed_idx, C), (open_idx, R)):
+    soup = C if C is not None and report.closed_by == "remesh" else R
+    for idx, mesh in ((closed_idx, C), (soup_idx, soup), (open_idx, R)):
         if not idx:
             continue
         S = mesh if normalized else normalize(mesh)

@@ -21,8 +21,8 @@ it can at one of three levels and reports what it changed:
     ``basic``; then, only for the families that need a closed surface (the
     mean-value mapping) and only when the mesh is not closed after ``basic``,
     the least invasive step that closes it (:func:`close_surface`): MeshFix
-    (Attene 2010, through pymeshfix) for a nearly closed mesh of one piece (a
-    few holes, a non-manifold edge), else a watertight remesh (Huang, Su, Guibas
+    (Attene 2010, through pymeshfix) for a nearly closed mesh (a few holes, a
+    non-manifold edge; each open piece on its own), else a watertight remesh (Huang, Su, Guibas
     2018, through point-cloud-utils) for polygon soups, open single-sided
     surfaces and multi-part models.  Every step's result is checked against its
     input (:func:`survival`: the area it keeps, its bounding box, the Hausdorff
@@ -93,8 +93,10 @@ LOST_AREA = 0.5
 #: "Near" for MeshFix and for the remesh: these fractions of the input's bounding-box diagonal.
 NEAR_MESHFIX = 0.01
 NEAR_REMESH = 0.05
-#: MeshFix is tried for one piece whose boundary edges are at most this fraction of its edges; else the remesh.
+#: MeshFix is tried when each piece has at most this fraction of its edges open (boundary or non-manifold)...
 NEARLY_CLOSED = 0.02
+#: ...or at most this many (the holes of a few missing faces in a small mesh); else the remesh.
+SMALL_HOLES = 30
 #: Octree resolution of the watertight remesh (point-cloud-utils' ``make_mesh_watertight``).
 REMESH_RESOLUTION = 2_000
 #: The remesh is decimated to at most this many faces (or the input's face count, if larger).
@@ -576,21 +578,50 @@ def _remesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return Vw, Fw
 
 
-def _nearly_closed(F: np.ndarray, n_vertices: int) -> bool:
-    if np.unique(connected_components(F, n_vertices)).size != 1:
-        return False
+def _open_edges(F: np.ndarray) -> int:
     rep = edge_manifold_report(F)
-    return (rep["boundary_edges"] + rep["nonmanifold_edges"]) <= NEARLY_CLOSED * 1.5 * F.shape[0]
+    return rep["boundary_edges"] + rep["nonmanifold_edges"]
+
+
+def _nearly_closed(F: np.ndarray, n_vertices: int) -> bool:
+    """Every piece closed but for small holes or a few non-manifold edges: at most :data:`NEARLY_CLOSED` of
+    its edges open, or up to :data:`SMALL_HOLES` edges where that is under a tenth of them (a handful of
+    missing faces in a small mesh; an open sheet of a soup has far more)."""
+    comp = connected_components(F, n_vertices)
+    pieces = [F[comp[F[:, 0]] == c] for c in np.unique(comp[F[:, 0]])]
+    if len(pieces) > MAX_NESTING_PIECES:
+        return False
+    for P in pieces:
+        n_edges = 1.5 * P.shape[0]
+        if _open_edges(P) > max(NEARLY_CLOSED * n_edges, min(SMALL_HOLES, 0.1 * n_edges)):
+            return False
+    return True
+
+
+def _meshfix_pieces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """MeshFix on each open piece alone (it keeps one component per call); closed pieces pass unchanged."""
+    comp = connected_components(F, V.shape[0])
+    Vs, Fs, off = [], [], 0
+    for c in np.unique(comp[F[:, 0]]):
+        P = F[comp[F[:, 0]] == c]
+        Vp, Fp, _ = remove_unreferenced_vertices(V, P)
+        if closed_defects(Fp):
+            Vp, Fp = _meshfix(Vp, Fp)
+        Vs.append(Vp)
+        Fs.append(Fp + off)
+        off += Vp.shape[0]
+    return np.vstack(Vs), np.vstack(Fs)
 
 
 def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     """A closed, edge-manifold surface of a mesh that ``basic`` left open, by the least invasive step that keeps it.
 
-    MeshFix first for a nearly closed mesh of one piece (:data:`NEARLY_CLOSED`), then the watertight
-    remesh; each result must keep the model (:func:`survival`: :data:`KEPT_AREA` of the area within
-    :data:`NEAR_MESHFIX` or :data:`NEAR_REMESH` of the diagonal, the bounding box within
+    MeshFix first, piece by piece, for a nearly closed mesh (:data:`NEARLY_CLOSED`, :data:`SMALL_HOLES`),
+    then the watertight remesh; each result must keep the model (:func:`survival`: :data:`KEPT_AREA` of
+    the area within :data:`NEAR_MESHFIX` or :data:`NEAR_REMESH` of the diagonal, the bounding box within
     :data:`BBOX_CHANGE`).  The remesh, the last step, is also taken when it keeps between
-    :data:`LOST_AREA` and :data:`KEPT_AREA` of the area, with a warning in ``rep.warnings`` and the log.  ``rep`` records the step taken, the steps refused and the survival figures.
+    :data:`LOST_AREA` and :data:`KEPT_AREA` of the area, with a warning in ``rep.warnings`` and the log.
+    ``rep`` records the step taken, the steps refused and the survival figures.
 
     Raises
     ------
@@ -601,8 +632,7 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
         return mesh
     V, F = mesh.vertices, mesh.faces
     if _nearly_closed(F, mesh.n_vertices):
-        V2, F2, _ = _drop_tiny_open_pieces(V, F)
-        V2, F2 = _meshfix(V2, F2)
+        V2, F2 = _meshfix_pieces(V, F)
         if F2.shape[0] and not closed_defects(F2):
             out = Mesh(V2, F2, mesh.name)
             if _kept(rep, mesh, out, NEAR_MESHFIX, "MeshFix"):
@@ -627,7 +657,7 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
 # -------------------------------------------------------------------- entry
 
 
-def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = True,
+def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = True, closes_soups: bool = False,
             label: str | None = None) -> tuple[Mesh, Mesh | None, RepairReport]:
     """What the pipeline describes: the repaired mesh, the closed surface of the mean-value blocks, the report.
 
@@ -639,6 +669,11 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
         Some block needs a closed surface (the mean-value mapping).
     needs_open : bool
         Some block takes the mesh as it is (Shape-DNA, D2, Shepard, projection).
+    closes_soups : bool, default False
+        Some block takes the watertight remesh of a polygon soup (``"auto"`` only: a mesh neither
+        closed nor nearly closed, :data:`NEARLY_CLOSED`), else the mesh as it is (the peers).  Without a
+        block that needs a closed surface, a soup whose remesh does not keep the model is passed on as it
+        is rather than refused.
     label : str, optional
         How messages name the model (default: the mesh's name).
 
@@ -669,6 +704,11 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
         else:
             require_closed(R, level)
             closed = R
+    elif closes_soups and level == "auto" and closed_defects(R.faces) and not _nearly_closed(R.faces, R.n_vertices):
+        try:
+            closed = close_surface(R, rep)
+        except MeshError:
+            rep.tried.append("the soup's peers take it as it is")
     if rep.warnings:
         log.warning("%s: %s", name, rep.summary())
     elif rep.changed:

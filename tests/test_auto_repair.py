@@ -105,6 +105,22 @@ def test_a_polygon_soup_is_remeshed_watertight_for_mean_value():
     assert np.isfinite(FV).all() and FV[0] > 0
 
 
+def test_the_peers_of_a_soup_take_its_remesh_with_or_without_the_template_family():
+    """A soup's Shape-DNA and D2 are those of the watertight remesh (results/shapedb/peer_meshes.md), the same
+    whether or not a mean-value block asked for the remesh; under "basic" they take the soup as it is."""
+    M = soup()
+    _, C, rep = prepare(M, "auto", needs_closed=True)
+    S = normalize(C)
+    want = {"shape-dna": shape_dna(S, n=20), "d2": d2_histogram(S, bins=64, seed=0)}
+    for fams in (("template", "shape-dna", "d2"), ("shape-dna", "d2")):
+        res = TemplateDescriptor(families=fams, templates=["sphere"], verbose=False).describe_batch([M])
+        for f in ("shape-dna", "d2"):
+            np.testing.assert_array_equal(res.family(f)[0], want[f])
+        assert json.loads(res.repairs[0])["step"] == "remesh"
+    res = TemplateDescriptor(families=("shape-dna",), repair="basic", verbose=False).describe_batch([M])
+    np.testing.assert_array_equal(res.family("shape-dna")[0], shape_dna(normalize(rp.repair(M, "basic")[0]), n=20))
+
+
 def test_survival_sees_a_repair_that_keeps_a_fragment(model):
     """The guitar case: a result that keeps one piece of the model is caught by the kept area and the bounding box."""
     keep = model.vertices[model.faces].mean(axis=1)[:, 0] > np.quantile(model.vertices[:, 0], 0.8)
@@ -233,3 +249,24 @@ def test_the_report_round_trips_and_names_its_step():
     assert d["step"] == "remesh" and RepairReport.from_dict(d) == rep
     assert "watertight remesh" in rep.summary()
     assert RepairReport("auto").step == "none" and RepairReport.from_dict(RepairReport("auto").to_dict()).step == "none"
+
+
+def test_a_closed_model_of_several_pieces_with_small_holes_is_closed_piece_by_piece(model):
+    """Two copies of a model apart, one with 5 faces removed: MeshFix on the open piece only; both pieces kept."""
+    far = Mesh(model.vertices + [3 * np.ptp(model.vertices[:, 0]), 0, 0], model.faces)
+    holes = holed(far, 5)
+    M = Mesh(np.vstack([model.vertices, holes.vertices]),
+             np.vstack([model.faces, holes.faces + model.n_vertices]), "two")
+    _, C, rep = prepare(M, "auto", needs_closed=True)
+    assert rep.step == "meshfix" and is_closed_manifold(C.faces) and rep.kept_area >= 0.99
+    np.testing.assert_array_equal(C.vertices[:model.n_vertices], model.vertices)  # the closed piece untouched
+    np.testing.assert_array_equal(C.faces[:model.n_faces], model.faces)
+
+
+def test_a_few_missing_faces_of_a_small_mesh_are_holes_not_a_soup():
+    """A 320-face closed mesh with 5 faces removed is MeshFix's (its open edges are few, not 2 % of them)."""
+    S = sphere_mesh(162)
+    M = holed(S, 5, seed=3)
+    assert M.n_faces < 400
+    _, C, rep = prepare(M, "auto", needs_closed=True)
+    assert rep.step == "meshfix" and is_closed_manifold(C.faces)
