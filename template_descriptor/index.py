@@ -493,6 +493,7 @@ class ShapeIndex:
         st = self._retriever.state if self._retriever is not None else self._stored.get("state")
         if st is not None:
             out["fusion_scales"] = dict(zip(st.families, st.scales.tolist()))
+            out["fusion_prior"] = dict(zip(st.families, st.priors.tolist()))
         return out
 
     @staticmethod

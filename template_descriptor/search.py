@@ -20,7 +20,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import IndexMismatchError, ParameterError, ShapeIndexError
-from .retrieval import FUSION_K, LOCAL_NODES, METRICS, RERANK_ALPHA, RERANK_K
+from .retrieval import (
+    COHERENCE_K,
+    FUSION_K,
+    LOCAL_NODES,
+    METRICS,
+    RERANK_ALPHA,
+    RERANK_K,
+    coherence_of_neighbours,
+    coherence_prior,
+)
 
 __all__ = ["FAISS_PARAMS", "FAISS_MIN_SIZE", "CANDIDATES", "REFERENCE_SIZE", "ExactSearch", "FaissSearch",
            "FusionState", "FusedSearch", "QueryConfig", "Ranked", "Retriever", "as_queries", "faiss_available",
@@ -37,6 +46,12 @@ FAISS_MIN_SIZE = 50_000
 #: the fused nearest (benchmarks/bench_fused.py: 64 give fused recall@10 0.77 at 10⁶, 0.97 at 10⁵).
 CANDIDATES = 64
 CANDIDATES_GROW = 100_000
+#: The weight rule: each family's separation excess max(r_f − 1, 0) raised to this power (1: proportional)...
+FUSION_POWER = 1.0
+#: ...and divided by 1 + the overlap of its k nearest with each other family's (families that agree share a vote).
+FUSION_SHARED_VOTES = False
+#: ...and multiplied by the family's collection-level prior (FusionState.prior: neighbourhood coherence).
+FUSION_PRIOR = True
 #: With re-ranking, the nearest model stays first when nearer than this fraction of the next (QueryConfig).
 CLEAR_MATCH = 0.5
 #: Models of the collection whose distances give each query's typical distance (all of them when fewer).
@@ -307,6 +322,15 @@ def family_search(X: np.ndarray, metric: str = "euclidean", search: str = "auto"
 # ------------------------------------------------------------------ fused search
 
 
+def _knn_rows(X: np.ndarray, Q: np.ndarray, rows: np.ndarray, k: int, metric: str) -> np.ndarray:
+    """The k nearest rows of X to each query row ``X[rows]`` (given as Q), the row itself left out: (len(Q), k)."""
+    D = _cdist(Q, X, metric)
+    D[np.arange(len(rows)), rows] = np.inf
+    part = np.argpartition(D, k - 1, axis=1)[:, :k]
+    order = np.argsort(np.take_along_axis(D, part, 1), axis=1, kind="stable")
+    return np.take_along_axis(part, order, 1)
+
+
 @dataclass(frozen=True)
 class FusionState:
     """What a fused search fixes when a collection is indexed, so that every query is measured alike.
@@ -325,6 +349,10 @@ class FusionState:
         to :data:`REFERENCE_SIZE` models, else a seeded sample).
     k : int
         The neighbourhood of the query-adaptive weights (:data:`~template_descriptor.retrieval.FUSION_K`).
+    prior : (F,) float64
+        Each family's collection-level factor on its weights
+        (:func:`~template_descriptor.retrieval.coherence_prior` of the families' coherence on the
+        collection, or on a seeded sample of :data:`SCALE_ALL_PAIRS` of its models); ones for one family.
     """
 
     families: tuple[str, ...]
@@ -332,6 +360,7 @@ class FusionState:
     scales: np.ndarray
     reference: np.ndarray
     k: int = FUSION_K
+    prior: np.ndarray | None = None
 
     @classmethod
     def fit(cls, blocks: Mapping[str, np.ndarray], metrics: Mapping[str, str] | None = None, *,
@@ -361,17 +390,36 @@ class FusionState:
             raise ShapeIndexError(f"family {bad[0]!r}: the median distance between models is 0 (are most of its "
                                   "descriptors identical?), so it cannot be fused")
         reference = np.arange(n) if n <= REFERENCE_SIZE else np.sort(rng.choice(n, REFERENCE_SIZE, replace=False))
-        return cls(names, mets, np.asarray(scales, np.float64), reference.astype(np.int64), int(k))
+        prior = np.ones(len(names))
+        if len(names) > 1 and n > 2:
+            sample = np.arange(n) if n <= SCALE_ALL_PAIRS else np.sort(rng.choice(n, SCALE_ALL_PAIRS, replace=False))
+            kk = min(COHERENCE_K, len(sample) - 1)
+            coh = []
+            for f, m in zip(names, mets):
+                X = np.asarray(blocks[f], np.float64)[sample]
+                N = np.vstack([_knn_rows(X, X[s:s + 256], np.arange(s, min(s + 256, len(X))), kk, m)
+                               for s in range(0, len(X), 256)])
+                coh.append(coherence_of_neighbours(N))
+            prior = coherence_prior(coh)
+        return cls(names, mets, np.asarray(scales, np.float64), reference.astype(np.int64), int(k),
+                   np.asarray(prior, np.float64))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The state as plain arrays (for an ``.npz``)."""
         return {"families": np.array(self.families, dtype=np.str_), "metrics": np.array(self.metrics, dtype=np.str_),
-                "scales": self.scales, "reference": self.reference, "k": np.array(self.k)}
+                "scales": self.scales, "reference": self.reference, "k": np.array(self.k),
+                "prior": self.priors}
+
+    @property
+    def priors(self) -> np.ndarray:
+        """:attr:`prior`, ones where the state has none (an index of format 2)."""
+        return np.ones(len(self.families)) if self.prior is None else np.asarray(self.prior, np.float64)
 
     @classmethod
     def from_arrays(cls, z: Mapping[str, np.ndarray]) -> FusionState:
         return cls(tuple(str(s) for s in z["families"]), tuple(str(s) for s in z["metrics"]),
-                   np.asarray(z["scales"], np.float64), np.asarray(z["reference"], np.int64), int(z["k"]))
+                   np.asarray(z["scales"], np.float64), np.asarray(z["reference"], np.int64), int(z["k"]),
+                   np.asarray(z["prior"], np.float64) if "prior" in z else None)
 
 
 class FusedSearch:
@@ -404,8 +452,15 @@ class FusedSearch:
     """
 
     def __init__(self, blocks: Mapping[str, np.ndarray], state: FusionState | None = None, *, search: str = "auto",
-                 candidates: int = CANDIDATES, prebuilt: Mapping[str, bytes] | None = None) -> None:
+                 candidates: int = CANDIDATES, prebuilt: Mapping[str, bytes] | None = None,
+                 power: float = FUSION_POWER, shared_votes: bool = FUSION_SHARED_VOTES,
+                 prior: bool = FUSION_PRIOR) -> None:
         self.state = state or FusionState.fit(blocks)
+        self.power = float(power)
+        self.shared_votes = bool(shared_votes)
+        self.prior = bool(prior)
+        if not self.power > 0:
+            raise ParameterError(f"the fusion power must be > 0, got {power}")
         if tuple(blocks) != self.state.families:
             raise ShapeIndexError(f"the fusion state is for families {self.state.families}, got {tuple(blocks)}")
         self.X = {f: np.ascontiguousarray(blocks[f], dtype=np.float64) for f in self.state.families}
@@ -424,23 +479,38 @@ class FusedSearch:
         """Each family's c nearest models of each query: family -> (distances (m, c), indices (m, c))."""
         return {f: self.searchers[f].search(Q[f], min(c, self.n)) for f in self.state.families}
 
-    def weights(self, Q: Mapping[str, np.ndarray], near: Mapping[str, np.ndarray]) -> np.ndarray:
-        """(m, F) query-adaptive weights from each family's nearest distances ``near[f]`` (m, c), ascending."""
+    def weights(self, Q: Mapping[str, np.ndarray], near: Mapping[str, np.ndarray],
+                near_idx: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+        """(m, F) query-adaptive weights from each family's nearest distances ``near[f]`` (m, c), ascending,
+        and (for ``shared_votes``) the models ``near_idx[f]`` they belong to."""
         st = self.state
         if len(st.families) == 1:
             return np.ones((len(near[st.families[0]]), 1))
-        sep = []
+        sep, hoods = [], []
         for f, m in zip(st.families, st.metrics):
             d = near[f]
             keep = np.isfinite(d) & (d > 0)  # an exact match is the query itself
             first = keep & (np.cumsum(keep, axis=1) <= st.k)
+            if self.shared_votes:
+                hoods.append(np.where(first, near_idx[f], -1))
             mean_near = (np.where(first, d, 0.0).sum(axis=1) / np.maximum(first.sum(axis=1), 1))
             R = _cdist(Q[f], self.X[f][st.reference], m)
             med = np.nanmedian(np.where(R > 0, R, np.nan), axis=1)
             med = np.where(np.isfinite(med), med, 0.0)
             ratio = med / np.maximum(mean_near, 1e-12 * np.maximum(med, 1e-300))
             sep.append(np.maximum(np.minimum(ratio, 1e12) - 1.0, 0.0))
-        S = np.stack(sep, axis=1)
+        S = np.stack(sep, axis=1) ** self.power
+        if self.prior:
+            S = S * st.priors
+        if self.shared_votes:  # families whose neighbourhoods coincide share one vote
+            F = len(hoods)
+            O = np.zeros_like(S)
+            for i in range(F):
+                for j in range(F):
+                    if i != j:
+                        both = (hoods[i][:, :, None] == hoods[j][:, None, :]) & (hoods[i][:, :, None] >= 0)
+                        O[:, i] += both.any(axis=2).sum(axis=1) / st.k
+            S = S / (1.0 + O)
         total = S.sum(axis=1, keepdims=True)
         return np.where(total > 0, S / np.where(total > 0, total, 1.0), 1.0 / len(st.families))
 
@@ -485,7 +555,7 @@ class FusedSearch:
         for s in range(0, m, batch):
             Qb = {f: Q[f][s:s + batch] for f in st.families}
             nb = self.family_neighbours(Qb, c)
-            W = self.weights(Qb, {f: nb[f][0] for f in st.families})
+            W = self.weights(Qb, {f: nb[f][0] for f in st.families}, {f: nb[f][1] for f in st.families})
             rows = np.concatenate([nb[f][1] for f in st.families], axis=1)
             rows = np.sort(rows, axis=1)
             rows[:, 1:][rows[:, 1:] == rows[:, :-1]] = -1  # each candidate once
@@ -508,7 +578,8 @@ class FusedSearch:
         dist, idx = [], []
         for s in range(0, m, batch):
             Qb = {f: Q[f][s:s + batch] for f in st.families}
-            W = self.weights(Qb, {f: self.family_neighbours(Qb, c)[f][0] for f in st.families})
+            nb = self.family_neighbours(Qb, c)
+            W = self.weights(Qb, {f: nb[f][0] for f in st.families}, {f: nb[f][1] for f in st.families})
             D = sum(W[:, i:i + 1] * _cdist(Qb[f], self.X[f], met) / st.scales[i]
                     for i, (f, met) in enumerate(zip(st.families, st.metrics)))
             rows = np.broadcast_to(np.arange(self.n), D.shape)
@@ -562,6 +633,9 @@ class QueryConfig:
         (:data:`~template_descriptor.retrieval.RERANK_K`, :data:`~template_descriptor.retrieval.RERANK_ALPHA`).
     fusion_k : int
         Neighbourhood of the query-adaptive weights (:data:`~template_descriptor.retrieval.FUSION_K`).
+    fusion_power, fusion_shared_votes, fusion_prior : float, bool, bool
+        The weight rule (:data:`FUSION_POWER`, :data:`FUSION_SHARED_VOTES`, :data:`FUSION_PRIOR`;
+        :class:`FusedSearch`).
     candidates : int
         Candidates per family (:data:`CANDIDATES`).
     local_nodes : int
@@ -576,6 +650,9 @@ class QueryConfig:
     rerank_k: int = RERANK_K
     rerank_alpha: float = RERANK_ALPHA
     fusion_k: int = FUSION_K
+    fusion_power: float = FUSION_POWER
+    fusion_shared_votes: bool = FUSION_SHARED_VOTES
+    fusion_prior: bool = FUSION_PRIOR
     candidates: int = CANDIDATES
     local_nodes: int = LOCAL_NODES
     clear_match: float = CLEAR_MATCH
@@ -625,7 +702,9 @@ class Retriever:
         self.config = config
         self.search_mode = search
         state = state or FusionState.fit(blocks, k=config.fusion_k)
-        self.fused = FusedSearch(blocks, state, search=search, candidates=config.candidates, prebuilt=prebuilt)
+        self.fused = FusedSearch(blocks, state, search=search, candidates=config.candidates, prebuilt=prebuilt,
+                                 power=config.fusion_power, shared_votes=config.fusion_shared_votes,
+                                 prior=config.fusion_prior)
         self.graph = graph
         self._reranker = None
 
@@ -721,7 +800,9 @@ class Retriever:
         new = {f: np.asarray(blocks[f], dtype=np.float64) for f in st.families}
         joined = {f: np.vstack([self.fused.X[f], new[f]]) for f in st.families}
         had_graph = self.graph is not None
-        self.fused = FusedSearch(joined, st, search=self.search_mode, candidates=self.config.candidates)
+        self.fused = FusedSearch(joined, st, search=self.search_mode, candidates=self.config.candidates,
+                                 power=self.config.fusion_power, shared_votes=self.config.fusion_shared_votes,
+                                 prior=self.config.fusion_prior)
         self._reranker = None
         if not had_graph:
             return np.arange(0)

@@ -9,7 +9,22 @@ Every public name is importable from here (``from template_descriptor.retrieval 
 
 from __future__ import annotations
 
-from .fusion import FUSION_K, METRICS, SCALES, WEIGHT_RULES, family_distances, fuse, fusion_weights, robust_scale
+from .fusion import (
+    COHERENCE_K,
+    FUSION_K,
+    METRICS,
+    PRIOR_POWER,
+    PRIOR_RATIO,
+    SCALES,
+    WEIGHT_RULES,
+    coherence,
+    coherence_of_neighbours,
+    coherence_prior,
+    family_distances,
+    fuse,
+    fusion_weights,
+    robust_scale,
+)
 from .rerank import LOCAL_NODES, RERANK_ALPHA, RERANK_K, Reranker, knn_euclidean, rerank
 from .stats import (
     DISTANCE_METRICS,
@@ -39,6 +54,12 @@ __all__ = [
     "robust_scale",
     "fusion_weights",
     "fuse",
+    "coherence",
+    "coherence_of_neighbours",
+    "coherence_prior",
+    "COHERENCE_K",
+    "PRIOR_RATIO",
+    "PRIOR_POWER",
     "RERANK_K",
     "RERANK_ALPHA",
     "LOCAL_NODES",

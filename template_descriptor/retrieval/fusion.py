@@ -68,6 +68,76 @@ WEIGHT_RULES = ("excess", "ratio", "log")
 #: Default neighbourhood size of the query-adaptive fusion weights.
 FUSION_K = 10
 
+#: Neighbourhood of a family's coherence (:func:`coherence`).
+COHERENCE_K = 5
+#: A family whose coherence is below this fraction of the most coherent family's is discounted...
+PRIOR_RATIO = 0.8
+#: ...by (its fraction / PRIOR_RATIO) to this power (:func:`coherence_prior`).
+PRIOR_POWER = 16
+
+
+def coherence(D: np.ndarray, k: int = COHERENCE_K) -> float:
+    """How consistent a family's neighbourhoods are: the mean fraction of a model's k nearest that each of them
+    has among its own k nearest (shared nearest neighbours), over the models of a distance matrix.
+
+    Parameters
+    ----------
+    D : (n, n) array
+        One family's distances between the models of a collection (its diagonal is ignored).
+    k : int, default :data:`COHERENCE_K`
+
+    Returns
+    -------
+    float in [0, 1)
+        (k − 1) / k when the k-NN lists fall into cliques of k + 1 models (every neighbour of q has q's
+        other neighbours as its own, as a family that finds tight groups does); about k / n for a family
+        of noise.  No label is used.
+
+    Examples
+    --------
+    >>> D = np.array([[0, 1, 1, 9, 9, 9], [1, 0, 1, 9, 9, 9], [1, 1, 0, 9, 9, 9],
+    ...               [9, 9, 9, 0, 1, 1], [9, 9, 9, 1, 0, 1], [9, 9, 9, 1, 1, 0]], float)
+    >>> coherence(D, k=2)
+    0.5
+    """
+    A = np.array(D, dtype=np.float64)
+    k = _check_k(k, A.shape[0], "k")
+    np.fill_diagonal(A, np.inf)
+    return coherence_of_neighbours(np.argsort(A, axis=1, kind="stable")[:, :k])
+
+
+def coherence_of_neighbours(N: np.ndarray) -> float:
+    """:func:`coherence` from the k-NN lists ``N`` (n, k) of the models (indices into the same n, self left out)."""
+    N = np.asarray(N, dtype=np.int64)
+    NN = N[N]  # (n, k, k): the lists of q's neighbours
+    shared = (NN[:, :, :, None] == N[:, None, None, :]).any(axis=3).sum(axis=2)  # |kNN(j) ∩ kNN(q)|
+    return float(shared.mean() / N.shape[1])
+
+
+def coherence_prior(coherences: Sequence[float], *, ratio: float = PRIOR_RATIO,
+                    power: float = PRIOR_POWER) -> np.ndarray:
+    """A collection-level factor on each family's fusion weights, from the families' :func:`coherence`.
+
+    π_f = min(1, (c_f / max_g c_g) / ratio) ** power: a family about as coherent as the best (within
+    ``ratio``) keeps its query-adaptive weight; a clearly less coherent one is discounted steeply.  It
+    guards the fusion against a family that is sharp for each query but sharp about something other
+    than what the most coherent family groups (the extrinsic families on a collection of bodies in the
+    same poses, results/fusion_rules.md), and against noise.
+
+    Examples
+    --------
+    >>> coherence_prior([0.45, 0.43, 0.40]).round(3).tolist()   # comparable families: unchanged
+    [1.0, 1.0, 1.0]
+    >>> float(coherence_prior([0.68, 0.46])[1]) < 0.1             # one clearly less coherent
+    True
+    """
+    c = np.asarray(coherences, dtype=np.float64)
+    if c.size == 0 or not np.all(np.isfinite(c)) or (c < 0).any():
+        raise RetrievalError(f"coherences must be finite and >= 0, got {c.tolist()}")
+    if not c.max() > 0:
+        return np.ones_like(c)
+    return np.minimum(1.0, (c / c.max()) / float(ratio)) ** float(power)
+
 
 def _as_distances(D, what: str, *, square: bool = True) -> np.ndarray:
     try:
@@ -191,6 +261,7 @@ def fusion_weights(
     scale: str = "median",
     rule: str = "excess",
     scales: Sequence[float] | None = None,
+    prior: bool | Sequence[float] = True,
 ) -> np.ndarray:
     """Unsupervised query-adaptive weights of the families, one row per query.
 
@@ -210,6 +281,10 @@ def fusion_weights(
     scales : sequence of float, optional
         The families' scales s_f (default: ``robust_scale(D_f, scale)``); give
         the collection's scales when the rows are new queries.
+    prior : bool or sequence of float, default True
+        The collection-level factor of each family (:func:`coherence_prior`): True computes it from
+        the (n, n) matrices (ones for the rows of new queries: give the collection's instead), False
+        leaves it out, a sequence gives it.
 
     Returns
     -------
@@ -232,8 +307,11 @@ def fusion_weights(
     2015), who weigh each feature per query by the inverse area under its
     normalized score curve.  The unnormalized weight is
     ``"excess"``: max(r − 1, 0) (default), ``"ratio"``: r, or
-    ``"log"``: log r; the weights of q are then divided by their sum (equal
-    weights where every family has r ≤ 1).  No label is used.
+    ``"log"``: log r, times the family's collection-level prior π_f
+    (:func:`coherence_prior`: 1 unless the family's neighbourhoods are clearly
+    less coherent than the most coherent family's); the weights of q are then
+    divided by their sum (equal weights where every family has r ≤ 1).  No
+    label is used.
     """
     if rule not in WEIGHT_RULES:
         raise RetrievalError(f"weight rule must be one of {', '.join(WEIGHT_RULES)}, got {rule!r}")
@@ -246,6 +324,14 @@ def fusion_weights(
     elif len(scales) != len(mats):
         raise RetrievalError(f"got {len(scales)} scales for {len(mats)} families")
     sep = np.stack([_separation(D / float(s), kk, rule, square) for D, s in zip(mats, scales)], axis=1)
+    if prior is True:
+        if square and len(mats) > 1 and n_models > 2:
+            sep = sep * coherence_prior([coherence(D, min(COHERENCE_K, n_models - 1)) for D in mats])
+    elif prior is not False:
+        pri = np.asarray(prior, dtype=np.float64)
+        if pri.shape != (len(mats),) or not np.all(pri >= 0):
+            raise RetrievalError(f"prior must hold {len(mats)} non-negative numbers, got {pri.tolist()}")
+        sep = sep * pri
     total = sep.sum(axis=1, keepdims=True)
     flat = ~(total[:, 0] > 0)
     w = np.where(total > 0, sep / np.where(total > 0, total, 1.0), 0.0)
@@ -261,6 +347,7 @@ def fuse(
     scale: str = "median",
     rule: str = "excess",
     scales: Sequence[float] | None = None,
+    prior: bool | Sequence[float] = True,
 ) -> np.ndarray:
     """Late fusion of several families' distance matrices into one.
 
@@ -275,7 +362,7 @@ def fuse(
         (unsupervised).  A sequence: the same fixed weights for every query
         (e.g. ``[1, 1]`` for an equal-weight sum).  An array: given per-query
         weights.  Weights must be non-negative and not all zero.
-    k, scale, rule, scales
+    k, scale, rule, scales, prior
         See :func:`fusion_weights`.
 
     Returns
@@ -307,7 +394,7 @@ def fuse(
         raise RetrievalError(f"got {len(scales)} scales for {len(mats)} families")
     n_q = mats[0].shape[0]
     if weights is None:
-        W = fusion_weights(mats, k=k, scale=scale, rule=rule, scales=None if square else scales)
+        W = fusion_weights(mats, k=k, scale=scale, rule=rule, scales=None if square else scales, prior=prior)
     else:
         W = np.asarray(weights, dtype=np.float64)
         if W.ndim == 1:

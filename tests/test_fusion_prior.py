@@ -1,0 +1,87 @@
+"""The coherence prior of the fusion: a family that is sharp about the wrong grouping, or noise, does not pull the
+fused search away from the family whose neighbourhoods hold together (issue: fusion that never loses to its best
+part)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from template_descriptor.errors import RetrievalError
+from template_descriptor.retrieval import (
+    coherence,
+    coherence_of_neighbours,
+    coherence_prior,
+    distance_matrix,
+    fuse,
+    rerank,
+    retrieval_stats,
+)
+from template_descriptor.search import QueryConfig, Retriever
+
+
+def two_groupings(seed: int = 0):
+    """60 models: 12 identities × 5 poses.  'intrinsic' clusters tightly by identity; 'extrinsic-a' and
+    'extrinsic-b' cluster loosely by pose (the shared-pose collection in miniature)."""
+    rng = np.random.default_rng(seed)
+    ident, pose = np.repeat(np.arange(12), 5), np.tile(np.arange(5), 12)
+    C_id, C_pose = rng.normal(size=(12, 8)), rng.normal(size=(5, 8))
+    blocks = {"intrinsic": C_id[ident] + 0.05 * rng.normal(size=(60, 8)),
+              "extrinsic-a": C_pose[pose] + 0.45 * rng.normal(size=(60, 8)) + 0.1 * C_id[ident],
+              "extrinsic-b": C_pose[pose][:, ::-1] + 0.45 * rng.normal(size=(60, 8)) + 0.1 * C_id[ident]}
+    return blocks, ident
+
+
+def test_coherence_of_cliques_noise_and_lists():
+    rng = np.random.default_rng(1)
+    X = np.repeat(rng.normal(size=(20, 3)) * 10, 6, axis=0) + 0.01 * rng.normal(size=(120, 3))
+    assert coherence(distance_matrix(X), k=5) == pytest.approx(4 / 5)  # cliques of 6: (k − 1) / k
+    noise = coherence(distance_matrix(rng.normal(size=(120, 40))), k=5)
+    assert noise < 0.35
+    D = distance_matrix(X)
+    np.fill_diagonal(D, np.inf)
+    assert coherence_of_neighbours(np.argsort(D, axis=1)[:, :5]) == coherence(distance_matrix(X), k=5)
+
+
+def test_prior_keeps_comparable_families_and_discounts_a_clearly_less_coherent_one():
+    np.testing.assert_array_equal(coherence_prior([0.45, 0.43, 0.40]), [1.0, 1.0, 1.0])  # within 0.8 of the best
+    p = coherence_prior([0.68, 0.46, 0.44])
+    assert p[0] == 1.0 and (p[1:] < 0.1).all()
+    assert coherence_prior([0.0, 0.0]).tolist() == [1.0, 1.0]
+    with pytest.raises(RetrievalError):
+        coherence_prior([0.5, float("nan")])
+
+
+def test_families_sharp_about_another_grouping_do_not_outvote_the_coherent_one():
+    blocks, ident = two_groupings()
+    D = {f: distance_matrix(X) for f, X in blocks.items()}
+    alone = retrieval_stats(rerank(D["intrinsic"]), ident)["FT"]
+    with_prior = retrieval_stats(rerank(fuse(D)), ident)["FT"]
+    without = retrieval_stats(rerank(fuse(D, prior=False)), ident)["FT"]
+    assert without < alone - 10  # the failure the prior fixes
+    assert with_prior >= alone - 1
+    r = Retriever(blocks, QueryConfig())  # the query path: the same prior, fixed at build
+    assert r.state.priors[0] == 1.0 and (r.state.priors[1:] < 0.5).all()
+    assert retrieval_stats(r.leave_one_out(rerank=True), ident)["FT"] >= alone - 1
+
+
+@pytest.mark.slow
+def test_a_noise_family_costs_watertight_at_most_half_a_point_and_the_defaults_hold(watertight):
+    """Through the query path on the 400 models: the default hybrid+rerank keeps Table 3's NN 90.8 and FT 71.1
+    (within one query's flip of NN, 0.25, and 0.2 of FT: descriptors move by rounding across machines,
+    tests/test_regression.py), and a fourth family of seeded Gaussian noise lowers FT by at most 0.5."""
+    from template_descriptor import TemplateDescriptor
+    from template_descriptor.datasets import Dataset
+    from template_descriptor.params import HYBRID_FAMILIES, HYBRID_TEMPLATES
+
+    ds = Dataset.from_folder(watertight)
+    est = TemplateDescriptor(templates=HYBRID_TEMPLATES, families=HYBRID_FAMILIES, n_jobs=2, verbose=False)
+    res = est.describe_batch(ds.paths, on_error="raise")
+    blocks = {f: res.family(f) for f in HYBRID_FAMILIES}
+    labels = list(ds.labels)
+    base = retrieval_stats(Retriever(blocks).leave_one_out(rerank=True), labels)
+    assert base["NN"] >= 90.75 - 0.25 and base["FT"] >= 71.1 - 0.2
+    noisy = {**blocks, "noise": np.random.default_rng(0).standard_normal((len(labels), 40))}
+    r = Retriever(noisy)
+    assert r.state.priors[-1] < 0.01
+    assert retrieval_stats(r.leave_one_out(rerank=True), labels)["FT"] >= base["FT"] - 0.5
