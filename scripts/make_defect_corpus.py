@@ -296,7 +296,7 @@ def _describe_case(path: Path, level: str):
     """(status, message, descriptor or None, repair report dict or None) of one file, never raising."""
     from template_descriptor import Template, describe
     from template_descriptor.errors import TemplateDescriptorError
-    from template_descriptor.repair import repair, require_closed
+    from template_descriptor.repair import repair_for
 
     try:
         M = load_mesh(path)
@@ -305,8 +305,7 @@ def _describe_case(path: Path, level: str):
     except Exception as exc:  # a crash we want to see in the table
         return "CRASH on load", f"{type(exc).__name__}: {exc}", None, None
     try:
-        R, rep = repair(M, level)
-        require_closed(R, level)
+        R, rep = repair_for(M, level, needs_closed=True)  # the closed surface the mean-value mapping gets
         return "described", rep.summary(), describe(R, Template.load("sphere"), repair="none"), rep.to_dict()
     except TemplateDescriptorError as exc:
         return "refused", str(exc), None, None
@@ -541,7 +540,7 @@ def main(argv=None) -> None:
         b.add_argument("--workers", type=int, default=1)
         if name == "measure":
             b.add_argument("--corpus", required=True)
-            b.add_argument("--levels", default="basic,full")
+            b.add_argument("--levels", default="basic,auto,full")
             b.add_argument("--compare-manifold3d", action="store_true",
                            help="also try manifold3d on what basic leaves open (pip install manifold3d)")
         else:
