@@ -52,8 +52,11 @@ FUSION_POWER = 1.0
 FUSION_SHARED_VOTES = False
 #: ...and multiplied by the family's collection-level prior (FusionState.prior: neighbourhood coherence).
 FUSION_PRIOR = True
-#: With re-ranking, the nearest model stays first when nearer than this fraction of the next (QueryConfig).
+#: With re-ranking, the nearest model stays first when nearer than this fraction of the next (QueryConfig)...
 CLEAR_MATCH = 0.5
+#: ...and so do the nearest g ≤ CLEAR_GROUP models (the largest such g) when the g-th is nearer than that
+#: fraction of the next (a copy of a model that the collection holds twice: shapedb-dev has duplicate files).
+CLEAR_GROUP = 3
 #: Models of the collection whose distances give each query's typical distance (all of them when fewer).
 REFERENCE_SIZE = 1024
 #: Up to this many models the fusion scales are the medians of all pairwise distances; above, of a sample.
@@ -643,7 +646,9 @@ class QueryConfig:
     clear_match : float
         With re-ranking, the nearest model (after exact matches) stays first when it is nearer than
         this fraction of the next one's distance: a copy of an indexed model (moved, rescaled,
-        re-meshed) is not demoted by the diffusion.  0 turns it off.
+        re-meshed) is not demoted by the diffusion.  So do the nearest two or three
+        (:data:`CLEAR_GROUP`) when the last of them is that much nearer than the next (the model
+        and its duplicates).  0 turns it off.
     """
 
     rerank: bool = True
@@ -753,8 +758,10 @@ class Retriever:
             by_f = sub[pos][np.lexsort((sub[pos], -f[pos]))]
             lead = cand[cd == 0]  # exact matches
             rest = np.flatnonzero(cd > 0)
-            if rest.size >= 2 and cd[rest[0]] < self.config.clear_match * cd[rest[1]]:
-                lead = np.r_[lead, cand[rest[0]]]  # a clear nearest match (a copy of a model) stays first
+            for g in range(min(CLEAR_GROUP, rest.size - 1), 0, -1):  # the largest clear nearest group stays first:
+                if cd[rest[g - 1]] < self.config.clear_match * cd[rest[g]]:  # a copy of a model (and its
+                    lead = np.r_[lead, cand[rest[:g]]]  # duplicates in the collection), by distance
+                    break
             ranked = np.concatenate([lead, by_f, cand])  # leading matches, diffused, other candidates
             _, first_seen = np.unique(ranked, return_index=True)
             order = ranked[np.sort(first_seen)][:k]

@@ -160,3 +160,29 @@ def test_build_peak_memory_below_a_dense_matrix():
 def test_query_config_round_trips():
     c = QueryConfig(rerank=False, candidates=32)
     assert QueryConfig.from_dict(c.to_dict()) == c and c.to_dict()["fusion"] == "adaptive"
+
+
+def test_a_copy_of_a_model_held_twice_finds_both_first_despite_the_diffusion(monkeypatch):
+    """Clear-match groups: a query about equally near two near-identical models (a model and its duplicate
+    file) and far from the rest gets both first, nearest first, whatever the diffusion scores say (here a
+    diffusion that prefers other models, as it did for a chess piece of shapedb-dev held twice)."""
+    from template_descriptor.search import QueryConfig, Retriever
+
+    rng = np.random.default_rng(3)
+    X = np.vstack([rng.normal(size=(30, 6)) * 3, np.zeros((2, 6)) + 5.0])
+    X[31] += 1e-3  # model 31: a duplicate of model 30
+    blocks = {"a": X, "b": X[:, ::-1] * 2.0}
+    q = {f: B[30:31] + 4e-4 for f, B in blocks.items()}  # a copy: about as near 30 as 31
+    r = Retriever(blocks, QueryConfig())
+    R = r.reranker()
+
+    def others_first(cand, dist, nodes):  # diffusion scores that rank every other model above the pair
+        sub = np.arange(32)
+        return sub, np.where(sub >= 30, 0.1, 1.0 + sub / 100)
+
+    monkeypatch.setattr(R, "query_local", others_first)
+    got = r.query(q, 5)[0]
+    assert got.indices[:2].tolist() == [31, 30] or got.indices[:2].tolist() == [30, 31]
+    assert got.distances[0] <= got.distances[1]
+    r.config = QueryConfig(clear_match=0.0)  # without clear matches: the diffusion's order
+    assert set(r.query(q, 5)[0].indices[:2].tolist()).isdisjoint({30, 31})
