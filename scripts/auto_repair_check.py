@@ -31,7 +31,7 @@ def timed_model(path: str) -> dict:
     from template_descriptor.io import load_mesh
     from template_descriptor.mesh import normalize
     from template_descriptor.params import HYBRID_FAMILIES, HYBRID_TEMPLATES
-    from template_descriptor.repair import prepare
+    from template_descriptor.repair import prepare, soup_mesh
 
     est = TemplateDescriptor(templates=HYBRID_TEMPLATES, families=HYBRID_FAMILIES, verbose=False)
     blocks = est.blocks()
@@ -44,7 +44,7 @@ def timed_model(path: str) -> dict:
     except Exception as exc:  # noqa: BLE001
         return {**out, "error": f"{type(exc).__name__}: {exc}"}
     t2 = time.perf_counter()
-    SC, SR = normalize(C), normalize(C if rep.closed_by == "remesh" else R)  # the peers' mesh (pipeline.py)
+    SC, SR = normalize(C), normalize(soup_mesh(R, C, rep))  # the peers' mesh, as pipeline.py gives it
     t3 = time.perf_counter()
     describe_blocks(SC, [b for b in blocks if b.needs_closed])
     t4 = time.perf_counter()

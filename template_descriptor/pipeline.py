@@ -22,7 +22,7 @@ from .descriptor import describe_blocks
 from .errors import ArgumentTypeError
 from .io import load_mesh
 from .mesh import Mesh, normalize, warn_if_several_pieces
-from .repair import RepairReport
+from .repair import RepairReport, soup_mesh
 from .repair import prepare as repair_mesh
 
 log = logging.getLogger(__name__)
@@ -79,7 +79,7 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
                                closes_soups=bool(soup_idx), label=label)
     out: list[np.ndarray | None] = [None] * len(blocks)
     warn_if_several_pieces(R)
-    soup = C if C is not None and report.closed_by == "remesh" else R
+    soup = soup_mesh(R, C, report)
     for idx, mesh in ((closed_idx, C), (soup_idx, soup), (open_idx, R)):
         if not idx:
             continue

@@ -67,6 +67,7 @@ __all__ = [
     "BBOX_CHANGE",
     "close_surface",
     "prepare",
+    "soup_mesh",
     "survival",
     "WELD_TOLERANCE",
     "TINY_PIECE_AREA",
@@ -714,6 +715,12 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
     elif rep.changed:
         log.info("%s: %s", name, rep.summary())
     return R, closed, rep
+
+
+def soup_mesh(mesh: Mesh, closed: Mesh | None, rep: RepairReport) -> Mesh:
+    """The mesh of the blocks that take a soup's remesh (``closes_soups``: the peers), from :func:`prepare`'s
+    results: the watertight remesh where ``"auto"`` remeshed the model, else the repaired mesh as it is."""
+    return closed if closed is not None and rep.closed_by == "remesh" else mesh
 
 
 def repair_for(mesh: Mesh, level: str, *, needs_closed: bool, label: str | None = None) -> tuple[Mesh, RepairReport]:

@@ -468,6 +468,7 @@ class FusedSearch:
             raise ShapeIndexError(f"the fusion state is for families {self.state.families}, got {tuple(blocks)}")
         self.X = {f: np.ascontiguousarray(blocks[f], dtype=np.float64) for f in self.state.families}
         self.n = len(self.X[self.state.families[0]])
+        self._reference = {f: self.X[f][self.state.reference] for f in self.state.families}  # the weights' r_f
         self.candidates = int(candidates)
         self.searchers = {f: family_search(self.X[f], m, search, prebuilt=(prebuilt or {}).get(f))
                           for f, m in zip(self.state.families, self.state.metrics)}
@@ -497,7 +498,7 @@ class FusedSearch:
             if self.shared_votes:
                 hoods.append(np.where(first, near_idx[f], -1))
             mean_near = (np.where(first, d, 0.0).sum(axis=1) / np.maximum(first.sum(axis=1), 1))
-            R = _cdist(Q[f], self.X[f][st.reference], m)
+            R = _cdist(Q[f], self._reference[f], m)
             med = np.nanmedian(np.where(R > 0, R, np.nan), axis=1)
             med = np.where(np.isfinite(med), med, 0.0)
             ratio = med / np.maximum(mean_near, 1e-12 * np.maximum(med, 1e-300))
@@ -707,11 +708,16 @@ class Retriever:
         self.config = config
         self.search_mode = search
         state = state or FusionState.fit(blocks, k=config.fusion_k)
-        self.fused = FusedSearch(blocks, state, search=search, candidates=config.candidates, prebuilt=prebuilt,
-                                 power=config.fusion_power, shared_votes=config.fusion_shared_votes,
-                                 prior=config.fusion_prior)
+        self.fused = self._fused(blocks, state, prebuilt)
         self.graph = graph
         self._reranker = None
+
+    def _fused(self, blocks: Mapping[str, np.ndarray], state: FusionState,
+               prebuilt: Mapping[str, bytes] | None = None) -> FusedSearch:
+        """The fused search of ``blocks`` with this retriever's search mode and query configuration."""
+        c = self.config
+        return FusedSearch(blocks, state, search=self.search_mode, candidates=c.candidates, prebuilt=prebuilt,
+                           power=c.fusion_power, shared_votes=c.fusion_shared_votes, prior=c.fusion_prior)
 
     @property
     def n(self) -> int:
@@ -807,9 +813,7 @@ class Retriever:
         new = {f: np.asarray(blocks[f], dtype=np.float64) for f in st.families}
         joined = {f: np.vstack([self.fused.X[f], new[f]]) for f in st.families}
         had_graph = self.graph is not None
-        self.fused = FusedSearch(joined, st, search=self.search_mode, candidates=self.config.candidates,
-                                 power=self.config.fusion_power, shared_votes=self.config.fusion_shared_votes,
-                                 prior=self.config.fusion_prior)
+        self.fused = self._fused(joined, st)
         self._reranker = None
         if not had_graph:
             return np.arange(0)
