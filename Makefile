@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test benchmark benchmark-exact far-field templates template-bases sample perf eigenfunctions notebooks clean
+.PHONY: demo test template-study benchmark benchmark-exact far-field templates template-bases sample perf eigenfunctions notebooks clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,10 @@ templates: $(STAMP)
 ## the bundled templates' stored bases (templates/NAME.basis.npz) from their meshes as they are
 template-bases: $(STAMP)
 	$(BIN)/template-descriptor template basis templates/*.off
+
+## templates selected for a collection and the rotation-invariant energy family, 2-fold class split (results/templates.md)
+template-study: $(STAMP)
+	$(BIN)/python scripts/template_selection.py --out results/templates.md --workers 2 --clean-cache
 
 perf: $(STAMP)
 	$(BIN)/python benchmarks/bench_mvc.py --out results/perf.md

@@ -12,9 +12,10 @@ For a model S and a template T (paper §2):
 
 Descriptors for several templates are concatenated in the given order; the
 per-template scale makes their blocks comparable.  Each template (or peer
-family: Shape-DNA, D2) is one *block*: an object with ``family``, ``tag``,
+family: Shape-DNA, D2, the sphere energies) is one *block*: an object with ``family``, ``tag``,
 ``width``, ``needs_closed``, ``params()`` and ``compute(S)`` (and optionally ``closes_soups``: takes the
-watertight remesh of a polygon soup, :mod:`template_descriptor.pipeline`), built from a
+watertight remesh of a polygon soup, and ``rotation_free``: takes the model centred and scaled but not
+rotated, :mod:`template_descriptor.pipeline`), built from a
 :class:`~template_descriptor.estimator.TemplateDescriptor` by :func:`family_blocks`.
 One model goes through :mod:`template_descriptor.pipeline`, many through
 :mod:`template_descriptor.batch`.
@@ -38,7 +39,7 @@ from .template import Template
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MAPPINGS", "map_feature", "TemplateBlock", "PeerBlock", "family_blocks", "family_columns",
+__all__ = ["MAPPINGS", "map_feature", "TemplateBlock", "PeerBlock", "EnergyBlock", "family_blocks", "family_columns",
            "describe_blocks"]
 
 
@@ -183,6 +184,47 @@ class PeerBlock:
         return d2_histogram(S, bins=self.width, seed=self.random_state)
 
 
+@dataclass(frozen=True)
+class EnergyBlock:
+    """The rotation-invariant family: √‖c_l‖ per degree l of f̂ on concentric icospheres
+    (:mod:`template_descriptor.invariant`).
+
+    It needs a closed surface (mean-value mapping) and a model that is centred and scaled but **not**
+    rotated (``rotation_free``: :func:`~template_descriptor.pipeline.describe_model` normalizes it without PCA).
+    """
+
+    tolerance: float = param("tolerance").default
+
+    family = "energy"
+    needs_closed = True
+    rotation_free = True
+    mean_value_tolerance = None
+
+    @property
+    def tag(self) -> str:
+        from . import invariant as inv
+
+        return f"energy:L{inv.DEGREES}:level{inv.LEVEL}:r{','.join(f'{r:g}' for r in inv.RADII)}"
+
+    @property
+    def width(self) -> int:
+        from . import invariant as inv
+
+        return inv.DEGREES * len(inv.RADII)
+
+    def params(self) -> dict:
+        return block_params("energy", {"tolerance": self.tolerance})
+
+    def compute(self, S: Mesh) -> np.ndarray:
+        """The block of a model S that is centred and scaled (``normalize(S, rotate=False)``), closed."""
+        from . import invariant as inv
+
+        require_closed_manifold(S, purpose="mean-value interpolation")
+        f = get_feature("distance")(S.vertices)
+        f_hat = mp.mean_value_interpolation(S.vertices, S.faces, f, inv.shell_points(), tolerance=self.tolerance)
+        return inv.energy_block(f_hat)
+
+
 def family_blocks(estimator) -> list:
     """The blocks of a :class:`~template_descriptor.estimator.TemplateDescriptor`, family by family in
     ``estimator.families`` order."""
@@ -194,6 +236,8 @@ def family_blocks(estimator) -> list:
                     for T in e.template_objects()]
         elif fam == "shape-dna":
             out.append(PeerBlock("shape-dna", e.n_eigenvalues, e.random_state, e.shape_dna_weighting))
+        elif fam == "energy":
+            out.append(EnergyBlock(e.tolerance))
         else:
             out.append(PeerBlock("d2", e.d2_bins, e.random_state))
     return out

@@ -39,6 +39,7 @@ __all__ = [
     "require_closed_manifold",
     "connected_components",
     "sphere_mesh",
+    "icosphere",
     "decimate",
     "subdivide_midpoints",
 ]
@@ -332,7 +333,7 @@ def normalization_transform(
     return centroid, axes, 1.0 / sigma
 
 
-def normalize(mesh: Mesh, sign_rule: str = "third-moment") -> Mesh:
+def normalize(mesh: Mesh, sign_rule: str = "third-moment", *, rotate: bool = True) -> Mesh:
     """Normalize a mesh as the paper does: centre of mass, continuous PCA, unit variance.
 
     Parameters
@@ -341,6 +342,9 @@ def normalize(mesh: Mesh, sign_rule: str = "third-moment") -> Mesh:
         Any mesh with positive area.
     sign_rule : {"third-moment", "vranic"}, default "third-moment"
         Orientation of the principal axes (see :func:`normalization_transform`).
+    rotate : bool, default True
+        False: centre and scale only, no PCA rotation (for the rotation-invariant descriptors,
+        :mod:`template_descriptor.invariant`).
 
     Returns
     -------
@@ -367,6 +371,8 @@ def normalize(mesh: Mesh, sign_rule: str = "third-moment") -> Mesh:
     True
     """
     centroid, axes, scale = normalization_transform(mesh.vertices, mesh.faces, sign_rule)
+    if not rotate:
+        return Mesh((mesh.vertices - centroid) * scale, mesh.faces, mesh.name)
     V = ((mesh.vertices - centroid) @ axes) * scale
     F = mesh.faces
     if np.linalg.det(axes) < 0:
@@ -538,6 +544,38 @@ def connected_components(F: np.ndarray, n_vertices: int | None = None) -> np.nda
 
 
 # ----------------------------------------------------------------- primitives
+
+
+def icosphere(level: int = 3, radius: float = 1.0) -> Mesh:
+    """The icosahedron subdivided ``level`` times (1:4 at edge midpoints), its vertices pushed onto the sphere.
+
+    It has 10·4^level + 2 vertices (642 at level 3) and the icosahedron's symmetry, so its Laplace–Beltrami
+    eigenvalues come in clusters of the continuous sphere's multiplicities 2l + 1 for the low degrees l
+    (:mod:`template_descriptor.invariant`).
+
+    Examples
+    --------
+    >>> S = icosphere(3)
+    >>> S.n_vertices, S.n_faces, bool(np.allclose(np.linalg.norm(S.vertices, axis=1), 1.0))
+    (642, 1280, True)
+    """
+    level = int(level)
+    if level < 0:
+        raise ParameterError(f"icosphere level must be >= 0, got {level}")
+    t = (1.0 + np.sqrt(5.0)) / 2.0
+    V = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+                  [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], np.float64)
+    F = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+                  [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
+                  [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]], np.int64)
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    for _ in range(level):
+        V, F = subdivide_midpoints(V, F)
+        V /= np.linalg.norm(V, axis=1, keepdims=True)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
+    F[inward] = F[inward][:, [0, 2, 1]]
+    return Mesh(radius * V, F, name=f"icosphere{level}")
 
 
 def sphere_mesh(n: int = 500, radius: float = 1.0) -> Mesh:

@@ -37,8 +37,9 @@ __all__ = ["Param", "PARAMS", "MAPPINGS", "FAMILIES", "SHAPE_DNA_WEIGHTINGS", "R
 #: The mapping schemes (paper §2.2), by the names used in the API and the CLI.
 MAPPINGS = ("mean-value", "shepard", "projection")
 
-#: Descriptor families a model can be described by at once: the paper's template descriptor and the peers.
-FAMILIES = ("template", "shape-dna", "d2")
+#: Descriptor families a model can be described by at once: the paper's template descriptor, the peers, and
+#: the rotation-invariant harmonic energies on spheres (:mod:`template_descriptor.invariant`; no PCA).
+FAMILIES = ("template", "shape-dna", "d2", "energy")
 
 #: Shape-DNA weightings (:func:`template_descriptor.peers.reweight_spectrum`), the default first.
 SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
@@ -46,7 +47,7 @@ SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
 #: The best measured retrieval (Table 3's best row, results/tables.md): the templates and families an index is
 #: built with unless told otherwise, and the hybrid the benchmark reports.
 HYBRID_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
-HYBRID_FAMILIES = FAMILIES
+HYBRID_FAMILIES = ("template", "shape-dna", "d2")
 #: The parameters an index is built with where they are not given (``index build``, ``ShapeIndex.build``).
 INDEX_DEFAULTS = {"templates": HYBRID_TEMPLATES, "families": HYBRID_FAMILIES}
 
@@ -195,7 +196,7 @@ class Param:
 
 
 _MV, _SH, _PJ = MAPPINGS
-_ALL = (*MAPPINGS, "shape-dna", "d2")
+_ALL = (*MAPPINGS, "shape-dna", "d2", "energy")
 
 #: Every parameter of the descriptor pipeline, once.
 PARAMS: tuple[Param, ...] = (
@@ -214,11 +215,12 @@ PARAMS: tuple[Param, ...] = (
           ("--samples",), (_SH,), cli_type=int),
     Param("tolerance", 1e-4, _finite("tolerance", 0.0),
           "mean-value far-field tolerance, relative (0: exact; docs/mapping.md says how the default was chosen)",
-          ("--tolerance",), (_MV,), cli_type=float),
+          ("--tolerance",), (_MV, "energy"), cli_type=float),
     Param("random_state", 0, _integer("random_state", 0), "seed of every random step (Shepard samples, D2 pairs)",
           ("--random-state", "--seed"), (_SH, "d2"), cli_type=int, metavar="SEED"),
     Param("families", ("template",), _names("family", FAMILIES),
-          "descriptor families, each stored under its own key: template (the paper's), shape-dna, d2",
+          "descriptor families, each stored under its own key: template (the paper's), shape-dna, d2, "
+          "energy (rotation-invariant harmonic energies on spheres, no PCA)",
           ("--family",), (*_ALL,), cli_list=True, metavar="FAMILY"),
     Param("n_eigenvalues", 20, _integer("n_eigenvalues", 1), "Shape-DNA: non-zero eigenvalues kept",
           ("--n-eigenvalues",), ("shape-dna",), cli_type=int, metavar="K"),

@@ -43,7 +43,8 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     blocks that need a closed surface (the mean-value mapping) the mesh closed where it must be; the
     peers (Shape-DNA, D2; ``closes_soups``) the watertight remesh of a polygon soup under ``"auto"``
     and otherwise the repaired mesh as it is; the others (Shepard, projection) the repaired mesh.  A mesh
-    that needs no repair is the one mesh of every block.
+    that needs no repair is the one mesh of every block.  A ``rotation_free`` block (the sphere energies,
+    :class:`~template_descriptor.descriptor.EnergyBlock`) gets its mesh centred and scaled, not rotated.
 
     Parameters
     ----------
@@ -81,11 +82,13 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     warn_if_several_pieces(R)
     soup = soup_mesh(R, C, report)
     for idx, mesh in ((closed_idx, C), (soup_idx, soup), (open_idx, R)):
-        if not idx:
-            continue
-        S = mesh if normalized else normalize(mesh)
-        for i, v in zip(idx, describe_blocks(S, [blocks[i] for i in idx])):
-            out[i] = v
+        free = [i for i in idx if getattr(blocks[i], "rotation_free", False)]
+        for group, rotate in (([i for i in idx if i not in free], True), (free, False)):
+            if not group:
+                continue
+            S = mesh if normalized else normalize(mesh, rotate=rotate)
+            for i, v in zip(group, describe_blocks(S, [blocks[i] for i in group])):
+                out[i] = v
     return out, report  # type: ignore[return-value]
 
 

@@ -4,6 +4,7 @@ Registered by :func:`template_descriptor.cli.build_parser`::
 
     template-descriptor template make MODEL --vertices 500 --name NAME [--out DIR] [--rotate AXIS:DEGREES]
     template-descriptor template basis MESH... [--n-harmonics 20]
+    template-descriptor template select DATA --k K [--classes CLA] --out DIR
     template-descriptor template list [--eigenvalues K]
     template-descriptor template show NAME [--eigenfunctions 1-8] [--out eig.png]
     template-descriptor render MESH --template NAME [--mapping mean-value] [--out f.png]
@@ -145,9 +146,32 @@ def _cmd_render(args) -> int:
 # ------------------------------------------------------------------ parser
 
 
+def _cmd_select(args) -> int:
+    from ..datasets import Dataset
+    from ..template_select import select_templates
+    from ._common import cache_dir, failure_line
+
+    ds = Dataset.from_folder(args.data, cla=args.classes or False)
+    sel = select_templates(list(ds.paths), args.k, ds.labels, candidates_per_class=args.candidates_per_class,
+                           vertices=args.vertices, n_harmonics=args.n_harmonics, repair=args.repair,
+                           n_jobs=args.n_jobs, cache_dir=cache_dir(args), verbose=args.verbose)
+    for name, reason in sel.skipped:
+        print(failure_line(name, reason), file=sys.stderr)
+    sel.save(args.out, n_harmonics=args.n_harmonics)
+    better = "lower is better" if sel.criterion == "coverage" else "higher is better"
+    rows = [[str(i["selection"]["order"]), i["name"], i["source"], str(i["selection"]["source_class"] or ""),
+             f"{i['selection']['value']:.4g}"] for i in sel.infos]
+    print(_table(rows, ["order", "template", "source", "class", f"{sel.criterion} ({better})"]))
+    print(f"wrote {len(sel.templates)} templates and selection.json to {args.out} in {sel.seconds:.0f} s; "
+          f"use them with --template {args.out}/NAME.off (the first K are the choice for K)")
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``template`` and ``render`` subcommands to the main parser."""
     from ..template_make import DEFAULT_VERTICES
+    from ..template_select import CANDIDATES_PER_CLASS
+    from ._common import cache_flags
 
     tp = subparsers.add_parser("template", help="make, list and inspect templates")
     tsub = tp.add_subparsers(dest="template_command", metavar="ACTION")
@@ -176,6 +200,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("meshes", nargs="+", metavar="MESH", help="template mesh files")
     add_arguments(p, only=("n_harmonics",))
     p.set_defaults(func=_cmd_basis)
+
+    p = tsub.add_parser("select", help="choose K templates for a collection from its own models",
+                        description="Pick K models of a collection and make each a template (template make). "
+                        "Without --classes: greedy k-medoids coverage of the collection in the Shape-DNA + D2 "
+                        "space (every model near a template). With --classes: greedy forward selection on the "
+                        "leave-one-out first tier among each class's medoids. Writes NAME.off, NAME.json, "
+                        "NAME.basis.npz per template and selection.json (order, source, criterion value).")
+    p.add_argument("data", metavar="DATA", help="folder of mesh files (or with an off/ or obj/ subfolder)")
+    p.add_argument("--k", "-k", type=int, required=True, help="templates to choose")
+    p.add_argument("--classes", metavar="CLA", help="class file (.cla): supervised selection on first tier")
+    p.add_argument("--out", "-o", required=True, help="output folder")
+    p.add_argument("--vertices", "-n", type=int, default=DEFAULT_VERTICES,
+                   help=f"template size (default: {DEFAULT_VERTICES})")
+    p.add_argument("--candidates-per-class", type=int, default=CANDIDATES_PER_CLASS,
+                   help=f"with --classes: medoids of each class in the candidate pool (default: {CANDIDATES_PER_CLASS})")
+    add_arguments(p, only=("repair", "n_harmonics", "n_jobs", "verbose"))
+    cache_flags(p)
+    p.set_defaults(func=_cmd_select)
 
     p = tsub.add_parser("list", help="the bundled templates: name, source, vertex count")
     p.add_argument("--eigenvalues", "-k", type=int, default=0, metavar="K",

@@ -1,0 +1,508 @@
+"""Templates chosen for the collection, and the rotation-invariant sphere family, measured.
+
+Writes ``results/templates.md`` and ``results/templates.json``::
+
+    python scripts/template_selection.py --out results/templates.md --workers 2 --clean-cache
+
+(``make templates-study``).  On Watertight and shapedb-dev (``--watertight``, ``--shapedb``):
+
+1. **The sphere energies** (:mod:`template_descriptor.invariant`): the transforms, metrics, shells and
+   degrees tried, against the PCA-aligned sphere descriptors, leave-one-out over each collection, and their
+   change under 20 random rotations of models against the plain coefficients without PCA.
+2. **The energies as a fourth family**: the default hybrid with re-ranking, with and without them, on each
+   collection and on each half of its classes (the 2-fold class split below).
+3. **Template selection** (:func:`~template_descriptor.template_select.select_templates`): the classes of a
+   collection are split at random (seed ``--seed``) into two halves; templates are selected on one half
+   (supervised and unsupervised, K = 8) and evaluated on the other (FT of the concatenated template
+   descriptor for K = 1…8, and in the hybrid with re-ranking), both directions; and across collections
+   (selected on all of one, evaluated on all of the other).  The bundled templates are the reference.
+
+Every descriptor goes through the library's one-model pipeline with the default repair; blocks are cached
+in ``--cache`` (``--clean-cache`` empties it first, so that the selection times are cold).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from template_descriptor import invariant as inv
+from template_descriptor.batch import describe_blocks_batch
+from template_descriptor.datasets import Dataset
+from template_descriptor.descriptor import EnergyBlock, PeerBlock, TemplateBlock
+from template_descriptor.features import get_feature
+from template_descriptor.mapping import mean_value_interpolation
+from template_descriptor.mesh import icosphere
+from template_descriptor.params import HYBRID_TEMPLATES, param
+from template_descriptor.pipeline import describe_model
+from template_descriptor.retrieval import distance_matrix, retrieval_stats
+from template_descriptor.search import QueryConfig, Retriever
+from template_descriptor.template import Template
+from template_descriptor.template_select import greedy_first_tier, select_templates
+
+STATS = ("NN", "FT", "ST", "DCG")
+K_MAX = 8  # templates selected (--k)
+
+
+@dataclass(frozen=True)
+class ShellValues(EnergyBlock):
+    """f̂ at :func:`~template_descriptor.invariant.shell_points`, unreduced (the variants are computed from it)."""
+
+    level: int = inv.LEVEL
+    family = "energy-raw"
+
+    @property
+    def tag(self) -> str:
+        return f"energy-raw:level{self.level}:r{','.join(f'{r:g}' for r in inv.RADII)}"
+
+    @property
+    def width(self) -> int:
+        return len(inv.RADII) * (10 * 4 ** self.level + 2)
+
+    def compute(self, S):
+        f = get_feature("distance")(S.vertices)
+        return mean_value_interpolation(S.vertices, S.faces, f, inv.shell_points(level=self.level),
+                                        tolerance=self.tolerance)
+
+
+def say(*a) -> None:
+    print(time.strftime("%H:%M:%S"), *a, flush=True)
+
+
+def stats(D: np.ndarray, labels) -> dict:
+    s = retrieval_stats(D, labels)
+    return {k: round(float(s[k]), 1) for k in STATS}
+
+
+def describe(paths, blocks, args, desc) -> list[np.ndarray]:
+    """One (n, width) array per block, every model described (the statistics are over whole collections)."""
+    res = describe_blocks_batch(paths, blocks, cache_dir=args.cache, workers=args.workers, desc=desc,
+                                progress=sys.stderr.isatty(), on_error="collect")
+    if res.failures:
+        raise SystemExit(f"{len(res.failures)} models could not be described: {res.failures[:5]}")
+    out, c = [], 0
+    for b in blocks:
+        out.append(res.descriptors[:, c:c + b.width])
+        c += b.width
+    return out
+
+
+def class_halves(labels, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices of the two halves of a random split of the classes."""
+    classes = list(dict.fromkeys(labels))
+    perm = np.random.default_rng(seed).permutation(len(classes))
+    first = {classes[i] for i in perm[: (len(classes) + 1) // 2]}
+    lab = np.asarray(labels)
+    a = np.flatnonzero([c in first for c in lab])
+    b = np.flatnonzero([c not in first for c in lab])
+    return a, b
+
+
+def hybrid_rows(blocks: dict, labels, rows: dict) -> dict:
+    """Leave-one-out through the index's query path for each named family set (with re-ranking unless 'no rerank')."""
+    out = {}
+    for name, (fams, rr) in rows.items():
+        r = Retriever({f: blocks[f] for f in fams}, QueryConfig())
+        out[name] = stats(r.leave_one_out(rerank=rr), labels)
+    return out
+
+
+def ft_curve(X: np.ndarray, labels, k_max: int, width: int = 20) -> list[float]:
+    """FT of the concatenated first K template blocks, K = 1 … k_max."""
+    return [stats(distance_matrix(X[:, :width * k]), labels)["FT"] for k in range(1, k_max + 1)]
+
+
+# ------------------------------------------------------------------ 1. the sphere energies
+FINE_LEVEL, FINE_DEGREES = 4, 16  # 2562 vertices, 256 harmonics: do degrees past 9 help?
+
+
+def fine_variants(raw: np.ndarray, labels) -> dict:
+    """The default energies (7 shells, sqrt, L1) on the level-4 icosphere, for L = 10, 13, 16."""
+    _, W, _ = inv.sphere_harmonics(FINE_LEVEL, FINE_DEGREES)
+    radii = np.asarray(inv.RADII)
+    n = raw.shape[0]
+    F = raw.reshape(n, len(radii), W.shape[0]) / radii[None, :, None]
+    E = inv.degree_energies(np.einsum("nsm,mk->nsk", F, W), FINE_DEGREES)
+    return {f"level-{FINE_LEVEL} icosphere (2562 vertices), L = {L}, 7 shells, sqrt, cityblock":
+            stats(distance_matrix(np.sqrt(E[:, :, :L]).reshape(n, -1), metric="cityblock"), labels)
+            for L in (10, 13, FINE_DEGREES)}
+
+
+def energy_variants(raw: np.ndarray, pca: dict, labels) -> dict:
+    """NN/FT/ST/DCG of each variant from f̂ on the shells (n, shells · 642)."""
+    _, W, _ = inv.sphere_harmonics()
+    radii = np.asarray(inv.RADII)
+    n, m = raw.shape[0], W.shape[0]
+    F = raw.reshape(n, len(radii), m)
+    C = np.einsum("nsm,mk->nsk", F / radii[None, :, None], W)
+    E = inv.degree_energies(C)  # (n, shells, L)
+    one = list(inv.RADII).index(1.0)
+    tr = {"plain": lambda e: e, "sqrt": np.sqrt, "log": lambda e: np.log(e + 1e-12)}
+    V: dict[str, tuple[np.ndarray, str]] = {
+        "PCA-aligned bundled sphere template, N = 20 (the paper's)": (pca["sphere"], "euclidean"),
+        "PCA-aligned 642-vertex icosphere, N = 20": (pca["icosphere"], "euclidean"),
+        "no PCA: icosphere coefficients, N = 20, r = 1": (C[:, one, :20], "euclidean"),
+        "no PCA: icosphere coefficients, N = 100, r = 1": (C[:, one, :], "euclidean"),
+    }
+    for t in ("plain", "sqrt", "log"):
+        for metric in ("euclidean", "cityblock"):
+            V[f"energies L = 10, r = 1, {t}, {metric}"] = (tr[t](E[:, one]), metric)
+    for t in ("plain", "sqrt", "log"):
+        for metric in ("euclidean", "cityblock"):
+            V[f"energies L = 10, 7 shells, {t}, {metric}"] = (tr[t](E).reshape(n, -1), metric)
+    for L in (4, 6, 8):
+        V[f"energies L = {L}, 7 shells, sqrt, cityblock"] = (np.sqrt(E[:, :, :L]).reshape(n, -1), "cityblock")
+    V["energies l = 1 … 9 (no l = 0), 7 shells, sqrt, cityblock"] = (np.sqrt(E[:, :, 1:]).reshape(n, -1), "cityblock")
+    G = np.einsum("nsm,mk->nsk", F, W)  # f̂ itself, not divided by r
+    V["energies of f̂ (not f̂ / r), 7 shells, sqrt, cityblock"] = (np.sqrt(inv.degree_energies(G)).reshape(n, -1),
+                                                                   "cityblock")
+    for drop in (0, len(radii) - 1):
+        keep = [i for i in range(len(radii)) if i != drop]
+        V[f"energies L = 10, shells without r = {radii[drop]:g}, sqrt, cityblock"] = (
+            np.sqrt(E[:, keep]).reshape(n, -1), "cityblock")
+    return {name: stats(distance_matrix(X, metric=metric), labels) for name, (X, metric) in V.items()}
+
+
+def rotation_check(paths, n_models: int, n_rot: int, seed: int) -> dict:
+    """Relative change (2-norm) of the energy block and of the plain icosphere coefficients without PCA."""
+    from scipy.spatial.transform import Rotation
+
+    from template_descriptor.io import load_mesh
+    from template_descriptor.mesh import Mesh
+
+    energy, plain = EnergyBlock(), ShellValues()
+    _, W, _ = inv.sphere_harmonics()
+    one = list(inv.RADII).index(1.0)
+    m = W.shape[0]
+
+    def both(M):
+        (e, raw), _ = describe_model(M, [energy, plain])
+        return e, raw[one * m:(one + 1) * m] @ W
+
+    rng = np.random.default_rng(seed)
+    rel_e, rel_c = [], []
+    for p in paths[:n_models]:
+        M = load_mesh(p)
+        e0, c0 = both(M)
+        for R in Rotation.random(n_rot, random_state=rng).as_matrix():
+            e, c = both(Mesh(M.vertices @ R.T, M.faces, M.name))
+            rel_e.append(np.linalg.norm(e - e0) / np.linalg.norm(e0))
+            rel_c.append(np.linalg.norm(c - c0) / np.linalg.norm(c0))
+    q = lambda v: {"median": float(np.median(v)), "max": float(np.max(v))}  # noqa: E731
+    return {"models": n_models, "rotations": n_rot, "energies": q(rel_e), "plain coefficients": q(rel_c)}
+
+
+# ------------------------------------------------------------------ 3. template selection
+def select(paths, labels, args, prefix) -> tuple[dict, list[Template]]:
+    sel = select_templates(paths, K_MAX, labels, n_jobs=args.workers, cache_dir=args.cache, verbose=False,
+                           prefix=prefix)
+    rec = {"criterion": sel.criterion, "seconds": round(sel.seconds, 1), "values": [round(v, 4) for v in sel.values],
+           "sources": [(i["source"], i["selection"]["source_class"]) for i in sel.infos],
+           "skipped": [s[0] for s in sel.skipped]}
+    return rec, sel.templates
+
+
+def evaluate(templates: list[Template], paths, labels, bundled: np.ndarray, peers: dict, args, desc) -> dict:
+    blocks = [TemplateBlock(T) for T in templates]
+    X = np.hstack(describe(paths, blocks, args, desc))
+    fams = {"shape-dna": peers["shape-dna"], "d2": peers["d2"]}
+    hyb = {}
+    for name, T in (("bundled 6", bundled), ("selected 6", X[:, :120]), ("selected 8", X)):
+        hyb[name] = hybrid_rows({"template": T, **fams}, labels, {"r": (("template", "shape-dna", "d2"), True)})["r"]
+    return {"ft": ft_curve(X, labels, len(templates)), "hybrid+rerank": hyb}
+
+
+def cold_selection(col: dict, args) -> dict:
+    """Wall time of both selections on the first Watertight half with no cache (every model described afresh)."""
+    rows = col["halves"][0]
+    paths = [col["paths"][i] for i in rows]
+    labels = [col["labels"][i] for i in rows]
+    out = {"models": len(paths)}
+    for kind, L in (("supervised", labels), ("unsupervised", None)):
+        say(f"cold {kind} selection on {len(paths)} models, no cache")
+        sel = select_templates(paths, K_MAX, L, n_jobs=args.workers, cache_dir=None, verbose=False, prefix="cold")
+        out[kind] = round(sel.seconds, 1)
+    return out
+
+
+def selection_study(cols: dict, args) -> dict:
+    out: dict = {"folds": [], "cross": []}
+    for cname, c in cols.items():
+        lab = np.asarray(c["labels"])
+        h1, h2 = c["halves"]
+        for fold, (sel_rows, ev_rows) in enumerate(((h1, h2), (h2, h1))):
+            sp = [c["paths"][i] for i in sel_rows]
+            ep = [c["paths"][i] for i in ev_rows]
+            elab = lab[ev_rows].tolist()
+            bundled = c["bundled"][ev_rows]
+            peers = {f: c[f][ev_rows] for f in ("shape-dna", "d2")}
+            order, _ = greedy_first_tier([_sq(c["bundled"][sel_rows][:, 20 * b:20 * (b + 1)]) for b in range(6)],
+                                         lab[sel_rows].tolist(), 6)
+            reordered = np.hstack([bundled[:, 20 * b:20 * (b + 1)] for b in order])
+            rec = {"collection": cname, "fold": fold + 1, "selected_on": sorted(set(lab[sel_rows])),
+                   "evaluated_on": sorted(set(elab)), "bundled": ft_curve(bundled, elab, 6),
+                   "bundled, greedy order": ft_curve(reordered, elab, 6),
+                   "bundled order": [HYBRID_TEMPLATES[b] for b in order]}
+            for kind, L in (("supervised", lab[sel_rows].tolist()), ("unsupervised", None)):
+                say(f"{cname} fold {fold + 1}: {kind} selection on {len(sp)} models")
+                srec, T = select(sp, L, args, f"{cname[0]}{fold + 1}{kind[0]}")
+                say(f"  {srec['seconds']} s; evaluating on {len(ep)} models")
+                rec[kind] = {**srec, **evaluate(T, ep, elab, bundled, peers, args, f"{cname} fold {fold + 1} {kind}")}
+            out["folds"].append(rec)
+    names = list(cols)
+    for a, b in ((names[0], names[1]), (names[1], names[0])):
+        A, B = cols[a], cols[b]
+        rec = {"selected_on": a, "evaluated_on": b, "bundled": ft_curve(B["bundled"], B["labels"], 6)}
+        for kind, L in (("supervised", A["labels"]), ("unsupervised", None)):
+            say(f"{kind} selection on all of {a}")
+            srec, T = select(A["paths"], L, args, f"x{a[0]}{kind[0]}")
+            say(f"  {srec['seconds']} s; evaluating on {b}")
+            rec[kind] = {**srec, **evaluate(T, B["paths"], B["labels"], B["bundled"],
+                                            {f: B[f] for f in ("shape-dna", "d2")}, args, f"{a}->{b} {kind}")}
+        out["cross"].append(rec)
+    return out
+
+
+def _sq(B: np.ndarray) -> np.ndarray:
+    G = np.einsum("ij,ij->i", B, B)
+    return np.maximum(G[:, None] + G[None, :] - 2.0 * B @ B.T, 0.0)
+
+
+# ------------------------------------------------------------------ the report
+def _fmt(v) -> str:
+    return "" if v is None else f"{v:.1f}"
+
+
+def write_md(res: dict, path: Path) -> None:
+    L = ["# Templates chosen for the collection, and the rotation-invariant sphere family", "",
+         f"Written by `{res['command']}` on {res['date']} ({res['machine']}; {res['seconds']:.0f} s in all).  "
+         "Leave-one-out over each collection (its models as the defaults describe them, `repair=\"auto\"`); "
+         "NN, FT, ST, DCG in percent.  Class split: the classes of each collection in two halves at random "
+         f"(seed {res['seed']}); every half-row is leave-one-out within the half.", ""]
+    names = list(res["collections"])
+    L += ["## 1. The sphere energies (no PCA) against the PCA-aligned sphere descriptors", "",
+          "Energies ‖c_l‖ of g = f̂ / r in each degree l of the level-3 icosphere (642 vertices; degrees 0…9, "
+          "100 harmonics); f = |p| carried by mean value onto concentric icospheres of radii "
+          f"{', '.join(f'{r:g}' for r in res['radii'])} (units of the model's RMS radius) around the model, "
+          "centred and scaled but not rotated.  **Bold**: the library's `energy` family "
+          "(`EnergyBlock`; 7 shells, square root, L1).", "",
+          "| variant | " + " | ".join(f"{c} NN | {c} FT" for c in names) + " |",
+          "|---|" + "---:|---:|" * len(names)]
+    first = res["collections"][names[0]]["energy_variants"]
+    for v in first:
+        bold = v == "energies L = 10, 7 shells, sqrt, cityblock"
+        cells = []
+        for c in names:
+            s = res["collections"][c]["energy_variants"][v]
+            cells += [f"{s['NN']:.1f}", f"{s['FT']:.1f}"]
+        if bold:
+            v, cells = f"**{v}**", [f"**{x}**" for x in cells]
+        L.append(f"| {v} | " + " | ".join(cells) + " |")
+    for c in names:
+        lib = res["collections"][c]["energy_library_vs_variant"]
+        L.append("")
+        L.append(f"{c}: the library block against the bold variant computed here: max abs difference {lib:.1e}.")
+    L += ["", "Other invariant constructions tried, on general templates (no degree clusters there: an eigenvalue of "
+          "a template is simple, so its coefficient is fixed up to sign by PCA's axis flips, and only the sign can "
+          "be removed):", "", "| descriptor | " + " | ".join(f"{c} NN | {c} FT" for c in names) + " |",
+          "|---|" + "---:|---:|" * len(names)]
+    for v in res["collections"][names[0]]["general_templates"]:
+        cells = []
+        for c in names:
+            g = res["collections"][c]["general_templates"][v]
+            cells += [f"{g['NN']:.1f}", f"{g['FT']:.1f}"]
+        L.append(f"| {v} | " + " | ".join(cells) + " |")
+    rc = res["rotation"]
+    L += ["", f"**Rotation invariance** ({rc['models']} Watertight models × {rc['rotations']} random rotations, "
+          "relative 2-norm change against the model as it is): energies median "
+          f"{100 * rc['energies']['median']:.3f} %, max {100 * rc['energies']['max']:.3f} %; "
+          "the plain icosphere coefficients without PCA (r = 1, 100 coefficients) median "
+          f"{100 * rc['plain coefficients']['median']:.1f} %, max {100 * rc['plain coefficients']['max']:.1f} %.", ""]
+    L += ["## 2. The energies as a fourth family (hybrid with re-ranking, the index's query path)", "",
+          "| collection | classes | family set | NN | FT | ST | DCG |", "|---|---|---|---:|---:|---:|---:|"]
+    for c in names:
+        for part, rows in res["collections"][c]["hybrid"].items():
+            for name, s in rows.items():
+                L.append(f"| {c} | {part} | {name} | " + " | ".join(f"{s[k]:.1f}" for k in STATS) + " |")
+    L += ["", res["hybrid_verdict"], ""]
+    L += ["## 3. Template selection", "",
+          "FT of the concatenated template descriptor of the first K templates (N = 20 each), on the half of the "
+          "classes the templates were **not** selected on.  Supervised: greedy forward selection on "
+          "leave-one-out FT among 2 medoids per class (Shape-DNA + D2 space); unsupervised: greedy k-medoids "
+          "coverage in the same space (`template select`).  Bundled: the six templates in their order "
+          f"({', '.join(HYBRID_TEMPLATES)}), and in the greedy order chosen on the selection half.", ""]
+    head = "| collection | fold: evaluated on | templates | " + " | ".join(f"K={k}" for k in range(1, K_MAX + 1)) + " |"
+    L += [head, "|---|---|---|" + "---:|" * K_MAX]
+
+    def curve(v):
+        return " | ".join(_fmt(v[k]) if k < len(v) else "" for k in range(K_MAX))
+
+    for f in res["selection"]["folds"]:
+        where = f"{f['fold']}: {', '.join(f['evaluated_on'])}"
+        for kind in ("bundled", "bundled, greedy order"):
+            L.append(f"| {f['collection']} | {where} | {kind} | {curve(f[kind])} |")
+        for kind in ("supervised", "unsupervised"):
+            L.append(f"| {f['collection']} | {where} | selected, {kind} | {curve(f[kind]['ft'])} |")
+    L += ["", "Across collections (selected on all of one, evaluated on all of the other):", "",
+          "| selected on → evaluated on | templates | " + " | ".join(f"K={k}" for k in range(1, K_MAX + 1)) + " |",
+          "|---|---|" + "---:|" * K_MAX]
+    for x in res["selection"]["cross"]:
+        where = f"{x['selected_on']} → {x['evaluated_on']}"
+        L.append(f"| {where} | bundled | {curve(x['bundled'])} |")
+        for kind in ("supervised", "unsupervised"):
+            L.append(f"| {where} | selected, {kind} | {curve(x[kind]['ft'])} |")
+    L += ["", "The same templates as the hybrid's template family (hybrid with re-ranking, FT, on the evaluation "
+          "side):", "",
+          "| collection | fold | bundled 6 | supervised 6 | supervised 8 | unsupervised 6 | unsupervised 8 |",
+          "|---|---|---:|---:|---:|---:|---:|"]
+    for f in res["selection"]["folds"] + res["selection"]["cross"]:
+        c = f.get("collection", f"{f['selected_on']} → {f['evaluated_on']}")
+        fold = f.get("fold", "all")
+        s, u = f["supervised"]["hybrid+rerank"], f["unsupervised"]["hybrid+rerank"]
+        L.append(f"| {c} | {fold} | {s['bundled 6']['FT']:.1f} | {s['selected 6']['FT']:.1f} | "
+                 f"{s['selected 8']['FT']:.1f} | {u['selected 6']['FT']:.1f} | {u['selected 8']['FT']:.1f} |")
+    L += ["", f"Selection runs (K = {K_MAX}; seconds of `select_templates` with the cache as this run found it: the "
+          "Shape-DNA and D2 descriptors of every model made in part 1, a candidate template's descriptors cached "
+          "after a first run of this script; the cold times follow):", "",
+          "| selected on | criterion | seconds | sources (class) |", "|---|---|---:|---|"]
+    for f in res["selection"]["folds"] + res["selection"]["cross"]:
+        where = (f"{f['collection']} fold {f['fold']}" if "fold" in f else f"all of {f['selected_on']}")
+        for kind in ("supervised", "unsupervised"):
+            r = f[kind]
+            src = ", ".join(f"{Path(s).stem} ({c})" if c else Path(s).stem for s, c in r["sources"])
+            L.append(f"| {where} | {r['criterion']} | {r['seconds']:.0f} | {src} |")
+    cs = res["cold_selection"]
+    L += ["", f"Cold (no cache, {res['machine']}), on the {cs['models']} models of Watertight's first half, K = "
+          f"{K_MAX}: supervised {cs['supervised']:.0f} s, unsupervised {cs['unsupervised']:.0f} s (describing "
+          "included: Shape-DNA and D2 of every model, and for the supervised criterion every model on every "
+          "candidate).", ""]
+    L += ["", res["selection_verdict"], ""]
+    path.write_text("\n".join(L) + "\n")
+
+
+def verdicts(res: dict) -> None:
+    names = list(res["collections"])
+    wins = []
+    for c in names:
+        h = res["collections"][c]["hybrid"]
+        for part in [p for p in h if p != "all classes"]:
+            d = h[part]["hybrid+rerank + energy"]["FT"] - h[part]["hybrid+rerank (default)"]["FT"]
+            wins.append((c, part, d))
+    ok = all(d > 0 for _, _, d in wins)
+    res["hybrid_verdict"] = (
+        "Adding the energies changes FT of the hybrid with re-ranking by "
+        + ", ".join(f"{d:+.1f} ({c}, {p})" for c, p, d in wins) + " on the class halves: "
+        + ("it helps in every half of both collections." if ok else "it does not help in every half."))
+    res["energy_in_every_half"] = ok
+    gaps = []
+    for f in res["selection"]["folds"]:
+        if f["collection"] != names[0]:
+            continue
+        b = f["bundled"]
+        s = f["supervised"]["ft"]
+        gaps.append([round(s[k] - b[k], 1) for k in range(min(len(b), len(s)))])
+    best = [max(g) for g in gaps]
+    res["selection_beats_bundled_by_3"] = all(m >= 3 for m in best)
+    res["selection_verdict"] = (
+        f"On {names[0]}, supervised selection minus bundled FT at the same K (K = 1…6), fold 1: {gaps[0]}, "
+        f"fold 2: {gaps[1]}.")
+
+
+def main(argv=None) -> None:
+    global K_MAX
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--watertight", default="../shared/data/watertight")
+    ap.add_argument("--shapedb", default="../shared/data/shapedb-dev")
+    ap.add_argument("--out", default="results/templates.md")
+    ap.add_argument("--cache", default=".cache/templates")
+    ap.add_argument("--clean-cache", action="store_true")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--k", type=int, default=K_MAX, help="templates selected (K = 1 … k are reported)")
+    ap.add_argument("--per-class", type=int, default=None, help="the first N models of each class only (smoke runs)")
+    args = ap.parse_args(argv)
+    K_MAX = args.k
+    t0 = time.perf_counter()
+    if args.clean_cache and os.path.isdir(args.cache):
+        shutil.rmtree(args.cache)
+    sphere = Template.load("sphere")
+    ico = Template(icosphere(inv.LEVEL), "icosphere642")
+    bundled = [Template.load(n) for n in HYBRID_TEMPLATES]
+    blocks = [*(TemplateBlock(T) for T in bundled), TemplateBlock(ico),
+              PeerBlock("shape-dna", param("n_eigenvalues").default),
+              PeerBlock("d2", param("d2_bins").default),
+              EnergyBlock(), ShellValues(), ShellValues(level=FINE_LEVEL)]
+    assert bundled[0].name == sphere.name
+    res: dict = {"command": "python " + " ".join([sys.argv[0], *(argv or sys.argv[1:])]),
+                 "date": datetime.now().strftime("%Y-%m-%d %H:%M"), "seed": args.seed, "radii": list(inv.RADII),
+                 "machine": f"{os.cpu_count()} CPUs, Python {platform.python_version()}, {args.workers} workers",
+                 "collections": {}}
+    cols = {}
+    for cname, root in (("Watertight", args.watertight), ("shapedb-dev", args.shapedb)):
+        ds = Dataset.from_folder(root)
+        if args.per_class:
+            seen: dict = {}
+            ds = ds.subset([i for i, c in enumerate(ds.labels) if seen.setdefault(c, []).append(i) or
+                            len(seen[c]) <= args.per_class])
+        labels = list(ds.labels)
+        say(f"{cname}: describing {len(ds)} models ({len(set(labels))} classes)")
+        t = time.perf_counter()
+        out = describe([str(p) for p in ds.paths], blocks, args, cname)
+        say(f"  {time.perf_counter() - t:.0f} s")
+        X = {"bundled": np.hstack(out[:6]), "icosphere": out[6], "shape-dna": out[7], "d2": out[8],
+             "energy": out[9], "raw": out[10], "raw-fine": out[11]}
+        halves = class_halves(labels, args.seed)
+        cols[cname] = {"paths": [str(p) for p in ds.paths], "labels": labels, "halves": halves, **X}
+        rec = {"models": len(ds), "classes": len(set(labels)),
+               "energy_variants": {**energy_variants(X["raw"], {"sphere": out[0], "icosphere": X["icosphere"]}, labels),
+                                   **fine_variants(X["raw-fine"], labels)}}
+        n, m = len(ds), inv.sphere_harmonics()[0].shape[0]
+        R = X["raw"].reshape(n, len(inv.RADII), m) / np.asarray(inv.RADII)[None, :, None]
+        mine = np.sqrt(inv.degree_energies(R @ inv.sphere_harmonics()[1])).reshape(n, -1)
+        rec["energy_library_vs_variant"] = float(np.abs(mine - X["energy"]).max())
+        B = X["bundled"]
+        rec["general_templates"] = {
+            "six bundled templates, coefficients c_i (PCA-aligned; the paper's combined descriptor)":
+                stats(distance_matrix(B), labels),
+            "six bundled templates, |c_i| (free of PCA's axis flips, not of rotation)":
+                stats(distance_matrix(np.abs(B)), labels),
+            "six bundled templates, |c_i| with c_1 (the mean) kept signed":
+                stats(distance_matrix(np.where(np.arange(B.shape[1]) % 20 == 0, B, np.abs(B))), labels)}
+        fam = {"template": X["bundled"], "shape-dna": X["shape-dna"], "d2": X["d2"], "energy": X["energy"]}
+        sets = {"hybrid+rerank (default)": (("template", "shape-dna", "d2"), True),
+                "hybrid+rerank + energy": (("template", "shape-dna", "d2", "energy"), True),
+                "hybrid+rerank, energy for template": (("energy", "shape-dna", "d2"), True),
+                "hybrid (no rerank)": (("template", "shape-dna", "d2"), False),
+                "hybrid + energy (no rerank)": (("template", "shape-dna", "d2", "energy"), False)}
+        rec["hybrid"] = {}
+        for part, rows in (("all classes", np.arange(n)), ("half 1", halves[0]), ("half 2", halves[1])):
+            rec["hybrid"][part] = hybrid_rows({f: v[rows] for f, v in fam.items()},
+                                              [labels[i] for i in rows], sets)
+        rec["halves"] = [sorted({labels[i] for i in h}) for h in halves]
+        res["collections"][cname] = rec
+        say(f"  energy rows and hybrids done; hybrid+rerank {rec['hybrid']['all classes']}")
+    say("rotation check")
+    res["rotation"] = rotation_check(cols["Watertight"]["paths"], 5, 20, args.seed)
+    res["selection"] = selection_study(cols, args)
+    res["cold_selection"] = cold_selection(cols["Watertight"], args)
+    res["seconds"] = time.perf_counter() - t0
+    verdicts(res)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(res, indent=1, default=str) + "\n")
+    write_md(res, out)
+    say(f"wrote {out} and {out.with_suffix('.json')}")
+
+
+if __name__ == "__main__":
+    main()
