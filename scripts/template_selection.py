@@ -4,7 +4,7 @@ Writes ``results/templates.md`` and ``results/templates.json``::
 
     python scripts/template_selection.py --out results/templates.md --workers 2 --clean-cache
 
-(``make templates-study``).  On Watertight and shapedb-dev (``--watertight``, ``--shapedb``):
+(``make template-study``).  On Watertight and shapedb-dev (``--watertight``, ``--shapedb``):
 
 1. **The sphere energies** (:mod:`template_descriptor.invariant`): the transforms, metrics, shells and
    degrees tried, against the PCA-aligned sphere descriptors, leave-one-out over each collection, and their
@@ -48,10 +48,13 @@ from template_descriptor.pipeline import describe_model
 from template_descriptor.retrieval import distance_matrix, retrieval_stats
 from template_descriptor.search import QueryConfig, Retriever
 from template_descriptor.template import Template
-from template_descriptor.template_select import greedy_first_tier, select_templates
+from template_descriptor.template_select import CANDIDATES_PER_CLASS, greedy_first_tier, select_templates
 
 STATS = ("NN", "FT", "ST", "DCG")
 K_MAX = 8  # templates selected (--k)
+NH = param("n_harmonics").default  # N of each template block
+NB = len(HYBRID_TEMPLATES)  # the bundled templates
+LIBRARY_VARIANT = "energies L = 10, 7 shells, sqrt, cityblock"  # the library's EnergyBlock, checked below
 
 
 @dataclass(frozen=True)
@@ -67,7 +70,7 @@ class ShellValues(EnergyBlock):
 
     @property
     def width(self) -> int:
-        return len(inv.RADII) * (10 * 4 ** self.level + 2)
+        return len(inv.RADII) * icosphere(self.level).n_vertices
 
     def compute(self, S):
         f = get_feature("distance")(S.vertices)
@@ -117,7 +120,7 @@ def hybrid_rows(blocks: dict, labels, rows: dict) -> dict:
     return out
 
 
-def ft_curve(X: np.ndarray, labels, k_max: int, width: int = 20) -> list[float]:
+def ft_curve(X: np.ndarray, labels, k_max: int, width: int = NH) -> list[float]:
     """FT of the concatenated first K template blocks, K = 1 … k_max."""
     return [stats(distance_matrix(X[:, :width * k]), labels)["FT"] for k in range(1, k_max + 1)]
 
@@ -126,20 +129,37 @@ def ft_curve(X: np.ndarray, labels, k_max: int, width: int = 20) -> list[float]:
 FINE_LEVEL, FINE_DEGREES = 4, 16  # 2562 vertices, 256 harmonics: do degrees past 9 help?
 
 
-def fine_variants(raw: np.ndarray, labels) -> dict:
+def fine_variants(raw: np.ndarray) -> dict[str, tuple[np.ndarray, str]]:
     """The default energies (7 shells, sqrt, L1) on the level-4 icosphere, for L = 10, 13, 16."""
     _, W, _ = inv.sphere_harmonics(FINE_LEVEL, FINE_DEGREES)
     radii = np.asarray(inv.RADII)
     n = raw.shape[0]
     F = raw.reshape(n, len(radii), W.shape[0]) / radii[None, :, None]
     E = inv.degree_energies(np.einsum("nsm,mk->nsk", F, W), FINE_DEGREES)
-    return {f"level-{FINE_LEVEL} icosphere (2562 vertices), L = {L}, 7 shells, sqrt, cityblock":
-            stats(distance_matrix(np.sqrt(E[:, :, :L]).reshape(n, -1), metric="cityblock"), labels)
-            for L in (10, 13, FINE_DEGREES)}
+    return {f"level-{FINE_LEVEL} icosphere ({W.shape[0]} vertices), L = {L}, 7 shells, sqrt, cityblock":
+            (np.sqrt(E[:, :, :L]).reshape(n, -1), "cityblock") for L in (10, 13, FINE_DEGREES)}
 
 
-def energy_variants(raw: np.ndarray, pca: dict, labels) -> dict:
-    """NN/FT/ST/DCG of each variant from f̂ on the shells (n, shells · 642)."""
+def held_out_variant(V: dict, labels, halves) -> list[dict]:
+    """Each fold: the energy variant with the best FT on one class half, scored on the other (no peeking)."""
+    lab = np.asarray(labels)
+    out = []
+    for fold, (a, b) in enumerate((halves, halves[::-1]), start=1):
+        cand = {k: v for k, v in V.items() if "energies" in k}
+        ft_a = {k: stats(distance_matrix(X[a], metric=mt), lab[a].tolist())["FT"] for k, (X, mt) in cand.items()}
+        best = max(ft_a, key=ft_a.get)
+
+        def ev(k, b=b):
+            return stats(distance_matrix(V[k][0][b], metric=V[k][1]), lab[b].tolist())
+
+        sphere = next(k for k in V if k.startswith("PCA-aligned bundled sphere"))
+        out.append({"fold": fold, "chosen": best, "chosen_on_selection_half": ft_a[best], "chosen_evaluated": ev(best),
+                    "library_evaluated": ev(LIBRARY_VARIANT), "pca_sphere_evaluated": ev(sphere)})
+    return out
+
+
+def energy_variants(raw: np.ndarray, pca: dict) -> dict[str, tuple[np.ndarray, str]]:
+    """Each variant's descriptors and metric, from f̂ on the shells (n, shells · icosphere vertices)."""
     _, W, _ = inv.sphere_harmonics()
     radii = np.asarray(inv.RADII)
     n, m = raw.shape[0], W.shape[0]
@@ -149,10 +169,10 @@ def energy_variants(raw: np.ndarray, pca: dict, labels) -> dict:
     one = list(inv.RADII).index(1.0)
     tr = {"plain": lambda e: e, "sqrt": np.sqrt, "log": lambda e: np.log(e + 1e-12)}
     V: dict[str, tuple[np.ndarray, str]] = {
-        "PCA-aligned bundled sphere template, N = 20 (the paper's)": (pca["sphere"], "euclidean"),
-        "PCA-aligned 642-vertex icosphere, N = 20": (pca["icosphere"], "euclidean"),
-        "no PCA: icosphere coefficients, N = 20, r = 1": (C[:, one, :20], "euclidean"),
-        "no PCA: icosphere coefficients, N = 100, r = 1": (C[:, one, :], "euclidean"),
+        f"PCA-aligned bundled sphere template, N = {NH} (the paper's)": (pca["sphere"], "euclidean"),
+        f"PCA-aligned {m}-vertex icosphere, N = {NH}": (pca["icosphere"], "euclidean"),
+        f"no PCA: icosphere coefficients, N = {NH}, r = 1": (C[:, one, :NH], "euclidean"),
+        f"no PCA: icosphere coefficients, N = {C.shape[2]}, r = 1": (C[:, one, :], "euclidean"),
     }
     for t in ("plain", "sqrt", "log"):
         for metric in ("euclidean", "cityblock"):
@@ -170,36 +190,41 @@ def energy_variants(raw: np.ndarray, pca: dict, labels) -> dict:
         keep = [i for i in range(len(radii)) if i != drop]
         V[f"energies L = 10, shells without r = {radii[drop]:g}, sqrt, cityblock"] = (
             np.sqrt(E[:, keep]).reshape(n, -1), "cityblock")
-    return {name: stats(distance_matrix(X, metric=metric), labels) for name, (X, metric) in V.items()}
+    return V
 
 
-def rotation_check(paths, n_models: int, n_rot: int, seed: int) -> dict:
-    """Relative change (2-norm) of the energy block and of the plain icosphere coefficients without PCA."""
+def rotation_check(paths, labels, n_models: int, n_rot: int, seed: int) -> dict:
+    """Relative change (2-norm) under random rotations, for models of ``n_models`` different classes: of the
+    energies ‖c_l‖ themselves, of the library's block (their square roots) and of the plain icosphere
+    coefficients without PCA (r = 1)."""
     from scipy.spatial.transform import Rotation
 
     from template_descriptor.io import load_mesh
     from template_descriptor.mesh import Mesh
 
-    energy, plain = EnergyBlock(), ShellValues()
+    energy, raw_block = EnergyBlock(), ShellValues()
     _, W, _ = inv.sphere_harmonics()
+    radii = np.asarray(inv.RADII)
     one = list(inv.RADII).index(1.0)
-    m = W.shape[0]
 
-    def both(M):
-        (e, raw), _ = describe_model(M, [energy, plain])
-        return e, raw[one * m:(one + 1) * m] @ W
+    def three(M):
+        (blk, raw), _ = describe_model(M, [energy, raw_block])
+        C = raw.reshape(len(radii), W.shape[0]) / radii[:, None] @ W
+        return inv.degree_energies(C).ravel(), blk, C[one]
 
     rng = np.random.default_rng(seed)
-    rel_e, rel_c = [], []
-    for p in paths[:n_models]:
-        M = load_mesh(p)
-        e0, c0 = both(M)
+    classes = list(dict.fromkeys(labels))
+    picked = [labels.index(classes[i]) for i in rng.choice(len(classes), n_models, replace=False)]
+    rel: dict[str, list[float]] = {"energies": [], "block": [], "plain coefficients": []}
+    for i in picked:
+        M = load_mesh(paths[i])
+        ref = three(M)
         for R in Rotation.random(n_rot, random_state=rng).as_matrix():
-            e, c = both(Mesh(M.vertices @ R.T, M.faces, M.name))
-            rel_e.append(np.linalg.norm(e - e0) / np.linalg.norm(e0))
-            rel_c.append(np.linalg.norm(c - c0) / np.linalg.norm(c0))
+            for key, v, v0 in zip(rel, three(Mesh(M.vertices @ R.T, M.faces, M.name)), ref):
+                rel[key].append(float(np.linalg.norm(v - v0) / np.linalg.norm(v0)))
     q = lambda v: {"median": float(np.median(v)), "max": float(np.max(v))}  # noqa: E731
-    return {"models": n_models, "rotations": n_rot, "energies": q(rel_e), "plain coefficients": q(rel_c)}
+    return {"models": [f"{Path(paths[i]).stem} ({labels[i]})" for i in picked], "rotations": n_rot,
+            **{k: q(v) for k, v in rel.items()}}
 
 
 # ------------------------------------------------------------------ 3. template selection
@@ -217,7 +242,7 @@ def evaluate(templates: list[Template], paths, labels, bundled: np.ndarray, peer
     X = np.hstack(describe(paths, blocks, args, desc))
     fams = {"shape-dna": peers["shape-dna"], "d2": peers["d2"]}
     hyb = {}
-    for name, T in (("bundled 6", bundled), ("selected 6", X[:, :120]), ("selected 8", X)):
+    for name, T in ((f"bundled {NB}", bundled), (f"selected {NB}", X[:, :NH * NB]), (f"selected {K_MAX}", X)):
         hyb[name] = hybrid_rows({"template": T, **fams}, labels, {"r": (("template", "shape-dna", "d2"), True)})["r"]
     return {"ft": ft_curve(X, labels, len(templates)), "hybrid+rerank": hyb}
 
@@ -246,12 +271,14 @@ def selection_study(cols: dict, args) -> dict:
             elab = lab[ev_rows].tolist()
             bundled = c["bundled"][ev_rows]
             peers = {f: c[f][ev_rows] for f in ("shape-dna", "d2")}
-            order, _ = greedy_first_tier([_sq(c["bundled"][sel_rows][:, 20 * b:20 * (b + 1)]) for b in range(6)],
-                                         lab[sel_rows].tolist(), 6)
-            reordered = np.hstack([bundled[:, 20 * b:20 * (b + 1)] for b in order])
+            order, _ = greedy_first_tier([_sq(c["bundled"][sel_rows][:, NH * b:NH * (b + 1)]) for b in range(NB)],
+                                         lab[sel_rows].tolist(), NB)
+            reordered = np.hstack([bundled[:, NH * b:NH * (b + 1)] for b in order])
             rec = {"collection": cname, "fold": fold + 1, "selected_on": sorted(set(lab[sel_rows])),
-                   "evaluated_on": sorted(set(elab)), "bundled": ft_curve(bundled, elab, 6),
-                   "bundled, greedy order": ft_curve(reordered, elab, 6),
+                   "evaluated_on": sorted(set(elab)), "bundled": ft_curve(bundled, elab, NB),
+                   "bundled, greedy order": ft_curve(reordered, elab, NB),
+                   "bundled sources evaluated": [f"{t} ({cls})" for t, cls in c["bundled_sources"].items()
+                                                 if cls in set(elab)],
                    "bundled order": [HYBRID_TEMPLATES[b] for b in order]}
             for kind, L in (("supervised", lab[sel_rows].tolist()), ("unsupervised", None)):
                 say(f"{cname} fold {fold + 1}: {kind} selection on {len(sp)} models")
@@ -262,7 +289,8 @@ def selection_study(cols: dict, args) -> dict:
     names = list(cols)
     for a, b in ((names[0], names[1]), (names[1], names[0])):
         A, B = cols[a], cols[b]
-        rec = {"selected_on": a, "evaluated_on": b, "bundled": ft_curve(B["bundled"], B["labels"], 6)}
+        rec = {"selected_on": a, "evaluated_on": b, "bundled": ft_curve(B["bundled"], B["labels"], NB),
+               "shared classes": sorted(set(A["labels"]) & set(B["labels"]))}
         for kind, L in (("supervised", A["labels"]), ("unsupervised", None)):
             say(f"{kind} selection on all of {a}")
             srec, T = select(A["paths"], L, args, f"x{a[0]}{kind[0]}")
@@ -290,17 +318,21 @@ def write_md(res: dict, path: Path) -> None:
          "NN, FT, ST, DCG in percent.  Class split: the classes of each collection in two halves at random "
          f"(seed {res['seed']}); every half-row is leave-one-out within the half.", ""]
     names = list(res["collections"])
+    n_ico = inv.sphere_harmonics()[0].shape[0]
     L += ["## 1. The sphere energies (no PCA) against the PCA-aligned sphere descriptors", "",
-          "Energies ‖c_l‖ of g = f̂ / r in each degree l of the level-3 icosphere (642 vertices; degrees 0…9, "
-          "100 harmonics); f = |p| carried by mean value onto concentric icospheres of radii "
+          f"Energies ‖c_l‖ of g = f̂ / r in each degree l of the level-{inv.LEVEL} icosphere ({n_ico} vertices; "
+          f"degrees 0…{inv.DEGREES - 1}, {inv.DEGREES ** 2} harmonics); f = |p| carried by mean value onto "
+          f"{len(res['radii'])} concentric icospheres of radii "
           f"{', '.join(f'{r:g}' for r in res['radii'])} (units of the model's RMS radius) around the model, "
           "centred and scaled but not rotated.  **Bold**: the library's `energy` family "
-          "(`EnergyBlock`; 7 shells, square root, L1).", "",
+          f"(`EnergyBlock`: {len(res['radii'])} shells, square roots of the norms, L1 distance).  The library's "
+          "variant was fixed in exploratory runs before this table, so this table is exploratory too: the "
+          "held-out check below picks the variant on one class half and scores it on the other.", "",
           "| variant | " + " | ".join(f"{c} NN | {c} FT" for c in names) + " |",
           "|---|" + "---:|---:|" * len(names)]
     first = res["collections"][names[0]]["energy_variants"]
     for v in first:
-        bold = v == "energies L = 10, 7 shells, sqrt, cityblock"
+        bold = v == LIBRARY_VARIANT
         cells = []
         for c in names:
             s = res["collections"][c]["energy_variants"][v]
@@ -312,9 +344,22 @@ def write_md(res: dict, path: Path) -> None:
         lib = res["collections"][c]["energy_library_vs_variant"]
         L.append("")
         L.append(f"{c}: the library block against the bold variant computed here: max abs difference {lib:.1e}.")
-    L += ["", "Other invariant constructions tried, on general templates (no degree clusters there: an eigenvalue of "
-          "a template is simple, so its coefficient is fixed up to sign by PCA's axis flips, and only the sign can "
-          "be removed):", "", "| descriptor | " + " | ".join(f"{c} NN | {c} FT" for c in names) + " |",
+    L += ["", "Held out: in each fold the energy variant (any row above whose name starts with \"energies\") with "
+          "the best FT on the selection half of the classes, scored on the other half, next to the library's "
+          "variant and the PCA-aligned sphere template on that half:", "",
+          "| collection | fold | chosen on the selection half | its FT there | evaluated NN | evaluated FT | "
+          "library NN | library FT | PCA sphere NN | PCA sphere FT |",
+          "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for c in names:
+        for h in res["collections"][c]["energy_held_out"]:
+            e, lib, sph = h["chosen_evaluated"], h["library_evaluated"], h["pca_sphere_evaluated"]
+            L.append(f"| {c} | {h['fold']} | {h['chosen']} | {h['chosen_on_selection_half']:.1f} | {e['NN']:.1f} | "
+                     f"{e['FT']:.1f} | {lib['NN']:.1f} | {lib['FT']:.1f} | {sph['NN']:.1f} | {sph['FT']:.1f} |")
+    L += ["", "Other invariant constructions tried, on general templates.  A general template has no degree "
+          "clusters (its eigenvalues are simple), so no energy is rotation-invariant there; the most one can "
+          "drop is the sign of each coefficient, which does not undo a rotation or a PCA axis flip (a flip "
+          "reflects the model, which changes f̂ on a non-symmetric template):", "",
+          "| descriptor | " + " | ".join(f"{c} NN | {c} FT" for c in names) + " |",
           "|---|" + "---:|---:|" * len(names)]
     for v in res["collections"][names[0]]["general_templates"]:
         cells = []
@@ -323,10 +368,12 @@ def write_md(res: dict, path: Path) -> None:
             cells += [f"{g['NN']:.1f}", f"{g['FT']:.1f}"]
         L.append(f"| {v} | " + " | ".join(cells) + " |")
     rc = res["rotation"]
-    L += ["", f"**Rotation invariance** ({rc['models']} Watertight models × {rc['rotations']} random rotations, "
-          "relative 2-norm change against the model as it is): energies median "
-          f"{100 * rc['energies']['median']:.3f} %, max {100 * rc['energies']['max']:.3f} %; "
-          "the plain icosphere coefficients without PCA (r = 1, 100 coefficients) median "
+    L += ["", f"**Rotation invariance** ({len(rc['models'])} Watertight models of different classes, "
+          f"{', '.join(rc['models'])}; {rc['rotations']} random rotations each; relative 2-norm change against "
+          "the model as it is, no PCA anywhere): the energies ‖c_l‖ (all shells) median "
+          f"{100 * rc['energies']['median']:.3f} %, max {100 * rc['energies']['max']:.3f} %; the library's block "
+          f"(their square roots) median {100 * rc['block']['median']:.3f} %, max {100 * rc['block']['max']:.3f} %; "
+          f"the plain icosphere coefficients (r = 1, {inv.DEGREES ** 2} coefficients) median "
           f"{100 * rc['plain coefficients']['median']:.1f} %, max {100 * rc['plain coefficients']['max']:.1f} %.", ""]
     L += ["## 2. The energies as a fourth family (hybrid with re-ranking, the index's query path)", "",
           "| collection | classes | family set | NN | FT | ST | DCG |", "|---|---|---|---:|---:|---:|---:|"]
@@ -336,11 +383,15 @@ def write_md(res: dict, path: Path) -> None:
                 L.append(f"| {c} | {part} | {name} | " + " | ".join(f"{s[k]:.1f}" for k in STATS) + " |")
     L += ["", res["hybrid_verdict"], ""]
     L += ["## 3. Template selection", "",
-          "FT of the concatenated template descriptor of the first K templates (N = 20 each), on the half of the "
-          "classes the templates were **not** selected on.  Supervised: greedy forward selection on "
-          "leave-one-out FT among 2 medoids per class (Shape-DNA + D2 space); unsupervised: greedy k-medoids "
-          "coverage in the same space (`template select`).  Bundled: the six templates in their order "
-          f"({', '.join(HYBRID_TEMPLATES)}), and in the greedy order chosen on the selection half.", ""]
+          f"FT of the concatenated template descriptor of the first K templates (N = {NH} each), on the half of "
+          "the classes the templates were **not** selected on.  Supervised: greedy forward selection on "
+          f"leave-one-out FT among {CANDIDATES_PER_CLASS} medoids per class (Shape-DNA + D2 space); "
+          "unsupervised: greedy k-medoids coverage in the same space (`template select`).  Bundled: the "
+          f"{NB} templates in their order ({', '.join(HYBRID_TEMPLATES)}), and in the greedy order chosen on the "
+          "selection half.  The bundled set is not held out: five of its templates were made from Watertight "
+          "models and the set was chosen on all of Watertight (Table 3's best row), which favours it, not "
+          "selection, on Watertight's folds; the bundled sources that fall in each evaluated half are listed "
+          "after the table.", ""]
     head = "| collection | fold: evaluated on | templates | " + " | ".join(f"K={k}" for k in range(1, K_MAX + 1)) + " |"
     L += [head, "|---|---|---|" + "---:|" * K_MAX]
 
@@ -353,7 +404,10 @@ def write_md(res: dict, path: Path) -> None:
             L.append(f"| {f['collection']} | {where} | {kind} | {curve(f[kind])} |")
         for kind in ("supervised", "unsupervised"):
             L.append(f"| {f['collection']} | {where} | selected, {kind} | {curve(f[kind]['ft'])} |")
-    L += ["", "Across collections (selected on all of one, evaluated on all of the other):", "",
+    L += [""] + [f"{f['collection']} fold {f['fold']}: bundled templates made from models of the evaluated classes: "
+                 f"{', '.join(f['bundled sources evaluated']) or 'none'}." for f in res["selection"]["folds"]]
+    L += ["", "Across collections (selected on all of one, evaluated on all of the other; classes shared by the two "
+          "collections: " + ", ".join(res["selection"]["cross"][0]["shared classes"]) + "):", "",
           "| selected on → evaluated on | templates | " + " | ".join(f"K={k}" for k in range(1, K_MAX + 1)) + " |",
           "|---|---|" + "---:|" * K_MAX]
     for x in res["selection"]["cross"]:
@@ -363,14 +417,15 @@ def write_md(res: dict, path: Path) -> None:
             L.append(f"| {where} | selected, {kind} | {curve(x[kind]['ft'])} |")
     L += ["", "The same templates as the hybrid's template family (hybrid with re-ranking, FT, on the evaluation "
           "side):", "",
-          "| collection | fold | bundled 6 | supervised 6 | supervised 8 | unsupervised 6 | unsupervised 8 |",
-          "|---|---|---:|---:|---:|---:|---:|"]
+          f"| collection | fold | bundled {NB} | supervised {NB} | supervised {K_MAX} | unsupervised {NB} | "
+          f"unsupervised {K_MAX} |", "|---|---|---:|---:|---:|---:|---:|"]
     for f in res["selection"]["folds"] + res["selection"]["cross"]:
         c = f.get("collection", f"{f['selected_on']} → {f['evaluated_on']}")
         fold = f.get("fold", "all")
         s, u = f["supervised"]["hybrid+rerank"], f["unsupervised"]["hybrid+rerank"]
-        L.append(f"| {c} | {fold} | {s['bundled 6']['FT']:.1f} | {s['selected 6']['FT']:.1f} | "
-                 f"{s['selected 8']['FT']:.1f} | {u['selected 6']['FT']:.1f} | {u['selected 8']['FT']:.1f} |")
+        b, sn, sk = f"bundled {NB}", f"selected {NB}", f"selected {K_MAX}"
+        L.append(f"| {c} | {fold} | {s[b]['FT']:.1f} | {s[sn]['FT']:.1f} | {s[sk]['FT']:.1f} | {u[sn]['FT']:.1f} | "
+                 f"{u[sk]['FT']:.1f} |")
     L += ["", f"Selection runs (K = {K_MAX}; seconds of `select_templates` with the cache as this run found it: the "
           "Shape-DNA and D2 descriptors of every model made in part 1, a candidate template's descriptors cached "
           "after a first run of this script; the cold times follow):", "",
@@ -385,7 +440,8 @@ def write_md(res: dict, path: Path) -> None:
     L += ["", f"Cold (no cache, {res['machine']}), on the {cs['models']} models of Watertight's first half, K = "
           f"{K_MAX}: supervised {cs['supervised']:.0f} s, unsupervised {cs['unsupervised']:.0f} s (describing "
           "included: Shape-DNA and D2 of every model, and for the supervised criterion every model on every "
-          "candidate).", ""]
+          "candidate).  The warm times above depend on what the cache held when each ran (a candidate made in "
+          "a fold is reused, by content, in the cross-collection runs).", ""]
     L += ["", res["selection_verdict"], ""]
     path.write_text("\n".join(L) + "\n")
 
@@ -404,18 +460,22 @@ def verdicts(res: dict) -> None:
         + ", ".join(f"{d:+.1f} ({c}, {p})" for c, p, d in wins) + " on the class halves: "
         + ("it helps in every half of both collections." if ok else "it does not help in every half."))
     res["energy_in_every_half"] = ok
-    gaps = []
-    for f in res["selection"]["folds"]:
-        if f["collection"] != names[0]:
-            continue
-        b = f["bundled"]
-        s = f["supervised"]["ft"]
-        gaps.append([round(s[k] - b[k], 1) for k in range(min(len(b), len(s)))])
-    best = [max(g) for g in gaps]
-    res["selection_beats_bundled_by_3"] = all(m >= 3 for m in best)
-    res["selection_verdict"] = (
-        f"On {names[0]}, supervised selection minus bundled FT at the same K (K = 1…6), fold 1: {gaps[0]}, "
-        f"fold 2: {gaps[1]}.")
+    lines, beats = [], {}
+    for kind in ("supervised", "unsupervised"):
+        for ref in ("bundled", "bundled, greedy order"):
+            gaps = [[round(f[kind]["ft"][k] - f[ref][k], 1) for k in range(NB)]
+                    for f in res["selection"]["folds"] if f["collection"] == names[0]]
+            same_k = [k + 1 for k in range(NB) if all(g[k] >= 3 for g in gaps)]
+            beats[(kind, ref)] = all(g[NB - 1] >= 3 for g in gaps)
+            lines.append(f"- {kind} selection minus {ref}, FT at the same K (K = 1…{NB}): "
+                         + "; ".join(f"fold {i + 1}: {g}" for i, g in enumerate(gaps))
+                         + f".  At K = {NB}, fixed before the run (the bundled set's size): "
+                         + ("**at least 3 points in both folds**" if beats[(kind, ref)]
+                            else "not 3 points in both folds")
+                         + ("; K with at least 3 in both folds: " + ", ".join(map(str, same_k)) if same_k else
+                            "; no K gains 3 points in both folds") + ".")
+    res["selection_beats_bundled_by_3"] = beats[("supervised", "bundled")] or beats[("unsupervised", "bundled")]
+    res["selection_verdict"] = "\n".join([f"On {names[0]}:", ""] + lines)
 
 
 def main(argv=None) -> None:
@@ -432,6 +492,9 @@ def main(argv=None) -> None:
     ap.add_argument("--per-class", type=int, default=None, help="the first N models of each class only (smoke runs)")
     args = ap.parse_args(argv)
     K_MAX = args.k
+    if K_MAX < NB:
+        ap.error(f"--k must be at least {NB} (the bundled templates it is compared with)")
+    inv.sphere_harmonics(FINE_LEVEL, FINE_DEGREES)  # the fine variants' cluster check, before hours of describing
     t0 = time.perf_counter()
     if args.clean_cache and os.path.isdir(args.cache):
         shutil.rmtree(args.cache)
@@ -459,25 +522,30 @@ def main(argv=None) -> None:
         t = time.perf_counter()
         out = describe([str(p) for p in ds.paths], blocks, args, cname)
         say(f"  {time.perf_counter() - t:.0f} s")
-        X = {"bundled": np.hstack(out[:6]), "icosphere": out[6], "shape-dna": out[7], "d2": out[8],
-             "energy": out[9], "raw": out[10], "raw-fine": out[11]}
+        X = {"bundled": np.hstack(out[:NB]), "icosphere": out[NB], "shape-dna": out[NB + 1], "d2": out[NB + 2],
+             "energy": out[NB + 3], "raw": out[NB + 4], "raw-fine": out[NB + 5]}
         halves = class_halves(labels, args.seed)
-        cols[cname] = {"paths": [str(p) for p in ds.paths], "labels": labels, "halves": halves, **X}
+        by_stem = {Path(p).name: c for p, c in zip(ds.paths, labels)}
+        sources = {T.name: by_stem.get(str(T.info.get("source"))) for T in bundled}
+        cols[cname] = {"paths": [str(p) for p in ds.paths], "labels": labels, "halves": halves,
+                       "bundled_sources": {t: c for t, c in sources.items() if c}, **X}
+        V = {**energy_variants(X["raw"], {"sphere": out[0], "icosphere": X["icosphere"]}),
+             **fine_variants(X["raw-fine"])}
         rec = {"models": len(ds), "classes": len(set(labels)),
-               "energy_variants": {**energy_variants(X["raw"], {"sphere": out[0], "icosphere": X["icosphere"]}, labels),
-                                   **fine_variants(X["raw-fine"], labels)}}
+               "energy_variants": {k: stats(distance_matrix(Xv, metric=mt), labels) for k, (Xv, mt) in V.items()},
+               "energy_held_out": held_out_variant(V, labels, halves)}
         n, m = len(ds), inv.sphere_harmonics()[0].shape[0]
         R = X["raw"].reshape(n, len(inv.RADII), m) / np.asarray(inv.RADII)[None, :, None]
         mine = np.sqrt(inv.degree_energies(R @ inv.sphere_harmonics()[1])).reshape(n, -1)
         rec["energy_library_vs_variant"] = float(np.abs(mine - X["energy"]).max())
         B = X["bundled"]
         rec["general_templates"] = {
-            "six bundled templates, coefficients c_i (PCA-aligned; the paper's combined descriptor)":
+            f"{NB} bundled templates, coefficients c_i (PCA-aligned; the paper's combined descriptor)":
                 stats(distance_matrix(B), labels),
-            "six bundled templates, |c_i| (free of PCA's axis flips, not of rotation)":
+            f"{NB} bundled templates, |c_i| (PCA-aligned, signs dropped)":
                 stats(distance_matrix(np.abs(B)), labels),
-            "six bundled templates, |c_i| with c_1 (the mean) kept signed":
-                stats(distance_matrix(np.where(np.arange(B.shape[1]) % 20 == 0, B, np.abs(B))), labels)}
+            f"{NB} bundled templates, |c_i| with c_1 (the mean) kept signed":
+                stats(distance_matrix(np.where(np.arange(B.shape[1]) % NH == 0, B, np.abs(B))), labels)}
         fam = {"template": X["bundled"], "shape-dna": X["shape-dna"], "d2": X["d2"], "energy": X["energy"]}
         sets = {"hybrid+rerank (default)": (("template", "shape-dna", "d2"), True),
                 "hybrid+rerank + energy": (("template", "shape-dna", "d2", "energy"), True),
@@ -492,7 +560,7 @@ def main(argv=None) -> None:
         res["collections"][cname] = rec
         say(f"  energy rows and hybrids done; hybrid+rerank {rec['hybrid']['all classes']}")
     say("rotation check")
-    res["rotation"] = rotation_check(cols["Watertight"]["paths"], 5, 20, args.seed)
+    res["rotation"] = rotation_check(cols["Watertight"]["paths"], cols["Watertight"]["labels"], 5, 20, args.seed)
     res["selection"] = selection_study(cols, args)
     res["cold_selection"] = cold_selection(cols["Watertight"], args)
     res["seconds"] = time.perf_counter() - t0

@@ -186,7 +186,7 @@ class PeerBlock:
 
 @dataclass(frozen=True)
 class EnergyBlock:
-    """The rotation-invariant family: √‖c_l‖ per degree l of f̂ on concentric icospheres
+    """The rotation-invariant family: ‖c_l‖^½ per degree l of g = f̂ / r on concentric icospheres of radius r
     (:mod:`template_descriptor.invariant`).
 
     It needs a closed surface (mean-value mapping) and a model that is centred and scaled but **not**
@@ -204,7 +204,8 @@ class EnergyBlock:
     def tag(self) -> str:
         from . import invariant as inv
 
-        return f"energy:L{inv.DEGREES}:level{inv.LEVEL}:r{','.join(f'{r:g}' for r in inv.RADII)}"
+        return (f"energy:L{inv.DEGREES}:level{inv.LEVEL}:r{','.join(f'{r:g}' for r in inv.RADII)}"
+                ":distance:g=f/r:sqrt-norm")
 
     @property
     def width(self) -> int:

@@ -8,7 +8,8 @@ centred and scaled as the paper normalizes it, but not rotated (:func:`~template
 with ``rotate=False``); f = |p| is carried by mean-value interpolation onto concentric icospheres of
 radii r (:data:`RADII`, inside and around the unit-RMS model, as the SHD's concentric shells), each
 g = f̂ / f_T = f̂ / r is expanded in the icosphere's harmonics, and the block holds
-√‖c_l‖ for l = 0 … L - 1 on every shell.
+‖c_l‖^½ = (Σ_m c_lm²)^¼ for l = 0 … L - 1 on every shell.  (For g ≡ 1 the l = 0 entry is (4π)^¼, not 1:
+the fusion scales each family by its median distance, so the constant does not matter there.)
 
 The discrete icosphere splits the continuous eigenvalues slightly (its symmetry group is the icosahedron's),
 but for l < :data:`DEGREES` its spectrum still falls into clusters of exactly 2l + 1 eigenvalues, with gaps
@@ -17,8 +18,9 @@ grouped by the known multiplicities: the first l² eigenpairs are the degrees be
 norm of a projection onto a whole cluster, which is the same for any orthonormal basis of it, so it does not
 depend on the eigensolver's choice inside a cluster either (nor on the machine).
 
-The square root (a Hellinger-like transform) and the L1 distance (:data:`~template_descriptor.retrieval.METRICS`)
-are what retrieved best among the transforms and metrics tried (results/templates.md).
+The square root of the norms and the L1 distance (:data:`~template_descriptor.retrieval.METRICS`), the seven
+shells and L = 10 are fixed constants of the family (they are in its cache tag, not user parameters);
+results/templates.md lists the variants tried and checks the choice on held-out class halves.
 """
 
 from __future__ import annotations
@@ -70,7 +72,9 @@ def sphere_harmonics(level: int = LEVEL, degrees: int = DEGREES) -> tuple[np.nda
         gap = lam[(l + 1) ** 2] - group.max()
         if l and (group.max() - group.min()) > MAX_SPLIT_RATIO * gap:
             raise TemplateError(f"the level-{level} icosphere's degree-{l} eigenvalues are not a clean cluster of "
-                                f"{2 * l + 1}; use fewer degrees or a finer icosphere")
+                                f"{2 * l + 1} (spread {group.max() - group.min():.3g} against a gap of {gap:.3g}); "
+                                "ask sphere_harmonics for fewer degrees or a finer level (the energy family's "
+                                "own invariant.DEGREES and invariant.LEVEL pass this check)")
     W = np.asarray(R, np.float64)[:, None] * phi[:, :n]
     W.setflags(write=False)
     return S.vertices, W, lam[:n]
@@ -95,7 +99,7 @@ def shell_points(radii=RADII, level: int = LEVEL) -> np.ndarray:
 
 
 def energy_block(f_hat: np.ndarray, radii=RADII, level: int = LEVEL, degrees: int = DEGREES) -> np.ndarray:
-    """The block from f̂ at :func:`shell_points`: √‖c_l‖ of g = f̂ / r on each shell, shell after shell."""
+    """The block from f̂ at :func:`shell_points`: ‖c_l‖^½ of g = f̂ / r on each shell, shell after shell."""
     _, W, _ = sphere_harmonics(level, degrees)
     G = np.asarray(f_hat, np.float64).reshape(len(radii), W.shape[0]) / np.asarray(radii, np.float64)[:, None]
     return np.sqrt(degree_energies(G @ W, degrees)).ravel()

@@ -47,6 +47,8 @@ SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
 #: The best measured retrieval (Table 3's best row, results/tables.md): the templates and families an index is
 #: built with unless told otherwise, and the hybrid the benchmark reports.
 HYBRID_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
+#: Not FAMILIES: the rotation-invariant "energy" family (issue 24) is opt-in, since adding it did not raise the
+#: hybrid's first tier on every held-out class half (results/templates.md, part 2).
 HYBRID_FAMILIES = ("template", "shape-dna", "d2")
 #: The parameters an index is built with where they are not given (``index build``, ``ShapeIndex.build``).
 INDEX_DEFAULTS = {"templates": HYBRID_TEMPLATES, "families": HYBRID_FAMILIES}

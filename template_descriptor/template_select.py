@@ -8,8 +8,8 @@ picks K models of a collection and makes each a template (:func:`~template_descr
   pose-free peer space (Shape-DNA and D2, median-scaled and summed, :func:`peer_distances`).  Step k adds
   the model that most lowers the mean distance from every model to its nearest template, so every model
   gets a template that resembles it and the templates spread over the collection's variety.  The
-  greedy choice is nested (the first K of K + 1 are the K-template choice) and, the coverage being
-  submodular, within 1 - 1/e of the best K-set;
+  greedy choice is nested (the first K of K + 1 are the K-template choice); it is PAM's BUILD step, a
+  greedy facility location, with no optimality bound claimed on the mean distance it reports;
 * **supervised** (with classes), criterion ``"first-tier"``: a pool of candidates, the
   ``candidates_per_class`` medoids of each class in the same peer space, is described with every
   candidate template, and greedy forward selection adds, step by step, the template whose block most
@@ -36,7 +36,9 @@ import numpy as np
 
 from .errors import ParameterError, TemplateDescriptorError
 from .mesh import Mesh
+from .params import param
 from .template import DEFAULT_N, Template
+from .template_make import DEFAULT_VERTICES
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +109,14 @@ def peer_distances(descriptors: dict[str, np.ndarray]) -> np.ndarray:
     return fuse(D, weights=[1.0] * len(D), prior=False)
 
 
+def _reasons(skipped: list[tuple[str, str]], n: int = 3) -> str:
+    """The first ``n`` skipped models with why, for an error message."""
+    if not skipped:
+        return "none"
+    first = "; ".join(f"{name}: {why}" for name, why in skipped[:n])
+    return first + (f"; and {len(skipped) - n} more" if len(skipped) > n else "")
+
+
 def greedy_medoids(D: np.ndarray, k: int, *, banned: Sequence[int] = ()) -> tuple[list[int], list[float]]:
     """Greedy k-medoids (PAM's BUILD): each step adds the row that most lowers the mean distance to the nearest.
 
@@ -126,7 +136,7 @@ def greedy_medoids(D: np.ndarray, k: int, *, banned: Sequence[int] = ()) -> tupl
     --------
     >>> D = np.abs(np.subtract.outer([0.0, 0.1, 5.0, 5.2, 5.1], [0.0, 0.1, 5.0, 5.2, 5.1]))
     >>> greedy_medoids(D, 2)[0]
-    [4, 0]
+    [2, 0]
     """
     D = np.asarray(D, np.float64)
     n = D.shape[0]
@@ -184,14 +194,9 @@ def greedy_first_tier(squared: Sequence[np.ndarray], labels: Sequence, k: int) -
     return order, values
 
 
-def _describe(estimator, items, cache_dir):
-    res = estimator.describe_batch(items, cache_dir=cache_dir, on_error="collect")
-    return res
-
-
 def select_templates(items: Sequence[str | os.PathLike], k: int, labels: Sequence | None = None, *,
-                     candidates_per_class: int = CANDIDATES_PER_CLASS, vertices: int = 500,
-                     n_harmonics: int = DEFAULT_N, repair: str = "auto", n_jobs: int = 1,
+                     candidates_per_class: int = CANDIDATES_PER_CLASS, vertices: int = DEFAULT_VERTICES,
+                     n_harmonics: int = DEFAULT_N, repair: str | None = None, n_jobs: int = 1,
                      cache_dir: str | os.PathLike | None = None, verbose: bool = True,
                      prefix: str = "sel") -> TemplateSelection:
     """Choose K templates for a collection from its own models.
@@ -210,9 +215,11 @@ def select_templates(items: Sequence[str | os.PathLike], k: int, labels: Sequenc
         Template size (the paper's "about 500 vertices").
     n_harmonics : int, default 20
         N of each template.
-    repair, n_jobs, verbose
-        As in :class:`~template_descriptor.estimator.TemplateDescriptor` (the describing, and the
-        templates' sources: an open source is closed as ``repair`` says).
+    repair : str, optional
+        As in :class:`~template_descriptor.estimator.TemplateDescriptor` (None: its default), for the
+        describing and for the templates' sources (an open source is closed as ``repair`` says).
+    n_jobs, verbose
+        As in :class:`~template_descriptor.estimator.TemplateDescriptor`.
     cache_dir : path, optional
         Descriptor cache shared with ``describe`` and ``benchmark``.
     prefix : str, default "sel"
@@ -239,13 +246,18 @@ def select_templates(items: Sequence[str | os.PathLike], k: int, labels: Sequenc
         raise ParameterError(f"{len(labels)} labels for {len(paths)} models; give one class per model")
     if int(candidates_per_class) < 1:
         raise ParameterError(f"candidates_per_class must be at least 1, got {candidates_per_class}")
+    if repair is None:
+        repair = param("repair").default
     common = dict(repair=repair, n_jobs=n_jobs, verbose=verbose)
-    peers = _describe(TemplateDescriptor(families=EMBEDDING_FAMILIES, **common), paths, cache_dir)
+    peers = TemplateDescriptor(families=EMBEDDING_FAMILIES, **common).describe_batch(
+        paths, cache_dir=cache_dir, on_error="collect")
     skipped = list(peers.failures)
     by_name = {Path(p).stem: i for i, p in enumerate(paths)}
     rows = [by_name[n] for n in peers.names]
     if len(rows) <= k:
-        raise ParameterError(f"{len(rows)} models could be described; K = {k} templates need more")
+        raise ParameterError(f"only {len(rows)} of the {len(paths)} models could be described "
+                             f"({len(skipped)} failed: {_reasons(skipped)}); K = {k} templates need at least "
+                             f"{k + 1}: lower K, or repair the models that failed")
     D = peer_distances({f: peers.family(f) for f in EMBEDDING_FAMILIES})
     lab = None if labels is None else np.asarray([str(labels[i]) for i in rows])
     stems = [Path(paths[i]).stem for i in rows]
@@ -275,7 +287,10 @@ def select_templates(items: Sequence[str | os.PathLike], k: int, labels: Sequenc
                 chosen.append((j, c))
             else:
                 if len(meds) < k:
-                    raise ParameterError(f"only {len(meds)} of the models can be made templates; K = {k} is too many")
+                    what = (f"lower K to {len(meds)} or fewer" if meds else
+                            "repair the models, or make templates by hand (template make)")
+                    raise ParameterError(f"only {len(meds)} of the models can be made templates (the others: "
+                                         f"{_reasons(skipped)}); {what}")
     else:
         criterion = CRITERIA[1]
         pool: list[int] = []
@@ -285,12 +300,16 @@ def select_templates(items: Sequence[str | os.PathLike], k: int, labels: Sequenc
             pool += [int(members[m]) for m in meds]
         pool = [j for j in pool if make(j, 0) is not None]
         if len(pool) < k:
-            raise ParameterError(f"{len(pool)} usable candidates (classes × candidates_per_class); "
-                                 f"K = {k} needs more: raise candidates_per_class")
+            raise ParameterError(f"{len(pool)} usable candidate templates (the medoids of each class, "
+                                 f"candidates_per_class = {candidates_per_class}; skipped: {_reasons(skipped)}); "
+                                 f"K = {k} needs at least {k}: raise candidates_per_class "
+                                 "(--candidates-per-class) or lower K")
         cand = [Template(made[j][0], stems[j], n_harmonics, made[j][1]) for j in pool]
-        res = _describe(TemplateDescriptor(templates=cand, families=("template",), n_harmonics=n_harmonics,
-                                           **common), [paths[rows[j]] for j in range(len(rows))], cache_dir)
-        keep = [stems.index(n) for n in res.names]
+        res = TemplateDescriptor(templates=cand, families=("template",), n_harmonics=n_harmonics,
+                                 **common).describe_batch([paths[i] for i in rows], cache_dir=cache_dir,
+                                                          on_error="collect")
+        row_of = {n: j for j, n in enumerate(stems)}
+        keep = [row_of[n] for n in res.names]
         X = res.descriptors
         sq = []
         for b in range(len(cand)):

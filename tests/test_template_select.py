@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,15 +19,15 @@ from template_descriptor.template_select import greedy_first_tier, greedy_medoid
 
 
 def test_greedy_medoids_covers_the_clusters_and_respects_bans():
-    x = np.array([0.0, 0.1, 0.2, 5.0, 5.1, 9.0])
+    x = np.array([0.0, 0.1, 0.2, 5.0, 5.1, 5.2, 9.0])  # three clusters; 5.0 is the unique 1-median
     D = np.abs(np.subtract.outer(x, x))
     meds, costs = greedy_medoids(D, 3)
-    assert meds[0] == 3  # 5.0 is the 1-medoid (mean distance 3.7 / 6)
-    assert sorted(meds) == [1, 3, 5]  # one per cluster
-    assert costs[0] == pytest.approx(D[:, 3].mean()) and costs == sorted(costs, reverse=True)
-    assert costs[-1] == pytest.approx((0.1 + 0.1 + 0.1) / 6)
-    assert 3 not in greedy_medoids(D, 3, banned=[3])[0]
-    assert len(greedy_medoids(D, 10)[0]) == 6  # never more medoids than rows
+    assert meds == [3, 1, 6]  # the 1-median, then the middle of the left cluster, then the lone 9.0
+    assert costs == pytest.approx([19.0 / 7, (0.1 + 0.1 + 0.1 + 0.2 + 4.0) / 7, (0.1 + 0.1 + 0.1 + 0.2) / 7])
+    # greedy keeps its first choice: BUILD alone, not PAM's swaps (5.1 would serve its cluster better)
+    meds_b, costs_b = greedy_medoids(D, 3, banned=[3])
+    assert meds_b == [4, 1, 6] and costs_b[-1] == pytest.approx(0.4 / 7)
+    assert len(greedy_medoids(D, 10)[0]) == 7  # never more medoids than rows
 
 
 def test_greedy_first_tier_takes_the_separating_block_first():
@@ -62,7 +63,14 @@ def test_unsupervised_selection_writes_templates_with_records(collection, tmp_pa
     paths, _ = collection
     sel = select_templates(paths, 2, verbose=False, cache_dir=tmp_path / "cache")
     assert sel.criterion == "coverage" and len(sel.templates) == 2
-    assert sel.values[1] <= sel.values[0]  # coverage only improves
+    # the recorded values are the mean peer distance to the nearest template, recomputed here
+    from template_descriptor.template_select import EMBEDDING_FAMILIES, peer_distances
+    peers = TemplateDescriptor(families=EMBEDDING_FAMILIES, verbose=False).describe_batch(
+        paths, cache_dir=tmp_path / "cache")
+    D = peer_distances({f: peers.family(f) for f in EMBEDDING_FAMILIES})
+    src = [i["selection"]["source_index"] for i in sel.infos]
+    assert sel.values[0] == pytest.approx(D[:, src[0]].mean(), rel=1e-9)
+    assert sel.values[1] == pytest.approx(D[:, src].min(axis=1).mean(), rel=1e-9)
     sources = {i["selection"]["source_index"] for i in sel.infos}
     assert len(sources) == 2
     for T, M, info in zip(sel.templates, sel.meshes, sel.infos):
@@ -98,3 +106,49 @@ def test_template_select_command(tmp_path, capsys):
     for t in summary["templates"]:
         assert (out / f"{t['name']}.off").is_file() and (out / f"{t['name']}.basis.npz").is_file()
     assert "coverage" in capsys.readouterr().out
+
+
+def test_a_model_that_cannot_be_made_a_template_is_skipped(collection, tmp_path, monkeypatch):
+    """The first medoid's decimation fails: it is recorded in ``skipped`` and the next best takes its place."""
+    import template_descriptor.template_make as tm
+    from template_descriptor.errors import TemplateError
+
+    paths, _ = collection
+    first = select_templates(paths, 1, verbose=False, cache_dir=tmp_path / "cache").infos[0]["source"]
+    real = tm.make_template
+
+    def failing(path, *a, **kw):
+        if Path(path).name == first:
+            raise TemplateError("decimation failed (a test)")
+        return real(path, *a, **kw)
+
+    monkeypatch.setattr(tm, "make_template", failing)
+    sel = select_templates(paths, 2, verbose=False, cache_dir=tmp_path / "cache")
+    assert [s[0] for s in sel.skipped] == [Path(first).stem]
+    assert len(sel.templates) == 2 and first not in [i["source"] for i in sel.infos]
+    assert [i["selection"]["order"] for i in sel.infos] == [1, 2]
+    # no model can be made a template: the error says why (the first reasons) and what to do
+    monkeypatch.setattr(tm, "make_template", lambda *a, **kw: (_ for _ in ()).throw(TemplateError("no way")))
+    with pytest.raises(ParameterError, match="no way.*make templates by hand"):
+        select_templates(paths, 1, verbose=False, cache_dir=tmp_path / "cache")
+
+
+def test_template_select_command_with_classes(tmp_path, capsys):
+    """--classes makes the selection supervised; each template's record names its source's class."""
+    from template_descriptor.datasets import write_cla
+
+    ds = Dataset.sample()
+    data = tmp_path / "data"
+    data.mkdir()
+    for p in ds.paths[:4]:
+        (data / p.name).write_bytes(p.read_bytes())
+    classes = {p.stem: c for p, c in zip(ds.paths[:4], ds.labels[:4])}
+    cla = write_cla(tmp_path / "four.cla", classes)
+    out = tmp_path / "sel"
+    assert main(["template", "select", str(data), "--k", "2", "--classes", str(cla), "--candidates-per-class", "1",
+                 "--out", str(out), "--quiet", "--no-cache"]) == 0
+    summary = json.loads((out / "selection.json").read_text())
+    assert summary["criterion"] == "first-tier" and len(summary["templates"]) == 2
+    assert "first-tier" in capsys.readouterr().out
+    sources = [json.loads((out / f"{t['name']}.json").read_text()) for t in summary["templates"]]
+    assert all(s["selection"]["source_class"] == classes[Path(s["source"]).stem] for s in sources)

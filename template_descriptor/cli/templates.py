@@ -214,7 +214,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--vertices", "-n", type=int, default=DEFAULT_VERTICES,
                    help=f"template size (default: {DEFAULT_VERTICES})")
     p.add_argument("--candidates-per-class", type=int, default=CANDIDATES_PER_CLASS,
-                   help=f"with --classes: medoids of each class in the candidate pool (default: {CANDIDATES_PER_CLASS})")
+                   help="with --classes: medoids of each class in the candidate pool "
+                        f"(default: {CANDIDATES_PER_CLASS})")
     add_arguments(p, only=("repair", "n_harmonics", "n_jobs", "verbose"))
     cache_flags(p)
     p.set_defaults(func=_cmd_select)
