@@ -92,7 +92,8 @@ def describe(paths, blocks, args, desc) -> list[np.ndarray]:
     res = describe_blocks_batch(paths, blocks, cache_dir=args.cache, workers=args.workers, desc=desc,
                                 progress=sys.stderr.isatty(), on_error="collect")
     if res.failures:
-        raise SystemExit(f"{len(res.failures)} models could not be described: {res.failures[:5]}")
+        raise SystemExit(f"{len(res.failures)} models could not be described (the study needs every model of "
+                         f"a collection): {res.failures[:5]}; fix or remove them and rerun (--cache keeps the rest)")
     out, c = [], 0
     for b in blocks:
         out.append(res.descriptors[:, c:c + b.width])
