@@ -48,7 +48,12 @@ from template_descriptor.pipeline import describe_model
 from template_descriptor.retrieval import distance_matrix, retrieval_stats
 from template_descriptor.search import QueryConfig, Retriever
 from template_descriptor.template import Template
-from template_descriptor.template_select import CANDIDATES_PER_CLASS, greedy_first_tier, select_templates
+from template_descriptor.template_select import (
+    CANDIDATES_PER_CLASS,
+    greedy_first_tier,
+    select_templates,
+    squared_distances,
+)
 
 STATS = ("NN", "FT", "ST", "DCG")
 K_MAX = 8  # templates selected (--k)
@@ -272,7 +277,8 @@ def selection_study(cols: dict, args) -> dict:
             elab = lab[ev_rows].tolist()
             bundled = c["bundled"][ev_rows]
             peers = {f: c[f][ev_rows] for f in ("shape-dna", "d2")}
-            order, _ = greedy_first_tier([_sq(c["bundled"][sel_rows][:, NH * b:NH * (b + 1)]) for b in range(NB)],
+            sel_bundled = c["bundled"][sel_rows]
+            order, _ = greedy_first_tier([squared_distances(sel_bundled[:, NH * b:NH * (b + 1)]) for b in range(NB)],
                                          lab[sel_rows].tolist(), NB)
             reordered = np.hstack([bundled[:, NH * b:NH * (b + 1)] for b in order])
             rec = {"collection": cname, "fold": fold + 1, "selected_on": sorted(set(lab[sel_rows])),
@@ -300,11 +306,6 @@ def selection_study(cols: dict, args) -> dict:
                                             {f: B[f] for f in ("shape-dna", "d2")}, args, f"{a}->{b} {kind}")}
         out["cross"].append(rec)
     return out
-
-
-def _sq(B: np.ndarray) -> np.ndarray:
-    G = np.einsum("ij,ij->i", B, B)
-    return np.maximum(G[:, None] + G[None, :] - 2.0 * B @ B.T, 0.0)
 
 
 # ------------------------------------------------------------------ the report

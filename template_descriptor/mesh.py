@@ -546,6 +546,14 @@ def connected_components(F: np.ndarray, n_vertices: int | None = None) -> np.nda
 # ----------------------------------------------------------------- primitives
 
 
+def _outward_from_origin(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """The faces of a star-shaped mesh around the origin, each turned so its normal points away from it."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
+    F[inward] = F[inward][:, [0, 2, 1]]
+    return F
+
+
 def icosphere(level: int = 3, radius: float = 1.0) -> Mesh:
     """The icosahedron subdivided ``level`` times (1:4 at edge midpoints), its vertices pushed onto the sphere.
 
@@ -572,10 +580,7 @@ def icosphere(level: int = 3, radius: float = 1.0) -> Mesh:
     for _ in range(level):
         V, F = subdivide_midpoints(V, F)
         V /= np.linalg.norm(V, axis=1, keepdims=True)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
-    F[inward] = F[inward][:, [0, 2, 1]]
-    return Mesh(radius * V, F, name=f"icosphere{level}")
+    return Mesh(radius * V, _outward_from_origin(V, F), name=f"icosphere{level}")
 
 
 def sphere_mesh(n: int = 500, radius: float = 1.0) -> Mesh:
@@ -605,11 +610,7 @@ def sphere_mesh(n: int = 500, radius: float = 1.0) -> Mesh:
     phi = np.pi * (3.0 - np.sqrt(5.0)) * i
     V = radius * np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
     F = ConvexHull(V).simplices.astype(np.int64)
-    # orient outward: the normal must point away from the origin (the centre)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
-    F[inward] = F[inward][:, [0, 2, 1]]
-    return Mesh(V, F, name="sphere")
+    return Mesh(V, _outward_from_origin(V, F), name="sphere")
 
 
 def decimate(V: np.ndarray, F: np.ndarray, target_faces: int, *, agg: float = 7.0) -> tuple[np.ndarray, np.ndarray]:

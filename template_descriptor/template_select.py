@@ -43,7 +43,7 @@ from .template_make import DEFAULT_VERTICES
 log = logging.getLogger(__name__)
 
 __all__ = ["CRITERIA", "CANDIDATES_PER_CLASS", "EMBEDDING_FAMILIES", "TemplateSelection", "select_templates",
-           "peer_distances", "greedy_medoids", "greedy_first_tier"]
+           "peer_distances", "greedy_medoids", "squared_distances", "greedy_first_tier"]
 
 #: The selection criteria: without classes, with classes.
 CRITERIA = ("coverage", "first-tier")
@@ -156,6 +156,12 @@ def greedy_medoids(D: np.ndarray, k: int, *, banned: Sequence[int] = ()) -> tupl
         nearest = np.minimum(nearest, D[:, j])
         allowed[j] = False
     return medoids, costs
+
+
+def squared_distances(B: np.ndarray) -> np.ndarray:
+    """Squared Euclidean distances between the rows of a block, (n, n): what :func:`greedy_first_tier` sums."""
+    G = np.einsum("ij,ij->i", B, B)
+    return np.maximum(G[:, None] + G[None, :] - 2.0 * B @ B.T, 0.0)
 
 
 def greedy_first_tier(squared: Sequence[np.ndarray], labels: Sequence, k: int) -> tuple[list[int], list[float]]:
@@ -311,11 +317,7 @@ def select_templates(items: Sequence[str | os.PathLike], k: int, labels: Sequenc
         row_of = {n: j for j, n in enumerate(stems)}
         keep = [row_of[n] for n in res.names]
         X = res.descriptors
-        sq = []
-        for b in range(len(cand)):
-            B = X[:, b * n_harmonics:(b + 1) * n_harmonics]
-            G = np.einsum("ij,ij->i", B, B)
-            sq.append(np.maximum(G[:, None] + G[None, :] - 2.0 * B @ B.T, 0.0))
+        sq = [squared_distances(X[:, b * n_harmonics:(b + 1) * n_harmonics]) for b in range(len(cand))]
         order, values = greedy_first_tier(sq, lab[keep], k)
         chosen = [(pool[o], v) for o, v in zip(order, values)]
     meshes, infos, templates = [], [], []
