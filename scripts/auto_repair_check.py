@@ -7,7 +7,8 @@
 2. Every model of a collection of soups (default ../shared/data/shapedb-dev) is described with the
    defaults, stage by stage: reading, repair (with the step taken), normalization and description of each
    block, one model at a time on one process, so that a remeshed model's cost can be set beside a clean
-   one's of the same size.
+   one's of the same size.  Each model is timed ``--repeat`` times and its fastest run kept (as ``timeit``
+   does): what other processes on the machine add to a run is noise, not the model's cost.
 
     python scripts/auto_repair_check.py --out results/shapedb/auto_repair.md
 """
@@ -59,11 +60,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--closed", type=Path, default=ROOT.parent / "shared" / "data" / "watertight")
     ap.add_argument("--soups", type=Path, default=ROOT.parent / "shared" / "data" / "shapedb-dev")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs per soup; the fastest is kept")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "shapedb" / "auto_repair.md")
     args = ap.parse_args(argv)
     from template_descriptor import TemplateDescriptor
     from template_descriptor.datasets import Dataset
     from template_descriptor.params import HYBRID_FAMILIES, HYBRID_TEMPLATES
+    from template_descriptor.repair import REMESH_FACES, REMESH_RESOLUTION
 
     wt = Dataset.from_folder(args.closed)
     kw = dict(templates=HYBRID_TEMPLATES, families=HYBRID_FAMILIES, n_jobs=args.workers, verbose=False)
@@ -74,14 +77,16 @@ def main(argv: list[str] | None = None) -> int:
     t_wt = time.perf_counter() - t0
 
     soups = Dataset.from_folder(args.soups)
-    rows = [timed_model(str(p)) for p in soups.paths]
+    rows = [min((timed_model(str(p)) for _ in range(max(1, args.repeat))), key=lambda r: r.get("total", 0.0))
+            for p in soups.paths]
     ok = [r for r in rows if "error" not in r]
     steps: dict[str, int] = {}
     for r in ok:
         steps[r["step"]] = steps.get(r["step"], 0) + 1
     stages = ("read", "repair", "normalize", "template", "peers", "total")
     L = ["# repair=\"auto\" on closed models and on soups", "",
-         f"Written by `python scripts/auto_repair_check.py --out {args.out}`.", "",
+         f"Written by `python scripts/auto_repair_check.py --out {args.out}` (repair.REMESH_RESOLUTION "
+         f"{REMESH_RESOLUTION}, repair.REMESH_FACES {REMESH_FACES}).", "",
          f"**Closed models.** The {len(wt)} models of {args.closed.name} described with the defaults under "
          f"`repair=\"basic\"` and `repair=\"auto\"`: **{'bit-identical' if same else 'DIFFERENT'}** "
          f"({basic.descriptors.shape[0]} × {basic.descriptors.shape[1]} values; {t_wt:.0f} s for both on "
@@ -89,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
          f"**Soups.** {len(ok)} of the {len(soups)} models of {args.soups.name} described with the defaults "
          f"({len(rows) - len(ok)} refused); steps: "
          + ", ".join(f"{v} {k}" for k, v in sorted(steps.items())) + ".  Time per model (one process, one model "
-         "at a time, no cache), median and 90th percentile, by the step taken:", "",
+         f"at a time, no cache, the fastest of {max(1, args.repeat)} runs), median and 90th percentile, by the step "
+         "taken:", "",
          "| step | models | median faces | " + " | ".join(f"{s} (s)" for s in stages) + " |",
          "|---|---:|---:|" + "---:|" * len(stages)]
     for step in sorted(steps):
@@ -108,7 +114,13 @@ def main(argv: list[str] | None = None) -> int:
     if ratios:
         L += ["", f"A remeshed model against the 5 clean models nearest in face count: median cost ratio "
               f"**{np.median(ratios):.2f}×**, 90th percentile {np.percentile(ratios, 90):.2f}× "
-              f"({len(ratios)} remeshed models)."]
+              f"({len(ratios)} remeshed models).  By the input's size:", "",
+              "| input faces | remeshed | median ratio | 90th percentile |", "|---|---:|---:|---:|"]
+        for lo, hi, what in ((0, 1_000, "under 1,000"), (1_000, 3_000, "1,000–3,000"),
+                             (3_000, 10_000, "3,000–10,000"), (10_000, np.inf, "over 10,000")):
+            sel = [q for q, r in zip(ratios, remeshed) if lo <= r["faces"] < hi]
+            if sel:
+                L.append(f"| {what} | {len(sel)} | {np.median(sel):.2f}× | {np.percentile(sel, 90):.2f}× |")
     failed = [r for r in rows if "error" in r]
     if failed:
         L += ["", "Refused:", ""] + [f"* {Path(r['path']).name}: {r['error']}" for r in failed]

@@ -483,8 +483,11 @@ def _tables_md(result: dict) -> str:
     lines = [
         "# Tables 1–2 of Rustamov (2009), reproduced",
         "",
-        ("Produced by `make benchmark` (`template-descriptor benchmark --data ../shared/data/watertight "
-         "--out results/ --workers 2 --clean-cache`, then `python scripts/investigate.py --out results/`)"
+        (("Produced by `make benchmark` (`template-descriptor benchmark --data ../shared/data/watertight "
+          "--out results/ --workers 2 --clean-cache`, then `python scripts/investigate.py --out results/`)"
+          if m.get("paper_data", True) else
+          f"Produced by `template-descriptor benchmark --data {m['data']} --workers {m.get('workers', 2)} "
+          "--clean-cache` (the defaults)")
          if m["tolerance"] == param("tolerance").default and "table3" in result else
          "Produced by `template-descriptor benchmark` with the tolerance and options below (`make benchmark-exact`, "
          "`make far-field`)")

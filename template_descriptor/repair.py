@@ -55,6 +55,7 @@ from .mesh import (
     decimate,
     edge_manifold_report,
     face_areas,
+    normalization_transform,
     remove_unreferenced_vertices,
 )
 
@@ -83,6 +84,11 @@ __all__ = [
 #: Repair levels, from none to most.
 LEVELS = ("none", "basic", "auto", "full")
 
+#: Raised whenever a change to the repair code can change what a model is described on; it is part of the
+#: descriptor cache's keys, so that cached descriptors of repaired models are never reused across such a
+#: change (2: hole filling first, nesting judged on 16 vertices, the remesh in the principal-axes frame).
+REPAIR_REVISION = 2
+
 #: A repair keeps the model when at least this fraction of the input's area lies near its result...
 KEPT_AREA = 0.9
 #: ...and its bounding-box diagonal changes by at most this fraction.
@@ -96,12 +102,18 @@ NEAR_MESHFIX = 0.01
 NEAR_REMESH = 0.05
 #: MeshFix is tried when each piece has at most this fraction of its edges open (boundary or non-manifold)...
 NEARLY_CLOSED = 0.02
-#: ...or at most this many (the holes of a few missing faces in a small mesh); else the remesh.
+#: ...or at most this many (the holes of a few missing faces in a small mesh); else the remesh.  A mesh with
+#: at most this many boundary edges in all and no non-manifold edge has its holes filled first.
 SMALL_HOLES = 30
+#: MeshFix's hole filling alone (the first step for a mesh with a few missing faces) fills
+#: holes of at most this many edges: a few missing faces (a larger opening goes on to MeshFix's cleaning or
+#: the remesh, which keep an opening's shape better than a flat patch).
+HOLE_EDGES = 12
 #: Octree resolution of the watertight remesh (point-cloud-utils' ``make_mesh_watertight``).
 REMESH_RESOLUTION = 2_000
-#: The remesh is decimated to at most this many faces (or the input's face count, if larger).
-REMESH_FACES = 10_000
+#: The remesh is decimated towards this many faces (or the input's face count, if larger); 4,000 and
+#: 10,000 retrieved no better on shapedb-dev and cost more (docs/repair.md, results/shapedb/auto_repair.md).
+REMESH_FACES = 2_500
 #: Surface samples of :func:`survival` (seeded).
 SURVIVAL_SAMPLES = 4_000
 
@@ -113,6 +125,9 @@ TINY_PIECE_AREA = 0.01
 
 #: Nesting (cavity) tests are skipped for meshes with more closed pieces than this.
 MAX_NESTING_PIECES = 50
+#: A closed piece lies inside another when most of this many of its vertices (spread over it) do: one
+#: probe point would call a part that merely pokes into another (a table leg into its top) a cavity.
+NEST_PROBES = 16
 
 
 @dataclass
@@ -144,6 +159,9 @@ class RepairReport:
     closed_by : str
         How the closed surface of the mean-value mapping was made: ``""`` (the mesh itself, or none
         needed), ``"meshfix"`` or ``"remesh"`` (``"auto"``).
+    meshfix_cleaned : bool
+        MeshFix also ran its cleaning (removal of self-intersections and degeneracies), not only its
+        hole filling (``"full"``; ``"auto"`` where filling the holes alone left the mesh open).
     closed_faces : int
         Faces of that closed surface (0 when it is the mesh itself).
     kept_area, bbox_change, hausdorff : float
@@ -167,6 +185,7 @@ class RepairReport:
     flipped_faces: int = 0
     dropped_pieces: int = 0
     meshfix: bool = False
+    meshfix_cleaned: bool = False
     self_intersections: int = -1
     remaining: list[str] = field(default_factory=list)
     closed_by: str = ""
@@ -200,7 +219,8 @@ class RepairReport:
         if self.meshfix and not self.closed_by:
             parts.append(f"MeshFix ({self.vertices_after} vertices, {self.faces_after} faces)")
         if self.closed_by:
-            how = "MeshFix" if self.closed_by == "meshfix" else "a watertight remesh"
+            how = ("a watertight remesh" if self.closed_by == "remesh" else
+                   "MeshFix" if self.meshfix_cleaned else "MeshFix's hole filling")
             parts.append(f"closed for mean-value by {how} ({self.closed_faces} faces, "
                          f"{100 * self.kept_area:.0f} % of the area kept, "
                          f"Hausdorff {100 * self.hausdorff:.1f} % of the diagonal)")
@@ -395,14 +415,15 @@ def _outward(V: np.ndarray, F: np.ndarray, patch: np.ndarray, all_closed: bool =
         import igl
 
         for lab in closed:
-            Fp = F[patch == lab]
-            probe = V[Fp[0]].mean(axis=0, keepdims=True)  # a point on this piece
+            used = np.unique(F[patch == lab])
+            pick = np.linspace(0, used.size - 1, min(NEST_PROBES, used.size)).astype(int)
+            probes = np.ascontiguousarray(V[used[pick]])
             for other in closed:
                 if other == lab:
                     continue
                 Fo = np.ascontiguousarray(F[patch == other])
-                w = float(np.asarray(igl.winding_number(np.ascontiguousarray(V), Fo, probe)).ravel()[0])
-                if abs(w) > 0.5:
+                w = np.abs(np.asarray(igl.winding_number(np.ascontiguousarray(V), Fo, probes), np.float64).ravel())
+                if np.mean(w > 0.5) > 0.5:  # most of this piece lies inside the other: a cavity or a part in it
                     depth[lab] += 1
     flip = np.zeros(F.shape[0], dtype=bool)
     for lab in closed:
@@ -479,7 +500,7 @@ def _drop_tiny_open_pieces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np
     return V2, F2, n
 
 
-def _meshfix(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _tmesh(V: np.ndarray, F: np.ndarray):
     try:
         import pymeshfix
     except ImportError:
@@ -488,6 +509,21 @@ def _meshfix(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     t = pymeshfix.PyTMesh()
     t.set_quiet(True)
     t.load_array(np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int32))
+    return t
+
+
+def _fill_holes(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """MeshFix's hole filling alone: each hole of at most :data:`HOLE_EDGES` edges triangulated and refined;
+    no vertex moves and no face is removed."""
+    t = _tmesh(V, F)
+    t.fill_small_boundaries(HOLE_EDGES, True)
+    P, T = t.return_arrays()
+    return np.asarray(P, np.float64), np.asarray(T, np.int64).reshape(-1, 3)
+
+
+def _meshfix(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """MeshFix: hole filling, then its cleaning (self-intersections and degeneracies removed, iteratively)."""
+    t = _tmesh(V, F)
     t.fill_small_boundaries(0, True)
     t.clean(10, 3)
     P, T = t.return_arrays()
@@ -562,18 +598,29 @@ def _kept(rep: RepairReport, before: Mesh, after: Mesh, near: float, what: str, 
 
 
 def _remesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A watertight manifold remesh (point-cloud-utils' ``make_mesh_watertight``), decimated to the face budget."""
+    """A watertight manifold remesh (point-cloud-utils' ``make_mesh_watertight``), decimated to the face budget.
+
+    The remesh is made in the model's principal-axes frame (:func:`~template_descriptor.mesh.normalization_transform`)
+    and mapped back, so that its octree follows the shape rather than the file's axes: a rotated copy of a
+    model gets (nearly) the same remesh, turned.
+    """
     try:
         import point_cloud_utils as pcu
     except ImportError:
         raise MeshError("closing a polygon soup needs point-cloud-utils (pip install point-cloud-utils)") from None
-    Vw, Fw = pcu.make_mesh_watertight(np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int32),
-                                      resolution=REMESH_RESOLUTION, seed=0)
-    Vw, Fw = np.asarray(Vw, np.float64), np.asarray(Fw, np.int64)
+    c, R, _ = normalization_transform(V, F)
+    if np.linalg.det(R) < 0:  # keep the frame right-handed: the remesh's orientation then survives the way back
+        R = R * np.array([1.0, 1.0, -1.0])
+    Vw, Fw = pcu.make_mesh_watertight(np.ascontiguousarray((V - c) @ R, np.float64),
+                                      np.ascontiguousarray(F, np.int32), resolution=REMESH_RESOLUTION, seed=0)
+    Vw, Fw = np.asarray(Vw, np.float64) @ R.T + c, np.asarray(Fw, np.int64)
     budget = max(REMESH_FACES, F.shape[0])
-    if Fw.shape[0] > budget:
-        for agg in (7.0, 5.0, 3.0):  # decimation can leave a non-manifold edge: retry gentler, else keep all
-            Vd, Fd = decimate(Vw, Fw, budget, agg=agg)
+    # decimation can leave a non-manifold edge: retry gentler, then at nearby face counts, else keep all
+    for target in (budget, int(0.9 * budget), int(0.8 * budget)):
+        if Fw.shape[0] <= budget:
+            break
+        for agg in (7.0, 5.0, 3.0):
+            Vd, Fd = decimate(Vw, Fw, target, agg=agg)
             if not closed_defects(Fd):
                 return Vd, Fd
     return Vw, Fw
@@ -599,29 +646,61 @@ def _nearly_closed(F: np.ndarray, n_vertices: int) -> bool:
     return True
 
 
-def _meshfix_pieces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """MeshFix on each open piece alone (it keeps one component per call); closed pieces pass unchanged."""
+def _missing_faces(F: np.ndarray) -> bool:
+    """Closed but for a few missing faces: no non-manifold edge, and at most :data:`SMALL_HOLES` boundary
+    edges in all, under a tenth of the model's edges, wherever they are (also in small closed parts)."""
+    rep = edge_manifold_report(F)
+    return rep["nonmanifold_edges"] == 0 and 0 < rep["boundary_edges"] <= min(SMALL_HOLES, 0.15 * F.shape[0])
+
+
+def _is_soup(mesh: Mesh) -> bool:
+    """Neither :func:`_nearly_closed` nor :func:`_missing_faces`: a polygon soup, open surface or multi-part
+    model, whose watertight remesh the peers take (``closes_soups``)."""
+    return not (_missing_faces(mesh.faces) or _nearly_closed(mesh.faces, mesh.n_vertices))
+
+
+def _meshfix_pieces(V: np.ndarray, F: np.ndarray, fix) -> tuple[np.ndarray, np.ndarray]:
+    """``fix`` (:func:`_fill_holes` or :func:`_meshfix`) on each open piece alone (MeshFix keeps one
+    component per call); closed pieces pass unchanged."""
     comp = connected_components(F, V.shape[0])
     Vs, Fs, off = [], [], 0
     for c in np.unique(comp[F[:, 0]]):
         P = F[comp[F[:, 0]] == c]
         Vp, Fp, _ = remove_unreferenced_vertices(V, P)
         if closed_defects(Fp):
-            Vp, Fp = _meshfix(Vp, Fp)
+            Vp, Fp = fix(Vp, Fp)
         Vs.append(Vp)
         Fs.append(Fp + off)
         off += Vp.shape[0]
     return np.vstack(Vs), np.vstack(Fs)
 
 
+def _oriented(V: np.ndarray, F: np.ndarray, name: str) -> Mesh:
+    """A closed result with each piece turned outward and each cavity inward, as ``basic`` turns closed
+    pieces (MeshFix and the remesh do not know which pieces lie inside others)."""
+    patch = connected_components(F, V.shape[0])[F[:, 0]]
+    out = _outward(V, F, patch, all_closed=True)
+    if out.any():
+        F = F.copy()
+        F[out] = F[out][:, [0, 2, 1]]
+    return Mesh(V, F, name)
+
+
 def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     """A closed, edge-manifold surface of a mesh that ``basic`` left open, by the least invasive step that keeps it.
 
-    MeshFix first, piece by piece, for a nearly closed mesh (:data:`NEARLY_CLOSED`, :data:`SMALL_HOLES`),
-    then the watertight remesh; each result must keep the model (:func:`survival`: :data:`KEPT_AREA` of
-    the area within :data:`NEAR_MESHFIX` or :data:`NEAR_REMESH` of the diagonal, the bounding box within
-    :data:`BBOX_CHANGE`).  The remesh, the last step, is also taken when it keeps between
-    :data:`LOST_AREA` and :data:`KEPT_AREA` of the area, with a warning in ``rep.warnings`` and the log.
+    The ladder, each open piece on its own for MeshFix:
+
+    1. MeshFix's hole filling alone, for a mesh with a few missing faces (:func:`_missing_faces`: no
+       non-manifold edge, at most :data:`SMALL_HOLES` boundary edges; holes up to :data:`HOLE_EDGES`
+       edges are filled; no vertex of the input moves and no face is removed);
+    2. MeshFix with its cleaning, for a nearly closed mesh (:data:`NEARLY_CLOSED`, :data:`SMALL_HOLES`);
+    3. the watertight remesh (:func:`_remesh`).
+
+    Each result is turned outward (:func:`_oriented`) and must keep the model (:func:`survival`:
+    :data:`KEPT_AREA` of the area within :data:`NEAR_MESHFIX` or :data:`NEAR_REMESH` of the diagonal, the
+    bounding box within :data:`BBOX_CHANGE`).  The remesh, the last step, is also taken when it keeps
+    between :data:`LOST_AREA` and :data:`KEPT_AREA` of the area, with a warning in ``rep.warnings`` and the log.
     ``rep`` records the step taken, the steps refused and the survival figures.
 
     Raises
@@ -632,18 +711,22 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     if not closed_defects(mesh.faces):
         return mesh
     V, F = mesh.vertices, mesh.faces
+    steps = [("MeshFix's hole filling", _fill_holes, False)] if _missing_faces(F) else []
     if _nearly_closed(F, mesh.n_vertices):
-        V2, F2 = _meshfix_pieces(V, F)
+        steps.append(("MeshFix", _meshfix, True))
+    for what, fix, cleans in steps:
+        V2, F2 = _meshfix_pieces(V, F, fix)
         if F2.shape[0] and not closed_defects(F2):
-            out = Mesh(V2, F2, mesh.name)
-            if _kept(rep, mesh, out, NEAR_MESHFIX, "MeshFix"):
+            out = _oriented(V2, F2, mesh.name)
+            if _kept(rep, mesh, out, NEAR_MESHFIX, what):
                 rep.closed_by, rep.closed_faces, rep.meshfix = "meshfix", out.n_faces, True
+                rep.meshfix_cleaned = cleans
                 return out
         else:
-            rep.tried.append("MeshFix: left the mesh open")
+            rep.tried.append(f"{what}: left the mesh open")
     V2, F2 = _remesh(V, F)
     if F2.shape[0] and not closed_defects(F2):
-        out = Mesh(V2, F2, mesh.name)
+        out = _oriented(V2, F2, mesh.name)
         if _kept(rep, mesh, out, NEAR_REMESH, "the watertight remesh", last=True):
             rep.closed_by, rep.closed_faces = "remesh", out.n_faces
             return out
@@ -705,7 +788,7 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
         else:
             require_closed(R, level)
             closed = R
-    elif closes_soups and level == "auto" and closed_defects(R.faces) and not _nearly_closed(R.faces, R.n_vertices):
+    elif closes_soups and level == "auto" and closed_defects(R.faces) and _is_soup(R):
         try:
             closed = close_surface(R, rep)
         except MeshError:
@@ -789,7 +872,7 @@ def repair(mesh: Mesh, level: str = "basic", *, weld_tolerance: float = WELD_TOL
             V, F = _meshfix(V, F)
             if F.shape[0] == 0:
                 raise MeshError("repair full: MeshFix left no faces (the mesh is too broken to repair)")
-            rep.meshfix = True
+            rep.meshfix = rep.meshfix_cleaned = True
             if not _kept(rep, before, Mesh(V, F, mesh.name), NEAR_MESHFIX, "MeshFix"):
                 raise MeshError(f"repair full: MeshFix did not keep the model ({rep.tried[-1]}); "
                                 "use repair='auto', which remeshes polygon soups instead")

@@ -95,14 +95,98 @@ def test_small_holes_are_closed_for_mean_value_and_the_peers_see_the_mesh_as_it_
     assert record["step"] == "meshfix" and record["closed_faces"] == C.n_faces
 
 
-def test_a_polygon_soup_is_remeshed_watertight_for_mean_value():
+def test_small_holes_are_filled_without_moving_a_vertex(model):
+    """The least invasive step first: MeshFix's hole filling alone keeps every vertex where it was and adds
+    only the patches (its cleaning, which deletes and refills regions around self-intersections, is not run)."""
+    M = holed(model, 6)
+    _, C, rep = prepare(M, "auto", needs_closed=True)
+    assert rep.closed_by == "meshfix" and not rep.meshfix_cleaned and not rep.tried
+    assert "hole filling" in rep.summary() and is_closed_manifold(C.faces)
+    kept = {tuple(v) for v in C.vertices}
+    assert all(tuple(v) in kept for v in M.vertices)  # bit for bit
+    assert np.isclose(C.area, model.area, rtol=0.02) and C.n_faces >= M.n_faces
+
+
+def test_meshfix_cleaning_runs_where_filling_leaves_the_mesh_open(model, monkeypatch):
+    M = holed(model, 6)
+    monkeypatch.setattr(rp, "_fill_holes", lambda V, F: (V, F))  # filling "fails": still open
+    _, C, rep = prepare(M, "auto", needs_closed=True)
+    assert rep.closed_by == "meshfix" and rep.meshfix_cleaned and is_closed_manifold(C.faces)
+    assert rep.tried == ["MeshFix's hole filling: left the mesh open"]
+    assert "hole filling" not in rep.summary() and "MeshFix" in rep.summary()
+
+
+def test_a_missing_face_in_a_small_closed_part_is_a_hole_not_a_soup():
+    """Missing faces are counted over the model: a closed body with a 12-face box beside it, one face of the box
+    removed (3 open edges, a sixth of the box's edges, so the box alone looks like an open sheet), has its hole
+    filled and is described as the closed model is; twelve such boxes are beyond a handful of missing faces."""
+    S = sphere_mesh(300)
+    bV = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float) * 0.3 + (2.0, 0, 0)
+    bF = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    full = Mesh(np.vstack([S.vertices, bV]), np.vstack([S.faces, bF + S.n_vertices]), "body+box")
+    assert is_closed_manifold(full.faces) and prepare(full, "auto", needs_closed=True)[2].step == "none"
+    M = full.copy_with(faces=full.faces[:-1])  # one face of the box gone
+    assert rp._missing_faces(M.faces) and not rp._nearly_closed(M.faces, M.n_vertices) and not rp._is_soup(M)
+    _, C, rep = prepare(M, "auto", needs_closed=True)
+    assert rep.step == "meshfix" and not rep.meshfix_cleaned and is_closed_manifold(C.faces)
+    np.testing.assert_allclose(C.area, full.area, rtol=1e-9)  # the filled hole is the missing face's triangle
+    kw = dict(templates=["sphere"], families=("template",), verbose=False)
+    np.testing.assert_allclose(TemplateDescriptor(**kw).describe_one(M), TemplateDescriptor(**kw).describe_one(full),
+                               rtol=1e-6, atol=1e-9)
+    many = Mesh(np.vstack([S.vertices] + [bV + (0, 2 * k, 0) for k in range(12)]),
+                np.vstack([S.faces] + [bF[:-1] + S.n_vertices + 8 * k for k in range(12)]))
+    assert not rp._missing_faces(many.faces) and rp._is_soup(many)  # 36 open edges: more than a handful
+
+
+def test_a_part_poking_into_another_is_not_a_cavity():
+    """Nesting is judged on most of a piece, not one point: a box half sunk into a sphere (a table leg in its
+    top) stays outward, a box wholly inside it is a cavity and turns inward."""
+    S = sphere_mesh(300)
+    cube = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    bF = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    for corner, cavity in (((0.8, -0.1, -0.1), False), ((-0.2, -0.2, -0.2), True)):
+        bV = cube * (0.8 if not cavity else 0.4) + corner
+        M = Mesh(np.vstack([S.vertices, bV]), np.vstack([S.faces, bF + S.n_vertices]))
+        inside = np.mean(np.linalg.norm(bV, axis=1) < 1.0)
+        assert (inside == 1.0) == cavity and (cavity or 0 < inside < 0.5)
+        R, _ = rp.repair(M, "basic")
+        vol = rp.signed_volume(R.vertices, R.faces[S.n_faces:])
+        assert (vol < 0) == cavity and rp.signed_volume(R.vertices, R.faces[:S.n_faces]) > 0
+
+
+def test_a_polygon_soup_is_remeshed_watertight_for_mean_value(monkeypatch):
     M = soup()
     R, C, rep = prepare(M, "auto", needs_closed=True)
-    assert rep.step == "remesh" and is_closed_manifold(C.faces) and C.n_faces <= max(rp.REMESH_FACES, M.n_faces)
+    # decimated towards the face budget (the decimation may stop above it rather than break the surface)
+    with monkeypatch.context() as m:
+        m.setattr(rp, "REMESH_FACES", 10**9)
+        whole = rp._remesh(M.vertices, M.faces)[1].shape[0]
+    assert rep.step == "remesh" and is_closed_manifold(C.faces) and C.n_faces < whole / 4
     assert rep.kept_area >= rp.KEPT_AREA and rep.bbox_change <= rp.BBOX_CHANGE
     assert any("MeshFix" not in t for t in rep.tried) or not rep.tried  # one piece? no: MeshFix not tried
     FV = TemplateDescriptor(templates=["sphere"], verbose=False).describe_one(M)
     assert np.isfinite(FV).all() and FV[0] > 0
+
+
+def test_a_rotated_soup_gets_the_same_remesh_turned(monkeypatch):
+    """The remesh is made in the model's principal-axes frame: a rotated copy's remesh is the original's remesh,
+    rotated, up to the decimation's choices, and it is outward.  Made in the file's axes (the octree aligned
+    with them) the two remeshes differ several times more."""
+    from scipy.spatial.transform import Rotation
+
+    M = soup()
+    R = Rotation.from_euler("xyz", (33, -71, 12), degrees=True).as_matrix()
+    A = Mesh(*rp._remesh(M.vertices, M.faces))
+    B = Mesh(*rp._remesh(M.vertices @ R.T, M.faces))
+    assert is_closed_manifold(A.faces) and rp.signed_volume(A.vertices, A.faces) > 0
+    assert rp.signed_volume(B.vertices, B.faces) > 0
+    turned = Mesh(A.vertices @ R.T, A.faces)
+    near = survival(turned, B, 0.005)[2]
+    monkeypatch.setattr(rp, "normalization_transform", lambda V, F: (np.zeros(3), np.eye(3), 1.0))
+    far = survival(turned, Mesh(*rp._remesh(M.vertices @ R.T, M.faces)), 0.005)[2]
+    assert near < 0.01 and far > 3 * near, (near, far)
 
 
 def test_the_peers_of_a_soup_take_its_remesh_with_or_without_the_template_family():
@@ -138,11 +222,11 @@ def test_a_repair_that_loses_the_model_is_an_error_never_a_description(model, mo
     M = holed(model, 6)
     small = sphere_mesh(200)
     frag = Mesh(small.vertices * 0.05 + model.vertices.mean(axis=0), small.faces, "frag")
-    monkeypatch.setattr(rp, "_meshfix", lambda V, F: (frag.vertices, frag.faces))
-    monkeypatch.setattr(rp, "_remesh", lambda V, F: (frag.vertices, frag.faces))
+    for step in ("_fill_holes", "_meshfix", "_remesh"):
+        monkeypatch.setattr(rp, step, lambda V, F: (frag.vertices, frag.faces))
     with pytest.raises(MeshError, match="without losing the model") as exc:
         prepare(M, "auto", needs_closed=True)
-    assert "MeshFix: kept" in str(exc.value) and "remesh: kept" in str(exc.value)
+    assert all(f"{what}: kept" in str(exc.value) for what in ("hole filling", "MeshFix", "remesh"))
     res = TemplateDescriptor(verbose=False).describe_batch([M])
     assert not res.names and "losing the model" in res.failures[0][1]
     with pytest.raises(MeshError, match="did not keep the model"):
@@ -172,8 +256,8 @@ def test_the_shrunken_bounding_box_alone_is_refused(model, monkeypatch):
     """A closed result covering the input's area but 20 % larger (a bad remesh) is caught by the bounding box."""
     M = holed(model, 6)
     big = Mesh((model.vertices - model.vertices.mean(0)) * 1.2 + model.vertices.mean(0), model.faces)
-    monkeypatch.setattr(rp, "_meshfix", lambda V, F: (big.vertices, big.faces))
-    monkeypatch.setattr(rp, "_remesh", lambda V, F: (big.vertices, big.faces))
+    for step in ("_fill_holes", "_meshfix", "_remesh"):
+        monkeypatch.setattr(rp, step, lambda V, F: (big.vertices, big.faces))
     with pytest.raises(MeshError, match="bounding box"):
         prepare(M, "auto", needs_closed=True)
 
