@@ -472,12 +472,7 @@ def _basic(V: np.ndarray, F: np.ndarray, rep: RepairReport, weld_tolerance: floa
 
 
 def _self_intersections(V: np.ndarray, F: np.ndarray) -> int:
-    import pymeshfix
-
-    t = pymeshfix.PyTMesh()
-    t.set_quiet(True)
-    t.load_array(np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int32))
-    return int(t.select_intersecting_triangles().shape[0])
+    return int(_tmesh(V, F).select_intersecting_triangles().shape[0])
 
 
 def _drop_tiny_open_pieces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -615,14 +610,13 @@ def _remesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                                       np.ascontiguousarray(F, np.int32), resolution=REMESH_RESOLUTION, seed=0)
     Vw, Fw = np.asarray(Vw, np.float64) @ R.T + c, np.asarray(Fw, np.int64)
     budget = max(REMESH_FACES, F.shape[0])
-    # decimation can leave a non-manifold edge: retry gentler, then at nearby face counts, else keep all
-    for target in (budget, int(0.9 * budget), int(0.8 * budget)):
-        if Fw.shape[0] <= budget:
-            break
-        for agg in (7.0, 5.0, 3.0):
-            Vd, Fd = decimate(Vw, Fw, target, agg=agg)
-            if not closed_defects(Fd):
-                return Vd, Fd
+    if Fw.shape[0] > budget:
+        # decimation can leave a non-manifold edge: retry gentler, then at nearby face counts, else keep all
+        for target in (budget, int(0.9 * budget), int(0.8 * budget)):
+            for agg in (7.0, 5.0, 3.0):
+                Vd, Fd = decimate(Vw, Fw, target, agg=agg)
+                if not closed_defects(Fd):
+                    return Vd, Fd
     return Vw, Fw
 
 

@@ -25,6 +25,11 @@ SAMPLE = Path(td.__file__).parent / "sample"
 SIX = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
 
 
+#: The 12 triangles of the unit cube whose corners are (x, y, z) for x, y, z in (0, 1), in that order.
+BOX_FACES = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                      [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+
+
 def holed(M: Mesh, k: int, seed: int = 0) -> Mesh:
     """The mesh with k faces removed (small holes), unreferenced vertices kept out."""
     from template_descriptor.mesh import remove_unreferenced_vertices
@@ -122,8 +127,7 @@ def test_a_missing_face_in_a_small_closed_part_is_a_hole_not_a_soup():
     filled and is described as the closed model is; twelve such boxes are beyond a handful of missing faces."""
     S = sphere_mesh(300)
     bV = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float) * 0.3 + (2.0, 0, 0)
-    bF = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    bF = BOX_FACES
     full = Mesh(np.vstack([S.vertices, bV]), np.vstack([S.faces, bF + S.n_vertices]), "body+box")
     assert is_closed_manifold(full.faces) and prepare(full, "auto", needs_closed=True)[2].step == "none"
     M = full.copy_with(faces=full.faces[:-1])  # one face of the box gone
@@ -144,8 +148,7 @@ def test_a_part_poking_into_another_is_not_a_cavity():
     top) stays outward, a box wholly inside it is a cavity and turns inward."""
     S = sphere_mesh(300)
     cube = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
-    bF = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    bF = BOX_FACES
     for corner, cavity in (((0.8, -0.1, -0.1), False), ((-0.2, -0.2, -0.2), True)):
         bV = cube * (0.8 if not cavity else 0.4) + corner
         M = Mesh(np.vstack([S.vertices, bV]), np.vstack([S.faces, bF + S.n_vertices]))
