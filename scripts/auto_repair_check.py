@@ -112,15 +112,18 @@ def main(argv: list[str] | None = None) -> int:
         if near:
             ratios.append(r["total"] / np.median([c["total"] for c in near]))
     if ratios:
+        over = sum(q > 3.0 for q in ratios)
         L += ["", f"A remeshed model against the 5 clean models nearest in face count: median cost ratio "
-              f"**{np.median(ratios):.2f}×**, 90th percentile {np.percentile(ratios, 90):.2f}× "
-              f"({len(ratios)} remeshed models).  By the input's size:", "",
-              "| input faces | remeshed | median ratio | 90th percentile |", "|---|---:|---:|---:|"]
+              f"**{np.median(ratios):.2f}×**, 90th percentile {np.percentile(ratios, 90):.2f}×, largest "
+              f"{max(ratios):.2f}× ({len(ratios)} remeshed models, {over} above 3×).  By the input's size:", "",
+              "| input faces | remeshed | median ratio | 90th percentile | largest | above 3× |",
+              "|---|---:|---:|---:|---:|---:|"]
         for lo, hi, what in ((0, 1_000, "under 1,000"), (1_000, 3_000, "1,000–3,000"),
                              (3_000, 10_000, "3,000–10,000"), (10_000, np.inf, "over 10,000")):
             sel = [q for q, r in zip(ratios, remeshed) if lo <= r["faces"] < hi]
             if sel:
-                L.append(f"| {what} | {len(sel)} | {np.median(sel):.2f}× | {np.percentile(sel, 90):.2f}× |")
+                L.append(f"| {what} | {len(sel)} | {np.median(sel):.2f}× | {np.percentile(sel, 90):.2f}× | "
+                         f"{max(sel):.2f}× | {sum(q > 3.0 for q in sel)} |")
     failed = [r for r in rows if "error" in r]
     if failed:
         L += ["", "Refused:", ""] + [f"* {Path(r['path']).name}: {r['error']}" for r in failed]

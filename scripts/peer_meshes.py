@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
          f"({len(ds)} models, {wall:.0f} s on {args.workers} workers).  'as is': the mesh after `basic` repair "
          "(welded, open, in pieces); 'closed': the surface `repair=\"auto\"` gives the mean-value mapping; "
          "'closed if remeshed': the remeshed surface for the models `auto` remeshes (soups, open surfaces, "
-         "several pieces), the mesh as it is for the others (closed, or nearly closed: MeshFix); "
+         "several pieces, non-manifold edges), the mesh as it is for the others (closed, or a few missing faces "
+         "filled by MeshFix); "
          "'robust': Sharp & Crane's Laplacian.  Leave-one-out over the models every variant could describe.", "",
          f"Models not described at all: {len(rows) - len(ok)}.", "",
          "| variant | models failed | NN | FT | ST |", "|---|---:|---:|---:|---:|"]

@@ -233,7 +233,7 @@ PARAMS: tuple[Param, ...] = (
     Param("repair", "auto", _choice("repair", REPAIR_LEVELS),
           "mesh repair before describing: none; basic (weld, drop duplicate/degenerate/unused, orient outward); "
           "auto (basic, then for mean-value only, where still open: MeshFix's hole filling for a few missing "
-          "faces, MeshFix for a nearly closed mesh, else a watertight remesh, each checked to keep the model); "
+          "faces, else a watertight remesh, each checked to keep the model); "
           "full (basic, then MeshFix on anything open). "
           "Repair prepares the input and is not part of the descriptor's identity",
           ("--repair",), None, choices=REPAIR_LEVELS),

@@ -20,14 +20,16 @@ it can at one of three levels and reports what it changed:
 ``"auto"`` (the default)
     ``basic``; then, only for the families that need a closed surface (the
     mean-value mapping) and only when the mesh is not closed after ``basic``,
-    the least invasive step that closes it (:func:`close_surface`): MeshFix
-    (Attene 2010, through pymeshfix) for a nearly closed mesh (a few holes, a
-    non-manifold edge; each open piece on its own), else a watertight remesh (Huang, Su, Guibas
-    2018, through point-cloud-utils) for polygon soups, open single-sided
-    surfaces and multi-part models.  Every step's result is checked against its
-    input (:func:`survival`: the area it keeps, its bounding box, the Hausdorff
+    the least invasive step that closes it (:func:`close_surface`): MeshFix's
+    hole filling (Attene 2010, through pymeshfix; each open piece on its own)
+    for a mesh with a few missing faces, else a watertight remesh (Huang, Su,
+    Guibas 2018, through point-cloud-utils) for polygon soups, open
+    single-sided surfaces, multi-part models and meshes with non-manifold
+    edges.  Every step's result is checked against its input
+    (:func:`survival`: the area it keeps, its bounding box, the Hausdorff
     distance); a step that loses the model is not taken, and when none keeps it
-    the model is refused.  The other families get the ``basic`` mesh as it is.
+    the model is refused.  The other families get the ``basic`` mesh as it is,
+    or, where the model was remeshed, the remesh.
 ``"full"``
     ``basic``, then, if the mesh is still not closed and edge-manifold or has
     self-intersecting triangles: small open pieces (below
@@ -86,8 +88,10 @@ LEVELS = ("none", "basic", "auto", "full")
 
 #: Raised whenever a change to the repair code can change what a model is described on; it is part of the
 #: descriptor cache's keys, so that cached descriptors of repaired models are never reused across such a
-#: change (2: hole filling first, nesting judged on 16 vertices, the remesh in the principal-axes frame).
-REPAIR_REVISION = 2
+#: change (2: hole filling first, nesting judged on 16 vertices, the remesh in the principal-axes frame;
+#: 3: MeshFix's cleaning no longer a step (a mesh that hole filling does not close is remeshed), the
+#: remesh at 1,000 faces and decimated with folds dropped or by link-condition collapse).
+REPAIR_REVISION = 3
 
 #: A repair keeps the model when at least this fraction of the input's area lies near its result...
 KEPT_AREA = 0.9
@@ -100,20 +104,19 @@ LOST_AREA = 0.5
 #: "Near" for MeshFix and for the remesh: these fractions of the input's bounding-box diagonal.
 NEAR_MESHFIX = 0.01
 NEAR_REMESH = 0.05
-#: MeshFix is tried when each piece has at most this fraction of its edges open (boundary or non-manifold)...
-NEARLY_CLOSED = 0.02
-#: ...or at most this many (the holes of a few missing faces in a small mesh); else the remesh.  A mesh with
-#: at most this many boundary edges in all and no non-manifold edge has its holes filled first.
+#: A mesh with at most this many boundary edges in all (and under 15 % of its faces) and no non-manifold
+#: edge has a few missing faces: its holes are filled first.  Any other open mesh is remeshed.
 SMALL_HOLES = 30
-#: MeshFix's hole filling alone (the first step for a mesh with a few missing faces) fills
-#: holes of at most this many edges: a few missing faces (a larger opening goes on to MeshFix's cleaning or
-#: the remesh, which keep an opening's shape better than a flat patch).
+#: MeshFix's hole filling (the first step for a mesh with a few missing faces) fills holes of at most this
+#: many edges: a few missing faces.  A larger opening goes on to the remesh, which keeps an opening's shape
+#: (a flat patch would cap a cup or a doorway: docs/repair.md).
 HOLE_EDGES = 12
 #: Octree resolution of the watertight remesh (point-cloud-utils' ``make_mesh_watertight``).
 REMESH_RESOLUTION = 2_000
-#: The remesh is decimated towards this many faces (or the input's face count, if larger); 4,000 and
-#: 10,000 retrieved no better on shapedb-dev and cost more (docs/repair.md, results/shapedb/auto_repair.md).
-REMESH_FACES = 2_500
+#: The remesh is decimated to this many faces, or the input's face count if larger (so only inputs under
+#: 1,000 faces get more faces than they had); on shapedb-dev 1,500, 2,500, 4,000 and 10,000 retrieved no
+#: better and cost more (docs/repair.md, results/shapedb/auto_repair.md).
+REMESH_FACES = 1_000
 #: Surface samples of :func:`survival` (seeded).
 SURVIVAL_SAMPLES = 4_000
 
@@ -161,7 +164,7 @@ class RepairReport:
         needed), ``"meshfix"`` or ``"remesh"`` (``"auto"``).
     meshfix_cleaned : bool
         MeshFix also ran its cleaning (removal of self-intersections and degeneracies), not only its
-        hole filling (``"full"``; ``"auto"`` where filling the holes alone left the mesh open).
+        hole filling (``"full"``; ``"auto"`` fills holes only).
     closed_faces : int
         Faces of that closed surface (0 when it is the mesh itself).
     kept_area, bbox_change, hausdorff : float
@@ -219,8 +222,7 @@ class RepairReport:
         if self.meshfix and not self.closed_by:
             parts.append(f"MeshFix ({self.vertices_after} vertices, {self.faces_after} faces)")
         if self.closed_by:
-            how = ("a watertight remesh" if self.closed_by == "remesh" else
-                   "MeshFix" if self.meshfix_cleaned else "MeshFix's hole filling")
+            how = "a watertight remesh" if self.closed_by == "remesh" else "MeshFix's hole filling"
             parts.append(f"closed for mean-value by {how} ({self.closed_faces} faces, "
                          f"{100 * self.kept_area:.0f} % of the area kept, "
                          f"Hausdorff {100 * self.hausdorff:.1f} % of the diagonal)")
@@ -412,25 +414,46 @@ def _outward(V: np.ndarray, F: np.ndarray, patch: np.ndarray, all_closed: bool =
     vols = {lab: signed_volume(V, F[patch == lab]) for lab in closed}
     depth = dict.fromkeys(closed, 0)
     if 1 < len(closed) <= MAX_NESTING_PIECES:
-        import igl
-
-        for lab in closed:
-            used = np.unique(F[patch == lab])
-            pick = np.linspace(0, used.size - 1, min(NEST_PROBES, used.size)).astype(int)
-            probes = np.ascontiguousarray(V[used[pick]])
-            for other in closed:
-                if other == lab:
-                    continue
-                Fo = np.ascontiguousarray(F[patch == other])
-                w = np.abs(np.asarray(igl.winding_number(np.ascontiguousarray(V), Fo, probes), np.float64).ravel())
-                if np.mean(w > 0.5) > 0.5:  # most of this piece lies inside the other: a cavity or a part in it
-                    depth[lab] += 1
+        depth = _nesting_depths(V, F, patch, closed)
     flip = np.zeros(F.shape[0], dtype=bool)
     for lab in closed:
         want = 1.0 if depth[lab] % 2 == 0 else -1.0
         if vols[lab] * want < 0:
             flip |= patch == lab
     return flip
+
+
+def _nesting_depths(V: np.ndarray, F: np.ndarray, patch: np.ndarray, closed: list) -> dict:
+    """How many other closed pieces each closed piece lies inside: inside one when most of its
+    :data:`NEST_PROBES` vertices have |winding number| > 1/2 with respect to it.
+
+    One winding-number call per piece, for the probes of every other piece within its bounding box (a
+    point outside a closed surface's bounding box has winding number 0).
+    """
+    import igl
+
+    faces = {lab: F[patch == lab] for lab in closed}
+    probes, owner = [], []
+    for k, lab in enumerate(closed):
+        used = np.unique(faces[lab])
+        pick = np.linspace(0, used.size - 1, min(NEST_PROBES, used.size)).astype(int)
+        probes.append(V[used[pick]])
+        owner.append(np.full(pick.size, k))
+    P, owner = np.ascontiguousarray(np.vstack(probes), np.float64), np.concatenate(owner)
+    Vc = np.ascontiguousarray(V, np.float64)
+    inside = np.zeros((P.shape[0], len(closed)), dtype=bool)
+    for k, lab in enumerate(closed):
+        Fo = np.ascontiguousarray(faces[lab], np.int64)
+        Vo = V[Fo.ravel()]
+        sel = (owner != k) & np.all((P >= Vo.min(axis=0)) & (P <= Vo.max(axis=0)), axis=1)
+        if sel.any():
+            w = np.abs(np.asarray(igl.winding_number(Vc, Fo, np.ascontiguousarray(P[sel])), np.float64).ravel())
+            inside[sel, k] = w > 0.5
+    depth = {}
+    for k, lab in enumerate(closed):
+        frac = inside[owner == k].mean(axis=0)  # per other piece: the share of this piece's probes inside it
+        depth[lab] = int(np.sum(frac > 0.5))
+    return depth
 
 
 def _has_close_vertices(V: np.ndarray, weld_tolerance: float) -> bool:
@@ -611,33 +634,29 @@ def _remesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Vw, Fw = np.asarray(Vw, np.float64) @ R.T + c, np.asarray(Fw, np.int64)
     budget = max(REMESH_FACES, F.shape[0])
     if Fw.shape[0] > budget:
-        # decimation can leave a non-manifold edge: retry gentler, then at nearby face counts, else keep all
-        for target in (budget, int(0.9 * budget), int(0.8 * budget)):
-            for agg in (7.0, 5.0, 3.0):
-                Vd, Fd = decimate(Vw, Fw, target, agg=agg)
-                if not closed_defects(Fd):
-                    return Vd, Fd
+        Vw, Fw = _decimate_closed(Vw, Fw, budget)
     return Vw, Fw
 
 
-def _open_edges(F: np.ndarray) -> int:
-    rep = edge_manifold_report(F)
-    return rep["boundary_edges"] + rep["nonmanifold_edges"]
+def _decimate_closed(V: np.ndarray, F: np.ndarray, budget: int) -> tuple[np.ndarray, np.ndarray]:
+    """A closed manifold mesh decimated to ``budget`` faces, still closed and edge-manifold.
 
+    fast-simplification's quadric collapse first.  It can fold a few faces onto each other (pairs of faces on
+    the same three vertices, which make their edges non-manifold); such folds have no area and are dropped.
+    Where the result is still not closed and manifold, libigl's ``decimate`` (shortest-edge collapse, which
+    checks the link condition and so keeps a closed manifold closed and manifold) is used instead.
+    """
+    import igl
 
-def _nearly_closed(F: np.ndarray, n_vertices: int) -> bool:
-    """Every piece closed but for small holes or a few non-manifold edges: at most :data:`NEARLY_CLOSED` of
-    its edges open, or up to :data:`SMALL_HOLES` edges where that is under a tenth of them (a handful of
-    missing faces in a small mesh; an open sheet of a soup has far more)."""
-    comp = connected_components(F, n_vertices)
-    pieces = [F[comp[F[:, 0]] == c] for c in np.unique(comp[F[:, 0]])]
-    if len(pieces) > MAX_NESTING_PIECES:
-        return False
-    for P in pieces:
-        n_edges = 1.5 * P.shape[0]
-        if _open_edges(P) > max(NEARLY_CLOSED * n_edges, min(SMALL_HOLES, 0.1 * n_edges)):
-            return False
-    return True
+    Vd, Fd = decimate(V, F, budget)
+    if closed_defects(Fd):
+        key = np.sort(Fd, axis=1)
+        _, inv, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        Vd, Fd, _ = remove_unreferenced_vertices(Vd, Fd[count[inv.ravel()] == 1])
+    if not closed_defects(Fd):
+        return Vd, Fd
+    Vd, Fd, _, _ = igl.decimate(np.asfortranarray(V, np.float64), np.asfortranarray(F, np.int32), budget)
+    return remove_unreferenced_vertices(np.asarray(Vd, np.float64), np.asarray(Fd, np.int64))[:2]
 
 
 def _missing_faces(F: np.ndarray) -> bool:
@@ -647,15 +666,9 @@ def _missing_faces(F: np.ndarray) -> bool:
     return rep["nonmanifold_edges"] == 0 and 0 < rep["boundary_edges"] <= min(SMALL_HOLES, 0.15 * F.shape[0])
 
 
-def _is_soup(mesh: Mesh) -> bool:
-    """Neither :func:`_nearly_closed` nor :func:`_missing_faces`: a polygon soup, open surface or multi-part
-    model, whose watertight remesh the peers take (``closes_soups``)."""
-    return not (_missing_faces(mesh.faces) or _nearly_closed(mesh.faces, mesh.n_vertices))
-
-
 def _meshfix_pieces(V: np.ndarray, F: np.ndarray, fix) -> tuple[np.ndarray, np.ndarray]:
-    """``fix`` (:func:`_fill_holes` or :func:`_meshfix`) on each open piece alone (MeshFix keeps one
-    component per call); closed pieces pass unchanged."""
+    """``fix`` (:func:`_fill_holes`) on each open piece alone (MeshFix keeps one component per call); closed
+    pieces pass unchanged."""
     comp = connected_components(F, V.shape[0])
     Vs, Fs, off = [], [], 0
     for c in np.unique(comp[F[:, 0]]):
@@ -683,13 +696,14 @@ def _oriented(V: np.ndarray, F: np.ndarray, name: str) -> Mesh:
 def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     """A closed, edge-manifold surface of a mesh that ``basic`` left open, by the least invasive step that keeps it.
 
-    The ladder, each open piece on its own for MeshFix:
+    The ladder:
 
-    1. MeshFix's hole filling alone, for a mesh with a few missing faces (:func:`_missing_faces`: no
-       non-manifold edge, at most :data:`SMALL_HOLES` boundary edges; holes up to :data:`HOLE_EDGES`
-       edges are filled; no vertex of the input moves and no face is removed);
-    2. MeshFix with its cleaning, for a nearly closed mesh (:data:`NEARLY_CLOSED`, :data:`SMALL_HOLES`);
-    3. the watertight remesh (:func:`_remesh`).
+    1. MeshFix's hole filling alone, each open piece on its own, for a mesh with a few missing faces
+       (:func:`_missing_faces`: no non-manifold edge, at most :data:`SMALL_HOLES` boundary edges; holes up
+       to :data:`HOLE_EDGES` edges are filled; no vertex of the input moves and no face is removed);
+    2. the watertight remesh (:func:`_remesh`), for everything else and for a mesh whose holes are not all
+       filled.  (MeshFix's cleaning, which deletes and refills regions around self-intersections, is not
+       a step: it lost most models it was given, and the remesh retrieves better; docs/repair.md.)
 
     Each result is turned outward (:func:`_oriented`) and must keep the model (:func:`survival`:
     :data:`KEPT_AREA` of the area within :data:`NEAR_MESHFIX` or :data:`NEAR_REMESH` of the diagonal, the
@@ -705,16 +719,13 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     if not closed_defects(mesh.faces):
         return mesh
     V, F = mesh.vertices, mesh.faces
-    steps = [("MeshFix's hole filling", _fill_holes, False)] if _missing_faces(F) else []
-    if _nearly_closed(F, mesh.n_vertices):
-        steps.append(("MeshFix", _meshfix, True))
-    for what, fix, cleans in steps:
-        V2, F2 = _meshfix_pieces(V, F, fix)
+    if _missing_faces(F):
+        what = "MeshFix's hole filling"
+        V2, F2 = _meshfix_pieces(V, F, _fill_holes)
         if F2.shape[0] and not closed_defects(F2):
             out = _oriented(V2, F2, mesh.name)
             if _kept(rep, mesh, out, NEAR_MESHFIX, what):
                 rep.closed_by, rep.closed_faces, rep.meshfix = "meshfix", out.n_faces, True
-                rep.meshfix_cleaned = cleans
                 return out
         else:
             rep.tried.append(f"{what}: left the mesh open")
@@ -748,10 +759,10 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
     needs_open : bool
         Some block takes the mesh as it is (Shape-DNA, D2, Shepard, projection).
     closes_soups : bool, default False
-        Some block takes the watertight remesh of a polygon soup (``"auto"`` only: a mesh neither
-        closed nor nearly closed, :data:`NEARLY_CLOSED`), else the mesh as it is (the peers).  Without a
-        block that needs a closed surface, a soup whose remesh does not keep the model is passed on as it
-        is rather than refused.
+        Some block takes the watertight remesh where ``"auto"`` remeshes the model (:func:`soup_mesh`),
+        else the mesh as it is (the peers); the mesh is then closed as for ``needs_closed``, so that these
+        blocks see the same mesh whether or not a block needs a closed surface.  Without such a block, a
+        model whose remesh does not keep it is passed on as it is rather than refused.
     label : str, optional
         How messages name the model (default: the mesh's name).
 
@@ -782,7 +793,7 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
         else:
             require_closed(R, level)
             closed = R
-    elif closes_soups and level == "auto" and closed_defects(R.faces) and _is_soup(R):
+    elif closes_soups and level == "auto" and closed_defects(R.faces):
         try:
             closed = close_surface(R, rep)
         except MeshError:
@@ -796,7 +807,8 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
 
 def soup_mesh(mesh: Mesh, closed: Mesh | None, rep: RepairReport) -> Mesh:
     """The mesh of the blocks that take a soup's remesh (``closes_soups``: the peers), from :func:`prepare`'s
-    results: the watertight remesh where ``"auto"`` remeshed the model, else the repaired mesh as it is."""
+    results: the watertight remesh where ``"auto"`` remeshed the model (a polygon soup, an open surface, a
+    mesh with non-manifold edges), else the repaired mesh as it is (also where only holes were filled)."""
     return closed if closed is not None and rep.closed_by == "remesh" else mesh
 
 

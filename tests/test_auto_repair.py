@@ -112,13 +112,34 @@ def test_small_holes_are_filled_without_moving_a_vertex(model):
     assert np.isclose(C.area, model.area, rtol=0.02) and C.n_faces >= M.n_faces
 
 
-def test_meshfix_cleaning_runs_where_filling_leaves_the_mesh_open(model, monkeypatch):
+def test_the_remesh_follows_where_filling_leaves_the_mesh_open(model, monkeypatch):
+    """MeshFix's cleaning is not a step of "auto": where hole filling leaves the mesh open, the remesh runs."""
     M = holed(model, 6)
     monkeypatch.setattr(rp, "_fill_holes", lambda V, F: (V, F))  # filling "fails": still open
+    monkeypatch.setattr(rp, "_meshfix", lambda V, F: pytest.fail("MeshFix's cleaning ran under auto"))
     _, C, rep = prepare(M, "auto", needs_closed=True)
-    assert rep.closed_by == "meshfix" and rep.meshfix_cleaned and is_closed_manifold(C.faces)
+    assert rep.closed_by == "remesh" and not rep.meshfix and not rep.meshfix_cleaned and is_closed_manifold(C.faces)
     assert rep.tried == ["MeshFix's hole filling: left the mesh open"]
-    assert "hole filling" not in rep.summary() and "MeshFix" in rep.summary()
+    assert "remesh" in rep.summary() and "MeshFix" not in rep.summary()
+
+
+def test_a_non_manifold_edge_sends_the_mesh_to_the_remesh_for_every_family(model):
+    """A closed model with a fin (a third face on one edge) and 6 faces removed is not a few missing faces: it is
+    remeshed, and its peers take the remesh whether or not a mean-value block is asked for, so a family's block
+    does not depend on the others."""
+    M = holed(model, 6)
+    a, b = M.faces[0, :2]
+    c = int(np.argmax(np.linalg.norm(M.vertices - M.vertices[a], axis=1)))
+    M = M.copy_with(faces=np.vstack([M.faces, [[a, b, c]]]))
+    assert not rp._missing_faces(M.faces)
+    _, C, rep = prepare(M, "auto", needs_closed=True)
+    assert rep.step == "remesh" and is_closed_manifold(C.faces) and not rep.tried
+    S = normalize(C)
+    kw = dict(templates=["sphere"], verbose=False)
+    alone = TemplateDescriptor(families=("shape-dna",), **kw).describe_batch([M], on_error="raise")
+    both = TemplateDescriptor(families=("template", "shape-dna"), **kw).describe_batch([M], on_error="raise")
+    np.testing.assert_array_equal(alone.family("shape-dna")[0], shape_dna(S, n=20))
+    np.testing.assert_array_equal(both.family("shape-dna")[0], alone.family("shape-dna")[0])
 
 
 def test_a_missing_face_in_a_small_closed_part_is_a_hole_not_a_soup():
@@ -131,7 +152,7 @@ def test_a_missing_face_in_a_small_closed_part_is_a_hole_not_a_soup():
     full = Mesh(np.vstack([S.vertices, bV]), np.vstack([S.faces, bF + S.n_vertices]), "body+box")
     assert is_closed_manifold(full.faces) and prepare(full, "auto", needs_closed=True)[2].step == "none"
     M = full.copy_with(faces=full.faces[:-1])  # one face of the box gone
-    assert rp._missing_faces(M.faces) and not rp._nearly_closed(M.faces, M.n_vertices) and not rp._is_soup(M)
+    assert rp._missing_faces(M.faces)
     _, C, rep = prepare(M, "auto", needs_closed=True)
     assert rep.step == "meshfix" and not rep.meshfix_cleaned and is_closed_manifold(C.faces)
     np.testing.assert_allclose(C.area, full.area, rtol=1e-9)  # the filled hole is the missing face's triangle
@@ -140,7 +161,7 @@ def test_a_missing_face_in_a_small_closed_part_is_a_hole_not_a_soup():
                                rtol=1e-6, atol=1e-9)
     many = Mesh(np.vstack([S.vertices] + [bV + (0, 2 * k, 0) for k in range(12)]),
                 np.vstack([S.faces] + [bF[:-1] + S.n_vertices + 8 * k for k in range(12)]))
-    assert not rp._missing_faces(many.faces) and rp._is_soup(many)  # 36 open edges: more than a handful
+    assert not rp._missing_faces(many.faces)  # 36 open edges: more than a handful
 
 
 def test_a_part_poking_into_another_is_not_a_cavity():
@@ -168,7 +189,7 @@ def test_a_polygon_soup_is_remeshed_watertight_for_mean_value(monkeypatch):
         whole = rp._remesh(M.vertices, M.faces)[1].shape[0]
     assert rep.step == "remesh" and is_closed_manifold(C.faces) and C.n_faces < whole / 4
     assert rep.kept_area >= rp.KEPT_AREA and rep.bbox_change <= rp.BBOX_CHANGE
-    assert any("MeshFix" not in t for t in rep.tried) or not rep.tried  # one piece? no: MeshFix not tried
+    assert not rep.tried  # no missing faces to fill: straight to the remesh
     FV = TemplateDescriptor(templates=["sphere"], verbose=False).describe_one(M)
     assert np.isfinite(FV).all() and FV[0] > 0
 
@@ -176,9 +197,11 @@ def test_a_polygon_soup_is_remeshed_watertight_for_mean_value(monkeypatch):
 def test_a_rotated_soup_gets_the_same_remesh_turned(monkeypatch):
     """The remesh is made in the model's principal-axes frame: a rotated copy's remesh is the original's remesh,
     rotated, up to the decimation's choices, and it is outward.  Made in the file's axes (the octree aligned
-    with them) the two remeshes differ several times more."""
+    with them) the two remeshes differ several times more.  (Decimated to 2,500 faces, so that the octree's
+    frame, not the decimation, makes the difference.)"""
     from scipy.spatial.transform import Rotation
 
+    monkeypatch.setattr(rp, "REMESH_FACES", 2_500)
     M = soup()
     R = Rotation.from_euler("xyz", (33, -71, 12), degrees=True).as_matrix()
     A = Mesh(*rp._remesh(M.vertices, M.faces))
@@ -229,7 +252,7 @@ def test_a_repair_that_loses_the_model_is_an_error_never_a_description(model, mo
         monkeypatch.setattr(rp, step, lambda V, F: (frag.vertices, frag.faces))
     with pytest.raises(MeshError, match="without losing the model") as exc:
         prepare(M, "auto", needs_closed=True)
-    assert all(f"{what}: kept" in str(exc.value) for what in ("hole filling", "MeshFix", "remesh"))
+    assert all(f"{what}: kept" in str(exc.value) for what in ("hole filling", "remesh"))
     res = TemplateDescriptor(verbose=False).describe_batch([M])
     assert not res.names and "losing the model" in res.failures[0][1]
     with pytest.raises(MeshError, match="did not keep the model"):
@@ -241,7 +264,7 @@ def test_a_remesh_that_keeps_most_of_the_area_is_described_loudly(model, monkeyp
     M = holed(model, 6)
     S = sphere_mesh(300)
     hull = Mesh(S.vertices * 0.5 * np.ptp(model.vertices, axis=0) + model.vertices.mean(axis=0), S.faces, "hull")
-    monkeypatch.setattr(rp, "_nearly_closed", lambda F, n: False)
+    monkeypatch.setattr(rp, "_missing_faces", lambda F: False)
     monkeypatch.setattr(rp, "_remesh", lambda V, F: (hull.vertices, hull.faces))
     monkeypatch.setattr(rp, "survival", lambda a, b, near: (0.7, 0.01, 0.08))
     with caplog.at_level("WARNING", logger="template_descriptor.repair"):
@@ -259,7 +282,7 @@ def test_the_shrunken_bounding_box_alone_is_refused(model, monkeypatch):
     """A closed result covering the input's area but 20 % larger (a bad remesh) is caught by the bounding box."""
     M = holed(model, 6)
     big = Mesh((model.vertices - model.vertices.mean(0)) * 1.2 + model.vertices.mean(0), model.faces)
-    for step in ("_fill_holes", "_meshfix", "_remesh"):
+    for step in ("_fill_holes", "_remesh"):
         monkeypatch.setattr(rp, step, lambda V, F: (big.vertices, big.faces))
     with pytest.raises(MeshError, match="bounding box"):
         prepare(M, "auto", needs_closed=True)
@@ -351,9 +374,43 @@ def test_a_closed_model_of_several_pieces_with_small_holes_is_closed_piece_by_pi
 
 
 def test_a_few_missing_faces_of_a_small_mesh_are_holes_not_a_soup():
-    """A 320-face closed mesh with 5 faces removed is MeshFix's (its open edges are few, not 2 % of them)."""
+    """A 320-face closed mesh with 5 faces removed has its holes filled (a few missing faces, not a soup)."""
     S = sphere_mesh(162)
     M = holed(S, 5, seed=3)
     assert M.n_faces < 400
     _, C, rep = prepare(M, "auto", needs_closed=True)
     assert rep.step == "meshfix" and is_closed_manifold(C.faces)
+
+
+def test_nesting_depth_counts_every_enclosing_piece():
+    """Three concentric spheres and one beside them: depths 0, 1, 2 and 0, so "basic" turns the outer sphere
+    and the inner one outward and the middle one (a cavity wall) inward, whatever their input orientation."""
+    parts = [(1.0, (0, 0, 0)), (0.6, (0, 0, 0)), (0.3, (0, 0, 0)), (0.3, (3.0, 0, 0))]
+    Vs, Fs, off = [], [], 0
+    for k, (r, c) in enumerate(parts):
+        S = sphere_mesh(200 + 10 * k, radius=r)
+        Vs.append(S.vertices + c)
+        Fs.append((S.faces[:, ::-1] if k % 2 == 0 else S.faces) + off)  # some pieces inside out
+        off += S.n_vertices
+    V, F = np.vstack(Vs), np.vstack(Fs)
+    patch = np.repeat(np.arange(len(parts)), [f.shape[0] for f in Fs])
+    assert rp._nesting_depths(V, F, patch, list(range(len(parts)))) == {0: 0, 1: 1, 2: 2, 3: 0}
+    R, _ = rp.repair(Mesh(V, F), "basic")
+    vols = [rp.signed_volume(R.vertices, R.faces[patch == k]) for k in range(len(parts))]
+    assert vols[0] > 0 and vols[1] < 0 and vols[2] > 0 and vols[3] > 0
+
+
+def test_the_decimated_remesh_stays_closed_and_manifold(monkeypatch):
+    """Where the quadric decimation folds two faces onto the same three vertices, the fold (no area) is dropped and
+    the rest kept as it came; where it leaves another non-manifold edge, libigl's link-condition collapse is used."""
+    S = sphere_mesh(600)
+    a, b = S.faces[0, :2]
+    far = int(np.argmax(np.linalg.norm(S.vertices - S.vertices[a], axis=1)))
+    fold = np.array([[a, b, far], [a, far, b]])  # edge a-b gets four faces; b-far and far-a two each
+    monkeypatch.setattr(rp, "decimate", lambda V, F, n: (S.vertices, np.vstack([S.faces, fold])))
+    V, F = rp._decimate_closed(S.vertices, S.faces, 1000)
+    np.testing.assert_array_equal(F, S.faces)
+    fin = np.array([[a, b, far]])  # a third face on edge a-b, not a fold: the fallback decimates the input
+    monkeypatch.setattr(rp, "decimate", lambda V, F, n: (S.vertices, np.vstack([S.faces, fin])))
+    V, F = rp._decimate_closed(S.vertices, S.faces, 500)
+    assert is_closed_manifold(F) and F.shape[0] <= 500 and rp.signed_volume(V, F) > 0
