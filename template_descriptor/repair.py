@@ -404,17 +404,15 @@ def _outward(V: np.ndarray, F: np.ndarray, patch: np.ndarray, all_closed: bool =
 
     ``all_closed``: the caller knows every patch is closed (the check is then skipped).
     """
-    labels = np.unique(patch)
-    closed = []
-    for lab in labels:
-        if all_closed or not edge_manifold_report(F[patch == lab])["boundary_edges"]:
-            closed.append(lab)
+    faces = {lab: F[patch == lab] for lab in np.unique(patch)}
+    closed = {lab: Fp for lab, Fp in faces.items()
+              if all_closed or not edge_manifold_report(Fp)["boundary_edges"]}
     if not closed:
         return np.zeros(F.shape[0], dtype=bool)
-    vols = {lab: signed_volume(V, F[patch == lab]) for lab in closed}
+    vols = {lab: signed_volume(V, Fp) for lab, Fp in closed.items()}
     depth = dict.fromkeys(closed, 0)
     if 1 < len(closed) <= MAX_NESTING_PIECES:
-        depth = _nesting_depths(V, F, patch, closed)
+        depth = _nesting_depths(V, closed)
     flip = np.zeros(F.shape[0], dtype=bool)
     for lab in closed:
         want = 1.0 if depth[lab] % 2 == 0 else -1.0
@@ -423,27 +421,26 @@ def _outward(V: np.ndarray, F: np.ndarray, patch: np.ndarray, all_closed: bool =
     return flip
 
 
-def _nesting_depths(V: np.ndarray, F: np.ndarray, patch: np.ndarray, closed: list) -> dict:
-    """How many other closed pieces each closed piece lies inside: inside one when most of its
-    :data:`NEST_PROBES` vertices have |winding number| > 1/2 with respect to it.
+def _nesting_depths(V: np.ndarray, closed: dict) -> dict:
+    """How many other closed pieces each closed piece (``closed``: label -> its faces) lies inside: inside
+    one when most of its :data:`NEST_PROBES` vertices have |winding number| > 1/2 with respect to it.
 
     One winding-number call per piece, for the probes of every other piece within its bounding box (a
     point outside a closed surface's bounding box has winding number 0).
     """
     import igl
 
-    faces = {lab: F[patch == lab] for lab in closed}
     probes, owner = [], []
-    for k, lab in enumerate(closed):
-        used = np.unique(faces[lab])
+    for k, Fp in enumerate(closed.values()):
+        used = np.unique(Fp)
         pick = np.linspace(0, used.size - 1, min(NEST_PROBES, used.size)).astype(int)
         probes.append(V[used[pick]])
         owner.append(np.full(pick.size, k))
     P, owner = np.ascontiguousarray(np.vstack(probes), np.float64), np.concatenate(owner)
     Vc = np.ascontiguousarray(V, np.float64)
     inside = np.zeros((P.shape[0], len(closed)), dtype=bool)
-    for k, lab in enumerate(closed):
-        Fo = np.ascontiguousarray(faces[lab], np.int64)
+    for k, Fp in enumerate(closed.values()):
+        Fo = np.ascontiguousarray(Fp, np.int64)
         Vo = V[Fo.ravel()]
         sel = (owner != k) & np.all((P >= Vo.min(axis=0)) & (P <= Vo.max(axis=0)), axis=1)
         if sel.any():
@@ -666,16 +663,16 @@ def _missing_faces(F: np.ndarray) -> bool:
     return rep["nonmanifold_edges"] == 0 and 0 < rep["boundary_edges"] <= min(SMALL_HOLES, 0.15 * F.shape[0])
 
 
-def _meshfix_pieces(V: np.ndarray, F: np.ndarray, fix) -> tuple[np.ndarray, np.ndarray]:
-    """``fix`` (:func:`_fill_holes`) on each open piece alone (MeshFix keeps one component per call); closed
-    pieces pass unchanged."""
+def _fill_holes_pieces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_fill_holes` on each open piece alone (MeshFix keeps one component per call); closed pieces
+    pass unchanged."""
     comp = connected_components(F, V.shape[0])
     Vs, Fs, off = [], [], 0
     for c in np.unique(comp[F[:, 0]]):
         P = F[comp[F[:, 0]] == c]
         Vp, Fp, _ = remove_unreferenced_vertices(V, P)
         if closed_defects(Fp):
-            Vp, Fp = fix(Vp, Fp)
+            Vp, Fp = _fill_holes(Vp, Fp)
         Vs.append(Vp)
         Fs.append(Fp + off)
         off += Vp.shape[0]
@@ -721,7 +718,7 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     V, F = mesh.vertices, mesh.faces
     if _missing_faces(F):
         what = "MeshFix's hole filling"
-        V2, F2 = _meshfix_pieces(V, F, _fill_holes)
+        V2, F2 = _fill_holes_pieces(V, F)
         if F2.shape[0] and not closed_defects(F2):
             out = _oriented(V2, F2, mesh.name)
             if _kept(rep, mesh, out, NEAR_MESHFIX, what):

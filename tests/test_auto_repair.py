@@ -394,7 +394,7 @@ def test_nesting_depth_counts_every_enclosing_piece():
         off += S.n_vertices
     V, F = np.vstack(Vs), np.vstack(Fs)
     patch = np.repeat(np.arange(len(parts)), [f.shape[0] for f in Fs])
-    assert rp._nesting_depths(V, F, patch, list(range(len(parts)))) == {0: 0, 1: 1, 2: 2, 3: 0}
+    assert rp._nesting_depths(V, {k: F[patch == k] for k in range(len(parts))}) == {0: 0, 1: 1, 2: 2, 3: 0}
     R, _ = rp.repair(Mesh(V, F), "basic")
     vols = [rp.signed_volume(R.vertices, R.faces[patch == k]) for k in range(len(parts))]
     assert vols[0] > 0 and vols[1] < 0 and vols[2] > 0 and vols[3] > 0
