@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test template-study benchmark benchmark-exact far-field templates template-bases sample perf eigenfunctions notebooks clean
+.PHONY: demo test check-install template-study benchmark benchmark-exact far-field templates template-bases sample perf eigenfunctions notebooks clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +20,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+## make check-install: build the sdist and wheel, twine check, install the wheel into a fresh venv, run the CLI (CI runs it)
+check-install: $(STAMP)
+	bash scripts/check_install.sh $(BIN)/python
 
 ## Commands that (re)produce committed files
 sample: $(STAMP)

@@ -6,8 +6,8 @@ eigenvalues λ and R-orthonormal eigenvectors φ of its Laplace–Beltrami
 operator, the Voronoi point areas R, and the template's own feature
 f_T(v) = |v| at its vertices.
 
-Bundled templates live in the top-level ``templates/`` folder of the source
-tree (installed as the package ``template_descriptor.templates``) as
+Bundled templates live in the package ``template_descriptor.templates``
+(``template_descriptor/templates/``, linked from the top-level ``templates/``) as
 ``NAME.off``, ``NAME.json`` (the record of how each was made) and
 ``NAME.basis.npz``, the stored basis (:mod:`template_descriptor.basis`), which
 is loaded rather than recomputed so that every machine expands in the same
