@@ -10,7 +10,9 @@ scripts/fusion_study.py with the library defaults, and writes results/pose_colle
 
     python scripts/make_pose_collection.py --data ../shared/data/watertight/off --out results/pose_collection.md
 
-``--save DIR`` also writes the posed meshes as OFF (keep them outside the repository).
+``--save DIR`` also writes the posed meshes as OFF with their class file ``poses.cla`` (keep them outside the
+repository), a folder that ``template-descriptor benchmark --data DIR`` and ``scripts/make_holed_collection.py``
+take.
 """
 
 from __future__ import annotations
@@ -197,8 +199,12 @@ def main(argv=None) -> int:
             from template_descriptor.io import save_mesh
 
             Path(args.save).mkdir(parents=True, exist_ok=True)
+            from template_descriptor.datasets import ClassFile
+
             for m in meshes:
                 save_mesh(Path(args.save) / f"{m.name}.off", m)
+            # a benchmark folder: the classes (a class = one source model) beside the meshes
+            ClassFile.from_labels({m.name: lab for m, lab in zip(meshes, labels)}).write(Path(args.save) / "poses.cla")
         desc = describe_families(meshes, workers=args.workers)
         n_models = len(meshes)
         if args.descriptors:

@@ -156,9 +156,9 @@ class PeerBlock:
 
     Both peers are invariant to similarity transforms, so normalizing first changes nothing but rounding,
     and both are defined on open surfaces too (``needs_closed`` is False).  Under ``repair="auto"`` they
-    take the watertight remesh wherever the model is remeshed (``closes_soups``; a closed mesh, or one whose
-    few missing faces were filled, they take as it is), which retrieves better on soups
-    (results/shapedb/peer_meshes.md).
+    take the watertight remesh wherever a soup is remeshed (``closes_soups``; a closed mesh or a holed surface,
+    a scan with holes, they take as it is), which retrieves better on soups (results/shapedb/peer_meshes.md)
+    and keeps a scan's own spectrum (results/holed.md).
     """
 
     family: str

@@ -232,8 +232,9 @@ PARAMS: tuple[Param, ...] = (
     Param("d2_bins", 64, _integer("d2_bins", 2), "D2: histogram bins", ("--d2-bins",), ("d2",), cli_type=int),
     Param("repair", "auto", _choice("repair", REPAIR_LEVELS),
           "mesh repair before describing: none; basic (weld, drop duplicate/degenerate/unused, orient outward); "
-          "auto (basic, then for mean-value only, where still open: MeshFix's hole filling for a few missing "
-          "faces, else a watertight remesh, each checked to keep the model); "
+          "auto (basic, then for mean-value only, where still open: MeshFix's hole filling for a holed "
+          "surface (a scan with holes; the peers take it as it is), else a watertight remesh (soups), each "
+          "checked to keep the model); "
           "full (basic, then MeshFix on anything open). "
           "Repair prepares the input and is not part of the descriptor's identity",
           ("--repair",), None, choices=REPAIR_LEVELS),

@@ -22,14 +22,14 @@ it can at one of three levels and reports what it changed:
     mean-value mapping) and only when the mesh is not closed after ``basic``,
     the least invasive step that closes it (:func:`close_surface`): MeshFix's
     hole filling (Attene 2010, through pymeshfix; each open piece on its own)
-    for a mesh with a few missing faces, else a watertight remesh (Huang, Su,
-    Guibas 2018, through point-cloud-utils) for polygon soups, open
-    single-sided surfaces, multi-part models and meshes with non-manifold
-    edges.  Every step's result is checked against its input
+    for a holed surface (:func:`holed_surface`: a scan with holes, an end cut
+    off), else a watertight remesh (Huang, Su, Guibas 2018, through
+    point-cloud-utils) for polygon soups, open single-sided surfaces and
+    meshes with non-manifold edges.  Every step's result is checked against its input
     (:func:`survival`: the area it keeps, its bounding box, the Hausdorff
     distance); a step that loses the model is not taken, and when none keeps it
     the model is refused.  The other families get the ``basic`` mesh as it is,
-    or, where the model was remeshed, the remesh.
+    or, where a soup was remeshed, the remesh.
 ``"full"``
     ``basic``, then, if the mesh is still not closed and edge-manifold or has
     self-intersecting triangles: small open pieces (below
@@ -69,6 +69,9 @@ __all__ = [
     "LOST_AREA",
     "BBOX_CHANGE",
     "close_surface",
+    "hole_caps",
+    "holed_surface",
+    "HOLE_CAP_AREA",
     "prepare",
     "soup_mesh",
     "survival",
@@ -90,8 +93,9 @@ LEVELS = ("none", "basic", "auto", "full")
 #: descriptor cache's keys, so that cached descriptors of repaired models are never reused across such a
 #: change (2: hole filling first, nesting judged on 16 vertices, the remesh in the principal-axes frame;
 #: 3: MeshFix's cleaning no longer a step (a mesh that hole filling does not close is remeshed), the
-#: remesh at 1,000 faces and decimated with folds dropped or by link-condition collapse).
-REPAIR_REVISION = 3
+#: remesh at 1,000 faces and decimated with folds dropped or by link-condition collapse; 4: holed surfaces
+#: (:func:`holed_surface`) told from soups by their holes' caps: every hole filled, the peers on the mesh as is).
+REPAIR_REVISION = 4
 
 #: A repair keeps the model when at least this fraction of the input's area lies near its result...
 KEPT_AREA = 0.9
@@ -104,13 +108,13 @@ LOST_AREA = 0.5
 #: "Near" for MeshFix and for the remesh: these fractions of the input's bounding-box diagonal.
 NEAR_MESHFIX = 0.01
 NEAR_REMESH = 0.05
-#: A mesh with at most this many boundary edges in all (and under 15 % of its faces) and no non-manifold
-#: edge has a few missing faces: its holes are filled first.  Any other open mesh is remeshed.
-SMALL_HOLES = 30
-#: MeshFix's hole filling (the first step for a mesh with a few missing faces) fills holes of at most this
-#: many edges: a few missing faces.  A larger opening goes on to the remesh, which keeps an opening's shape
-#: (a flat patch would cap a cup or a doorway: docs/repair.md).
-HOLE_EDGES = 12
+#: A *holed surface* -- a scan with holes, a model with an end cut off -- is told from a soup by its holes'
+#: caps: with no non-manifold edge, the vector areas ½|Σ p_i × p_(i+1)| of its boundary loops (the area of a
+#: flat cap over each hole) add up to at most this fraction of its area.  Its holes are filled for the
+#: mean-value mapping, whatever their size, and the peers take it as it is.  An open sheet, a bowl or a cup
+#: has caps of a third of its area or more; scans of closed models and holed copies of Watertight with
+#: 5-40 holes and a cut-off end at most 0.15 (docs/repair.md, results/holed.md).
+HOLE_CAP_AREA = 0.2
 #: Octree resolution of the watertight remesh (point-cloud-utils' ``make_mesh_watertight``).
 REMESH_RESOLUTION = 2_000
 #: The remesh is decimated to this many faces, or the input's face count if larger (so only inputs under
@@ -167,6 +171,9 @@ class RepairReport:
         hole filling (``"full"``; ``"auto"`` fills holes only).
     closed_faces : int
         Faces of that closed surface (0 when it is the mesh itself).
+    holed : bool
+        The mesh after ``basic`` is a holed surface (:func:`holed_surface`: a scan with holes, an end cut
+        off), not a soup: its holes are filled for the mean-value mapping and the peers take it as it is.
     kept_area, bbox_change, hausdorff : float
         :func:`survival` of the closed surface against its input (NaN when no step ran); the
         Hausdorff distance as a fraction of the input's bounding-box diagonal.
@@ -193,6 +200,7 @@ class RepairReport:
     remaining: list[str] = field(default_factory=list)
     closed_by: str = ""
     closed_faces: int = 0
+    holed: bool = False
     kept_area: float = float("nan")
     bbox_change: float = float("nan")
     hausdorff: float = float("nan")
@@ -528,10 +536,10 @@ def _tmesh(V: np.ndarray, F: np.ndarray):
 
 
 def _fill_holes(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """MeshFix's hole filling alone: each hole of at most :data:`HOLE_EDGES` edges triangulated and refined;
-    no vertex moves and no face is removed."""
+    """MeshFix's hole filling alone: every hole triangulated and refined; no vertex moves and no face is
+    removed."""
     t = _tmesh(V, F)
-    t.fill_small_boundaries(HOLE_EDGES, True)
+    t.fill_small_boundaries(0, True)
     P, T = t.return_arrays()
     return np.asarray(P, np.float64), np.asarray(T, np.int64).reshape(-1, 3)
 
@@ -656,11 +664,37 @@ def _decimate_closed(V: np.ndarray, F: np.ndarray, budget: int) -> tuple[np.ndar
     return remove_unreferenced_vertices(np.asarray(Vd, np.float64), np.asarray(Fd, np.int64))[:2]
 
 
-def _missing_faces(F: np.ndarray) -> bool:
-    """Closed but for a few missing faces: no non-manifold edge, and at most :data:`SMALL_HOLES` boundary
-    edges in all, under a tenth of the model's edges, wherever they are (also in small closed parts)."""
-    rep = edge_manifold_report(F)
-    return rep["nonmanifold_edges"] == 0 and 0 < rep["boundary_edges"] <= min(SMALL_HOLES, 0.15 * F.shape[0])
+def hole_caps(V: np.ndarray, F: np.ndarray) -> tuple[int, float]:
+    """The boundary loops of a mesh and their caps: ``(number of loops, Σ cap area / surface area)``.
+
+    A loop is a connected component of the boundary edges (edges of one face); its cap area is its vector
+    area ½|Σ p_i × p_(i+1)| over its edges in the faces' direction, the area of the flattest surface it bounds
+    (a hole's patch, or a sheet's own area for an open sheet).  ``(0, 0.0)`` for a closed mesh.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as cc
+
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    n = V.shape[0]
+    key = np.minimum(E[:, 0], E[:, 1]) * n + np.maximum(E[:, 0], E[:, 1])
+    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+    B = E[count[inv.ravel()] == 1]
+    if B.shape[0] == 0:
+        return 0, 0.0
+    _, loop = cc(coo_matrix((np.ones(B.shape[0]), (B[:, 0], B[:, 1])), shape=(n, n)), directed=False)
+    labels, per_edge = np.unique(loop[B[:, 0]], return_inverse=True)
+    S = np.zeros((labels.size, 3))
+    np.add.at(S, per_edge.ravel(), np.cross(V[B[:, 0]], V[B[:, 1]]))
+    return int(labels.size), float(0.5 * np.linalg.norm(S, axis=1).sum() / face_areas(V, F).sum())
+
+
+def holed_surface(V: np.ndarray, F: np.ndarray) -> bool:
+    """Whether an open mesh is a *holed surface* (a scan with holes, an end cut off) rather than a soup: no
+    non-manifold edge, and its holes' caps (:func:`hole_caps`) at most :data:`HOLE_CAP_AREA` of its area."""
+    if F.shape[0] == 0 or edge_manifold_report(F)["nonmanifold_edges"]:
+        return False
+    loops, caps = hole_caps(V, F)
+    return loops > 0 and caps <= HOLE_CAP_AREA
 
 
 def _fill_holes_pieces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -695,9 +729,9 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
 
     The ladder:
 
-    1. MeshFix's hole filling alone, each open piece on its own, for a mesh with a few missing faces
-       (:func:`_missing_faces`: no non-manifold edge, at most :data:`SMALL_HOLES` boundary edges; holes up
-       to :data:`HOLE_EDGES` edges are filled; no vertex of the input moves and no face is removed);
+    1. MeshFix's hole filling alone, each open piece on its own, for a holed surface (:func:`holed_surface`:
+       no non-manifold edge, the holes' caps at most :data:`HOLE_CAP_AREA` of the area; every hole is filled,
+       whatever its size; no vertex of the input moves and no face is removed);
     2. the watertight remesh (:func:`_remesh`), for everything else and for a mesh whose holes are not all
        filled.  (MeshFix's cleaning, which deletes and refills regions around self-intersections, is not
        a step: it lost most models it was given, and the remesh retrieves better; docs/repair.md.)
@@ -716,7 +750,8 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     if not closed_defects(mesh.faces):
         return mesh
     V, F = mesh.vertices, mesh.faces
-    if _missing_faces(F):
+    rep.holed = holed_surface(V, F)
+    if rep.holed:
         what = "MeshFix's hole filling"
         V2, F2 = _fill_holes_pieces(V, F)
         if F2.shape[0] and not closed_defects(F2):
@@ -791,10 +826,12 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
             require_closed(R, level)
             closed = R
     elif closes_soups and level == "auto" and closed_defects(R.faces):
-        try:
-            closed = close_surface(R, rep)
-        except MeshError:
-            rep.tried.append("the soup's peers take it as it is")
+        rep.holed = holed_surface(R.vertices, R.faces)
+        if not rep.holed:  # a soup: its peers take the remesh; a holed surface they take as it is
+            try:
+                closed = close_surface(R, rep)
+            except MeshError:
+                rep.tried.append("the soup's peers take it as it is")
     if rep.warnings:
         log.warning("%s: %s", name, rep.summary())
     elif rep.changed:
@@ -804,9 +841,11 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
 
 def soup_mesh(mesh: Mesh, closed: Mesh | None, rep: RepairReport) -> Mesh:
     """The mesh of the blocks that take a soup's remesh (``closes_soups``: the peers), from :func:`prepare`'s
-    results: the watertight remesh where ``"auto"`` remeshed the model (a polygon soup, an open surface, a
-    mesh with non-manifold edges), else the repaired mesh as it is (also where only holes were filled)."""
-    return closed if closed is not None and rep.closed_by == "remesh" else mesh
+    results: the watertight remesh where ``"auto"`` remeshed a soup (a polygon soup, an open sheet, a mesh
+    with non-manifold edges), else the repaired mesh as it is: also a holed surface (a scan with holes, an
+    end cut off; :func:`holed_surface`), whose holes Shape-DNA sees as boundary (Neumann) and D2 as missing
+    area, whether its holes were filled or it was remeshed for the mean-value mapping."""
+    return closed if closed is not None and rep.closed_by == "remesh" and not rep.holed else mesh
 
 
 def repair_for(mesh: Mesh, level: str, *, needs_closed: bool, label: str | None = None) -> tuple[Mesh, RepairReport]:

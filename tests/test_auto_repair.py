@@ -131,7 +131,7 @@ def test_a_non_manifold_edge_sends_the_mesh_to_the_remesh_for_every_family(model
     a, b = M.faces[0, :2]
     c = int(np.argmax(np.linalg.norm(M.vertices - M.vertices[a], axis=1)))
     M = M.copy_with(faces=np.vstack([M.faces, [[a, b, c]]]))
-    assert not rp._missing_faces(M.faces)
+    assert not rp.holed_surface(M.vertices, M.faces)
     _, C, rep = prepare(M, "auto", needs_closed=True)
     assert rep.step == "remesh" and is_closed_manifold(C.faces) and not rep.tried
     S = normalize(C)
@@ -143,16 +143,16 @@ def test_a_non_manifold_edge_sends_the_mesh_to_the_remesh_for_every_family(model
 
 
 def test_a_missing_face_in_a_small_closed_part_is_a_hole_not_a_soup():
-    """Missing faces are counted over the model: a closed body with a 12-face box beside it, one face of the box
-    removed (3 open edges, a sixth of the box's edges, so the box alone looks like an open sheet), has its hole
-    filled and is described as the closed model is; twelve such boxes are beyond a handful of missing faces."""
+    """Holes are weighed over the model: a closed body with a 12-face box beside it, one face of the box removed
+    (3 open edges, a sixth of the box's edges), has its hole filled and is described as the closed model is;
+    so do twelve such boxes (36 open edges, their caps a small share of the area)."""
     S = sphere_mesh(300)
     bV = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float) * 0.3 + (2.0, 0, 0)
     bF = BOX_FACES
     full = Mesh(np.vstack([S.vertices, bV]), np.vstack([S.faces, bF + S.n_vertices]), "body+box")
     assert is_closed_manifold(full.faces) and prepare(full, "auto", needs_closed=True)[2].step == "none"
     M = full.copy_with(faces=full.faces[:-1])  # one face of the box gone
-    assert rp._missing_faces(M.faces)
+    assert rp.holed_surface(M.vertices, M.faces)
     _, C, rep = prepare(M, "auto", needs_closed=True)
     assert rep.step == "meshfix" and not rep.meshfix_cleaned and is_closed_manifold(C.faces)
     np.testing.assert_allclose(C.area, full.area, rtol=1e-9)  # the filled hole is the missing face's triangle
@@ -161,7 +161,9 @@ def test_a_missing_face_in_a_small_closed_part_is_a_hole_not_a_soup():
                                rtol=1e-6, atol=1e-9)
     many = Mesh(np.vstack([S.vertices] + [bV + (0, 2 * k, 0) for k in range(12)]),
                 np.vstack([S.faces] + [bF[:-1] + S.n_vertices + 8 * k for k in range(12)]))
-    assert not rp._missing_faces(many.faces)  # 36 open edges: more than a handful
+    assert rp.holed_surface(many.vertices, many.faces)  # 36 open edges, 12 loops: still holes
+    _, C, rep = prepare(many, "auto", needs_closed=True)
+    assert rep.step == "meshfix" and rep.holed and is_closed_manifold(C.faces)
 
 
 def test_a_part_poking_into_another_is_not_a_cavity():
@@ -264,7 +266,7 @@ def test_a_remesh_that_keeps_most_of_the_area_is_described_loudly(model, monkeyp
     M = holed(model, 6)
     S = sphere_mesh(300)
     hull = Mesh(S.vertices * 0.5 * np.ptp(model.vertices, axis=0) + model.vertices.mean(axis=0), S.faces, "hull")
-    monkeypatch.setattr(rp, "_missing_faces", lambda F: False)
+    monkeypatch.setattr(rp, "holed_surface", lambda V, F: False)
     monkeypatch.setattr(rp, "_remesh", lambda V, F: (hull.vertices, hull.faces))
     monkeypatch.setattr(rp, "survival", lambda a, b, near: (0.7, 0.01, 0.08))
     with caplog.at_level("WARNING", logger="template_descriptor.repair"):
@@ -414,3 +416,86 @@ def test_the_decimated_remesh_stays_closed_and_manifold(monkeypatch):
     monkeypatch.setattr(rp, "decimate", lambda V, F, n: (S.vertices, np.vstack([S.faces, fin])))
     V, F = rp._decimate_closed(S.vertices, S.faces, 500)
     assert is_closed_manifold(F) and F.shape[0] <= 500 and rp.signed_volume(V, F) > 0
+
+
+# ------------------------------------------------------------ holed surfaces and soups
+
+
+def _cut(M: Mesh, keep_face) -> Mesh:
+    from template_descriptor.mesh import remove_unreferenced_vertices
+
+    V, F, _ = remove_unreferenced_vertices(M.vertices, M.faces[keep_face])
+    return Mesh(V, F, M.name)
+
+
+def test_hole_caps_are_the_flat_caps_over_the_boundary_loops():
+    """Exact values: the unit cube less one triangle (area 1/2) has one loop, caps 0.5 / 5.5; the unit square
+    (two triangles) is all cap; two opposite triangles removed are two loops; a closed mesh has none."""
+    V = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    assert rp.hole_caps(V, BOX_FACES) == (0, 0.0)
+    loops, caps = rp.hole_caps(V, BOX_FACES[1:])
+    assert loops == 1 and caps == pytest.approx(0.5 / 5.5, rel=1e-12)
+    loops, caps = rp.hole_caps(V, np.delete(BOX_FACES, [0, 2], axis=0))
+    assert loops == 2 and caps == pytest.approx(1.0 / 5.0, rel=1e-12)
+    assert rp.hole_caps(V, BOX_FACES[:2]) == (1, pytest.approx(1.0, rel=1e-12))  # a sheet: its own area
+
+
+def test_a_holed_surface_is_told_from_a_soup_by_its_caps():
+    """Holes and a cut-off end are a holed surface; a bowl (a hemisphere: caps half its area), an open sheet, a
+    soup and a mesh with a non-manifold edge are not."""
+    S = sphere_mesh(800)
+    z = S.vertices[S.faces].mean(axis=1)[:, 2]
+    rng = np.random.default_rng(0)
+    holes = np.ones(S.n_faces, dtype=bool)
+    holes[rng.choice(S.n_faces, 20, replace=False)] = False
+    scan = _cut(S, holes & (z < 0.9))  # 20 holes and the top cut off
+    assert rp.holed_surface(scan.vertices, scan.faces)
+    loops, caps = rp.hole_caps(scan.vertices, scan.faces)
+    assert loops >= 15 and caps < rp.HOLE_CAP_AREA
+    bowl = _cut(S, z < 0)
+    assert rp.hole_caps(bowl.vertices, bowl.faces)[1] == pytest.approx(0.5, abs=0.02)  # π r² over 2π r²
+    assert not rp.holed_surface(bowl.vertices, bowl.faces)
+    M = soup()
+    assert not rp.holed_surface(M.vertices, M.faces)
+    fin = scan.copy_with(faces=np.vstack([scan.faces, [[*scan.faces[0, :2], int(np.argmin(scan.vertices[:, 2]))]]]))
+    assert not rp.holed_surface(fin.vertices, fin.faces)
+
+
+def test_a_scan_with_many_holes_keeps_its_intrinsic_descriptor():
+    """A holed surface with more open edges than the old "few missing faces" line (30): every hole is filled for the
+    mean-value mapping (no remesh), and Shape-DNA and D2 see the scan as it is, with its holes (Shape-DNA with its
+    Neumann boundary), so the peers' blocks do not depend on the closing.  Without the cut-off top, the holes
+    alone (3 % of the faces, one face each) lower the 20 eigenvalues (free boundaries lower a spectrum) by under
+    8 % each, 5 % on average (6.4 % and 4 % here)."""
+    S = sphere_mesh(1500)
+    z = S.vertices[S.faces].mean(axis=1)[:, 2]
+    keep = np.ones(S.n_faces, dtype=bool)
+    keep[np.random.default_rng(1).choice(S.n_faces, 90, replace=False)] = False
+    scan = _cut(S, keep & (z < 0.95))
+    n_open = td.mesh.edge_manifold_report(scan.faces)["boundary_edges"]
+    assert n_open > 100
+    R, C, rep = prepare(scan, "auto", needs_closed=True, closes_soups=True)
+    assert rep.holed and rep.closed_by == "meshfix" and is_closed_manifold(C.faces) and not rep.tried
+    assert rp.soup_mesh(R, C, rep) is R
+    res = TemplateDescriptor(families=("template", "shape-dna", "d2"), templates=["sphere"],
+                             verbose=False).describe_batch([scan], on_error="raise")
+    np.testing.assert_array_equal(res.family("shape-dna")[0], shape_dna(normalize(R), n=20))
+    np.testing.assert_array_equal(res.family("d2")[0], d2_histogram(normalize(R), bins=64, seed=0))
+    assert json.loads(res.repairs[0])["holed"] is True
+    holes = _cut(S, keep)
+    change = shape_dna(holes, weighting="raw") / shape_dna(S, weighting="raw") - 1
+    assert np.all(change < 0) and -change.min() < 0.08 and -change.mean() < 0.05, change
+
+
+def test_the_peers_of_a_holed_surface_take_it_as_it_is_even_where_filling_fails(monkeypatch):
+    """Where hole filling cannot close a holed surface, the mean-value mapping gets the remesh, but the peers
+    still take the scan as it is: the remesh is for soups."""
+    S = sphere_mesh(600)
+    keep = np.ones(S.n_faces, dtype=bool)
+    keep[np.random.default_rng(2).choice(S.n_faces, 40, replace=False)] = False
+    scan = _cut(S, keep)
+    monkeypatch.setattr(rp, "_fill_holes", lambda V, F: (V, F))  # filling "fails"
+    R, C, rep = prepare(scan, "auto", needs_closed=True, closes_soups=True)
+    assert rep.holed and rep.closed_by == "remesh" and rp.soup_mesh(R, C, rep) is R
+    R2, C2, rep2 = prepare(scan, "auto", needs_closed=False, closes_soups=True)
+    assert C2 is None and rep2.holed and not rep2.closed_by  # the peers alone: nothing to close
