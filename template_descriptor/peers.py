@@ -45,6 +45,15 @@ REFINE_BELOW = 10
 #: Shift of the shift-invert eigensolver, in units of 1 / area (the eigenvalues are area-normalized).
 SHIFT = -1e-6
 
+#: The inertia count that checks the spectrum complete is taken at σ = λ_k·(1 + COUNT_MARGIN) + COUNT_MARGIN.
+COUNT_MARGIN = 1e-8
+
+#: How often the eigensolver is asked again where the inertia count says it skipped an eigenvalue.
+COUNT_ATTEMPTS = 3
+
+#: Seed of ARPACK's start vector (a private hook: the tests vary it as another machine's rounding would).
+_START_SEED = 0
+
 #: D2 distances are divided by their mean; the histogram covers [0, D2_RANGE] of those units.
 D2_RANGE = 4.0
 
@@ -193,17 +202,7 @@ def _spectrum(V: np.ndarray, F: np.ndarray, n: int, label: str, degenerate: floa
         lam = scipy.linalg.eigh(L.toarray(), M.toarray(), eigvals_only=True, subset_by_index=[0, k - 1])
     else:
         try:
-            v0 = np.random.default_rng(0).random(n_v)  # fixed start: reproducible to the last bit
-            L, M = L.tocsc(), M.tocsc()
-            # (L - σM)⁻¹ from one sparse LU with a symmetric fill-reducing ordering: L - σM is symmetric
-            # positive definite, and on 28k vertices this factor has half the fill of SuperLU's default
-            # (COLAMD) ordering, which halves the cost of the solves the Lanczos iterations are made of.
-            lu = sla.splu((L - SHIFT * M).tocsc(), permc_spec="MMD_AT_PLUS_A",
-                          options={"SymmetricMode": True})
-            OPinv = sla.LinearOperator((n_v, n_v), matvec=lu.solve, dtype=np.float64)
-            # ARPACK's tol stays 0 (machine precision): at 1e-10 Lanczos stopped before it had found
-            # every copy of a repeated eigenvalue (the 7-fold l = 3 of a sphere; tests/test_peers.py)
-            lam = sla.eigsh(L, k=k, M=M, sigma=SHIFT, which="LM", v0=v0, OPinv=OPinv, return_eigenvectors=False)
+            lam = _lanczos_counted(L.tocsc(), M.tocsc(), k, label)
         except RuntimeError as exc:
             if "singular" in str(exc) and not last:
                 return None, n_comp
@@ -218,6 +217,65 @@ def _spectrum(V: np.ndarray, F: np.ndarray, n: int, label: str, degenerate: floa
             label, n_comp, np.array2string(lam[:n_comp], precision=3), gap,
         )
     return lam, n_comp
+
+
+def _lanczos_counted(L, M, k: int, label: str) -> np.ndarray:
+    """The k smallest eigenvalues of L φ = λ M φ by shift-invert Lanczos, checked complete by an inertia count.
+
+    ARPACK (shift-invert about :data:`SHIFT`, a fixed start vector) can stop with one copy of a repeated
+    eigenvalue missing: a Krylov space holds one direction of each eigenspace, and the other copies come
+    from rounding, which differs between machines.  Sylvester's law of inertia counts the eigenvalues below
+    σ = λ_k·(1 + :data:`COUNT_MARGIN`) exactly: they are the negative pivots of an LDLᵀ factorization of
+    L − σM (:func:`_count_below`).  Where the count exceeds what ARPACK found below σ, it is asked again for
+    that many eigenvalues and a few more, from another start vector, until the count agrees.
+    """
+    import scipy.sparse.linalg as sla
+
+    n_v = L.shape[0]
+    # (L - σM)⁻¹ from one sparse LU with a symmetric fill-reducing ordering: L - σM is symmetric
+    # positive definite, and on 28k vertices this factor has half the fill of SuperLU's default
+    # (COLAMD) ordering, which halves the cost of the solves the Lanczos iterations are made of.
+    lu = sla.splu((L - SHIFT * M).tocsc(), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+    OPinv = sla.LinearOperator((n_v, n_v), matvec=lu.solve, dtype=np.float64)
+    order = np.argsort(lu.perm_c)  # the same ordering serves the inertia counts: their matrices have L's pattern
+    want = k
+    for attempt in range(COUNT_ATTEMPTS):
+        v0 = np.random.default_rng(_START_SEED + attempt).random(n_v)  # fixed start: reproducible to the bit
+        # ARPACK's tol stays 0 (machine precision): at 1e-10 Lanczos stopped before it had found
+        # every copy of a repeated eigenvalue more often (the 7-fold l = 3 of a sphere; tests/test_peers.py)
+        lam = np.sort(sla.eigsh(L, k=min(want, n_v - 2), M=M, sigma=SHIFT, which="LM", v0=v0, OPinv=OPinv,
+                                return_eigenvectors=False))
+        sigma = lam[k - 1] * (1.0 + COUNT_MARGIN) + COUNT_MARGIN
+        found = int(np.count_nonzero(lam < sigma))
+        below = _count_below(L, M, sigma, order)
+        if below == found:
+            return lam[:k]
+        log.debug("%s: ARPACK found %d eigenvalues below %.9g, the inertia of L - σM says %s; asking again",
+                  label, found, sigma, below)
+        want = max(want, below if below is not None else found) + 2  # a copy or two beyond the count
+    raise MeshError(f"{label}: the Laplace–Beltrami eigensolver did not find every eigenvalue below {sigma:.6g} "
+                    f"({found} found, {below} by the inertia count) in {COUNT_ATTEMPTS} attempts; the mesh may "
+                    "be badly shaped (slivers, needles): remesh it (repair=\"auto\") or ask for fewer eigenvalues")
+
+
+def _count_below(L, M, sigma: float, order: np.ndarray) -> int | None:
+    """How many eigenvalues of L φ = λ M φ lie below sigma: the negative pivots of L − σM (Sylvester's law).
+
+    SuperLU factors P(L − σM)Pᵀ (P the symmetric ``order``) with diagonal pivots only (``diag_pivot_thresh``
+    0, symmetric mode), so its U is D Lᵀ and the signs of U's diagonal are the inertia.  ``None`` where a
+    zero pivot forced an off-diagonal one (the row and column permutations then differ) or sigma is an
+    eigenvalue to the last bit (an exactly singular matrix): no count then.
+    """
+    import scipy.sparse.linalg as sla
+
+    A = (L - sigma * M)[order][:, order].tocsc()
+    try:
+        lu = sla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    except RuntimeError:  # exactly singular
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None
+    return int(np.count_nonzero(lu.U.diagonal() < 0))
 
 
 def _check_weighting(weighting: str) -> None:

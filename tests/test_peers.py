@@ -6,10 +6,15 @@ import math
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
+from template_descriptor import peers
 from template_descriptor.errors import MeshError
-from template_descriptor.mesh import Mesh, normalize
+from template_descriptor.mesh import Mesh, normalize, subdivide_midpoints
 from template_descriptor.peers import WEIGHTINGS, d2_histogram, reweight_spectrum, shape_dna
+
+#: Seeds of the perturbations that make a test behave like another machine (:func:`other_machine`).
+MACHINES = range(20)
 
 
 def icosphere(level: int) -> Mesh:
@@ -38,6 +43,98 @@ def icosphere(level: int) -> Mesh:
             new += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
         F = new
     return Mesh(np.array(V), np.array(F))
+
+
+def grid_surface(nu: int, nv: int, point, *, wrap_v: bool) -> Mesh:
+    """The triangulated (u, v) grid of a surface point(u, v), u in [0, 1) around (closed), v along (closed if
+    wrap_v); every quad cut on the same diagonal, so the grid's translations are symmetries of the mesh."""
+    mv = nv if wrap_v else nv + 1
+    u, v = np.meshgrid(np.arange(nu) / nu, np.arange(mv) / nv, indexing="ij")
+    V = point(u.ravel(), v.ravel())
+    idx = np.arange(nu * mv).reshape(nu, mv)
+    a = idx
+    b = np.roll(idx, -1, axis=0)
+    c, d = np.roll(a, -1, axis=1), np.roll(b, -1, axis=1)
+    if not wrap_v:
+        a, b, c, d = (x[:, :-1] for x in (a, b, c, d))
+    F = np.vstack([np.column_stack([a.ravel(), b.ravel(), d.ravel()]),
+                   np.column_stack([a.ravel(), d.ravel(), c.ravel()])])
+    return Mesh(V, F)
+
+
+def cylinder() -> Mesh:
+    """An open tube of radius 1 and height 2, 24 vertices round by 11 rings (264 vertices)."""
+    return grid_surface(24, 10, lambda u, v: np.column_stack([np.cos(2 * np.pi * u), np.sin(2 * np.pi * u), 2 * v]),
+                        wrap_v=False)
+
+
+def torus() -> Mesh:
+    """A ring torus, radii 2 and 0.7, on a 24 × 10 grid (240 vertices)."""
+    def point(u, v):
+        r = 2 + 0.7 * np.cos(2 * np.pi * v)
+        return np.column_stack([r * np.cos(2 * np.pi * u), r * np.sin(2 * np.pi * u), 0.7 * np.sin(2 * np.pi * v)])
+    return grid_surface(24, 10, point, wrap_v=True)
+
+
+def cube(m: int = 6) -> Mesh:
+    """The unit cube's surface, each face an m × m grid of squares cut into triangles (6 m² + 2 vertices)."""
+    g = np.linspace(0.0, 1.0, m + 1)
+    Vs, Fs = [], []
+    for axis in range(3):
+        for side in (0.0, 1.0):
+            s, t = np.meshgrid(g, g, indexing="ij")
+            P = np.insert(np.column_stack([s.ravel(), t.ravel()]), axis, side, axis=1)
+            i = np.arange((m + 1) ** 2).reshape(m + 1, m + 1)
+            a, b, c, d = i[:-1, :-1], i[1:, :-1], i[:-1, 1:], i[1:, 1:]
+            F = np.vstack([np.column_stack([a.ravel(), b.ravel(), d.ravel()]),
+                           np.column_stack([a.ravel(), d.ravel(), c.ravel()])])
+            if (axis == 1) == (side == 1.0):  # outward
+                F = F[:, ::-1]
+            Fs.append(F + sum(len(v) for v in Vs))
+            Vs.append(P)
+    V = np.vstack(Vs)
+    key = np.round(V * m).astype(np.int64)  # weld the shared edges
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    return Mesh(V[first], inv.ravel()[np.vstack(Fs)])
+
+
+def other_machine(mesh: Mesh, seed: int, monkeypatch) -> Mesh:
+    """The mesh as another machine's rounding hands it to a numerical method: the vertices in another order and
+    ARPACK started from another vector (:data:`~template_descriptor.peers._START_SEED` ``1 + seed``); for odd
+    seeds the coordinates also off by 1e-12 relative.  Only half are jittered: the jitter breaks a symmetric
+    mesh's exact (bitwise) symmetry, under which main's unchecked ARPACK skipped a copy of a repeated eigenvalue
+    on 6 to 15 of 20 seeds (icospheres), and with it on none."""
+    rng = np.random.default_rng(seed)
+    p = rng.permutation(mesh.n_vertices)
+    V = mesh.vertices[p]
+    if seed % 2:
+        V = V * (1.0 + 1e-12 * rng.standard_normal(V.shape))
+    monkeypatch.setattr(peers, "_START_SEED", 1 + seed)
+    return Mesh(V, np.argsort(p)[mesh.faces])
+
+
+def dense_spectrum(mesh: Mesh, n: int, extra: int = 0) -> np.ndarray:
+    """The n + 1 + extra smallest eigenvalues (the zero one first) of the pencil of ``shape_dna(mesh, n)`` (a
+    closed connected mesh: cotangent L, Voronoi M, unit area, refined as it refines a coarse mesh) by a dense
+    generalized solve, which cannot skip one."""
+    import igl
+    import scipy.linalg
+
+    V, F = mesh.vertices / np.sqrt(mesh.area), mesh.faces
+    k = n + 1
+    while V.shape[0] < peers.REFINE_BELOW * k:
+        V, F = subdivide_midpoints(V, F)
+    L = -igl.cotmatrix(V, F)
+    d = 1.0 / np.sqrt(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal())  # M is diagonal: L φ = λ M φ
+    C = d[:, None] * L.toarray() * d[None, :]  # is C ψ = λ ψ with ψ = M^½ φ, the same eigenvalues
+    with threadpool_limits(1):  # (two BLAS threads on two busy cores take ten times as long)
+        return scipy.linalg.eigh(C, eigvals_only=True, subset_by_index=[0, k + extra - 1], driver="evr")
+
+
+def multiplicities(lam: np.ndarray, rtol: float = 1e-6) -> list[int]:
+    """The sizes of the groups of equal eigenvalues (within rtol) of a sorted spectrum, in order."""
+    cuts = np.flatnonzero(np.diff(lam) > rtol * np.abs(lam[1:])) + 1
+    return np.diff(np.concatenate([[0], cuts, [lam.size]])).tolist()
 
 
 SPHERE = icosphere(3)  # 642 vertices, 1280 faces
@@ -148,20 +245,106 @@ def test_shape_dna_closed_mesh_with_zero_area_face():
     np.testing.assert_allclose(lam, shape_dna(SPHERE, n=8), rtol=0.02)
 
 
-def test_a_coarse_mesh_is_refined_on_the_same_surface():
+def test_a_coarse_mesh_is_refined_on_the_same_surface(monkeypatch):
     """A 12-vertex icosahedron has 11 non-zero eigenvalues; Shape-DNA refines it at the edge midpoints, which
-    keeps the surface, so the icosahedron and its once-subdivided copy give the same descriptor, and the
-    refined polyhedron's spectrum lies near the sphere's (it is inscribed in it: 4π l(l+1) within 25 %)."""
-    from template_descriptor.mesh import subdivide_midpoints
-
+    keeps the surface, so the icosahedron and its once-subdivided copy give the same descriptor, on this machine
+    and as others would compute it (:func:`other_machine`), and the refined polyhedron's spectrum lies near the
+    sphere's (it is inscribed in it: 4π l(l+1) within 25 %)."""
     ico = icosphere(0)
     lam = shape_dna(ico, n=20, weighting="raw")
-    V2, F2 = subdivide_midpoints(ico.vertices, ico.faces)
-    np.testing.assert_allclose(shape_dna(Mesh(V2, F2), n=20, weighting="raw"), lam, rtol=1e-9)
+    sub = Mesh(*subdivide_midpoints(ico.vertices, ico.faces))
+    np.testing.assert_allclose(shape_dna(sub, n=20, weighting="raw"), lam, rtol=1e-9)
+    assert multiplicities(lam) == [3, 5, 3, 4, 5]  # every copy (a Lanczos run that stops early has 4 of the last 5)
+    bad = []
+    for seed in MACHINES:
+        with monkeypatch.context() as m:
+            got = [shape_dna(other_machine(mesh, seed, m), n=20, weighting="raw") for mesh in (ico, sub)]
+        if not all(np.allclose(g, lam, rtol=1e-9, atol=0) for g in got):
+            bad.append(seed)
+    assert not bad, f"seeds {bad} of {len(MACHINES)} give another spectrum"
     expected = np.concatenate([np.full(2 * l + 1, 4 * math.pi * l * (l + 1)) for l in (1, 2, 3, 4)])[:20]
     np.testing.assert_allclose(lam, expected, rtol=0.25)
     T = Mesh(ico.vertices, np.vstack([ico.faces, [[0, 11, 2]]]))  # a fin on edge (0, 11): non-manifold
     assert np.isfinite(shape_dna(T, n=20)).all()
+
+
+def _permuted(mesh: Mesh, seed: int = 0) -> Mesh:
+    p = np.random.default_rng(seed).permutation(mesh.n_vertices)
+    return Mesh(mesh.vertices[p], np.argsort(p)[mesh.faces])
+
+
+#: Shapes whose Laplacian has repeated eigenvalues (their symmetry groups have irreducible representations
+#: of dimension 2 to 5): the spectrum is complete only with every copy.
+SYMMETRIC = {
+    "icosphere-2": lambda: icosphere(2),  # refined by shape_dna (162 < 210 vertices), as by dense_spectrum
+    "icosphere-3": lambda: SPHERE,
+    "icosphere-4-permuted": lambda: _permuted(FINE_SPHERE),
+    "cylinder": cylinder,
+    "torus": torus,
+    "cube": cube,
+    "subdivided-icosahedron": lambda: Mesh(*subdivide_midpoints(icosphere(0).vertices, icosphere(0).faces)),
+}
+
+
+@pytest.mark.parametrize("name", list(SYMMETRIC))
+def test_shape_dna_has_every_copy_of_every_repeated_eigenvalue(name, monkeypatch):
+    """Shape-DNA is the dense generalized eigensolve's spectrum of the same pencil, multiplicities included, on
+    symmetric shapes, as 20 other machines would compute it (permuted, jittered, another ARPACK start).  The
+    tolerance 1e-8 is 10⁴ times the relative change a 1e-12 jitter makes; a skipped copy moves the spectrum
+    from its index on by the gap to the next eigenvalue (0.15 % and more here)."""
+    n = 20
+    mesh = SYMMETRIC[name]()
+    ref = dense_spectrum(mesh, n, extra=5)[1:]  # the zero skipped; five beyond n, so the last group is seen whole
+    want = ref[:n]
+    groups = multiplicities(ref)
+    assert max(multiplicities(want)) >= 2, groups  # a shape with repeated eigenvalues among the n
+    bad = {}
+    for seed in [None, *MACHINES]:  # this machine, then the others
+        with monkeypatch.context() as m:
+            lam = shape_dna(mesh if seed is None else other_machine(mesh, seed, m), n=n, weighting="raw")
+        if multiplicities(lam) != multiplicities(want) or not np.allclose(lam, want, rtol=1e-8, atol=0):
+            bad[seed] = multiplicities(lam)
+    assert not bad, (f"{len(bad)} of {len(MACHINES) + 1} machines (None: this one) miss a copy: multiplicities "
+                     f"{bad}, dense {multiplicities(want)} (groups up to n + 5: {groups})")
+
+
+def test_the_inertia_count_is_the_dense_count():
+    """_count_below (negative pivots of L − σM) counts the eigenvalues below σ as the dense solve does, between
+    the groups of repeated eigenvalues and inside them, on a shape with symmetry and under its permutation."""
+    import igl
+    import scipy.sparse.linalg as sla
+
+    for mesh in (cube(), _permuted(SPHERE, 3)):
+        V = mesh.vertices / np.sqrt(mesh.area)
+        L = (-igl.cotmatrix(V, mesh.faces)).tocsc()
+        M = igl.massmatrix(V, mesh.faces, igl.MASSMATRIX_TYPE_VORONOI).tocsc()
+        order = np.argsort(sla.splu(L - peers.SHIFT * M, permc_spec="MMD_AT_PLUS_A").perm_c)
+        ref = dense_spectrum(mesh, 20, extra=9)
+        gaps = np.flatnonzero(np.diff(ref) > 1e-6 * ref[1:])  # between groups: a σ far from any eigenvalue
+        for sigma in np.concatenate([(ref[gaps] + ref[gaps + 1]) / 2, ref[1:] * (1 + peers.COUNT_MARGIN)]):
+            assert peers._count_below(L, M, sigma, order) == np.count_nonzero(ref < sigma), sigma
+    assert peers._count_below(L, M, 0.5 * ref[1], order) == 1  # the constant function only
+
+
+def test_shape_dna_recovers_a_skipped_eigenvalue(monkeypatch):
+    """Where ARPACK returns too few copies of a repeated eigenvalue, the inertia count sees it and shape_dna asks
+    again: an eigensolver that drops the largest Ritz value it found is overruled."""
+    import scipy.sparse.linalg as sla
+
+    calls = []
+    eigsh = sla.eigsh
+
+    def skipping(*args, **kw):
+        lam = np.sort(eigsh(*args, **kw))
+        calls.append(kw["k"])
+        if len(calls) == 1:  # the first answer drops a copy of the five-fold 243.6 and has the next instead
+            lam = np.sort(np.concatenate([np.delete(lam, 17), eigsh(*args, **{**kw, "k": kw["k"] + 2})[-1:]]))
+        return lam
+
+    monkeypatch.setattr(sla, "eigsh", skipping)
+    lam = shape_dna(SPHERE, n=20, weighting="raw")
+    np.testing.assert_allclose(lam, dense_spectrum(SPHERE, 20)[1:], rtol=1e-9)
+    assert len(calls) == 2 and calls[1] > calls[0], calls
 
 
 def test_shape_dna_errors():
