@@ -82,7 +82,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=Path("../shared/data/watertight"))
     ap.add_argument("--n", type=int, default=20, help="eigenvalues (the benchmark's n_eigenvalues)")
-    ap.add_argument("--repeat", type=int, default=2, help="timings per model and solver (the best is kept)")
+    ap.add_argument("--repeat", type=int, default=1, help="timings per model and solver (the best is kept)")
     ap.add_argument("--models", type=int, nargs="*", help="model ids (default: all in the class file)")
     args = ap.parse_args()
     labels = read_cla(args.data / "watertight.cla")
@@ -92,7 +92,8 @@ def main() -> None:
     spectra = {"new": [], "main": []}
     for j, mid in enumerate(ids):
         S = peer_mesh(args.data / "off" / f"{mid}.off")
-        peers.shape_dna(S, n=args.n)  # warm-up: imports, first-touch
+        if j == 0:
+            peers.shape_dna(S, n=args.n)  # warm-up: imports
         best = {"new": np.inf, "main": np.inf}
         for r in range(args.repeat):
             for which in (("new", "main") if (j + r) % 2 == 0 else ("main", "new")):

@@ -65,7 +65,7 @@ WEIGHTINGS = ("index", "raw", "log")
 
 
 __all__ = ["shape_dna", "reweight_spectrum", "d2_histogram", "METRICS", "WEIGHTINGS",
-           "DEGENERATE_AREA", "REFINE_BELOW", "SHIFT", "D2_RANGE", "D2_PAIRS"]
+           "DEGENERATE_AREA", "REFINE_BELOW", "SHIFT", "COUNT_MARGIN", "COUNT_ATTEMPTS", "D2_RANGE", "D2_PAIRS"]
 
 
 def _as_VF(mesh_or_VF) -> tuple[np.ndarray, np.ndarray, str]:
@@ -110,7 +110,8 @@ def shape_dna(
     Raises
     ------
     MeshError
-        If every face has zero area, or the eigensolver does not converge.
+        If every face has zero area, or the eigensolver does not converge or does not find every
+        eigenvalue the inertia count says there is (:data:`COUNT_ATTEMPTS` tries).
 
     Notes
     -----
@@ -137,6 +138,14 @@ def shape_dna(
       the default column ordering; ARPACK's tolerance stays at machine
       precision (a looser one missed copies of repeated eigenvalues).  Meshes
       with too few vertices for ARPACK use a dense solver.
+    * Every copy of a repeated eigenvalue (a symmetric model: spheres, cylinders,
+      cups) is found on every machine: Lanczos can stop with a copy missing,
+      depending on rounding, so the result is checked by an inertia count
+      (Sylvester's law: the negative pivots of an LDLᵀ factorization of L − σM,
+      σ just above λ_k, are the eigenvalues below σ), and ARPACK is asked again
+      for more eigenvalues where it missed one.  The check costs one more sparse
+      factorization (with the ordering of the first); where ARPACK was complete,
+      the result is its first answer, to the bit.
     * Cross-checked against lapy (``TriaMesh``, ``Solver``) in
       ``tests/test_peers.py`` (lapy lumps its mass matrix barycentrically,
       this one with Voronoi areas; docs/DESIGN.md gives the measured
@@ -224,10 +233,11 @@ def _lanczos_counted(L, M, k: int, label: str) -> np.ndarray:
 
     ARPACK (shift-invert about :data:`SHIFT`, a fixed start vector) can stop with one copy of a repeated
     eigenvalue missing: a Krylov space holds one direction of each eigenspace, and the other copies come
-    from rounding, which differs between machines.  Sylvester's law of inertia counts the eigenvalues below
-    σ = λ_k·(1 + :data:`COUNT_MARGIN`) exactly: they are the negative pivots of an LDLᵀ factorization of
-    L − σM (:func:`_count_below`).  Where the count exceeds what ARPACK found below σ, it is asked again for
-    that many eigenvalues and a few more, from another start vector, until the count agrees.
+    from rounding, which differs between machines.  Sylvester's law of inertia counts the eigenvalues
+    below σ = λ_k·(1 + m) + m exactly (m = :data:`COUNT_MARGIN`, far above ARPACK's error and far below a
+    gap between eigenvalues): they are the negative pivots of an LDLᵀ factorization of L − σM
+    (:func:`_count_below`).  Where the count exceeds what ARPACK found below σ, it is asked again for that
+    many eigenvalues and two more, from another start vector, until the count agrees.
     """
     import scipy.sparse.linalg as sla
 

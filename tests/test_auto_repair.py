@@ -194,25 +194,54 @@ def test_a_polygon_soup_is_remeshed_watertight_for_mean_value(monkeypatch):
     assert np.isfinite(FV).all() and FV[0] > 0
 
 
+def other_machine(M: Mesh, seed: int) -> Mesh:
+    """The mesh as another machine's rounding might hand it over: the vertices in another order and, for odd
+    seeds, the coordinates off by 1e-12 relative (tests/test_peers.py's perturbations, without ARPACK's)."""
+    rng = np.random.default_rng(seed)
+    p = rng.permutation(M.n_vertices)
+    V = M.vertices[p]
+    if seed % 2:
+        V = V * (1.0 + 1e-12 * rng.standard_normal(V.shape))
+    return Mesh(V, np.argsort(p)[M.faces], M.name)
+
+
 def test_a_rotated_soup_gets_the_same_remesh_turned(monkeypatch):
     """The remesh is made in the model's principal-axes frame: a rotated copy's remesh is the original's remesh,
-    rotated, up to the decimation's choices, and it is outward.  Made in the file's axes (the octree aligned
-    with them) the two remeshes differ several times more.  (Decimated to 2,500 faces, so that the octree's
-    frame, not the decimation, makes the difference.)"""
+    rotated, and it is outward; made in the file's axes (the octree aligned with them) the two differ.  On this
+    machine and 20 others (:func:`other_machine`).
+
+    The bounds are in the remesh's own resolution, its mean edge length ē (about one octree leaf).  In the
+    principal frame a rotated copy's coordinates differ from the original's by rounding (~1e-16 of the
+    diagonal); the octree and the projection onto the soup are the same but where rounding decides a leaf,
+    which moves the surface by at most that leaf: so the Hausdorff distance ``near`` is below ē (measured
+    0.002–0.004 ē).  In the file's axes the octree is another grid, and the surface differs by about a leaf
+    where the open pieces are thickened (``far``, measured 1.3 ē, 300 times ``near``): ``far > 3 near`` holds
+    with a margin of 100.  Compared undecimated, at resolution 1,000 (6,920 faces; the frame does not depend on
+    it, and it costs a tenth of the default's): decimated to 2,500 faces, both distances were the
+    decimation's choices (0.016 of the diagonal between the remesh and its decimation), and the old bound
+    ``near < 0.01 and far > 3 near`` held on some machines (0.0067 and 0.0154 on others)."""
     from scipy.spatial.transform import Rotation
 
-    monkeypatch.setattr(rp, "REMESH_FACES", 2_500)
-    M = soup()
+    monkeypatch.setattr(rp, "REMESH_RESOLUTION", 1_000)
+    monkeypatch.setattr(rp, "REMESH_FACES", 10**9)
     R = Rotation.from_euler("xyz", (33, -71, 12), degrees=True).as_matrix()
-    A = Mesh(*rp._remesh(M.vertices, M.faces))
-    B = Mesh(*rp._remesh(M.vertices @ R.T, M.faces))
-    assert is_closed_manifold(A.faces) and rp.signed_volume(A.vertices, A.faces) > 0
-    assert rp.signed_volume(B.vertices, B.faces) > 0
-    turned = Mesh(A.vertices @ R.T, A.faces)
-    near = survival(turned, B, 0.005)[2]
-    monkeypatch.setattr(rp, "normalization_transform", lambda V, F: (np.zeros(3), np.eye(3), 1.0))
-    far = survival(turned, Mesh(*rp._remesh(M.vertices @ R.T, M.faces)), 0.005)[2]
-    assert near < 0.01 and far > 3 * near, (near, far)
+    bad = {}
+    for seed in [None, *range(20)]:  # this machine, then the others
+        M = soup() if seed is None else other_machine(soup(), seed)
+        A = Mesh(*rp._remesh(M.vertices, M.faces))
+        B = Mesh(*rp._remesh(M.vertices @ R.T, M.faces))
+        assert is_closed_manifold(A.faces) and rp.signed_volume(A.vertices, A.faces) > 0
+        assert rp.signed_volume(B.vertices, B.faces) > 0
+        turned = Mesh(A.vertices @ R.T, A.faces)
+        near = survival(turned, B, 0.005)[2]
+        with monkeypatch.context() as m:
+            m.setattr(rp, "normalization_transform", lambda V, F: (np.zeros(3), np.eye(3), 1.0))
+            far = survival(turned, Mesh(*rp._remesh(M.vertices @ R.T, M.faces)), 0.005)[2]
+        E = A.vertices[A.faces] - A.vertices[np.roll(A.faces, 1, axis=1)]
+        edge = float(np.linalg.norm(E, axis=2).mean() / np.linalg.norm(np.ptp(A.vertices, axis=0)))
+        if not (near < edge and far > 3 * near):
+            bad[seed] = (near, far, edge)
+    assert not bad, f"(near, far, mean edge) on {len(bad)} of 21 machines (None: this one): {bad}"
 
 
 def test_the_peers_of_a_soup_take_its_remesh_with_or_without_the_template_family():
