@@ -45,6 +45,8 @@ def cap_summary(paths) -> dict:
     from template_descriptor.mesh import edge_manifold_report
 
     caps, nonmanifold, closed = [], 0, 0
+    if not hasattr(rp, "hole_caps"):  # a checkout from before the holes' caps (the "before" table)
+        return {"closed": None, "nonmanifold": None, "caps": []}
     for p in paths:
         try:
             R, _ = rp.repair(load_mesh(p), "basic")
@@ -98,8 +100,9 @@ def markdown(results: list[dict], label: str, command: str) -> str:
         c = r["caps"]
         q = " / ".join(f"{v:.3f}" for v in np.quantile(c["caps"], [0, 0.5, 0.9, 1])) if c["caps"] else "-"
         steps = ", ".join(f"{k} {v}" for k, v in sorted(r["steps"].items()))
-        L.append(f"| {r['name']} | {steps} | {r['holed']} | {q} ({len(c['caps'])} models) | {c['nonmanifold']} | "
-                 f"{c['closed']} | {r['seconds']:.0f} |")
+        n = f" ({len(c['caps'])} models)" if c["caps"] else ""
+        L.append(f"| {r['name']} | {steps} | {r['holed']} | {q}{n} | {c['nonmanifold']} | {c['closed']} | "
+                 f"{r['seconds']:.0f} |")
     return "\n".join(L) + "\n"
 
 
