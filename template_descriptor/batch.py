@@ -21,13 +21,19 @@ import numpy as np
 from .descriptor import family_columns
 from .errors import ParameterError, TemplateDescriptorError, UnknownKeyError
 from .mesh import Mesh
-from .pipeline import check_blocks, describe_model
+from .pipeline import check_blocks, describe_model, is_missing
 from .repair import REPAIR_REVISION
 from .storage import DescriptorCache
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BatchResult", "describe_blocks_batch", "model_names", "progress_bar", "repair_steps", "repair_summary"]
+#: The format of a cached block and its record, part of the cache keys: 2 since blocks may be stored
+#: missing (NaN, with a ``missing`` reason) and records name each family's mesh (``RepairReport.meshes``);
+#: entries of format 1 (records without ``meshes``) are never read as rows of this format.
+ROW_FORMAT = 2
+
+__all__ = ["ROW_FORMAT", "BatchResult", "failure_reason", "missing_mask", "record_line", "describe_blocks_batch",
+           "model_names", "progress_bar", "repair_steps", "repair_summary"]
 
 
 @dataclass
@@ -55,6 +61,10 @@ class BatchResult:
     repairs : list of str
         For each row, what repair did (:meth:`RepairReport.to_json
         <template_descriptor.repair.RepairReport.to_json>`; a row from the cache has its stored record).
+    missing : (n_ok, n_families) bool ndarray
+        ``missing[i, f]``: family f (in ``family_columns`` order) could not describe model i (a model no
+        repair closes has no mean-value blocks); its columns in ``descriptors`` are NaN and the
+        record's ``meshes`` says why.  All False when every family described every model.
     """
 
     descriptors: np.ndarray
@@ -66,6 +76,11 @@ class BatchResult:
     warnings: list[tuple[str, str]] = field(default_factory=list)
     root: str = ""
     repairs: list[str] = field(default_factory=list)
+    missing: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.missing is None:
+            self.missing = missing_mask(self.descriptors, self.family_columns)
 
     def repair_summary(self) -> str:
         """One line counting the models per repair step (:func:`repair_summary`)."""
@@ -84,6 +99,35 @@ _STEP_WORDS = {"none": "as they were", "basic": "cleaned (basic)", "meshfix": "c
                "remesh": "remeshed watertight", "unrecorded": "without a record"}
 
 
+def missing_mask(descriptors: np.ndarray, family_columns: dict[str, slice]) -> np.ndarray:
+    """(n, n_families) bool: which families are missing for each row (their columns all NaN)."""
+    D = np.asarray(descriptors, dtype=np.float64)
+    if not family_columns:
+        return np.zeros((D.shape[0], 0), dtype=bool)
+    return np.stack([np.isnan(D[:, sl]).all(axis=1) & (sl.stop > sl.start) for sl in family_columns.values()],
+                    axis=1)
+
+
+def failure_reason(item, message: str) -> str:
+    """``PATH: reason``: a failed model's message led by its file as given (a Mesh: its name), whatever
+    label the message began with (``mesh 'nan': …``, the path, none)."""
+    if isinstance(item, Mesh):
+        label, heads = item.name or "mesh", [f"mesh {item.name!r}: ", f"{item.name}: "] if item.name else ["mesh: "]
+    else:
+        label = str(item)
+        stem = Path(item).stem
+        heads = [f"{label}: ", f"{Path(item).absolute()}: ", f"mesh {stem!r}: ", f"mesh {Path(item).name!r}: ",
+                 f"{stem}: "]
+    text = str(message)
+    stripped = True
+    while stripped:  # a message may carry its model's label more than once (``path: mesh 'x': …``)
+        stripped = False
+        for h in heads:
+            if text.startswith(h):
+                text, stripped = text[len(h):], True
+    return f"{label}: {text}"
+
+
 def repair_steps(records: Sequence[str]) -> dict[str, int]:
     """How many of the repair records (JSON) took each step: ``{"none": …, "basic": …, "meshfix": …, …}``."""
     from .repair import RepairReport
@@ -93,6 +137,20 @@ def repair_steps(records: Sequence[str]) -> dict[str, int]:
         step = RepairReport.from_dict(json.loads(r)).step if r else "unrecorded"
         out[step] = out.get(step, 0) + 1
     return out
+
+
+def record_line(record: str) -> str:
+    """One short human line from a model's repair record (JSON): which mesh each family saw
+    (``meshes: template remeshed; shape-dna, d2 as is``), else the step taken; ``""`` without a record."""
+    from .repair import RepairReport
+
+    if not record:
+        return ""
+    try:
+        rep = RepairReport.from_dict(json.loads(record))
+    except (ValueError, TypeError):
+        return ""
+    return rep.meshes_line() or f"repair: {_STEP_WORDS.get(rep.step, rep.step)}"
 
 
 def repair_summary(records: Sequence[str]) -> str:
@@ -140,17 +198,18 @@ def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], l
 def _compute_blocks(item, blocks, repair: str = "auto") -> tuple[bool, list[np.ndarray] | str, str]:
     """:func:`~template_descriptor.pipeline.describe_model` for a batch: never raises.
 
-    Returns ``(True, blocks, repair report as JSON)`` or ``(False, reason, "")``.  Every exception is
-    caught, including those of native code raised into Python (libigl's ``MemoryError: std::bad_alloc``
-    on a malformed file), so one bad model never ends a batch.
+    Returns ``(True, blocks, repair report as JSON)`` or ``(False, reason, "")``, the reason led by the
+    model's file (:func:`failure_reason`).  Every exception is caught, including those of native code raised
+    into Python (libigl's ``MemoryError: std::bad_alloc`` on a malformed file), so one bad model never ends
+    a batch.
     """
     try:
         values, report = describe_model(item, blocks, repair)
         return True, values, report.to_json()
     except TemplateDescriptorError as exc:
-        return False, str(exc), ""
+        return False, failure_reason(item, str(exc)), ""
     except Exception as exc:  # noqa: BLE001 - reported per model, with its type
-        return False, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__, ""
+        return False, failure_reason(item, f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__), ""
 
 
 def progress_bar(total: int, *, initial: int = 0, desc: str = "", unit: str = "model", progress: bool = True):
@@ -330,7 +389,8 @@ def describe_blocks_batch(
                 continue
             for j, b in enumerate(blocks):
                 keys[i][j] = cache.key(Path(item), b.tag, {**b.params(), "repair": repair,
-                                                           "repair_revision": REPAIR_REVISION})
+                                                           "repair_revision": REPAIR_REVISION,
+                                                           "row_format": ROW_FORMAT})
                 hit = cache.get(keys[i][j], Path(item), b.width)
                 if hit is not None:
                     out[i][j] = hit[0]
@@ -347,15 +407,18 @@ def describe_blocks_batch(
         ok, value, *report = result  # a task lost on a cluster gives (False, reason)
         reports[i] = report[0] if report else ""
         if not ok:
+            value = failure_reason(items[i], str(value))  # a task lost on a cluster: led by the file too
             if on_error == "raise":
-                raise TemplateDescriptorError(f"{names[i]}: {value}")
+                raise TemplateDescriptorError(str(value))  # led by the model's file (failure_reason)
             log.info("%s: %s", names[i], value)  # reported once, in BatchResult.failures
             errors[i] = value  # type: ignore[assignment]
             return
+        meshes = json.loads(reports[i]).get("meshes", {}) if reports[i] else {}
         for j, block in zip(todo[i], value):
             out[i][j] = block
             if keys[i][j] is not None:
-                cache.put(keys[i][j], block, Path(items[i]), reports[i])
+                why = (meshes.get(blocks[j].family) or "missing") if is_missing(block) else ""
+                cache.put(keys[i][j], block, Path(items[i]), reports[i], missing=why)
 
     bar = progress_bar(n, initial=n_cached, desc=desc, progress=progress)
     order = sorted(todo)
@@ -389,6 +452,6 @@ def describe_blocks_batch(
         warnings += [(names[i], w) for w in check_blocks(names[i], blocks, out[i])]
     width = sum(b.width for b in blocks)
     D = np.vstack(rows) if rows else np.zeros((0, width))
-    return BatchResult(D, ok_names, failures, n_cached, family_columns(blocks, families), ok_paths, warnings, root,
-                       ok_repairs)
-
+    cols = family_columns(blocks, families)
+    return BatchResult(D, ok_names, failures, n_cached, cols, ok_paths, warnings, root, ok_repairs,
+                       missing_mask(D, cols))

@@ -6,7 +6,9 @@ family (:func:`family_key`), ``families``, ``names`` (n, unique, unicode), ``pat
 (int), ``version`` (str), ``params`` (JSON str of
 :meth:`TemplateDescriptor.identity <template_descriptor.estimator.TemplateDescriptor.identity>`),
 ``failed_names`` and ``failed_reasons`` (unicode, possibly empty), ``repairs`` (n, JSON of each
-row's repair report; ``""`` for rows from the cache).
+row's repair report; ``""`` for rows from the cache), ``missing`` (n × len(families) bool: the families
+that could not describe each model, e.g. the template family of a model no repair closes; their columns
+are NaN in ``descriptors`` and ``family_<name>``, and the row's repair record says why under ``meshes``).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ def save_descriptors(path: str | os.PathLike, result: BatchResult, estimator: Te
         failed_names=np.array([f[0] for f in failures], dtype=np.str_).reshape(-1),
         failed_reasons=np.array([f[1] for f in failures], dtype=np.str_).reshape(-1),
         repairs=np.array(result.repairs or [""] * len(result.names), dtype=np.str_).reshape(-1),
+        missing=np.asarray(result.missing, dtype=bool).reshape(len(result.names), len(result.family_columns)),
     )
 
 

@@ -25,7 +25,6 @@ from pathlib import Path
 import numpy as np
 
 from .mesh import Mesh
-from .repair import RepairReport
 from .storage import atomic_write_text
 
 __all__ = ["VIEW_FACES", "write_hits_page"]
@@ -48,16 +47,11 @@ def _view_mesh(M: Mesh) -> dict:
 
 
 def _repair_text(record: str) -> str:
-    if not record:
-        return "repair: none recorded"
-    try:
-        r = json.loads(record)
-    except ValueError:
-        return f"repair: {record}"
-    try:
-        return RepairReport(**r).summary()
-    except TypeError:  # a record of another version
-        return f"repair: {record}"
+    """The record's one human line (:func:`~template_descriptor.batch.record_line`); the full record is in
+    ``query --json``."""
+    from .batch import record_line
+
+    return record_line(record) or "repair: none recorded"
 
 
 _SCRIPT = r"""

@@ -16,7 +16,9 @@ An index is a directory::
     INDEX/
       index.json            the manifest (below); the single commit point
       data-<sha12>.npz      descriptors (n, d) float64, names (n,) str,
-                            paths (n,) str, sha256 (n,) str (source file checksums)
+                            paths (n,) str, sha256 (n,) str (source file checksums),
+                            repairs (n,) str (JSON records), missing (n, F) bool: the
+                            families missing for each model (their block NaN; optional)
       faiss-<sha12>.bin     optional: the FAISS index (FAISS's own serialization,
                             ``faiss.serialize_index``), for indexes searched with FAISS
       .lock                 taken (flock) while a process writes the index
@@ -57,7 +59,16 @@ from .errors import IndexFormatError, IndexMismatchError, ShapeIndexError, Templ
 from .estimator import TemplateDescriptor
 from .mesh import Mesh
 from .params import HYBRID_FAMILIES, HYBRID_TEMPLATES
-from .search import FAISS_PARAMS, FaissSearch, FusionState, QueryConfig, Retriever, as_queries, resolve_search
+from .search import (
+    FAISS_PARAMS,
+    FaissSearch,
+    FusionState,
+    QueryConfig,
+    Retriever,
+    as_queries,
+    check_missing,
+    resolve_search,
+)
 from .storage import atomic_write, atomic_write_text, file_sha256
 
 log = logging.getLogger(__name__)
@@ -198,6 +209,7 @@ class ShapeIndex:
             D = D.reshape(0, width)
         if D.ndim != 2 or D.shape[1] != width:
             raise ShapeIndexError(f"descriptors have shape {D.shape}, expected (n, {width}) for these parameters")
+        check_missing(D, estimator.family_slices(), "an indexed descriptor")  # a missing family: a NaN block
         self.descriptors = D
         self.names = [str(s) for s in names]
         self.paths = [str(s) for s in paths]
@@ -228,6 +240,12 @@ class ShapeIndex:
     def families(self) -> dict[str, slice]:
         """The columns of each descriptor family."""
         return self.estimator.family_slices()
+
+    @property
+    def missing(self) -> np.ndarray:
+        """(n, F) bool: the families (in :attr:`families` order) missing for each model (a model no repair
+        closes has no mean-value blocks: NaN in ``descriptors``; its record's ``meshes`` says why)."""
+        return check_missing(self.descriptors, self.families)
 
     def blocks(self, rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Each family's descriptors (of some rows)."""
@@ -454,7 +472,7 @@ class ShapeIndex:
                 records.append("")
             shas.append(file_sha256(q) if isinstance(q, (str, os.PathLike)) and Path(q).is_file() else "")
         stacked = np.vstack([r[None, :] if r.ndim == 1 else r for r in rows]) if rows else np.zeros((0, self.dim))
-        Q = as_queries(stacked, self.dim)
+        Q = as_queries(stacked, self.dim, self.families)  # a family may be missing for a query too
         self.last_query_repairs = records  # what repair did to each query model ("" for a descriptor)
         if len(self) == 1:  # nothing to fuse or diffuse: the one model
             d = [float(np.linalg.norm(q - self.descriptors[0])) for q in Q]
@@ -489,6 +507,7 @@ class ShapeIndex:
             "template_sources": _template_sources(self.estimator),
             "search": self.search, "search_used": resolve_search(self.search, len(self)),
             "query": self.config.to_dict(), "created": self.created,
+            "missing": dict(zip(self.families, self.missing.sum(axis=0).tolist())),
         }
         st = self._retriever.state if self._retriever is not None else self._stored.get("state")
         if st is not None:
@@ -531,7 +550,7 @@ class ShapeIndex:
                 fh, descriptors=self.descriptors, names=np.array(self.names, dtype=np.str_).reshape(-1),
                 paths=np.array(self.paths, dtype=np.str_).reshape(-1),
                 sha256=np.array(self.sha256, dtype=np.str_).reshape(-1),
-                repairs=np.array(self.repairs, dtype=np.str_).reshape(-1)))
+                repairs=np.array(self.repairs, dtype=np.str_).reshape(-1), missing=self.missing))
             fusion_entry, faiss_entries = None, {}
             if len(self) >= 2:
                 r = self.retriever()
@@ -622,9 +641,9 @@ class ShapeIndex:
             with np.load(checked({"file": m["data"], "sha256": m["data_sha256"]}, "data"), allow_pickle=False) as z:
                 D, names, paths, shas = z["descriptors"], z["names"], z["paths"], z["sha256"]
                 repairs = z["repairs"] if "repairs" in z.files else None
-            if D.dtype != np.float64 or D.shape != (n, dim) or not np.isfinite(D).all():
-                raise ValueError(f"descriptors of shape {D.shape}, dtype {D.dtype}, "
-                                 f"expected ({n}, {dim}) float64, finite")
+                stored_missing = z["missing"] if "missing" in z.files else None
+            if D.dtype != np.float64 or D.shape != (n, dim):
+                raise ValueError(f"descriptors of shape {D.shape}, dtype {D.dtype}, expected ({n}, {dim}) float64")
             if m.get("fusion"):
                 with np.load(checked(m["fusion"], "fusion"), allow_pickle=False) as z:
                     stored["state"] = FusionState.from_arrays(z)
@@ -634,6 +653,9 @@ class ShapeIndex:
             sources = m.get("template_sources") or ident["templates"]
             estimator = TemplateDescriptor.from_identity({**ident, "templates": sources})
             config = QueryConfig.from_dict(m.get("query") or {})
+            mask = check_missing(D, estimator.family_slices(), "a stored descriptor")  # finite but whole NaN blocks
+            if (stored_missing if stored_missing is not None else np.zeros_like(mask)).tolist() != mask.tolist():
+                raise ValueError("its missing mask does not match the NaN blocks of its descriptors")
         except IndexFormatError:
             raise
         except (KeyError, TypeError, ValueError, OSError, TemplateDescriptorError) as exc:

@@ -8,6 +8,13 @@ the batches and their worker processes (:mod:`template_descriptor.batch`) and th
 Input repair sits before normalization, at the mesh boundary: each block says whether it needs a
 closed surface (``needs_closed``: the mean-value mapping does), and gets the least-changed mesh it
 can use (:func:`~template_descriptor.repair.prepare`).
+
+No model is refused while one family can describe it: under ``repair="auto"``, a model that no repair
+closes without losing it (:func:`~template_descriptor.repair.close_surface` refuses) is described by
+the families that take it as it is, and the blocks that need a closed surface come back as NaN
+(:func:`is_missing`), the record saying why (``RepairReport.meshes``).  Under ``"none"``, ``"basic"`` and
+``"full"`` a model those blocks cannot use is still refused with the advice of its level: the level was
+asked for, and the advice (``--repair auto``) says how to get the model in.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .descriptor import describe_blocks
-from .errors import ArgumentTypeError
+from .errors import ArgumentTypeError, MeshError
 from .io import load_mesh
 from .mesh import Mesh, normalize, warn_if_several_pieces
 from .repair import RepairReport, soup_mesh
@@ -27,7 +34,28 @@ from .repair import prepare as repair_mesh
 
 log = logging.getLogger(__name__)
 
-__all__ = ["needs_closed", "describe_model", "suspicious", "check_blocks"]
+__all__ = ["needs_closed", "describe_model", "is_missing", "missing_block", "suspicious", "check_blocks"]
+
+
+def missing_block(width: int) -> np.ndarray:
+    """The block of a family that could not describe a model: ``width`` NaNs (:func:`is_missing`)."""
+    return np.full(int(width), np.nan)
+
+
+def is_missing(block: np.ndarray) -> bool:
+    """Whether a descriptor block is marked missing (every value NaN: :func:`missing_block`)."""
+    block = np.asarray(block)
+    return bool(block.size) and bool(np.isnan(block).all())
+
+
+def _mesh_word(mesh: Mesh, original: Mesh, repaired: Mesh, report: RepairReport) -> str:
+    """What a family's mesh is, for ``RepairReport.meshes``: ``"as is"``, ``"cleaned"``, ``"repaired by MeshFix"``,
+    ``"holes filled"`` or ``"remeshed"``."""
+    if mesh is original:
+        return "as is"
+    if mesh is not repaired:  # the closed surface made for it
+        return "holes filled" if report.closed_by == "meshfix" else "remeshed"
+    return "repaired by MeshFix" if report.meshfix_cleaned else "cleaned"
 
 
 def needs_closed(blocks: Sequence) -> bool:
@@ -59,7 +87,10 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     Returns
     -------
     blocks : list of (width_j,) float64 arrays
+        Under ``"auto"``, the blocks that need a closed surface of a model no repair closes are
+        :func:`missing_block` (NaN); ``report.meshes`` says so and why.
     report : RepairReport
+        With ``meshes``: per family, the mesh it was computed on.
 
     Raises
     ------
@@ -76,12 +107,33 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     closed_idx = [i for i, b in enumerate(blocks) if b.needs_closed]
     soup_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and getattr(b, "closes_soups", False)]
     open_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and i not in soup_idx]
-    R, C, report = repair_mesh(M, repair, needs_closed=bool(closed_idx), needs_open=bool(open_idx),
-                               closes_soups=bool(soup_idx), label=label)
+    missing = ""
+    try:
+        R, C, report = repair_mesh(M, repair, needs_closed=bool(closed_idx), needs_open=bool(open_idx),
+                                   closes_soups=bool(soup_idx), label=label)
+    except MeshError as exc:
+        if repair != "auto" or not closed_idx or len(closed_idx) == len(blocks):
+            raise  # asked-for level, or no family left that could describe the model
+        # No repair closes it: the families that take it as it is describe it (the peers then take the
+        # repaired mesh, as prepare gives them a soup whose remesh fails); a model none can use raises here.
+        R, C, report = repair_mesh(M, repair, needs_closed=False, needs_open=True, closes_soups=False, label=label)
+        why = str(exc)
+        for head in (f"{label}: ", f"mesh {M.name!r}: ", "mesh: "):
+            why = why[len(head):] if why.startswith(head) else why
+        report.tried.append(why)
+        missing = "missing: " + why.split(" (", 1)[0].split(";", 1)[0]
+        log.warning("%s: the blocks that need a closed surface are left missing (%s)", label, why)
     out: list[np.ndarray | None] = [None] * len(blocks)
     warn_if_several_pieces(R)
     soup = soup_mesh(R, C, report)
+    if missing:
+        for i in closed_idx:
+            out[i] = missing_block(blocks[i].width)
+            report.meshes.setdefault(blocks[i].family, missing)
+        closed_idx = []
     for idx, mesh in ((closed_idx, C), (soup_idx, soup), (open_idx, R)):
+        for i in idx:
+            report.meshes.setdefault(blocks[i].family, _mesh_word(mesh, M, R, report))
         free = [i for i in idx if getattr(blocks[i], "rotation_free", False)]
         for group, rotate in (([i for i in idx if i not in free], True), (free, False)):
             if not group:
@@ -107,7 +159,7 @@ def check_blocks(name: str, blocks: Sequence, values: Sequence[np.ndarray]) -> l
     """Warn (and return the warnings) for each block of one model that looks wrong (see :func:`suspicious`)."""
     out = []
     for b, block in zip(blocks, values):
-        why = suspicious(block)
+        why = None if is_missing(block) else suspicious(block)  # a missing block is recorded, not suspicious
         if why:
             what = getattr(getattr(b, "template", None), "name", None) or b.family
             out.append(f"its {what} descriptor {why} (a flat or degenerate model?)")

@@ -174,6 +174,11 @@ class RepairReport:
         Steps tried and not taken, with the reason.
     warnings : list of str
         What a user should know about a step taken (a remesh that kept less than :data:`KEPT_AREA`).
+    meshes : dict of str to str
+        Per descriptor family, the mesh it was computed on (filled by
+        :func:`~template_descriptor.pipeline.describe_model`): ``"as is"``, ``"cleaned"`` (``basic``),
+        ``"repaired by MeshFix"`` (``full``), ``"holes filled"``, ``"remeshed"``, or ``"missing: <why>"`` for a
+        family that could not describe the model (its block is NaN, marked missing; :meth:`meshes_line`).
     """
 
     level: str
@@ -198,6 +203,7 @@ class RepairReport:
     hausdorff: float = float("nan")
     tried: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    meshes: dict[str, str] = field(default_factory=dict)
 
     _COUNTS = ("welded_vertices", "degenerate_faces", "duplicate_faces", "unreferenced_vertices",
                "flipped_faces", "dropped_pieces")
@@ -232,6 +238,22 @@ class RepairReport:
         if self.warnings:
             text += f"; warning: {'; '.join(self.warnings)}"
         return text
+
+    @property
+    def missing(self) -> dict[str, str]:
+        """The families that could not describe the model, with why (from :attr:`meshes`)."""
+        return {f: m.split(": ", 1)[1] if ": " in m else m for f, m in self.meshes.items() if m.startswith("missing")}
+
+    def meshes_line(self) -> str:
+        """One short line: which mesh each family saw, families with the same mesh together, e.g.
+        ``meshes: template remeshed; shape-dna, d2 as is`` (``""`` for a record without :attr:`meshes`)."""
+        groups: dict[str, list[str]] = {}
+        order = ("template", "shape-dna", "d2", "energy")  # the records' JSON sorts the keys: the CLI's order
+        for fam, what in sorted(self.meshes.items(), key=lambda kv: (order.index(kv[0]) if kv[0] in order
+                                                                      else len(order), kv[0])):
+            groups.setdefault(what, []).append(fam)
+        return ("meshes: " + "; ".join(f"{', '.join(fams)} {what}" for what, fams in groups.items())
+                if groups else "")
 
     def to_dict(self) -> dict:
         """A JSON-able dict of every field (NaN as None), with the step taken."""

@@ -10,10 +10,18 @@
   ``D(q, j) = Σ_f w_f(q) d_f(q, j) / s_f`` (:func:`~template_descriptor.retrieval.fuse`'s definition), the
   robust scales s_f being fixed when the collection is indexed (:class:`FusionState`) and the
   query-adaptive weights w_f(q) needing only each family's nearest rows and a fixed reference sample.
+
+A family may be *missing* for some models (its block NaN: a model no repair closes has no mean-value
+blocks, :mod:`template_descriptor.pipeline`), in the collection or in a query.  Each family's search
+then holds only the models that have it; a query lacking a family gives it no weight; and the fused
+distance of a pair uses the families both have, with the query's weights renormalised over those
+(:meth:`FusedSearch.fused_distances`).  Where no family is missing nothing of this runs: the
+distances and rankings are bit for bit those of a collection without the notion.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -33,7 +41,7 @@ from .retrieval import (
 
 __all__ = ["FAISS_PARAMS", "FAISS_MIN_SIZE", "CANDIDATES", "REFERENCE_SIZE", "ExactSearch", "FaissSearch",
            "FusionState", "FusedSearch", "QueryConfig", "Ranked", "Retriever", "as_queries", "faiss_available",
-           "family_search", "resolve_search", "row_distances"]
+           "check_missing", "family_search", "resolve_search", "row_distances"]
 
 #: The FAISS configuration of an index (measured: results/search.md).
 FAISS_PARAMS = dict(method="ivf", nprobe=16)
@@ -67,16 +75,49 @@ SCALE_PAIRS = 200_000
 _METRICS = ("euclidean", "cityblock")
 
 
-def as_queries(Q, dim: int) -> np.ndarray:
-    """Query descriptors as a finite (m, dim) float64 array (one row is made two-dimensional)."""
+def as_queries(Q, dim: int, families: Mapping[str, slice] | None = None) -> np.ndarray:
+    """Query descriptors as a finite (m, dim) float64 array (one row is made two-dimensional).
+
+    With ``families`` (each family's columns), a family's block may be missing (all NaN,
+    :func:`check_missing`); any other non-finite value is refused.
+    """
     Q = np.asarray(Q, dtype=np.float64)
     if Q.ndim == 1:
         Q = Q[None, :]
     if Q.ndim != 2 or Q.shape[1] != dim:
         raise IndexMismatchError(f"query descriptors have shape {Q.shape}, the index holds {dim} values per model")
-    if not np.isfinite(Q).all():
+    if families is not None:
+        check_missing(Q, families, "a query descriptor")
+    elif not np.isfinite(Q).all():
         raise ShapeIndexError("a query descriptor holds NaN or infinite values")
     return Q
+
+
+def check_missing(D: np.ndarray, families: Mapping[str, slice], what: str = "a descriptor") -> np.ndarray:
+    """The (n, F) mask of missing families of descriptor rows, checked: a missing family is a whole block of
+    NaN, every row keeps at least one family, and no other value is non-finite.
+
+    Raises
+    ------
+    ShapeIndexError
+        Naming the row and family whose values are partly non-finite, or the row with no family left.
+    """
+    D = np.asarray(D, dtype=np.float64)
+    if np.isfinite(D).all():
+        return np.zeros((D.shape[0], len(families)), dtype=bool)
+    mask = np.zeros((D.shape[0], len(families)), dtype=bool)
+    for k, (f, sl) in enumerate(families.items()):
+        B = D[:, sl]
+        mask[:, k] = np.isnan(B).all(axis=1) & (B.shape[1] > 0)
+        bad = ~mask[:, k] & ~np.isfinite(B).all(axis=1)
+        if bad.any():
+            raise ShapeIndexError(f"{what} (row {int(np.flatnonzero(bad)[0])}) holds NaN or infinite values in "
+                                  f"family {f!r} without the whole block being missing; recompute it")
+    empty = mask.all(axis=1)
+    if empty.any():
+        raise ShapeIndexError(f"{what} (row {int(np.flatnonzero(empty)[0])}) has every family missing: nothing "
+                              "to compare it by; describe the model again or leave it out")
+    return mask
 
 
 def _check_metric(metric: str) -> str:
@@ -378,16 +419,25 @@ class FusionState:
         if n < 2:
             raise ShapeIndexError(f"a fused search needs at least two models, got {n}")
         rng = np.random.default_rng(seed)
+        # a family missing for some models (NaN rows) is measured on the models that have it
+        have = {f: np.isfinite(np.asarray(blocks[f], np.float64)).all(axis=1) for f in names}
+        short = [f for f in names if have[f].sum() < 2]
+        if short:
+            raise ShapeIndexError(f"family {short[0]!r} describes {int(have[short[0]].sum())} of the {n} models (it is "
+                                  "missing for the others); a fused search needs it for at least two: leave the "
+                                  "family out (--family) or add models it can describe")
         if len(names) == 1:
             scales = np.ones(1)
         elif n <= SCALE_ALL_PAIRS:
-            scales = np.array([np.median(pdist(np.asarray(blocks[f], np.float64), m)) for f, m in zip(names, mets)])
+            scales = np.array([np.median(pdist(np.asarray(blocks[f], np.float64)[have[f]], m))
+                               for f, m in zip(names, mets)])
         else:
             i = rng.integers(0, n, SCALE_PAIRS)
             j = (i + rng.integers(1, n, SCALE_PAIRS)) % n  # j ≠ i
-            scales = np.array([np.median(row_distances(np.asarray(blocks[f], np.float64),
-                                                       np.asarray(blocks[f], np.float64)[i], j[:, None], m)[:, 0])
-                               for f, m in zip(names, mets)])
+            sampled = [row_distances(np.asarray(blocks[f], np.float64), np.asarray(blocks[f], np.float64)[i],
+                                     j[:, None], m)[:, 0] for f, m in zip(names, mets)]
+            scales = np.array([np.median(d[np.isfinite(d)]) if not np.isfinite(d).all() else np.median(d)
+                               for d in sampled])
         bad = [f for f, s in zip(names, scales) if not s > 0]
         if bad:
             raise ShapeIndexError(f"family {bad[0]!r}: the median distance between models is 0 (are most of its "
@@ -400,6 +450,8 @@ class FusionState:
             coh = []
             for f, m in zip(names, mets):
                 X = np.asarray(blocks[f], np.float64)[sample]
+                X = X if have[f][sample].all() else X[have[f][sample]]  # the sampled models that have the family
+                kk = min(COHERENCE_K, len(X) - 1)
                 N = np.vstack([_knn_rows(X, X[s:s + 256], np.arange(s, min(s + 256, len(X))), kk, m)
                                for s in range(0, len(X), 256)])
                 coh.append(coherence_of_neighbours(N))
@@ -470,8 +522,28 @@ class FusedSearch:
         self.n = len(self.X[self.state.families[0]])
         self._reference = {f: self.X[f][self.state.reference] for f in self.state.families}  # the weights' r_f
         self.candidates = int(candidates)
-        self.searchers = {f: family_search(self.X[f], m, search, prebuilt=(prebuilt or {}).get(f))
+        #: Each family's models (rows that have it), None where every model has it.
+        self.rows: dict[str, np.ndarray | None] = {}
+        for f in self.state.families:
+            have = np.isfinite(self.X[f]).all(axis=1)
+            self.rows[f] = None if have.all() else np.flatnonzero(have)
+        self.searchers = {f: family_search(self.X[f] if self.rows[f] is None else self.X[f][self.rows[f]], m, search,
+                                           prebuilt=(prebuilt or {}).get(f))
                           for f, m in zip(self.state.families, self.state.metrics)}
+
+    @property
+    def partial(self) -> bool:
+        """Whether some family is missing for some model of the collection."""
+        return any(r is not None for r in self.rows.values())
+
+    def missing(self) -> np.ndarray:
+        """(n, F) bool: the families missing for each model of the collection."""
+        out = np.zeros((self.n, len(self.state.families)), dtype=bool)
+        for k, f in enumerate(self.state.families):
+            if self.rows[f] is not None:
+                out[:, k] = True
+                out[self.rows[f], k] = False
+        return out
 
     # ------------------------------------------------------------------ pieces
     def candidates_for(self, n: int) -> int:
@@ -480,8 +552,26 @@ class FusedSearch:
         return int(round(self.candidates * max(1.0, np.sqrt(n / CANDIDATES_GROW))))
 
     def family_neighbours(self, Q: Mapping[str, np.ndarray], c: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Each family's c nearest models of each query: family -> (distances (m, c), indices (m, c))."""
-        return {f: self.searchers[f].search(Q[f], min(c, self.n)) for f in self.state.families}
+        """Each family's c nearest models of each query: family -> (distances (m, c), indices (m, c)).
+
+        A query lacking a family (its block NaN) gets no neighbours in it (``inf`` / ``-1``); the models
+        lacking it are not among its neighbours."""
+        out = {}
+        c = min(c, self.n)
+        for f in self.state.families:
+            q_ok = np.isfinite(Q[f]).all(axis=1)
+            if self.rows[f] is None and q_ok.all():
+                out[f] = self.searchers[f].search(Q[f], c)
+                continue
+            d = np.full((len(q_ok), c), np.inf)
+            i = np.full((len(q_ok), c), -1, dtype=np.int64)
+            if q_ok.any():
+                dq, iq = self.searchers[f].search(Q[f][q_ok], c)
+                if self.rows[f] is not None:
+                    iq = np.where(iq >= 0, self.rows[f][np.maximum(iq, 0)], -1)
+                d[q_ok], i[q_ok] = dq, iq
+            out[f] = (d, i)
+        return out
 
     def weights(self, Q: Mapping[str, np.ndarray], near: Mapping[str, np.ndarray],
                 near_idx: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
@@ -499,7 +589,9 @@ class FusedSearch:
                 hoods.append(np.where(first, near_idx[f], -1))
             mean_near = (np.where(first, d, 0.0).sum(axis=1) / np.maximum(first.sum(axis=1), 1))
             R = _cdist(Q[f], self._reference[f], m)
-            med = np.nanmedian(np.where(R > 0, R, np.nan), axis=1)
+            with warnings.catch_warnings():  # a query lacking the family, or one whose reference is all 0
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med = np.nanmedian(np.where(R > 0, R, np.nan), axis=1)
             med = np.where(np.isfinite(med), med, 0.0)
             ratio = med / np.maximum(mean_near, 1e-12 * np.maximum(med, 1e-300))
             sep.append(np.maximum(np.minimum(ratio, 1e12) - 1.0, 0.0))
@@ -516,16 +608,43 @@ class FusedSearch:
                         O[:, i] += both.any(axis=2).sum(axis=1) / st.k
             S = S / (1.0 + O)
         total = S.sum(axis=1, keepdims=True)
-        return np.where(total > 0, S / np.where(total > 0, total, 1.0), 1.0 / len(st.families))
+        W = np.where(total > 0, S / np.where(total > 0, total, 1.0), 1.0 / len(st.families))
+        lacks = np.stack([~np.isfinite(Q[f]).all(axis=1) for f in st.families], axis=1)
+        if lacks.any():  # a query lacking a family gives it no weight; the others' are renormalised
+            r = lacks.any(axis=1)
+            Sr = np.where(lacks[r], 0.0, S[r])
+            tot = Sr.sum(axis=1, keepdims=True)
+            even = (~lacks[r]) / np.maximum((~lacks[r]).sum(axis=1, keepdims=True), 1)
+            W[r] = np.where(tot > 0, Sr / np.where(tot > 0, tot, 1.0), even)
+        return W
 
     def fused_distances(self, Q: Mapping[str, np.ndarray], W: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """D(q, j) for the given rows (m, c) of each query (-1: none, distance inf)."""
+        """D(q, j) for the given rows (m, c) of each query (-1: none, distance inf).
+
+        Where q or j lacks a family, the pair's distance is over the families both have, with q's weights
+        renormalised over them (equal weights over them where q gives them none); a pair that shares no
+        family is at ``inf``.  Pairs that share every family get exactly the sum of the full collection."""
         st = self.state
         ok = rows >= 0
         out = np.zeros(rows.shape)
+        partial = self.partial or any(not np.isfinite(Q[f]).all() for f in st.families)
+        if not partial:
+            for i, (f, m) in enumerate(zip(st.families, st.metrics)):
+                out += W[:, i:i + 1] * np.where(ok, row_distances(self.X[f], Q[f], rows, m), 0.0) / st.scales[i]
+            return np.where(ok, out, np.inf)
+        wsum, even, shared = np.zeros(rows.shape), np.zeros(rows.shape), np.zeros(rows.shape, dtype=np.int64)
         for i, (f, m) in enumerate(zip(st.families, st.metrics)):
-            out += W[:, i:i + 1] * np.where(ok, row_distances(self.X[f], Q[f], rows, m), 0.0) / st.scales[i]
-        return np.where(ok, out, np.inf)
+            d = row_distances(self.X[f], Q[f], rows, m)
+            both = ok & np.isfinite(d)
+            out += W[:, i:i + 1] * np.where(both, d, 0.0) / st.scales[i]
+            wsum += np.where(both, W[:, i:i + 1], 0.0)
+            even += np.where(both, d, 0.0) / st.scales[i]
+            shared += both
+        every = shared == len(st.families)
+        some = (shared > 0) & ~every
+        out = np.where(some & (wsum > 0), out / np.where(wsum > 0, wsum, 1.0), out)
+        out = np.where(some & ~(wsum > 0), even / np.maximum(shared, 1), out)
+        return np.where(ok & (shared > 0), out, np.inf)
 
     # ------------------------------------------------------------------ queries
     def search(self, Q: Mapping[str, np.ndarray], k: int, *, batch: int = 256
@@ -584,9 +703,13 @@ class FusedSearch:
             Qb = {f: Q[f][s:s + batch] for f in st.families}
             nb = self.family_neighbours(Qb, c)
             W = self.weights(Qb, {f: nb[f][0] for f in st.families}, {f: nb[f][1] for f in st.families})
-            D = sum(W[:, i:i + 1] * _cdist(Qb[f], self.X[f], met) / st.scales[i]
-                    for i, (f, met) in enumerate(zip(st.families, st.metrics)))
-            rows = np.broadcast_to(np.arange(self.n), D.shape)
+            if self.partial or any(not np.isfinite(Qb[f]).all() for f in st.families):
+                rows = np.broadcast_to(np.arange(self.n), (len(W), self.n))
+                D = self.fused_distances(Qb, W, np.ascontiguousarray(rows))
+            else:
+                D = sum(W[:, i:i + 1] * _cdist(Qb[f], self.X[f], met) / st.scales[i]
+                        for i, (f, met) in enumerate(zip(st.families, st.metrics)))
+                rows = np.broadcast_to(np.arange(self.n), D.shape)
             d, i = _best(D, rows, k)
             dist.append(d)
             idx.append(i)

@@ -151,6 +151,9 @@ class DescriptorCache:
     the mapping parameters and the package version; an entry stores the
     descriptor block with the version and the source checksum, and is used
     only when all of these check out (else it is recomputed and replaced).
+    A block that could not be computed (a family missing for the model) is stored as NaNs with a
+    non-empty ``missing`` reason; an entry is read as missing only then (a version without that key
+    rejects it as non-finite and recomputes it, never reads NaNs as a descriptor).
     """
 
     def __init__(self, folder: str | os.PathLike) -> None:
@@ -188,25 +191,31 @@ class DescriptorCache:
                 d = z["descriptor"]
                 version, sha = str(z["version"]), str(z["source_sha256"])
                 repair = str(z["repair"]) if "repair" in z.files else ""
+                missing = str(z["missing"]) if "missing" in z.files else ""
             if d.dtype != np.float64 or d.shape != (N,):
                 raise CacheError(f"shape {d.shape} / dtype {d.dtype}, expected ({N},) float64")
             if version != __version__:
                 raise CacheError(f"written by version {version}, this is {__version__}")
             if sha != self._source_sha(source):
                 raise CacheError("source checksum differs")
-            if not np.all(np.isfinite(d)):
+            if missing and not np.isnan(d).all():
+                raise CacheError(f"marked missing ({missing}) but holds values")
+            if not missing and not np.all(np.isfinite(d)):
                 raise CacheError("non-finite values")
             return d, repair
         except Exception as exc:  # any unreadable entry (corrupt zip, a pickle, a plain .npy) is recomputed
             log.warning("cache entry %s ignored (%s: %s); recomputing", p.name, type(exc).__name__, exc)
             return None
 
-    def put(self, key: str, descriptor: np.ndarray, source: Path, repair: str = "") -> None:
-        """Store one block of a model with the model's repair record (JSON)."""
+    def put(self, key: str, descriptor: np.ndarray, source: Path, repair: str = "", missing: str = "") -> None:
+        """Store one block of a model with the model's repair record (JSON); ``missing``: why the block is
+        missing (its values are then NaN)."""
+        extra = {"missing": np.array(missing)} if missing else {}
         atomic_savez(
             self.path(key),
             descriptor=np.asarray(descriptor, dtype=np.float64),
             version=np.array(__version__),
             source_sha256=np.array(self._source_sha(source)),
             repair=np.array(repair),
+            **extra,
         )

@@ -25,9 +25,11 @@ def cache_dir(args: argparse.Namespace) -> Path | None:
 
 
 def failure_line(name: str, reason: str) -> str:
-    """``error: NAME: REASON``, the name left out where the reason already starts with the model's file."""
+    """``error: PATH: REASON``: a batch's reasons start with the model's file (or a Mesh's name,
+    :func:`~template_descriptor.batch.failure_reason`); a reason that does not gets the name put before it."""
     head = reason.split(": ", 1)[0]
-    return f"error: {reason}" if head == name or Path(head).stem == name else f"error: {name}: {reason}"
+    mine = head == name or Path(head).stem == name or Path(head).as_posix().endswith("/" + name)
+    return f"error: {reason}" if mine else f"error: {name}: {reason}"
 
 
 def report_failures(failures, n_ok: int, what: str, repairs=None) -> None:

@@ -114,6 +114,7 @@ def _npz_queries(path: Path) -> tuple[list[str], object, dict]:
 
 
 def _cmd_query(args) -> int:
+    from ..batch import record_line
     from ..index import ShapeIndex, check_identity
     from ..io import load_mesh
 
@@ -152,13 +153,27 @@ def _cmd_query(args) -> int:
             continue
         reranked = bool(hs) and hs[0].score is not None
         print(f"{label}:" + ("  (distance: fused; score: re-ranking, 1 = highest)" if reranked else ""))
+        if record_line(record):
+            print(f"       {record_line(record)}")  # which mesh each family of the query saw
         for r, h in enumerate(hs, 1):
             score = f"  score {h.score:.3f}" if h.score is not None else ""
-            print(f"  {r:>3}. {h.name:<24} distance {h.distance:.6g}{score}  {h.path}")
+            lacks = _missing_note(h.repair)
+            print(f"  {r:>3}. {h.name:<24} distance {h.distance:.6g}{score}  {h.path}{lacks}")
     for out in (args.render, args.html):
         if out:
             print(f"wrote {out}", file=sys.stderr)
     return 0
+
+
+def _missing_note(record: str) -> str:
+    """``  (template missing)`` for a hit whose record has a family missing, else ``""``."""
+    from ..repair import RepairReport
+
+    try:
+        missing = RepairReport.from_dict(json.loads(record)).missing if record else {}
+    except (ValueError, TypeError):
+        return ""
+    return f"  ({', '.join(missing)} missing)" if missing else ""
 
 
 def _html(args, idx, labels, meshes, hits) -> None:

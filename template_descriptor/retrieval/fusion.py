@@ -140,7 +140,7 @@ def coherence_prior(coherences: Sequence[float], *, ratio: float = PRIOR_RATIO,
     return np.minimum(1.0, (c / c.max()) / float(ratio)) ** float(power)
 
 
-def _as_distances(D, what: str, *, square: bool = True) -> np.ndarray:
+def _as_distances(D, what: str, *, square: bool = True, missing: bool = False) -> np.ndarray:
     try:
         A = np.asarray(D, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -148,11 +148,12 @@ def _as_distances(D, what: str, *, square: bool = True) -> np.ndarray:
     if A.ndim != 2 or (square and A.shape[0] != A.shape[1]):
         raise RetrievalError(f"{what} must be a {'square (n, n)' if square else '2-D (m, n)'} distance matrix, "
                              f"got shape {A.shape}")
-    if not np.isfinite(A).all():
+    if not np.isfinite(A).all() and not (missing and not np.isinf(A).any()):
         i, j = np.argwhere(~np.isfinite(A))[0]
         raise RetrievalError(f"{what} holds NaN or infinite distances (first at [{i}, {j}]); "
-                             "recompute the descriptors of the affected models or drop them")
-    if (A < 0).any():
+                             "recompute the descriptors of the affected models or drop them, or give missing=True "
+                         "where NaN marks a family missing for a model")
+    if (np.nan_to_num(A, nan=0.0) < 0).any():
         raise RetrievalError(f"{what} holds negative distances (min {A.min():g}); give distances, not similarities")
     return A
 
@@ -200,7 +201,7 @@ def robust_scale(D: np.ndarray, rule: str = "median") -> float:
     return s
 
 
-def _stack(distances, square: bool) -> tuple[list[str], list[np.ndarray]]:
+def _stack(distances, square: bool, missing: bool = False) -> tuple[list[str], list[np.ndarray]]:
     if isinstance(distances, Mapping):
         names, mats = list(distances), list(distances.values())
     else:
@@ -209,13 +210,43 @@ def _stack(distances, square: bool) -> tuple[list[str], list[np.ndarray]]:
     if not mats:
         raise RetrievalError("give at least one distance matrix to fuse")
     out = [_as_distances(D, names[i] if isinstance(distances, Mapping) else f"distance matrix {i}",
-                         square=square) for i, D in enumerate(mats)]
+                         square=square, missing=missing) for i, D in enumerate(mats)]
     shape = out[0].shape
     for name, D in zip(names, out):
         if D.shape != shape:
             raise RetrievalError(f"the distance matrices differ in shape: {names[0]} is {shape}, {name} is {D.shape}; "
                                  "fuse matrices of the same models in the same order")
     return names, out
+
+
+def _finite_scale(D: np.ndarray, rule: str) -> float:
+    """:func:`robust_scale` of the finite entries (a family missing for some models: NaN rows and columns)."""
+    if np.isfinite(D).all():
+        return robust_scale(D, rule)
+    off = _off_diagonal(D)
+    off = off[np.isfinite(off)]
+    if off.size == 0:
+        raise RetrievalError("a family is missing for all but one model: its distances have no scale")
+    return robust_scale(off[None, :], rule)
+
+
+def _separation_missing(Dn: np.ndarray, k: int, rule: str, square: bool) -> np.ndarray:
+    """:func:`_separation` where NaN marks missing pairs: over each row's finite entries; 0 for a row with
+    fewer than two (a query lacking the family)."""
+    out = np.zeros(Dn.shape[0])
+    for q in range(Dn.shape[0]):
+        row = Dn[q].copy()
+        if square:
+            row[q] = np.nan
+        row = row[np.isfinite(row)]
+        if row.size < 2:
+            continue
+        kk = min(k, row.size - 1) if row.size > 1 else 1
+        near = np.partition(row, kk - 1)[:kk].mean()
+        med = np.median(row)
+        ratio = min(med / max(near, 1e-12 * max(med, 1e-300)), 1e12)
+        out[q] = ratio if rule == "ratio" else np.log(max(ratio, 1.0)) if rule == "log" else max(ratio - 1.0, 0.0)
+    return out
 
 
 def _separation(Dn: np.ndarray, k: int, rule: str, square: bool) -> np.ndarray:
@@ -263,6 +294,7 @@ def fusion_weights(
     rule: str = "excess",
     scales: Sequence[float] | None = None,
     prior: bool | Sequence[float] = True,
+    missing: bool = False,
 ) -> np.ndarray:
     """Unsupervised query-adaptive weights of the families, one row per query.
 
@@ -286,6 +318,10 @@ def fusion_weights(
         The collection-level factor of each family (:func:`coherence_prior`): True computes it from
         the (n, n) matrices (ones for the rows of new queries: give the collection's instead), False
         leaves it out, a sequence gives it.
+    missing : bool, default False
+        NaN distances mark a family missing for a model (its row and column NaN): the family's scale,
+        separation and coherence are taken over the models that have it, and a query lacking it gives it
+        weight 0.  Where no distance is NaN the result is exactly that of ``missing=False``.
 
     Returns
     -------
@@ -317,9 +353,11 @@ def fusion_weights(
     if rule not in WEIGHT_RULES:
         raise RetrievalError(f"weight rule must be one of {', '.join(WEIGHT_RULES)}, got {rule!r}")
     square = scales is None
-    names, mats = _stack(distances, square=square)
+    names, mats = _stack(distances, square=square, missing=missing)
     n_models = mats[0].shape[1]
     kk = _check_k(min(FUSION_K, n_models - 1) if k is None else k, n_models, "k")
+    if missing and not all(np.isfinite(D).all() for D in mats):
+        return _weights_missing(mats, kk, scale, rule, scales, prior, square)
     if scales is None:
         scales = [robust_scale(D, scale) for D in mats]
     elif len(scales) != len(mats):
@@ -340,6 +378,34 @@ def fusion_weights(
     return w
 
 
+def _weights_missing(mats, kk, scale, rule, scales, prior, square) -> np.ndarray:
+    """:func:`fusion_weights` with NaN distances (missing families)."""
+    if scales is None:
+        scales = [_finite_scale(D, scale) for D in mats]
+    elif len(scales) != len(mats):
+        raise RetrievalError(f"got {len(scales)} scales for {len(mats)} families")
+    has = np.stack([np.isfinite(D).any(axis=1) for D in mats], axis=1)  # the query has the family
+    sep = np.stack([_separation_missing(D / float(s), kk, rule, square) for D, s in zip(mats, scales)], axis=1)
+    n_models = mats[0].shape[1]
+    if prior is True:
+        if square and len(mats) > 1 and n_models > 2:
+            coh = []
+            for D in mats:
+                keep = np.isfinite(D).sum(axis=1) > 1
+                sub = D[np.ix_(keep, keep)]
+                coh.append(coherence(sub, min(COHERENCE_K, sub.shape[0] - 1)) if sub.shape[0] > 2 else 0.0)
+            sep = sep * coherence_prior(coh)
+    elif prior is not False:
+        pri = np.asarray(prior, dtype=np.float64)
+        if pri.shape != (len(mats),) or not np.all(pri >= 0):
+            raise RetrievalError(f"prior must hold {len(mats)} non-negative numbers, got {pri.tolist()}")
+        sep = sep * pri
+    sep = np.where(has, sep, 0.0)
+    total = sep.sum(axis=1, keepdims=True)
+    even = has / np.maximum(has.sum(axis=1, keepdims=True), 1)
+    return np.where(total > 0, sep / np.where(total > 0, total, 1.0), even)
+
+
 def fuse(
     distances: Mapping[str, np.ndarray] | Sequence[np.ndarray],
     weights: Sequence[float] | np.ndarray | None = None,
@@ -349,6 +415,7 @@ def fuse(
     rule: str = "excess",
     scales: Sequence[float] | None = None,
     prior: bool | Sequence[float] = True,
+    missing: bool = False,
 ) -> np.ndarray:
     """Late fusion of several families' distance matrices into one.
 
@@ -365,6 +432,11 @@ def fuse(
         weights.  Weights must be non-negative and not all zero.
     k, scale, rule, scales, prior
         See :func:`fusion_weights`.
+    missing : bool, default False
+        NaN distances mark a family missing for a model: the fused distance of a pair is over the
+        families both have, with the query's weights renormalised over them (equal weights over them
+        where the query gives them none; ``inf`` where they share none).  Where no distance is NaN the
+        result is exactly that of ``missing=False``.
 
     Returns
     -------
@@ -388,14 +460,16 @@ def fuse(
     [[0.0, 1.25, 2.0], [1.25, 0.0, 2.0], [2.0, 2.0, 0.0]]
     """
     square = scales is None
-    names, mats = _stack(distances, square=square)
+    names, mats = _stack(distances, square=square, missing=missing)
+    partial = missing and not all(np.isfinite(D).all() for D in mats)
     if scales is None:
-        scales = [robust_scale(D, scale) for D in mats]
+        scales = [(_finite_scale if partial else robust_scale)(D, scale) for D in mats]
     elif len(scales) != len(mats):
         raise RetrievalError(f"got {len(scales)} scales for {len(mats)} families")
     n_q = mats[0].shape[0]
     if weights is None:
-        W = fusion_weights(mats, k=k, scale=scale, rule=rule, scales=None if square else scales, prior=prior)
+        W = fusion_weights(mats, k=k, scale=scale, rule=rule, scales=None if square else scales, prior=prior,
+                           missing=missing)
     else:
         W = np.asarray(weights, dtype=np.float64)
         if W.ndim == 1:
@@ -407,9 +481,21 @@ def fuse(
         if not np.isfinite(W).all() or (W < 0).any() or not (W.sum(axis=1) > 0).all():
             raise RetrievalError("weights must be finite, non-negative and not all zero for any query")
     out = np.zeros(mats[0].shape)
+    if not partial:
+        for f, (D, s) in enumerate(zip(mats, scales)):
+            out += W[:, f:f + 1] * (D / float(s))
+        return out
+    wsum, even, shared = np.zeros(out.shape), np.zeros(out.shape), np.zeros(out.shape, dtype=np.int64)
     for f, (D, s) in enumerate(zip(mats, scales)):
-        out += W[:, f:f + 1] * (D / float(s))
-    return out
+        both = np.isfinite(D)
+        out += W[:, f:f + 1] * np.where(both, D, 0.0) / float(s)
+        wsum += np.where(both, W[:, f:f + 1], 0.0)
+        even += np.where(both, D, 0.0) / float(s)
+        shared += both
+    some = (shared > 0) & (shared < len(mats))
+    out = np.where(some & (wsum > 0), out / np.where(wsum > 0, wsum, 1.0), out)
+    out = np.where(some & ~(wsum > 0), even / np.maximum(shared, 1), out)
+    return np.where(shared > 0, out, np.inf)
 
 
 # ---------------------------------------------------------------- re-ranking
