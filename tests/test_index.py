@@ -146,7 +146,8 @@ def test_build_save_load_round_trip(built):
     manifest = json.loads((built / "index.json").read_text())
     assert manifest["format_version"] == FORMAT_VERSION and manifest["n"] == 38
     with np.load(built / manifest["data"], allow_pickle=False) as z:  # no pickles in the data file
-        assert set(z.files) == {"descriptors", "names", "paths", "sha256", "repairs"}
+        assert set(z.files) == {"descriptors", "names", "paths", "sha256", "repairs", "missing"}
+        assert z["missing"].dtype == bool and not z["missing"].any()  # the sample: no family missing
     with np.load(built / manifest["fusion"]["file"], allow_pickle=False) as z:  # the fusion state and the graph
         assert z["graph_indices"].shape == (38, manifest["query"]["rerank_k"]) and z["scales"].tolist() == [1.0]
     assert manifest["query"]["rerank"] is True and manifest["query"]["fusion"] == "adaptive"
