@@ -38,7 +38,9 @@ def test_the_page_is_self_contained(page):
     text = page.read_text()
     assert "<canvas" in text and "http://" not in text and "https://" not in text and "<script src" not in text
     assert text.count("class='view'") == 2 * (1 + 4)  # each query and its four hits
-    assert "class Human" in text and "distance" in text and "score" in text and "repair" in text
+    assert "class Human" in text and "distance" in text and "score" in text
+    # each hit's record as its one line (which mesh each family saw), not the raw JSON record
+    assert "meshes: template as is" in text and "&quot;level&quot;" not in text and '"level"' not in text
 
 
 def test_the_page_loads_without_errors_and_draws_every_view_in_chromium(page, tmp_path):
