@@ -155,9 +155,19 @@ def record_line(record: str) -> str:
 
 def repair_summary(records: Sequence[str]) -> str:
     """``repair: 143 as they were, 35 remeshed watertight, …``: the models per repair step, in one line."""
+    from .repair import RepairReport
+
     steps = repair_steps(records)
     order = [k for k in _STEP_WORDS if k in steps] + sorted(k for k in steps if k not in _STEP_WORDS)
-    return "repair: " + ", ".join(f"{steps[k]} {_STEP_WORDS.get(k, k)}" for k in order)
+    text = "repair: " + ", ".join(f"{steps[k]} {_STEP_WORDS.get(k, k)}" for k in order)
+    lacking: dict[str, int] = {}
+    for r in records:
+        for fam in (RepairReport.from_dict(json.loads(r)).missing if r else {}):
+            lacking[fam] = lacking.get(fam, 0) + 1
+    if lacking:
+        text += "; kept without a family (no repair closes them): " + ", ".join(
+            f"{k} missing for {v}" for k, v in lacking.items())
+    return text
 
 
 def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], list[str], str]:

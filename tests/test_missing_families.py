@@ -243,6 +243,7 @@ def test_index_build_query_save_load_with_a_model_the_remesh_cannot_close(tmp_pa
     assert main(["index", "build", str(folder), "--out", str(out), "--no-cache", "--quiet"]) == 0
     err = capsys.readouterr().err
     assert "failed" not in err and "indexed 7 models" in err
+    assert "kept without a family (no repair closes them): template missing for 1" in err
     idx = ShapeIndex.load(out)
     j = idx.names.index("open")
     fams = list(idx.families)
