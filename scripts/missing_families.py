@@ -138,7 +138,8 @@ def main(argv=None) -> int:
         lab = labels[keep]
         pos = {j: i for i, j in enumerate(keep)}
         aff = [pos[j] for j in affected if j in pos]
-        rows.append((what, len(keep), stats(R, lab), stats(R, lab, aff) if aff else None))
+        others = [pos[j] for j in keep if j not in set(gone.tolist())]
+        rows.append((what, len(keep), stats(R, lab), stats(R, lab, others), stats(R, lab, aff) if aff else None))
 
     everyone = np.arange(n)
     if natural.size == 0:
@@ -151,8 +152,9 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
 
     lines = ["# A missing family: what it costs and what it gives", "",
-             "Command: `python scripts/missing_families.py --data ../shared/data/shapedb-dev --watertight "
-             "../shared/data/watertight --cache /tmp/td-cache --workers 2 --out results/missing_families.md` "
+             "Command: `python scripts/missing_families.py --data ../shared/data/shapedb-dev"
+             f"{' --watertight ../shared/data/watertight' if a.watertight else ''} --cache /tmp/td-cache "
+             "--workers 2 --out results/missing_families.md` "
              f"(seed {a.seed}); wall time {wall:.0f} s on 2 shared CPUs.", "",
              "## No family missing: bit for bit as before", "",
              "Leave-one-out ranks of the fused search (and fused + re-ranked) of this branch against `main`'s "
@@ -166,14 +168,19 @@ def main(argv=None) -> int:
               "(six templates; template, Shape-DNA, D2 fused per query; diffusion re-ranking), leave-one-out "
               "through `Retriever.leave_one_out(rerank=True)`. 'Affected' are the models whose template family "
               "is missing (as queries).", "",
-              "| collection | models | NN | FT | NN affected | FT affected |", "|---|---:|---:|---:|---:|---:|"]
-    for what, m, s_all, s_aff in rows:
+              f"| collection | models | NN | FT | NN, the {n - gone.size} others | FT, the others | NN affected | "
+              "FT affected |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for what, m, s_all, s_oth, s_aff in rows:
         aff = f"{s_aff['NN']:.1f} | {s_aff['FT']:.1f}" if s_aff else "– | –"
-        lines.append(f"| {what} | {m} | {s_all['NN']:.1f} | {s_all['FT']:.1f} | {aff} |")
+        lines.append(f"| {what} | {m} | {s_all['NN']:.1f} | {s_all['FT']:.1f} | {s_oth['NN']:.1f} | "
+                     f"{s_oth['FT']:.1f} | {aff} |")
     lines += ["", "Kept, a model without its template family is still found by its Shape-DNA and D2 (the fused "
               "distance of a pair is over the families both have, the query's weights renormalised over them), "
-              "and it stays findable by the others; dropped, it is neither a query nor a hit. The 'dropped' row is "
-              "over fewer, and different, queries: compare it with the affected column for what keeping them gives.",
+              "and it stays findable by the others; dropped, it is neither a query nor a hit. 'The others' are the "
+              "models whose families are all there, as queries, in each collection (dropped: their classes are "
+              "smaller, so their FT is over fewer relevant models). 'Affected' with every family is what these "
+              "models would have retrieved had they been closed; kept without the template family is what "
+              "they retrieve now; dropped, they retrieve nothing and are found by nobody.",
               ""]
     Path(a.out).write_text("\n".join(lines))
     Path(a.out).with_suffix(".json").write_text(json.dumps(

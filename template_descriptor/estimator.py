@@ -172,7 +172,11 @@ class TemplateDescriptor:
         return family_columns(self.blocks(), self.families)
 
     def describe_one(self, mesh: Mesh, *, normalized: bool = False) -> np.ndarray:
-        """The descriptor row of one model (repaired at ``repair``, normalized here unless ``normalized``)."""
+        """The descriptor row of one model (repaired at ``repair``, normalized here unless ``normalized``).
+
+        Under ``repair="auto"`` a model that no repair closes has NaN in the columns of the families that
+        need a closed surface (the mean-value template blocks; :func:`~template_descriptor.pipeline.describe_model`).
+        """
         if not isinstance(mesh, Mesh):
             raise ArgumentTypeError(f"need a Mesh, got {type(mesh).__name__}; use load_mesh(path) or Mesh(V, F)")
         blocks = self.blocks()

@@ -309,3 +309,17 @@ def test_every_error_line_of_a_batch_names_the_file(tmp_path, capsys):
     res = describe_blocks_batch([Mesh(np.zeros((3, 3)), np.array([[0, 1, 2]]), "tri")],
                                 TemplateDescriptor(verbose=False).blocks())
     assert res.failures[0][1].startswith("tri: ")
+
+
+def test_a_query_lacking_a_family_against_a_full_index(tmp_path, no_closing):
+    """The index has every family for every model; the query (an open copy no repair closes) lacks the template
+    family: it is compared by Shape-DNA and D2 alone, and finds the model it was cut from."""
+    paths = [SAMPLE / f"{i}.off" for i in (1, 2, 21, 22, 41, 42, 61, 62)]
+    idx = ShapeIndex.build(paths, templates=("sphere", "plier"), verbose=False)
+    assert not idx.missing.any()
+    q = tmp_path / "cut.off"
+    save_mesh(q, _holed(SAMPLE / "1.off", k=4, seed=2))
+    for rerank in (False, True):
+        hits = idx.query(str(q), 3, rerank=rerank)
+        assert hits[0].name == "1" and all(np.isfinite(h.distance) and h.distance > 0 for h in hits)
+    assert json.loads(idx.last_query_repairs[0])["meshes"]["template"].startswith("missing")
