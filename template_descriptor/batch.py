@@ -205,7 +205,8 @@ def model_names(items: Sequence[Mesh | str | os.PathLike]) -> tuple[list[str], l
     return names, paths, str(root) if files else ""
 
 
-def _compute_blocks(item, blocks, repair: str = "auto") -> tuple[bool, list[np.ndarray] | str, str]:
+def _compute_blocks(item, blocks, repair: str = "auto", missing_ok: bool | None = None
+                    ) -> tuple[bool, list[np.ndarray] | str, str]:
     """:func:`~template_descriptor.pipeline.describe_model` for a batch: never raises.
 
     Returns ``(True, blocks, repair report as JSON)`` or ``(False, reason, "")``, the reason led by the
@@ -214,7 +215,7 @@ def _compute_blocks(item, blocks, repair: str = "auto") -> tuple[bool, list[np.n
     a batch.
     """
     try:
-        values, report = describe_model(item, blocks, repair)
+        values, report = describe_model(item, blocks, repair, missing_ok=missing_ok)
         return True, values, report.to_json()
     except TemplateDescriptorError as exc:
         return False, failure_reason(item, str(exc)), ""
@@ -302,8 +303,10 @@ def _worker_init(parent: int, blocks: Sequence = ()) -> None:
 
 
 def _compute_in_worker(item, which: list[int], repair: str):
-    """:func:`_compute_blocks` with the worker's blocks ``which``."""
-    return _compute_blocks(item, [_WORKER_BLOCKS[j] for j in which], repair)
+    """:func:`_compute_blocks` with the worker's blocks ``which`` (missing closed blocks allowed where the
+    row has a block that takes an open mesh)."""
+    return _compute_blocks(item, [_WORKER_BLOCKS[j] for j in which], repair,
+                           any(not b.needs_closed for b in _WORKER_BLOCKS))
 
 
 def _run_in_workers(order, items, todo, blocks, repair, workers, store, bar, names) -> None:
@@ -423,6 +426,11 @@ def describe_blocks_batch(
             log.info("%s: %s", names[i], value)  # reported once, in BatchResult.failures
             errors[i] = value  # type: ignore[assignment]
             return
+        if reports[i] and cached_reports.get(i):  # some blocks from the cache: their families' meshes too
+            rec, had = json.loads(reports[i]), json.loads(cached_reports[i]).get("meshes", {})
+            if any(k not in rec.get("meshes", {}) for k in had):
+                rec["meshes"] = {**had, **rec.get("meshes", {})}
+                reports[i] = json.dumps(rec, sort_keys=True)
         meshes = json.loads(reports[i]).get("meshes", {}) if reports[i] else {}
         for j, block in zip(todo[i], value):
             out[i][j] = block
@@ -430,6 +438,7 @@ def describe_blocks_batch(
                 why = (meshes.get(blocks[j].family) or "missing") if is_missing(block) else ""
                 cache.put(keys[i][j], block, Path(items[i]), reports[i], missing=why)
 
+    open_row = any(not b.needs_closed for b in blocks)  # a row keeps a family when its closed blocks are missing
     bar = progress_bar(n, initial=n_cached, desc=desc, progress=progress)
     order = sorted(todo)
     if scheduler and order:
@@ -437,14 +446,14 @@ def describe_blocks_batch(
 
         with DaskExecutor(scheduler) as ex:
             shared = ex.share(prepare_blocks(blocks))
-            task = functools.partial(_compute_blocks, repair=repair)
+            task = functools.partial(_compute_blocks, repair=repair, missing_ok=open_row)
             futures = {ex.submit(task, items[i], shared, todo[i]): i for i in order}
             for fut, result in ex.as_completed(futures):
                 store(futures[fut], result)
                 bar.update()
     elif int(workers) == 1 or len(order) < 2:
         for i in order:
-            store(i, _compute_blocks(items[i], [blocks[j] for j in todo[i]], repair))
+            store(i, _compute_blocks(items[i], [blocks[j] for j in todo[i]], repair, open_row))
             bar.update()
     else:
         _run_in_workers(order, items, todo, blocks, repair, int(workers), store, bar, names)

@@ -64,7 +64,7 @@ def needs_closed(blocks: Sequence) -> bool:
 
 
 def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str = "auto", *,
-                   normalized: bool = False) -> tuple[list[np.ndarray], RepairReport]:
+                   normalized: bool = False, missing_ok: bool | None = None) -> tuple[list[np.ndarray], RepairReport]:
     """The blocks of one model, and what repair did to it.
 
     Each block gets the least-changed mesh it can use (:func:`~template_descriptor.repair.prepare`): the
@@ -83,6 +83,11 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     repair : {"none", "basic", "auto", "full"}, default "auto"
     normalized : bool, default False
         S is already normalized: skip normalization.
+    missing_ok : bool, optional
+        Under ``"auto"``, whether the blocks that need a closed surface may come back missing when no
+        repair closes the model.  Default: when some of ``blocks`` takes an open mesh (a family is left to
+        describe it); a batch computing only the closed blocks of a row whose other blocks are cached
+        passes True.
 
     Returns
     -------
@@ -112,7 +117,9 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
         R, C, report = repair_mesh(M, repair, needs_closed=bool(closed_idx), needs_open=bool(open_idx),
                                    closes_soups=bool(soup_idx), label=label)
     except MeshError as exc:
-        if repair != "auto" or not closed_idx or len(closed_idx) == len(blocks):
+        if missing_ok is None:
+            missing_ok = len(closed_idx) < len(blocks)
+        if repair != "auto" or not closed_idx or not missing_ok:
             raise  # asked-for level, or no family left that could describe the model
         # No repair closes it: the families that take it as it is describe it (the peers then take the
         # repaired mesh, as prepare gives them a soup whose remesh fails); a model none can use raises here.

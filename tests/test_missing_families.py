@@ -100,6 +100,13 @@ def test_the_cache_stores_missing_blocks_and_reads_them_back(tmp_path, no_closin
     # an entry marked missing must be all NaN; one that is not marked must be finite
     from template_descriptor.storage import DescriptorCache
 
+    # a row partly from the cache (a family added): its record names every family's mesh
+    mixed = TemplateDescriptor(templates=("sphere", "plier", "fish"), families=FAMS, verbose=False)
+    monkeypatch.undo()
+    monkeypatch.setattr(rp, "_fill_holes", lambda V, F: (V, F))
+    monkeypatch.setattr(rp, "_remesh", lambda V, F: (V, F[:0]))
+    rec = json.loads(mixed.describe_batch([q], cache_dir=cache).repairs[0])
+    assert set(rec["meshes"]) == set(FAMS) and rec["meshes"]["template"].startswith("missing")
     c = DescriptorCache(cache)
     c.put("k1", np.array([np.nan, 1.0]), q, "", missing="missing: test")
     c.put("k2", np.full(2, np.nan), q, "")
