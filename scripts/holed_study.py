@@ -73,14 +73,19 @@ def study(name: str, folder: str, workers: int, cache: str | None) -> dict:
     blocks = {f: res.family(f) for f in ("template", "shape-dna", "d2")}
     rows = {}
     for row, (fams, rerank) in ROWS.items():
-        r = Retriever({f: blocks[f] for f in fams}, QueryConfig())
-        s = retrieval_stats(r.leave_one_out(rerank=rerank), labels)
-        rows[row] = {k: float(s[k]) for k in STAT_NAMES}
+        # a family alone is scored on the models that have it; the fusion on every model (a missing family's
+        # pairs fused over the families both models have)
+        have = np.all([np.isfinite(blocks[f]).all(axis=1) for f in fams], axis=0) if len(fams) == 1 else \
+            np.ones(len(labels), dtype=bool)
+        r = Retriever({f: blocks[f][have] for f in fams}, QueryConfig())
+        s = retrieval_stats(r.leave_one_out(rerank=rerank), [lab for lab, h in zip(labels, have) if h])
+        rows[row] = {k: float(s[k]) for k in STAT_NAMES} | {"models": int(have.sum())}
     records = [json.loads(r) for r in res.repairs]
     steps: dict[str, int] = {}
     for r in records:
         steps[r["step"]] = steps.get(r["step"], 0) + 1
-    return {"name": name, "folder": str(folder), "models": len(ds), "described": len(res.names),
+    missing = {f: int((~np.isfinite(blocks[f]).all(axis=1)).sum()) for f in blocks}
+    return {"name": name, "folder": str(folder), "models": len(ds), "described": len(res.names), "missing": missing,
             "refused": len(res.failures), "seconds": seconds, "rows": rows, "steps": steps,
             "holed": sum(bool(r.get("holed")) for r in records), "caps": cap_summary(ds.paths)}
 
@@ -89,12 +94,17 @@ def markdown(results: list[dict], label: str, command: str) -> str:
     L = [f"# Holes and soups: the default index on closed, holed and soup collections ({label})", "",
          f"Produced by `{command}`. Leave-one-out through the query path (`search.Retriever`), index defaults "
          "(six templates; template, Shape-DNA, D2; `repair=\"auto\"`).", ""]
-    L += ["| collection | models (refused) | descriptor | NN | FT | ST | DCG |", "|---|---|---|---:|---:|---:|---:|"]
+    L += ["| collection | indexed (refused) | descriptor | models scored | NN | FT | ST | DCG |",
+          "|---|---|---|---:|---:|---:|---:|---:|"]
     for r in results:
         for row, s in r["rows"].items():
-            L.append(f"| {r['name']} | {r['described']} ({r['refused']}) | {row} | {s['NN']:.1f} | {s['FT']:.1f} | "
-                     f"{s['ST']:.1f} | {s['DCG']:.1f} |")
-    L += ["", "| collection | repair steps | holed surfaces | open models after basic: caps quantiles 0/50/90/100 % "
+            L.append(f"| {r['name']} | {r['described']} ({r['refused']}) | {row} | {s.get('models', r['described'])} | "
+                     f"{s['NN']:.1f} | {s['FT']:.1f} | {s['ST']:.1f} | {s['DCG']:.1f} |")
+    L += ["", "A family missing for a model (no repair closes it: the template family) leaves it out of that family's "
+          "own row only. Missing per family: " + "; ".join(
+              f"{r['name']} " + (", ".join(f"{f} {n}" for f, n in r.get("missing", {}).items() if n) or "none")
+              for r in results) + ".", ""]
+    L += ["| collection | repair steps | holed surfaces | open models after basic: caps quantiles 0/50/90/100 % "
           "(Σ cap / area) | non-manifold | closed | describe s |", "|---|---|---:|---|---:|---:|---:|"]
     for r in results:
         c = r["caps"]
