@@ -22,6 +22,7 @@ from .descriptor import family_columns
 from .errors import ParameterError, TemplateDescriptorError, UnknownKeyError
 from .mesh import Mesh
 from .pipeline import check_blocks, describe_model
+from .budget import FACE_BUDGET
 from .repair import REPAIR_REVISION
 from .storage import DescriptorCache
 
@@ -330,7 +331,8 @@ def describe_blocks_batch(
                 continue
             for j, b in enumerate(blocks):
                 keys[i][j] = cache.key(Path(item), b.tag, {**b.params(), "repair": repair,
-                                                           "repair_revision": REPAIR_REVISION})
+                                                           "repair_revision": REPAIR_REVISION,
+                                                           "face_budget": FACE_BUDGET})
                 hit = cache.get(keys[i][j], Path(item), b.width)
                 if hit is not None:
                     out[i][j] = hit[0]

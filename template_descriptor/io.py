@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MeshError, MeshFormatError
-from .mesh import MAX_ELEMENTS, Mesh, remove_unreferenced_vertices
+from .mesh import MAX_ELEMENTS, Mesh, face_areas, remove_unreferenced_vertices
 
 log = logging.getLogger(__name__)
 
@@ -100,9 +100,17 @@ def load_mesh(path: str | os.PathLike, *, drop_unreferenced: bool = True) -> Mes
         if n_drop:
             log.warning("%s: dropped %d unreferenced vertices", p, n_drop)
     mesh = Mesh(V, F, name=p.stem)
-    if not (mesh.face_areas() > 0).any():
+    if not _some_area(mesh):
         raise MeshError(f"{p}: every face has zero area (all triangles are degenerate); nothing to describe")
     return mesh
+
+
+def _some_area(mesh: Mesh, chunk: int = 1 << 16) -> bool:
+    """Whether some face has an area, looked for a chunk of faces at a time (a big mesh's first chunk says so)."""
+    for start in range(0, mesh.n_faces, chunk):
+        if (face_areas(mesh.vertices, mesh.faces[start:start + chunk]) > 0).any():
+            return True
+    return False
 
 
 def read_mesh_arrays(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:

@@ -389,10 +389,11 @@ def remove_unreferenced_vertices(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarr
     Returns ``(V, F, n_dropped)``; with out-of-range indices nothing is
     changed, so that validation reports them.
     """
+    if F.size and (F.min() < 0 or F.max() >= V.shape[0]):
+        return V, F, 0
     used = np.zeros(V.shape[0], dtype=bool)
-    Fc = F[(F >= 0).all(axis=1) & (F < V.shape[0]).all(axis=1)]
-    used[Fc.ravel()] = True
-    if used.all() or Fc.shape[0] != F.shape[0]:
+    used[F.ravel()] = True
+    if used.all():
         return V, F, 0
     remap = np.cumsum(used) - 1
     return V[used], remap[F], int((~used).sum())

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .budget import within_budget
 from .descriptor import describe_blocks
 from .errors import ArgumentTypeError
 from .io import load_mesh
@@ -73,11 +74,13 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     else:
         raise ArgumentTypeError(f"need a Mesh or a mesh file, got {type(item).__name__}; "
                                 "use load_mesh(path) or Mesh(V, F)")
+    M, decimated_from = within_budget(M)  # a mesh above the face budget: decimated before anything costly
     closed_idx = [i for i, b in enumerate(blocks) if b.needs_closed]
     soup_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and getattr(b, "closes_soups", False)]
     open_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and i not in soup_idx]
     R, C, report = repair_mesh(M, repair, needs_closed=bool(closed_idx), needs_open=bool(open_idx),
                                closes_soups=bool(soup_idx), label=label)
+    report.decimated_from = decimated_from
     out: list[np.ndarray | None] = [None] * len(blocks)
     warn_if_several_pieces(R)
     soup = soup_mesh(R, C, report)

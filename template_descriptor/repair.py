@@ -174,6 +174,10 @@ class RepairReport:
         Steps tried and not taken, with the reason.
     warnings : list of str
         What a user should know about a step taken (a remesh that kept less than :data:`KEPT_AREA`).
+    decimated_from : int
+        Faces of the mesh as read, where it was above the face budget and decimated to it before repair
+        (:func:`~template_descriptor.budget.within_budget`; the counts above are then the decimated mesh's);
+        0 when it was within the budget.
     """
 
     level: str
@@ -198,6 +202,7 @@ class RepairReport:
     hausdorff: float = float("nan")
     tried: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    decimated_from: int = 0
 
     _COUNTS = ("welded_vertices", "degenerate_faces", "duplicate_faces", "unreferenced_vertices",
                "flipped_faces", "dropped_pieces")
@@ -205,7 +210,8 @@ class RepairReport:
     @property
     def changed(self) -> bool:
         """True when the mesh was modified (or a closed surface made for the mean-value mapping)."""
-        return self.meshfix or bool(self.closed_by) or any(getattr(self, k) for k in self._COUNTS)
+        return (self.meshfix or bool(self.closed_by) or self.decimated_from > 0
+                or any(getattr(self, k) for k in self._COUNTS))
 
     @property
     def step(self) -> str:
@@ -219,6 +225,8 @@ class RepairReport:
     def summary(self) -> str:
         """One line naming what changed (and what remains)."""
         parts = [f"{getattr(self, k)} {k.replace('_', ' ')}" for k in self._COUNTS if getattr(self, k)]
+        if self.decimated_from:
+            parts.insert(0, f"decimated from {self.decimated_from} faces to {self.faces_before} (the face budget)")
         if self.meshfix and not self.closed_by:
             parts.append(f"MeshFix ({self.vertices_after} vertices, {self.faces_after} faces)")
         if self.closed_by:
