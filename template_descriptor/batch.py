@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .budget import FACE_BUDGET
 from .descriptor import family_columns
 from .errors import ParameterError, TemplateDescriptorError, UnknownKeyError
 from .mesh import Mesh
 from .pipeline import check_blocks, describe_model
-from .budget import FACE_BUDGET
 from .repair import REPAIR_REVISION
 from .storage import DescriptorCache
 
