@@ -41,14 +41,15 @@ import json, resource, sys, time
 t_start = time.perf_counter()
 from template_descriptor import pipeline
 from template_descriptor.index import ShapeIndex
-stages = {}
+stages, cpu = {}, {}
 def timed(name, f):
     def g(*a, **kw):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         try:
             return f(*a, **kw)
         finally:
             stages[name] = stages.get(name, 0.0) + time.perf_counter() - t
+            cpu[name] = cpu.get(name, 0.0) + time.process_time() - c
     return g
 for name in ("load_mesh", "within_budget", "repair_mesh", "normalize", "describe_blocks"):
     setattr(pipeline, name, timed(name, getattr(pipeline, name)))
@@ -56,15 +57,17 @@ t = time.perf_counter()
 idx = ShapeIndex.load(sys.argv[1])
 idx.describe(sys.argv[3])  # warm-up on the original model: kernels and templates loaded
 stages.clear()
+cpu.clear()
 t_setup = time.perf_counter() - t
-t = time.perf_counter()
+t, c = time.perf_counter(), time.process_time()
 D, record = idx.describe_with_record(sys.argv[2])
-t_describe = time.perf_counter() - t
-t = time.perf_counter()
+t_describe, c_describe = time.perf_counter() - t, time.process_time() - c
+t, c = time.perf_counter(), time.process_time()
 hits = idx.query(D, k=10)
-t_query = time.perf_counter() - t
+t_query, c_query = time.perf_counter() - t, time.process_time() - c
 ru = resource.getrusage(resource.RUSAGE_SELF)
-print(json.dumps({"stages": stages, "setup": t_setup, "describe": t_describe, "query": t_query,
+print(json.dumps({"stages": stages, "stages_cpu": cpu, "setup": t_setup, "describe": t_describe, "query": t_query,
+                  "describe_cpu": c_describe, "query_cpu": c_query,
                   "total": time.perf_counter() - t_start, "cpu": ru.ru_utime + ru.ru_stime,
                   "peak_rss_mb": ru.ru_maxrss / 1024, "record": json.loads(record) if record else None,
                   "hits": [h.name for h in hits[:3]]}))
@@ -194,19 +197,22 @@ def table(rows: list[dict], args) -> str:
         "Each mesh: a Watertight model midpoint-subdivided, vertex and face order shuffled, binary PLY; described by",
         "the 400-model default index (six templates, Shape-DNA, D2; `repair auto`) in a fresh one-thread interpreter",
         "pinned to one core, after a warm-up model (kernels and templates loaded), then its descriptor queried",
-        "(fused search, re-ranking, top 10).  Seconds of wall time; CPU is the child's user + system time.",
+        "(fused search, re-ranking, top 10).  Each cell: seconds of wall time (and of CPU time of the one-thread",
+        "child, which other work on a shared machine does not inflate as it does wall time); *process*: the whole",
+        "child (interpreter start, imports, index load, warm-up model) and its peak RSS.",
         "",
         "| faces | model | MB | read | face budget | repair | normalize | families | **described** | query "
-        "| described + queried | CPU (child) | peak RSS |",
+        "| described + queried | process | peak RSS |",
         "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
-        s = r["stages"]
+        s, c = r["stages"], r["stages_cpu"]
         lines.append(
             f"| {r['faces']:,} | {r['model']} ×4^{r['subdivisions']} | {r['mb']:.0f} | "
-            + " | ".join(f"{s.get(c, 0.0):.2f}" for c in cols)
-            + f" | **{r['describe']:.2f}** | {r['query']:.2f} | {r['describe'] + r['query']:.2f} | {r['cpu']:.1f} "
-            f"| {r['peak_rss_mb']:,.0f} MB |")
+            + " | ".join(f"{s.get(k, 0.0):.2f} ({c.get(k, 0.0):.2f})" for k in cols)
+            + f" | **{r['describe']:.2f} ({r['describe_cpu']:.2f})** | {r['query']:.2f} ({r['query_cpu']:.2f}) "
+            f"| {r['describe'] + r['query']:.2f} ({r['describe_cpu'] + r['query_cpu']:.2f}) "
+            f"| {r['process_wall']:.1f} ({r['cpu']:.1f}) | {r['peak_rss_mb']:,.0f} MB |")
     lines += ["", "Repair records (the face budget's decimation is its first entry):", ""]
     from template_descriptor.repair import RepairReport
 

@@ -54,7 +54,7 @@ def main() -> None:
     budgets = [int(b) for b in (args.budget or [1e5, 2e4, 5e3])]
     data = Path(args.data)
     cla = ClassFile.read(data / "watertight.cla")
-    label = cla.labels()
+    label = cla.labels
     ids = [m for ms in cla.classes.values() for m in list(ms)[:args.per_class]]
     idx = ShapeIndex.load(args.index)
     row = {n: i for i, n in enumerate(idx.names)}

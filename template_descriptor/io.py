@@ -444,6 +444,10 @@ def _read_obj(p: Path) -> tuple[np.ndarray, np.ndarray]:
     text = _text(p, "OBJ")
     if "\\\n" in text:
         text = text.replace("\\\n", " ")  # line continuation
+    else:
+        fast = _obj_fast(p, text)
+        if fast is not None:
+            return fast
     verts: list[list[float]] = []
     polys: list[list[int]] = []
     for no, ts in _content_lines(text):
@@ -477,6 +481,76 @@ def _read_obj(p: Path) -> tuple[np.ndarray, np.ndarray]:
                                   "(not an OBJ file, or a corrupt one)")
     V = np.array(verts, dtype=np.float64).reshape(-1, 3)
     return V, _fan(polys)
+
+
+def _obj_fast(p: Path, text: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """The common OBJ file, read by NumPy without a Python object per line: 'v x y z' and 'f i j k' lines
+    (positive indices, each maybe with '/vt/vn'; no comment after them), texture and normal lines, comments,
+    blank lines and a few other statements of :data:`_OBJ_SKIP`.
+
+    Returns None whenever the file is not exactly of that shape (a polygon, a relative or out-of-range index,
+    a fourth coordinate, a token that is not a number, ...); the line-by-line reader then reads it, or names
+    the line that is wrong.  The coordinates are correctly rounded, as ``float`` rounds them.
+    """
+    import warnings
+
+    b = np.frombuffer(text.encode("utf-8"), np.uint8).copy()
+    b[(b == 9) | (b == 13)] = 32  # tabs, carriage returns: spaces
+    ws = _WS[b]
+    newline = b == 10
+    line = np.cumsum(newline) - newline  # the line of each byte (a newline belongs to the line it ends)
+    starts = np.r_[0, np.flatnonzero(newline) + 1]
+    n_lines = starts.size
+    ends = np.r_[np.flatnonzero(newline), b.size]  # one past each line's last byte
+    c = [np.where(starts + i < ends, b[np.minimum(starts + i, b.size - 1)], 32) for i in range(3)]
+    blank = np.bincount(line, weights=~ws, minlength=n_lines) == 0
+    is_v = (c[0] == ord("v")) & _WS[c[1]]
+    is_f = (c[0] == ord("f")) & _WS[c[1]]
+    skip = blank | (c[0] == ord("#")) | ((c[0] == ord("v")) & np.isin(c[1], np.frombuffer(b"tnp", np.uint8))
+                                         & _WS[c[2]])
+    other = np.flatnonzero(~(is_v | is_f | skip))
+    if not is_v.any() or not is_f.any() or other.size > 10_000:
+        return None
+    if any(text[starts[i]:ends[i]].split()[0] not in _OBJ_SKIP for i in other):
+        return None
+    nv, nf = int(is_v.sum()), int(is_f.sum())
+    _limit(p, "vertices", nv)
+    _limit(p, "faces", nf)
+    b[starts[is_v | is_f]] = 32  # the statement letters
+    vm, fm = is_v[line], is_f[line]
+    vb, fb = b[vm], b[fm]
+    if not (_FLOAT_CHARS[vb] | _WS[vb]).all():
+        return None
+    idx = np.arange(fb.size)
+    slash = fb == ord("/")
+    in_slash = np.maximum.accumulate(np.where(slash, idx, -1)) > np.maximum.accumulate(np.where(_WS[fb], idx, -1))
+    fb[in_slash] = 32  # '/vt/vn' after an index
+    if not (((fb >= 48) & (fb <= 57)) | _WS[fb]).all():
+        return None
+    for sel, part, want in ((vm, vb, 3), (fm, fb, 3)):  # exactly three tokens on each line
+        w = _WS[part]
+        tok = np.flatnonzero(~w & np.r_[True, w[:-1]])
+        per_line = np.bincount(line[np.flatnonzero(sel)][tok], minlength=n_lines)
+        if not (per_line[is_v if part is vb else is_f] == want).all():
+            return None
+        if part is fb:
+            tok_end = np.flatnonzero(~w & np.r_[w[1:], True])
+            if (tok_end - tok).max() >= 18:  # more digits than int64 holds: the line reader says which
+                return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", DeprecationWarning)  # a token numpy stops at
+            V = np.fromstring(vb.tobytes(), dtype=np.float64, sep=" ")
+            F = np.fromstring(fb.tobytes(), dtype=np.int64, sep=" ")
+    except (ValueError, DeprecationWarning):
+        return None
+    if V.size != 3 * nv or F.size != 3 * nf:
+        return None
+    F = F.reshape(nf, 3)
+    defined = np.cumsum(is_v)[is_f]  # vertices defined before each face line
+    if F.min() < 1 or (F.max(axis=1) > defined).any():
+        return None
+    return V.reshape(nv, 3), F - 1
 
 
 # ------------------------------------------------------------------------- PLY

@@ -259,3 +259,24 @@ def test_off_fast_path_leaves_malformed_files_to_the_line_reader(tmp_path, body)
     p = tmp_path / "t.off"
     p.write_text(text)
     assert _off_fast(p, text) is None
+
+
+def test_obj_fast_path_matches_line_reader(tmp_path, monkeypatch):
+    """The NumPy OBJ reader gives the line reader's bits (CRLF, tabs, vt/vn, i/t/n indices, groups, comments)."""
+    from template_descriptor import io as tio
+
+    rng = np.random.default_rng(0)
+    V = rng.normal(size=(50, 3))
+    F = rng.integers(1, 51, size=(80, 3))
+    lines = ["# made here", "mtllib m.mtl", "o thing"]
+    lines += [f"v\t{float(x)!r} {y:.17g}  {z:.6e}" for x, y, z in V]
+    lines += ["vt 0.5 0.5", "vn 0 0 1", "", "g part", "usemtl a"]
+    lines += [f"f {a}/1/1 {b}//1 {c}" for a, b, c in F]
+    path = _write(tmp_path, "f.obj", "\r\n".join(lines) + "\r\n")
+    text = tio._text(path, "OBJ")
+    fast = tio._obj_fast(path, text)
+    assert fast is not None
+    monkeypatch.setattr(tio, "_obj_fast", lambda p, t: None)
+    slow = tio._read_obj(path)
+    assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1]) and fast[1].dtype == slow[1].dtype
+    assert np.array_equal(fast[1], F - 1)
