@@ -155,7 +155,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2, help="workers of the index build")
     ap.add_argument("--faces", type=float, action="append", help="face count targets (default: 1e5, 1e6, 3.56e6)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the vertex and face order")
-    ap.add_argument("--out", help="write the table (markdown) here")
+    ap.add_argument("--out", help="markdown file to write the table into (its own section, between markers)")
     args = ap.parse_args()
     targets = [int(f) for f in (args.faces or [1e5, 1e6, 3.56e6])]
     data = Path(args.data)
@@ -183,7 +183,18 @@ def main() -> None:
     text = table(rows, args)
     print(text)
     if args.out:
-        Path(args.out).write_text(text)
+        write_section(Path(args.out), "bench_large_mesh", text)
+
+
+def write_section(path: Path, name: str, text: str) -> None:
+    """Replace (or add, first) the section between ``<!-- name -->`` and ``<!-- /name -->`` of a markdown file
+    (scripts/face_budget_study.py writes its own section of the same file)."""
+    import re
+
+    block = f"<!-- {name} -->\n{text.rstrip()}\n<!-- /{name} -->\n"
+    old = path.read_text() if path.exists() else ""
+    pat = re.compile(rf"<!-- {re.escape(name)} -->.*?<!-- /{re.escape(name)} -->\n", re.S)
+    path.write_text(pat.sub(lambda _: block, old) if pat.search(old) else block + ("\n" + old if old else ""))
 
 
 def table(rows: list[dict], args) -> str:

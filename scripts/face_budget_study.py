@@ -84,7 +84,8 @@ def main() -> None:
     lines = [
         "## The face budget against retrieval",
         "",
-        f"Written by `python scripts/face_budget_study.py --index IDX{' --out ' + args.out if args.out else ''}` "
+        f"Written by `python scripts/face_budget_study.py --index IDX"
+        f"{''.join(f' --budget {b:g}' for b in budgets)}{' --out ' + args.out if args.out else ''}` "
         f"({len(ids)} Watertight models, {args.per_class} per class; {time.perf_counter() - t0:.0f} s), IDX the "
         "400-model default index (`template-descriptor index build .../watertight/off`).",
         "Each model midpoint-subdivided to at least twice the budget B, described by the index (the face budget",
