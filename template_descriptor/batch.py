@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .budget import FACE_BUDGET
 from .descriptor import family_columns
 from .errors import ParameterError, TemplateDescriptorError, UnknownKeyError
 from .mesh import Mesh
@@ -403,7 +404,8 @@ def describe_blocks_batch(
             for j, b in enumerate(blocks):
                 keys[i][j] = cache.key(Path(item), b.tag, {**b.params(), "repair": repair,
                                                            "repair_revision": REPAIR_REVISION,
-                                                           "row_format": ROW_FORMAT})
+                                                           "row_format": ROW_FORMAT,
+                                                           "face_budget": FACE_BUDGET})
                 hit = cache.get(keys[i][j], Path(item), b.width)
                 if hit is not None:
                     out[i][j] = hit[0]

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .budget import within_budget
 from .descriptor import describe_blocks
 from .errors import ArgumentTypeError, MeshError
 from .io import load_mesh
@@ -50,12 +51,14 @@ def is_missing(block: np.ndarray) -> bool:
 
 def _mesh_word(mesh: Mesh, original: Mesh, repaired: Mesh, report: RepairReport) -> str:
     """What a family's mesh is, for ``RepairReport.meshes``: ``"as is"``, ``"cleaned"``, ``"repaired by MeshFix"``,
-    ``"holes filled"`` or ``"remeshed"``."""
-    if mesh is original:
-        return "as is"
-    if mesh is not repaired:  # the closed surface made for it
+    ``"holes filled"`` or ``"remeshed"``; ``"decimated from N faces"`` (and ``", cleaned"``) for a mesh that was
+    above the face budget and is otherwise as it was."""
+    if mesh is not original and mesh is not repaired:  # the closed surface made for it
         return "holes filled" if report.closed_by == "meshfix" else "remeshed"
-    return "repaired by MeshFix" if report.meshfix_cleaned else "cleaned"
+    word = "as is" if mesh is original else "repaired by MeshFix" if report.meshfix_cleaned else "cleaned"
+    if report.decimated_from:
+        return f"decimated from {report.decimated_from} faces" + ("" if word == "as is" else f", {word}")
+    return word
 
 
 def needs_closed(blocks: Sequence) -> bool:
@@ -109,6 +112,7 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     else:
         raise ArgumentTypeError(f"need a Mesh or a mesh file, got {type(item).__name__}; "
                                 "use load_mesh(path) or Mesh(V, F)")
+    M, decimated_from = within_budget(M)  # a mesh above the face budget: decimated before anything costly
     closed_idx = [i for i, b in enumerate(blocks) if b.needs_closed]
     soup_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and getattr(b, "closes_soups", False)]
     open_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and i not in soup_idx]
@@ -130,6 +134,7 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
         report.tried.append(why)
         missing = "missing: " + why.split(" (", 1)[0].split(";", 1)[0]
         log.warning("%s: the blocks that need a closed surface are left missing (%s)", label, why)
+    report.decimated_from = decimated_from
     out: list[np.ndarray | None] = [None] * len(blocks)
     warn_if_several_pieces(R)
     soup = soup_mesh(R, C, report)
