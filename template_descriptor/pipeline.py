@@ -73,9 +73,10 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     Each block gets the least-changed mesh it can use (:func:`~template_descriptor.repair.prepare`): the
     blocks that need a closed surface (the mean-value mapping) the mesh closed where it must be; the
     peers (Shape-DNA, D2; ``closes_soups``) the watertight remesh wherever ``"auto"`` remeshes a soup
-    and otherwise (a closed mesh, a holed surface) the repaired mesh as it is; the others (Shepard, projection) the repaired mesh.  A mesh
-    that needs no repair is the one mesh of every block.  A ``rotation_free`` block (the sphere energies,
-    :class:`~template_descriptor.descriptor.EnergyBlock`) gets its mesh centred and scaled, not rotated.
+    and otherwise (a closed mesh, a holed surface) the repaired mesh as it is; the others (Shepard,
+    projection) the repaired mesh.  A mesh that needs no repair is the one mesh of every block.  A
+    ``rotation_free`` block (the sphere energies, :class:`~template_descriptor.descriptor.EnergyBlock`) gets
+    its mesh centred and scaled, not rotated.
 
     Parameters
     ----------
