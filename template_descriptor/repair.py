@@ -72,6 +72,7 @@ __all__ = [
     "hole_caps",
     "holed_surface",
     "HOLE_CAP_AREA",
+    "HOLED_MAIN_PIECE",
     "prepare",
     "soup_mesh",
     "survival",
@@ -115,6 +116,11 @@ NEAR_REMESH = 0.05
 #: has caps of a third of its area or more; scans of closed models and holed copies of Watertight with
 #: 5-40 holes and a cut-off end at most 0.15 (docs/repair.md, results/holed.md).
 HOLE_CAP_AREA = 0.2
+#: ...and its holes are in one surface: the largest open piece holds at least this fraction of the open
+#: pieces' area (a scan's fragments aside; closed pieces beside it do not count).  A model of many open parts
+#: (a table and its legs, glasses and their lenses) is a soup: on shapedb-dev its families retrieve better on
+#: the remesh (results/holed.md).
+HOLED_MAIN_PIECE = 0.9
 #: Octree resolution of the watertight remesh (point-cloud-utils' ``make_mesh_watertight``).
 REMESH_RESOLUTION = 2_000
 #: The remesh is decimated to this many faces, or the input's face count if larger (so only inputs under
@@ -720,23 +726,82 @@ def hole_caps(V: np.ndarray, F: np.ndarray) -> tuple[int, float]:
 
 def holed_surface(V: np.ndarray, F: np.ndarray) -> bool:
     """Whether an open mesh is a *holed surface* (a scan with holes, an end cut off) rather than a soup: no
-    non-manifold edge, and its holes' caps (:func:`hole_caps`) at most :data:`HOLE_CAP_AREA` of its area."""
+    non-manifold edge, its holes' caps (:func:`hole_caps`) at most :data:`HOLE_CAP_AREA` of its area, and its
+    holes in one surface (the largest open piece at least :data:`HOLED_MAIN_PIECE` of the open pieces' area)."""
     if F.shape[0] == 0 or edge_manifold_report(F)["nonmanifold_edges"]:
         return False
     loops, caps = hole_caps(V, F)
-    return loops > 0 and caps <= HOLE_CAP_AREA
+    if loops == 0 or caps > HOLE_CAP_AREA:
+        return False
+    comp = connected_components(F, V.shape[0])
+    area = np.bincount(comp[F[:, 0]], weights=face_areas(V, F))
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, inv, count = np.unique(E[:, 0] * V.shape[0] + E[:, 1], return_inverse=True, return_counts=True)
+    open_area = area[np.unique(comp[E[count[inv.ravel()] == 1, 0]])]
+    return bool(open_area.max() >= HOLED_MAIN_PIECE * open_area.sum())
+
+
+def _fan_fill(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every hole closed by a fan: one new vertex at the centroid of each boundary loop, joined to its edges.
+
+    The loops are traced along the boundary half-edges (an edge of one face, in that face's direction), so a
+    vertex where two holes touch (two boundary edges in, two out) starts one loop per pair, and every new
+    edge has two faces.  The new faces turn the other way round the loop than the surface's, so the result is
+    consistently oriented.  For holes MeshFix's filling leaves open (it leaves a hole through such a vertex).
+    """
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    n = V.shape[0]
+    fwd = E[:, 0] * n + E[:, 1]
+    B = E[~np.isin(fwd, E[:, 1] * n + E[:, 0])]  # half-edges without a twin
+    if B.shape[0] == 0:
+        return V, F
+    out: dict[int, list[int]] = {}
+    for k, a in enumerate(B[:, 0].tolist()):
+        out.setdefault(a, []).append(k)
+    used = np.zeros(B.shape[0], dtype=bool)
+    new_V, new_F = [], []
+    for start in range(B.shape[0]):
+        if used[start]:
+            continue
+        path, at, k = [], {}, start  # the half-edges walked, and where each vertex was reached on them
+        while True:
+            used[k] = True
+            a, b = int(B[k, 0]), int(B[k, 1])
+            at.setdefault(a, len(path))
+            path.append(k)
+            if b in at:  # back at a vertex of this walk: the half-edges since then are one simple loop
+                loop = path[at[b]:]
+                del path[at[b]:]
+                for j in loop:
+                    at.pop(int(B[j, 0]), None)
+                c = n + len(new_V)
+                new_V.append(V[B[loop, 0]].mean(axis=0))
+                new_F.extend([int(B[j, 1]), int(B[j, 0]), c] for j in loop)
+                if not path:
+                    break
+            nxt = [j for j in out.get(b, []) if not used[j]]
+            if not nxt:
+                break  # an open walk (not on an edge-manifold mesh): what is left of it stays open
+            k = nxt[0]
+    if not new_V:
+        return V, F
+    return np.vstack([V, np.array(new_V)]), np.vstack([F, np.array(new_F, dtype=F.dtype)])
 
 
 def _fill_holes_pieces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_fill_holes` on each open piece alone (MeshFix keeps one component per call); closed pieces
-    pass unchanged."""
+    pass unchanged.  A piece MeshFix leaves open (a vertex where two holes touch) is closed by
+    :func:`_fan_fill` instead."""
     comp = connected_components(F, V.shape[0])
     Vs, Fs, off = [], [], 0
     for c in np.unique(comp[F[:, 0]]):
         P = F[comp[F[:, 0]] == c]
         Vp, Fp, _ = remove_unreferenced_vertices(V, P)
         if closed_defects(Fp):
-            Vp, Fp = _fill_holes(Vp, Fp)
+            Vf, Ff = _fill_holes(Vp, Fp)
+            if Ff.shape[0] and closed_defects(Ff):  # the holes MeshFix left, fanned
+                Vf, Ff = _fan_fill(Vf, Ff)
+            Vp, Fp = (Vf, Ff) if Ff.shape[0] and not closed_defects(Ff) else _fan_fill(Vp, Fp)
         Vs.append(Vp)
         Fs.append(Fp + off)
         off += Vp.shape[0]
@@ -856,12 +921,10 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
             require_closed(R, level)
             closed = R
     elif closes_soups and level == "auto" and closed_defects(R.faces):
-        rep.holed = holed_surface(R.vertices, R.faces)
-        if not rep.holed:  # a soup: its peers take the remesh; a holed surface they take as it is
-            try:
-                closed = close_surface(R, rep)
-            except MeshError:
-                rep.tried.append("the soup's peers take it as it is")
+        try:
+            closed = close_surface(R, rep)
+        except MeshError:
+            rep.tried.append("the soup's peers take it as it is")
     if rep.warnings:
         log.warning("%s: %s", name, rep.summary())
     elif rep.changed:
@@ -870,12 +933,19 @@ def prepare(mesh: Mesh, level: str, *, needs_closed: bool, needs_open: bool = Tr
 
 
 def soup_mesh(mesh: Mesh, closed: Mesh | None, rep: RepairReport) -> Mesh:
-    """The mesh of the blocks that take a soup's remesh (``closes_soups``: the peers), from :func:`prepare`'s
-    results: the watertight remesh where ``"auto"`` remeshed a soup (a polygon soup, an open sheet, a mesh
-    with non-manifold edges), else the repaired mesh as it is: also a holed surface (a scan with holes, an
-    end cut off; :func:`holed_surface`), whose holes Shape-DNA sees as boundary (Neumann) and D2 as missing
-    area, whether its holes were filled or it was remeshed for the mean-value mapping."""
-    return closed if closed is not None and rep.closed_by == "remesh" and not rep.holed else mesh
+    """The mesh of the peers (``closes_soups``: Shape-DNA, D2), from :func:`prepare`'s results.
+
+    * A soup (a polygon soup, an open sheet, a mesh with non-manifold edges) that ``"auto"`` remeshed: the
+      watertight remesh (results/shapedb/peer_meshes.md).
+    * A holed surface (:func:`holed_surface`: a scan with holes, an end cut off) whose holes were filled: the
+      filled surface, whose spectrum is the closed model's (Shape-DNA on holed copies of Watertight: FT 48.9
+      filled, 46.5 as it is, 49.6 for the closed originals; results/holed.md).  Where filling did not close
+      it, the surface as it is (Shape-DNA with a Neumann boundary at the holes), never the remesh.
+    * Otherwise (closed, or not repaired by ``"auto"``) the repaired mesh as it is.
+    """
+    if closed is None or (rep.holed and rep.closed_by != "meshfix"):
+        return mesh
+    return closed if rep.closed_by in ("remesh", "meshfix") else mesh
 
 
 def repair_for(mesh: Mesh, level: str, *, needs_closed: bool, label: str | None = None) -> tuple[Mesh, RepairReport]:

@@ -85,15 +85,17 @@ def test_clean_models_are_described_bit_identically_under_auto_and_basic(name):
     assert a.tobytes() == b.tobytes()
 
 
-def test_small_holes_are_closed_for_mean_value_and_the_peers_see_the_mesh_as_it_is(model):
+def test_small_holes_are_filled_for_every_family(model):
+    """A holed surface's filled surface is every family's mesh: the peers take it too (Shape-DNA on holed copies
+    of Watertight retrieves as the closed originals do only filled; results/holed.md)."""
     M = holed(model, 6)
     R, C, rep = prepare(M, "auto", needs_closed=True)
-    assert rep.step == "meshfix" and rep.closed_by == "meshfix" and is_closed_manifold(C.faces)
-    assert R is M and not is_closed_manifold(R.faces)  # the peers' mesh: untouched
+    assert rep.step == "meshfix" and rep.closed_by == "meshfix" and rep.holed and is_closed_manifold(C.faces)
+    assert R is M and not is_closed_manifold(R.faces) and rp.soup_mesh(R, C, rep) is C
     assert rep.kept_area >= 0.99 and rep.bbox_change < 0.01 and rep.hausdorff < 0.05
     est = TemplateDescriptor(families=("template", "shape-dna", "d2"), verbose=False)
     res = est.describe_batch([M], on_error="raise")
-    S = normalize(M)  # the holed mesh itself, not the closed one
+    S = normalize(C)  # the filled surface
     np.testing.assert_array_equal(res.family("shape-dna")[0], shape_dna(S, n=20))
     np.testing.assert_array_equal(res.family("d2")[0], d2_histogram(S, bins=64, seed=0))
     record = json.loads(res.repairs[0])
@@ -115,7 +117,7 @@ def test_small_holes_are_filled_without_moving_a_vertex(model):
 def test_the_remesh_follows_where_filling_leaves_the_mesh_open(model, monkeypatch):
     """MeshFix's cleaning is not a step of "auto": where hole filling leaves the mesh open, the remesh runs."""
     M = holed(model, 6)
-    monkeypatch.setattr(rp, "_fill_holes", lambda V, F: (V, F))  # filling "fails": still open
+    monkeypatch.setattr(rp, "_fill_holes_pieces", lambda V, F: (V, F))  # filling "fails": still open
     monkeypatch.setattr(rp, "_meshfix", lambda V, F: pytest.fail("MeshFix's cleaning ran under auto"))
     _, C, rep = prepare(M, "auto", needs_closed=True)
     assert rep.closed_by == "remesh" and not rep.meshfix and not rep.meshfix_cleaned and is_closed_manifold(C.faces)
@@ -145,7 +147,7 @@ def test_a_non_manifold_edge_sends_the_mesh_to_the_remesh_for_every_family(model
 def test_a_missing_face_in_a_small_closed_part_is_a_hole_not_a_soup():
     """Holes are weighed over the model: a closed body with a 12-face box beside it, one face of the box removed
     (3 open edges, a sixth of the box's edges), has its hole filled and is described as the closed model is;
-    so do twelve such boxes (36 open edges, their caps a small share of the area)."""
+    twelve such boxes are a model of many parts (the body holds under 90 % of the area): a soup, remeshed."""
     S = sphere_mesh(300)
     bV = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float) * 0.3 + (2.0, 0, 0)
     bF = BOX_FACES
@@ -161,9 +163,8 @@ def test_a_missing_face_in_a_small_closed_part_is_a_hole_not_a_soup():
                                rtol=1e-6, atol=1e-9)
     many = Mesh(np.vstack([S.vertices] + [bV + (0, 2 * k, 0) for k in range(12)]),
                 np.vstack([S.faces] + [bF[:-1] + S.n_vertices + 8 * k for k in range(12)]))
-    assert rp.holed_surface(many.vertices, many.faces)  # 36 open edges, 12 loops: still holes
-    _, C, rep = prepare(many, "auto", needs_closed=True)
-    assert rep.step == "meshfix" and rep.holed and is_closed_manifold(C.faces)
+    assert rp.hole_caps(many.vertices, many.faces)[1] < rp.HOLE_CAP_AREA  # small holes...
+    assert not rp.holed_surface(many.vertices, many.faces)  # ...but 13 parts, the body 66 % of the area
 
 
 def test_a_part_poking_into_another_is_not_a_cavity():
@@ -491,9 +492,8 @@ def test_a_holed_surface_is_told_from_a_soup_by_its_caps():
 
 
 def test_a_scan_with_many_holes_keeps_its_intrinsic_descriptor():
-    """A holed surface with more open edges than the old "few missing faces" line (30): every hole is filled for the
-    mean-value mapping (no remesh), and Shape-DNA and D2 see the scan as it is, with its holes (Shape-DNA with its
-    Neumann boundary), so the peers' blocks do not depend on the closing.  Without the cut-off top, the holes
+    """A holed surface with more open edges than the old "few missing faces" line (30): every hole is filled, for
+    the mean-value mapping and for the peers, never remeshed (the remesh is for soups).  Without the cut-off top, the holes
     alone (3 % of the faces, one face each) lower the 20 eigenvalues (free boundaries lower a spectrum) by under
     8 % each, 5 % on average (6.4 % and 4 % here)."""
     S = sphere_mesh(1500)
@@ -505,26 +505,40 @@ def test_a_scan_with_many_holes_keeps_its_intrinsic_descriptor():
     assert n_open > 100
     R, C, rep = prepare(scan, "auto", needs_closed=True, closes_soups=True)
     assert rep.holed and rep.closed_by == "meshfix" and is_closed_manifold(C.faces) and not rep.tried
-    assert rp.soup_mesh(R, C, rep) is R
+    assert rp.soup_mesh(R, C, rep) is C
     res = TemplateDescriptor(families=("template", "shape-dna", "d2"), templates=["sphere"],
                              verbose=False).describe_batch([scan], on_error="raise")
-    np.testing.assert_array_equal(res.family("shape-dna")[0], shape_dna(normalize(R), n=20))
-    np.testing.assert_array_equal(res.family("d2")[0], d2_histogram(normalize(R), bins=64, seed=0))
+    np.testing.assert_array_equal(res.family("shape-dna")[0], shape_dna(normalize(C), n=20))
+    np.testing.assert_array_equal(res.family("d2")[0], d2_histogram(normalize(C), bins=64, seed=0))
     assert json.loads(res.repairs[0])["holed"] is True
     holes = _cut(S, keep)
     change = shape_dna(holes, weighting="raw") / shape_dna(S, weighting="raw") - 1
     assert np.all(change < 0) and -change.min() < 0.08 and -change.mean() < 0.05, change
 
 
-def test_the_peers_of_a_holed_surface_take_it_as_it_is_even_where_filling_fails(monkeypatch):
+def test_the_peers_of_a_holed_surface_take_it_as_it_is_where_filling_fails(monkeypatch):
     """Where hole filling cannot close a holed surface, the mean-value mapping gets the remesh, but the peers
-    still take the scan as it is: the remesh is for soups."""
+    take the scan as it is (Shape-DNA with a Neumann boundary at the holes): the remesh is for soups."""
     S = sphere_mesh(600)
     keep = np.ones(S.n_faces, dtype=bool)
     keep[np.random.default_rng(2).choice(S.n_faces, 40, replace=False)] = False
     scan = _cut(S, keep)
-    monkeypatch.setattr(rp, "_fill_holes", lambda V, F: (V, F))  # filling "fails"
-    R, C, rep = prepare(scan, "auto", needs_closed=True, closes_soups=True)
-    assert rep.holed and rep.closed_by == "remesh" and rp.soup_mesh(R, C, rep) is R
-    R2, C2, rep2 = prepare(scan, "auto", needs_closed=False, closes_soups=True)
-    assert C2 is None and rep2.holed and not rep2.closed_by  # the peers alone: nothing to close
+    monkeypatch.setattr(rp, "_fill_holes_pieces", lambda V, F: (V, F))  # filling "fails"
+    for needs_closed in (True, False):  # the peers' mesh is the same with or without a mean-value block
+        R, C, rep = prepare(scan, "auto", needs_closed=needs_closed, closes_soups=True)
+        assert rep.holed and rep.closed_by == "remesh" and rp.soup_mesh(R, C, rep) is R
+
+
+def test_holes_meshfix_leaves_open_are_fanned():
+    """Two holes that touch at a vertex (two boundary edges in and two out there): each loop gets its own fan, so
+    the result is closed, edge-manifold and consistently oriented, with the input's faces and vertices kept."""
+    S = sphere_mesh(400)
+    v = int(np.argmax(S.vertices[:, 2]))
+    ring = np.flatnonzero((S.faces == v).any(axis=1))  # the faces around the top vertex
+    drop = ring[[0, len(ring) // 2]]  # two of them, opposite: two holes through v
+    M = _cut(S, ~np.isin(np.arange(S.n_faces), drop))
+    assert not is_closed_manifold(M.faces)
+    V, F = rp._fan_fill(M.vertices, M.faces)
+    assert is_closed_manifold(F) and V.shape[0] == M.n_vertices + 2 and F.shape[0] == M.n_faces + 6
+    np.testing.assert_array_equal(F[:M.n_faces], M.faces)
+    assert rp.signed_volume(V, F) == pytest.approx(rp.signed_volume(S.vertices, S.faces), rel=0.01)

@@ -39,7 +39,7 @@ def _holed(path: Path, k: int = 6, seed: int = 0) -> Mesh:
 @pytest.fixture
 def no_closing(monkeypatch):
     """Every closing step fails: hole filling leaves the mesh open, the remesh gives nothing closed."""
-    monkeypatch.setattr(rp, "_fill_holes", lambda V, F: (V, F))
+    monkeypatch.setattr(rp, "_fill_holes_pieces", lambda V, F: (V, F))
     monkeypatch.setattr(rp, "_remesh", lambda V, F: (V, F[:0]))
 
 
@@ -103,7 +103,7 @@ def test_the_cache_stores_missing_blocks_and_reads_them_back(tmp_path, no_closin
     # a row partly from the cache (a family added): its record names every family's mesh
     mixed = TemplateDescriptor(templates=("sphere", "plier", "fish"), families=FAMS, verbose=False)
     monkeypatch.undo()
-    monkeypatch.setattr(rp, "_fill_holes", lambda V, F: (V, F))
+    monkeypatch.setattr(rp, "_fill_holes_pieces", lambda V, F: (V, F))
     monkeypatch.setattr(rp, "_remesh", lambda V, F: (V, F[:0]))
     rec = json.loads(mixed.describe_batch([q], cache_dir=cache).repairs[0])
     assert set(rec["meshes"]) == set(FAMS) and rec["meshes"]["template"].startswith("missing")
