@@ -12,7 +12,7 @@ For a model S and a template T (paper §2):
 
 Descriptors for several templates are concatenated in the given order; the
 per-template scale makes their blocks comparable.  Each template (or peer
-family: Shape-DNA, D2, the sphere energies) is one *block*: an object with ``family``, ``tag``,
+family: Shape-DNA, D2, the sphere energies, the views) is one *block*: an object with ``family``, ``tag``,
 ``width``, ``needs_closed``, ``params()`` and ``compute(S)`` (and optionally ``closes_soups``: takes the
 watertight remesh of a polygon soup, and ``rotation_free``: takes the model centred and scaled but not
 rotated, :mod:`template_descriptor.pipeline`), built from a
@@ -39,8 +39,8 @@ from .template import Template
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MAPPINGS", "map_feature", "TemplateBlock", "PeerBlock", "EnergyBlock", "family_blocks", "family_columns",
-           "describe_blocks"]
+__all__ = ["MAPPINGS", "map_feature", "TemplateBlock", "PeerBlock", "EnergyBlock", "ViewsBlock", "family_blocks",
+           "family_columns", "describe_blocks"]
 
 
 def map_feature(
@@ -227,6 +227,43 @@ class EnergyBlock:
         return inv.energy_block(f_hat)
 
 
+@dataclass(frozen=True)
+class ViewsBlock:
+    """The view family (:mod:`template_descriptor.views`): depth images and silhouettes along the principal axes,
+    as flip-symmetric DFT magnitudes.
+
+    It takes the mesh as it is (after ``basic`` repair): no closed surface (``needs_closed``), never the remesh of a
+    soup (``closes_soups`` False), and finds its own frame from the triangles (``rotation_free``: the pipeline
+    does not rotate it first).
+    """
+
+    family = "views"
+    needs_closed = False
+    closes_soups = False
+    rotation_free = True
+    mean_value_tolerance = None
+
+    @property
+    def tag(self) -> str:
+        from . import views
+
+        return views.tag()
+
+    @property
+    def width(self) -> int:
+        from . import views
+
+        return views.width()
+
+    def params(self) -> dict:
+        return block_params("views", {})
+
+    def compute(self, S: Mesh) -> np.ndarray:
+        from . import views
+
+        return views.views_block(S.vertices, S.faces)
+
+
 def family_blocks(estimator) -> list:
     """The blocks of a :class:`~template_descriptor.estimator.TemplateDescriptor`, family by family in
     ``estimator.families`` order."""
@@ -240,6 +277,8 @@ def family_blocks(estimator) -> list:
             out.append(PeerBlock("shape-dna", e.n_eigenvalues, e.random_state, e.shape_dna_weighting))
         elif fam == "energy":
             out.append(EnergyBlock(e.tolerance))
+        elif fam == "views":
+            out.append(ViewsBlock())
         else:
             out.append(PeerBlock("d2", e.d2_bins, e.random_state))
     return out

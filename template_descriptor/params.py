@@ -38,8 +38,9 @@ __all__ = ["Param", "PARAMS", "MAPPINGS", "FAMILIES", "SHAPE_DNA_WEIGHTINGS", "R
 MAPPINGS = ("mean-value", "shepard", "projection")
 
 #: Descriptor families a model can be described by at once: the paper's template descriptor, the peers, and
-#: the rotation-invariant harmonic energies on spheres (:mod:`template_descriptor.invariant`; no PCA).
-FAMILIES = ("template", "shape-dna", "d2", "energy")
+#: the rotation-invariant harmonic energies on spheres (:mod:`template_descriptor.invariant`; no PCA), and the
+#: depth images and silhouettes along the principal axes of the mesh as it is (:mod:`template_descriptor.views`).
+FAMILIES = ("template", "shape-dna", "d2", "energy", "views")
 
 #: Shape-DNA weightings (:func:`template_descriptor.peers.reweight_spectrum`), the default first.
 SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
@@ -198,7 +199,7 @@ class Param:
 
 
 _MV, _SH, _PJ = MAPPINGS
-_ALL = (*MAPPINGS, "shape-dna", "d2", "energy")
+_ALL = (*MAPPINGS, "shape-dna", "d2", "energy", "views")
 
 #: Every parameter of the descriptor pipeline, once.
 PARAMS: tuple[Param, ...] = (
@@ -222,7 +223,8 @@ PARAMS: tuple[Param, ...] = (
           ("--random-state", "--seed"), (_SH, "d2"), cli_type=int, metavar="SEED"),
     Param("families", ("template",), _names("family", FAMILIES),
           "descriptor families, each stored under its own key: template (the paper's), shape-dna, d2, "
-          "energy (rotation-invariant harmonic energies on spheres, no PCA)",
+          "energy (rotation-invariant harmonic energies on spheres, no PCA), views (depth images and silhouettes of "
+          "the mesh as it is)",
           ("--family",), (*_ALL,), cli_list=True, metavar="FAMILY"),
     Param("n_eigenvalues", 20, _integer("n_eigenvalues", 1), "Shape-DNA: non-zero eigenvalues kept",
           ("--n-eigenvalues",), ("shape-dna",), cli_type=int, metavar="K"),

@@ -715,3 +715,75 @@ def render_meshes(
 
 
 __all__ += ["render_meshes", "PLAIN_COLOR"]
+
+
+def render_views(
+    mesh: Mesh | str | os.PathLike,
+    *,
+    resolution: int | None = None,
+    repair: str = "basic",
+    out: str | os.PathLike | None = None,
+    dpi: int = 100,
+) -> Rendering:
+    """The images the view family sees (:mod:`template_descriptor.views`): one row per principal axis (largest
+    variance first), its front depth, back depth and silhouette, and the symmetrised |DFT| it keeps.
+
+    Drawn with matplotlib (no GPU or display needed).
+
+    Parameters
+    ----------
+    mesh : Mesh or path
+    resolution : int, optional
+        Pixels per side (default :data:`template_descriptor.views.RESOLUTION`, the family's).
+    repair : str, default "basic"
+        Repair before imaging; the family takes the mesh after ``basic``.
+    out : path, optional
+        PNG file to write.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import views as vw
+    from .repair import repair as repair_mesh
+
+    M = mesh if isinstance(mesh, Mesh) else load_mesh(mesh)
+    R, _ = repair_mesh(M, repair)
+    res = int(resolution or vw.RESOLUTION)
+    imgs = vw.images(R.vertices, R.faces, res)
+    f = vw.frequencies()
+    kmax = int(f[:, 0].max())
+    Q = vw.quadrant(imgs, kmax)
+    fig, axs = plt.subplots(3, 4, figsize=(8.4, 6.6), dpi=dpi)
+    names = ("front depth", "back depth", "silhouette", "|DFT| (front+back)")
+    for a in range(3):
+        for c in range(4):
+            ax = axs[a, c]
+            if c < 3:
+                ax.imshow(imgs[a, c].T, origin="lower", cmap="gray" if c == 2 else "viridis", vmin=0, vmax=1,
+                          extent=(-1, 1, -1, 1))
+            else:
+                spec = np.full((kmax + 1, kmax + 1), np.nan)
+                spec[f[:, 0], f[:, 1]] = Q[a, 0][f[:, 0], f[:, 1]]
+                ax.imshow(np.log1p(spec.T), origin="lower", cmap="magma")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if a == 0:
+                ax.set_title(names[c], fontsize=9)
+        axs[a, 0].set_ylabel(f"axis e{a}", fontsize=9)
+    fig.suptitle(f"{M.name or 'mesh'}: views, {res}x{res} per image", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
+    rendering = Rendering(np.ascontiguousarray(img))
+    if out is not None:
+        rendering = Rendering(rendering.image, rendering.save(out))
+    return rendering
+
+
+__all__ += ["render_views"]

@@ -128,6 +128,15 @@ def _cmd_render(args) -> int:
     from ..estimator import TemplateDescriptor
     from ..render import render_mapping
 
+    if args.views:
+        from ..render import render_views
+
+        if not args.out:
+            raise TemplateDescriptorError("--views needs --out PNG")
+        res = render_views(args.mesh, out=args.out)
+        print(f"wrote {res.path} ({res.size[0]}x{res.size[1]})")
+        return 0
+
     estimator = TemplateDescriptor.from_args(args)
     if len(estimator.templates) != 1:
         names = ", ".join(map(str, estimator.templates))
@@ -233,8 +242,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_arguments(p, only=("n_harmonics",))
     p.set_defaults(func=_cmd_show)
 
-    p = subparsers.add_parser("render", help="picture of a model's f, and f_hat and g = f_hat / f_T on a template")
+    p = subparsers.add_parser("render", help="picture of a model's f, and f_hat and g = f_hat / f_T on a template; "
+                              "with --views, the depth images and silhouettes of the views family")
     p.add_argument("mesh", metavar="MESH", help="model mesh file (it is normalized first)")
+    p.add_argument("--views", action="store_true",
+                   help="draw the views family's images (front, back, silhouette per principal axis) instead")
     add_arguments(p, only=("templates", "mapping", "alpha", "samples", "random_state", "tolerance"))
     p.add_argument("--out", "-o", help="PNG file (default: an interactive window, where there is a display)")
     p.set_defaults(func=_cmd_render)

@@ -1,0 +1,172 @@
+"""The view family: a model described by how it looks along its principal axes (issue 34).
+
+Computed on the mesh as it is (after ``basic`` repair, never on the watertight remesh), so it needs no
+topology: soups, open meshes and scans are described as they look.
+
+1. **Frame.** The surface's area-weighted centroid and second moment (exact, from the triangles:
+   :func:`template_descriptor._kernels.moments`), its principal axes e_0, e_1, e_2 (largest variance first), and
+   the scale that puts the farthest point of the surface (a vertex) at radius 1.
+2. **Images.** Along each axis e_a, orthographic :data:`RESOLUTION` × :data:`RESOLUTION` images of the square
+   [-1, 1]² of the other two axes (the larger-variance one along u): the front depth (1 + w_max) / 2 and the back
+   depth (1 - w_min) / 2 of the surface points over each pixel centre (w the coordinate along e_a, so values in
+   [0, 1], background 0), and the silhouette (1 where the surface covers the pixel).  A compiled z-buffer over
+   the triangles (:func:`rasterize`) computes them; each vertex also marks its pixel, so that triangles smaller
+   than a pixel or seen edge-on are not lost.  Point splats of area-uniform samples (:func:`splat`, the issue's
+   probe) are kept for the study (``scripts/views_study.py``).
+3. **Spectra.** PCA fixes the axes up to their signs.  A sign flip of e_a swaps its front and back images, so
+   they enter as their sum and their absolute difference; a flip of an image axis mirrors the image, and the
+   magnitude of its 2-D DFT is then mirrored too, so |F(k_u, k_v)| + |F(-k_u, k_v)| is kept for 0 ≤ k_u, k_v and
+   k_u² + k_v² ≤ :data:`FREQUENCY_RADIUS`² (the rest repeats it).  Each of the nine spectra (3 axes × sum,
+   difference, silhouette) is divided by its L1 norm.  The block has :func:`width` values and is compared by the
+   L1 distance (``retrieval.METRICS["views"]``).
+
+The constants below were chosen on one half of the classes of Watertight and shapedb-dev and scored on the
+other (``scripts/views_study.py``, results/views.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ParameterError
+
+__all__ = ["RESOLUTION", "FREQUENCY_RADIUS", "frame", "images", "rasterize", "splat", "spectra", "frequencies",
+           "width", "views_block", "tag"]
+
+#: Pixels along each side of each image.
+RESOLUTION = 32
+#: DFT frequencies kept: 0 ≤ k_u, k_v with k_u² + k_v² ≤ FREQUENCY_RADIUS².
+FREQUENCY_RADIUS = 7.5
+#: Images per axis: the sum and the absolute difference of the front and back depths, the silhouette.
+IMAGES_PER_AXIS = 3
+
+
+def _kernels():
+    from . import _compile
+    from ._views_kernels import rasterize_kernel, splat_kernel
+
+    _compile.announce(rasterize_kernel, splat_kernel)
+    return rasterize_kernel, splat_kernel
+
+
+def frame(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The centroid c, the principal axes (rows, largest variance first) and the scale s of a surface.
+
+    ``(V - c) @ axes.T / s`` puts the model in its frame: centred, axes along x, y, z, farthest point at radius 1.
+    """
+    from ._kernels import moments
+
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    _, c, C = moments(V, F)
+    w, U = np.linalg.eigh(C)
+    axes = U[:, np.argsort(w)[::-1]].T
+    used = np.zeros(len(V), bool)
+    used[F.ravel()] = True
+    X = V[used] if F.size else V
+    s = float(np.sqrt(((X - c) ** 2).sum(axis=1).max()))
+    if not s > 0:
+        s = 1.0
+    return c, axes, s
+
+
+def in_frame(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """The vertices in the model's :func:`frame`."""
+    c, axes, s = frame(V, F)
+    return np.ascontiguousarray((np.asarray(V, dtype=np.float64) - c) @ axes.T / s)
+
+
+def rasterize(P: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, zoom=None) -> np.ndarray:
+    """Front depth, back depth and silhouette along each axis of vertices ``P`` already in the frame.
+
+    ``zoom`` (3,): along axis a the image coordinates are multiplied by ``zoom[a]`` (default 1: the unit ball
+    fills the image; :func:`fit_zoom` fills each image with the model's projection).
+
+    Returns
+    -------
+    (3, 3, R, R) float64
+        ``[axis, (front, back, silhouette), u, v]``.
+    """
+    k, _ = _kernels()
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    z = np.ones(3) if zoom is None else np.ascontiguousarray(zoom, dtype=np.float64)
+    return k(P, F, int(resolution), z)
+
+
+def fit_zoom(P: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Per axis a, the zoom that makes the projection of the surface touch the image's border: 1 / max |u|, |v|."""
+    used = np.zeros(len(P), bool)
+    used[np.asarray(F).ravel()] = True
+    m = np.abs(P[used]).max(axis=0)
+    ext = np.array([max(m[1], m[2]), max(m[0], m[2]), max(m[0], m[1])])
+    return 1.0 / np.maximum(ext, 1e-12)
+
+
+def splat(points: np.ndarray, resolution: int = RESOLUTION) -> np.ndarray:
+    """As :func:`rasterize`, from point samples (already in the frame): each sample marks its pixel."""
+    _, k = _kernels()
+    return k(np.ascontiguousarray(points, dtype=np.float64), int(resolution))
+
+
+def images(V: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, method: str = "triangles", *,
+           samples: int = 60_000, seed: int = 0) -> np.ndarray:
+    """The (3, 3, R, R) images of a mesh (any frame): by the z-buffer (``"triangles"``) or by point splats."""
+    P = in_frame(V, F)
+    if method == "triangles":
+        return rasterize(P, F, resolution)
+    if method == "points":
+        from .mapping import sample_surface
+
+        pts, _ = sample_surface(P, np.asarray(F), int(samples), seed=seed)
+        return splat(pts, resolution)
+    raise ParameterError(f"method must be 'triangles' or 'points', got {method!r}")
+
+
+def frequencies(radius: float = FREQUENCY_RADIUS) -> np.ndarray:
+    """The (k_u, k_v) kept, 0 ≤ k_u, k_v, k_u² + k_v² ≤ radius², as an (n, 2) int array (row-major order)."""
+    r = int(np.floor(radius))
+    ku, kv = np.meshgrid(np.arange(r + 1), np.arange(r + 1), indexing="ij")
+    keep = ku ** 2 + kv ** 2 <= radius ** 2 + 1e-9
+    return np.stack([ku[keep], kv[keep]], axis=1)
+
+
+def quadrant(imgs: np.ndarray, kmax: int) -> np.ndarray:
+    """|DFT| symmetrised over mirror flips, 0 ≤ k_u, k_v ≤ kmax, unnormalised: (3, 3, kmax+1, kmax+1).
+
+    ``imgs`` are (3, 3, R, R) front/back/silhouette images; the nine spectra are of (front + back,
+    |front - back|, silhouette) per axis.
+    """
+    front, back, sil = imgs[:, 0], imgs[:, 1], imgs[:, 2]
+    stack = np.stack([front + back, np.abs(front - back), sil], axis=1)
+    M = np.abs(np.fft.fft2(stack))
+    k = np.arange(kmax + 1)
+    pos = M[:, :, k][:, :, :, k]
+    neg = M[:, :, (-k) % M.shape[2]][:, :, :, k]
+    return pos + neg
+
+
+def spectra(imgs: np.ndarray, radius: float = FREQUENCY_RADIUS) -> np.ndarray:
+    """The block from (3, 3, R, R) images: nine L1-normalised symmetrised spectra, concatenated."""
+    f = frequencies(radius)
+    Q = quadrant(imgs, int(f.max()) if f.size else 0)
+    S = Q[:, :, f[:, 0], f[:, 1]].reshape(9, -1)
+    n = S.sum(axis=1, keepdims=True)
+    S = np.divide(S, n, out=np.zeros_like(S), where=n > 0)
+    return S.ravel()
+
+
+def width(radius: float = FREQUENCY_RADIUS) -> int:
+    """Values per model: 3 axes × 3 images × the frequencies kept."""
+    return 3 * IMAGES_PER_AXIS * len(frequencies(radius))
+
+
+def tag(resolution: int = RESOLUTION, radius: float = FREQUENCY_RADIUS) -> str:
+    """What identifies the block in caches and indexes (changes with the method's constants)."""
+    return f"views:pca3:zbuffer+vertices:R{int(resolution)}:k{radius:g}:sum,absdiff,silhouette:mirror-sym:l1norm"
+
+
+def views_block(V: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION,
+                radius: float = FREQUENCY_RADIUS) -> np.ndarray:
+    """The views block of a mesh as it is: (:func:`width`,) float64."""
+    return spectra(images(V, F, resolution), radius)
