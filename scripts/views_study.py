@@ -8,9 +8,12 @@ Writes ``results/views.md`` (and ``--json``)::
 
 1. **Images.** Every model of both collections, loaded and repaired with ``basic`` (the mesh as it is, as the
    family takes it), is put in its frame (:func:`template_descriptor.views.frame`) and imaged along its three
-   principal axes by the compiled z-buffer over its triangles at 32², 64² and 128² pixels, and by point splats of
-   60,000 area-uniform samples (seed 0, the issue's probe) at 32² and 64²; the mirror-symmetrised |DFT| of the
-   nine images (:func:`template_descriptor.views.quadrant`) is kept for 0 ≤ k_u, k_v ≤ 8.
+   principal axes (:data:`IMAGE_SETS`): by the compiled z-buffer over its triangles, with or without each vertex
+   marking its pixel, or by point splats of 60,000 area-uniform samples (seed 0, the issue's probe); at 32², 64²
+   or 128² pixels; the unit ball filling each image (the probe) or each image fitted to the model's projection
+   (:func:`template_descriptor.views.fit_zoom`); at 128² pooled to 64² (a pixel covered where any of its four
+   sub-pixels is).  The mirror-symmetrised |DFT| of the nine images (:func:`template_descriptor.views.quadrant`)
+   is kept for 0 ≤ k_u, k_v ≤ 8.
 2. **Variants.** Each image set × the frequencies kept (the square |k| ≤ 4, 6, 8, the quarter disc
    k_u² + k_v² ≤ 7.5², and the probe's full 17 × 17 grid, whose entries repeat the quadrant's four times off the
    axes) × the distance (L1, L2).  The classes of each collection are split in two halves at random (seed
@@ -52,12 +55,15 @@ STATS = ("NN", "FT", "ST", "DCG")
 KMAX = 8
 SAMPLES = 60_000
 #: name -> (method, resolution, each image fitted to the model's projection, sub-pixels pooled per side)
-IMAGE_SETS = {"zbuffer-32": ("triangles", 32, False, 1), "zbuffer-64": ("triangles", 64, False, 1),
-              "zbuffer-128": ("triangles", 128, False, 1), "splats-32": ("points", 32, False, 1),
-              "splats-64": ("points", 64, False, 1), "zbuffer-128 pooled to 64": ("triangles", 64, False, 2),
-              "zbuffer-32 fit": ("triangles", 32, True, 1), "zbuffer-64 fit": ("triangles", 64, True, 1),
-              "zbuffer-128 fit": ("triangles", 128, True, 1),
-              "zbuffer-128 fit pooled to 64": ("triangles", 64, True, 2)}
+IMAGE_SETS = {"zbuffer-32": ("zbuffer+vertices", 32, False, 1), "zbuffer-64": ("zbuffer+vertices", 64, False, 1),
+              "zbuffer-128": ("zbuffer+vertices", 128, False, 1), "splats-32": ("splats", 32, False, 1),
+              "splats-64": ("splats", 64, False, 1), "zbuffer-128 pooled to 64": ("zbuffer+vertices", 64, False, 2),
+              "zbuffer-32 fit": ("zbuffer+vertices", 32, True, 1), "zbuffer-64 fit": ("zbuffer+vertices", 64, True, 1),
+              "zbuffer-128 fit": ("zbuffer+vertices", 128, True, 1),
+              "zbuffer-128 fit pooled to 64": ("zbuffer+vertices", 64, True, 2),
+              "zbuffer-64 fit, no vertex marks": ("zbuffer", 64, True, 1),
+              "zbuffer-128 fit, no vertex marks": ("zbuffer", 128, True, 1),
+              "splats-64 fit": ("splats", 64, True, 1), "splats-32 fit": ("splats", 32, True, 1)}
 MAX_VALUES = 512
 
 
@@ -97,9 +103,10 @@ def class_halves(labels, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _images(P, F, pts, method: str, res: int, fit: bool, pool: int) -> np.ndarray:
-    if method == "points":
-        return vw.splat(pts, res)
-    imgs = vw.rasterize(P, F, res * pool, vw.fit_zoom(P, F) if fit else None)
+    zoom = vw.fit_zoom(P, F) if fit else None
+    if method == "splats":
+        return vw.splat(pts, res, zoom)
+    imgs = vw.rasterize(P, F, res * pool, zoom, marks=method == "zbuffer+vertices")
     if pool > 1:  # a pixel covered where any of its pool x pool sub-pixels is; the nearest depth among them
         n = imgs.shape[-1] // pool
         imgs = imgs.reshape(3, 3, n, pool, n, pool).max(axis=(3, 5))
@@ -143,7 +150,7 @@ def quadrants(name: str, ds: Dataset, cache: Path | None) -> dict:
             t2 = time.perf_counter()
             base["frame"] += t2 - t1
             pts = None
-            if any(IMAGE_SETS[k][0] == "points" for k in todo):
+            if any(IMAGE_SETS[k][0] == "splats" for k in todo):
                 pts, _ = sample_surface(P, R.faces, SAMPLES, seed=0)
                 base["sampling"] += time.perf_counter() - t2
             for k in todo:
@@ -269,8 +276,11 @@ def markdown(res: dict) -> str:
         L.append(f"| half {ch['on']} | {ch['variant']} | half {ch['scored']} | "
                  + " | ".join(fmt(ch["held_out"][c]) for c in cols) + " | "
                  + "; ".join(f"{c} {fmt(ch['probe'][c])}" for c in cols) + " |")
-    L += ["", f"Fixed as the library's defaults (`template_descriptor.views`): **{res['final_variant']}** "
-          f"({res['final_rule']}).", "",
+    lc = res["library_constants"]
+    L += ["", f"Chosen: **{res['final_variant']}** ({res['final_rule']}).  The library's constants "
+          f"(`template_descriptor.views`, tag `{lc['tag']}`, {lc['width']} values) compute "
+          f"{lc['variant'] or 'no variant of this table'}: "
+          f"{'the choice' if lc['is_the_choice'] else 'NOT the choice; set them and rerun'}.", "",
           "## The family alone, whole collections (library path)", "",
           "`TemplateDescriptor(families=(\"views\",))` described every model (`repair=\"auto\"`: the family takes "
           "the mesh after `basic`); leave-one-out through `search.Retriever` with `QueryConfig()`.", "",
@@ -297,6 +307,16 @@ def markdown(res: dict) -> str:
     L.append("Image-set times include the spectra (nine 2-D FFTs); the splats' times exclude the sampling, "
              "shown in the last column.")
     return "\n".join(L) + "\n"
+
+
+def library_variant() -> tuple[str, str, str] | None:
+    """The study's name of the variant that :mod:`template_descriptor.views`'s constants compute, if it has one."""
+    for name, (method, res, fit, pool) in IMAGE_SETS.items():
+        if (method, res, fit, pool) == (vw.METHOD, vw.RESOLUTION, vw.FIT, 1):
+            for f, (freq, mult) in FREQS.items():
+                if (mult == 1).all() and np.array_equal(freq, vw.frequencies()):
+                    return name, f, "cityblock"
+    return None
 
 
 def main(argv=None) -> int:
@@ -344,8 +364,9 @@ def main(argv=None) -> int:
     say(f"choices: {[c['variant'] for c in choices]}; final {both}")
     lib_cache = str(cache) if cache else None
     res["library"] = {name: library_figures(name, c["ds"], lib_cache, args.fusion) for name, c in cols.items()}
-    res["library_constants"] = {"RESOLUTION": vw.RESOLUTION, "FREQUENCY_RADIUS": vw.FREQUENCY_RADIUS,
-                                "tag": vw.tag(), "width": vw.width()}
+    lib = library_variant()
+    res["library_constants"] = {"tag": vw.tag(), "width": vw.width(), "variant": ", ".join(lib) if lib else None,
+                                "is_the_choice": lib == both}
     res["seconds"] = time.perf_counter() - t0
     text = markdown(res)
     if args.out:

@@ -47,8 +47,9 @@ def _finish(hi, lo, R):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def rasterize_kernel(P, F, R, zoom):  # pragma: no cover - compiled
-    """Z-buffer of the triangles F over vertices P (n, 3) along the three axes, plus each vertex's own pixel.
+def rasterize_kernel(P, F, R, zoom, marks):  # pragma: no cover - compiled
+    """Z-buffer of the triangles F over vertices P (n, 3) along the three axes, plus (``marks``) each vertex's own
+    pixel.
 
     Along axis a the image coordinates (not the depth) are multiplied by ``zoom[a]`` first.
     """
@@ -59,7 +60,7 @@ def rasterize_kernel(P, F, R, zoom):  # pragma: no cover - compiled
         iu, iv, iw = _axes(a)
         z = zoom[a]
         # every vertex marks its pixel (sub-pixel and edge-on triangles, isolated pieces)
-        for p in range(P.shape[0]):
+        for p in range(P.shape[0] if marks else 0):
             i = _pixel(z * P[p, iu], R)
             j = _pixel(z * P[p, iv], R)
             w = P[p, iw]
@@ -104,15 +105,16 @@ def rasterize_kernel(P, F, R, zoom):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def splat_kernel(X, R):  # pragma: no cover - compiled
-    """Point splats: each sample of X (n, 3) marks its pixel along each axis."""
+def splat_kernel(X, R, zoom):  # pragma: no cover - compiled
+    """Point splats: each sample of X (n, 3) marks its pixel along each axis (image coordinates times zoom[a])."""
     hi = np.full((3, R, R), -np.inf)
     lo = np.full((3, R, R), np.inf)
     for a in range(3):
         iu, iv, iw = _axes(a)
+        z = zoom[a]
         for p in range(X.shape[0]):
-            i = _pixel(X[p, iu], R)
-            j = _pixel(X[p, iv], R)
+            i = _pixel(z * X[p, iu], R)
+            j = _pixel(z * X[p, iv], R)
             w = X[p, iw]
             if w > hi[a, i, j]:
                 hi[a, i, j] = w

@@ -30,13 +30,24 @@ import numpy as np
 
 from .errors import ParameterError
 
-__all__ = ["RESOLUTION", "FREQUENCY_RADIUS", "frame", "images", "rasterize", "splat", "spectra", "frequencies",
-           "width", "views_block", "tag"]
+__all__ = ["METHODS", "METHOD", "RESOLUTION", "FIT", "FREQUENCY_RADIUS", "FREQUENCY_SHAPE", "SAMPLES", "frame",
+           "in_frame", "fit_zoom", "images", "rasterize", "splat", "quadrant", "spectra", "frequencies", "width",
+           "views_block", "tag"]
 
+#: How the images are made: ``"zbuffer"`` (the triangles, depth at each pixel centre), ``"zbuffer+vertices"`` (and
+#: each vertex marks its pixel), ``"splats"`` (:data:`SAMPLES` area-uniform samples, seed 0, each marking its pixel).
+METHODS = ("zbuffer", "zbuffer+vertices", "splats")
+METHOD = "zbuffer"
 #: Pixels along each side of each image.
-RESOLUTION = 32
-#: DFT frequencies kept: 0 ≤ k_u, k_v with k_u² + k_v² ≤ FREQUENCY_RADIUS².
+RESOLUTION = 64
+#: Each image fitted to the model's projection (:func:`fit_zoom`) rather than to the unit ball.
+FIT = True
+#: DFT frequencies kept: 0 ≤ k_u, k_v with k_u² + k_v² ≤ FREQUENCY_RADIUS² (``"disc"``) or max(k_u, k_v) ≤
+#: FREQUENCY_RADIUS (``"square"``).
 FREQUENCY_RADIUS = 7.5
+FREQUENCY_SHAPE = "disc"
+#: Samples of the ``"splats"`` method.
+SAMPLES = 60_000
 #: Images per axis: the sum and the absolute difference of the front and back depths, the silhouette.
 IMAGES_PER_AXIS = 3
 
@@ -76,11 +87,13 @@ def in_frame(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray((np.asarray(V, dtype=np.float64) - c) @ axes.T / s)
 
 
-def rasterize(P: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, zoom=None) -> np.ndarray:
+def rasterize(P: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, zoom=None, *,
+              marks: bool = False) -> np.ndarray:
     """Front depth, back depth and silhouette along each axis of vertices ``P`` already in the frame.
 
     ``zoom`` (3,): along axis a the image coordinates are multiplied by ``zoom[a]`` (default 1: the unit ball
-    fills the image; :func:`fit_zoom` fills each image with the model's projection).
+    fills the image; :func:`fit_zoom` fills each image with the model's projection); ``marks``: each vertex also
+    marks its own pixel.
 
     Returns
     -------
@@ -91,7 +104,7 @@ def rasterize(P: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, zoom=N
     P = np.ascontiguousarray(P, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
     z = np.ones(3) if zoom is None else np.ascontiguousarray(zoom, dtype=np.float64)
-    return k(P, F, int(resolution), z)
+    return k(P, F, int(resolution), z, bool(marks))
 
 
 def fit_zoom(P: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -103,31 +116,40 @@ def fit_zoom(P: np.ndarray, F: np.ndarray) -> np.ndarray:
     return 1.0 / np.maximum(ext, 1e-12)
 
 
-def splat(points: np.ndarray, resolution: int = RESOLUTION) -> np.ndarray:
+def splat(points: np.ndarray, resolution: int = RESOLUTION, zoom=None) -> np.ndarray:
     """As :func:`rasterize`, from point samples (already in the frame): each sample marks its pixel."""
     _, k = _kernels()
-    return k(np.ascontiguousarray(points, dtype=np.float64), int(resolution))
+    z = np.ones(3) if zoom is None else np.ascontiguousarray(zoom, dtype=np.float64)
+    return k(np.ascontiguousarray(points, dtype=np.float64), int(resolution), z)
 
 
-def images(V: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, method: str = "triangles", *,
-           samples: int = 60_000, seed: int = 0) -> np.ndarray:
-    """The (3, 3, R, R) images of a mesh (any frame): by the z-buffer (``"triangles"``) or by point splats."""
+def images(V: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, method: str = METHOD, *,
+           fit: bool = FIT, samples: int = SAMPLES, seed: int = 0) -> np.ndarray:
+    """The (3, 3, R, R) images of a mesh (any frame) by one of :data:`METHODS`."""
+    if method not in METHODS:
+        raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    F = np.ascontiguousarray(F, dtype=np.int64)
     P = in_frame(V, F)
-    if method == "triangles":
-        return rasterize(P, F, resolution)
-    if method == "points":
-        from .mapping import sample_surface
+    zoom = fit_zoom(P, F) if fit else None
+    if method != "splats":
+        return rasterize(P, F, resolution, zoom, marks=method == "zbuffer+vertices")
+    from .mapping import sample_surface
 
-        pts, _ = sample_surface(P, np.asarray(F), int(samples), seed=seed)
-        return splat(pts, resolution)
-    raise ParameterError(f"method must be 'triangles' or 'points', got {method!r}")
+    pts, _ = sample_surface(P, F, int(samples), seed=seed)
+    return splat(pts, resolution, zoom)
 
 
-def frequencies(radius: float = FREQUENCY_RADIUS) -> np.ndarray:
-    """The (k_u, k_v) kept, 0 ≤ k_u, k_v, k_u² + k_v² ≤ radius², as an (n, 2) int array (row-major order)."""
+def frequencies(radius: float = FREQUENCY_RADIUS, shape: str = FREQUENCY_SHAPE) -> np.ndarray:
+    """The (k_u, k_v) kept, 0 ≤ k_u, k_v and k_u² + k_v² ≤ radius² (``"disc"``) or max(k_u, k_v) ≤ radius
+    (``"square"``), as an (n, 2) int array (row-major order)."""
     r = int(np.floor(radius))
     ku, kv = np.meshgrid(np.arange(r + 1), np.arange(r + 1), indexing="ij")
-    keep = ku ** 2 + kv ** 2 <= radius ** 2 + 1e-9
+    if shape == "disc":
+        keep = ku ** 2 + kv ** 2 <= radius ** 2 + 1e-9
+    elif shape == "square":
+        keep = np.ones_like(ku, bool)
+    else:
+        raise ParameterError(f"frequency shape must be 'disc' or 'square', got {shape!r}")
     return np.stack([ku[keep], kv[keep]], axis=1)
 
 
@@ -146,9 +168,9 @@ def quadrant(imgs: np.ndarray, kmax: int) -> np.ndarray:
     return pos + neg
 
 
-def spectra(imgs: np.ndarray, radius: float = FREQUENCY_RADIUS) -> np.ndarray:
+def spectra(imgs: np.ndarray, radius: float = FREQUENCY_RADIUS, shape: str = FREQUENCY_SHAPE) -> np.ndarray:
     """The block from (3, 3, R, R) images: nine L1-normalised symmetrised spectra, concatenated."""
-    f = frequencies(radius)
+    f = frequencies(radius, shape)
     Q = quadrant(imgs, int(f.max()) if f.size else 0)
     S = Q[:, :, f[:, 0], f[:, 1]].reshape(9, -1)
     n = S.sum(axis=1, keepdims=True)
@@ -156,17 +178,18 @@ def spectra(imgs: np.ndarray, radius: float = FREQUENCY_RADIUS) -> np.ndarray:
     return S.ravel()
 
 
-def width(radius: float = FREQUENCY_RADIUS) -> int:
+def width(radius: float = FREQUENCY_RADIUS, shape: str = FREQUENCY_SHAPE) -> int:
     """Values per model: 3 axes × 3 images × the frequencies kept."""
-    return 3 * IMAGES_PER_AXIS * len(frequencies(radius))
+    return 3 * IMAGES_PER_AXIS * len(frequencies(radius, shape))
 
 
-def tag(resolution: int = RESOLUTION, radius: float = FREQUENCY_RADIUS) -> str:
-    """What identifies the block in caches and indexes (changes with the method's constants)."""
-    return f"views:pca3:zbuffer+vertices:R{int(resolution)}:k{radius:g}:sum,absdiff,silhouette:mirror-sym:l1norm"
+def tag() -> str:
+    """What identifies the block in caches and indexes (changes with the module's constants)."""
+    extra = f"{SAMPLES}" if METHOD == "splats" else ""
+    return (f"views:pca3:{METHOD}{extra}:R{RESOLUTION}:{'fit' if FIT else 'ball'}:{FREQUENCY_SHAPE}{FREQUENCY_RADIUS:g}"
+            ":sum,absdiff,silhouette:mirror-sym:l1norm")
 
 
-def views_block(V: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION,
-                radius: float = FREQUENCY_RADIUS) -> np.ndarray:
-    """The views block of a mesh as it is: (:func:`width`,) float64."""
-    return spectra(images(V, F, resolution), radius)
+def views_block(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """The views block of a mesh as it is, with the module's constants: (:func:`width`,) float64."""
+    return spectra(images(V, F))

@@ -36,7 +36,7 @@ def test_zbuffer_depth_of_a_tilted_plane_is_exact_at_every_covered_pixel():
     uv = np.array([[-0.8, -0.8], [0.8, -0.8], [0.8, 0.8], [-0.8, 0.8]])
     P = np.column_stack([np.zeros(4), uv]).astype(float)  # axis 0 is the view direction
     P[:, 0] = 0.3 * uv[:, 0] - 0.2 * uv[:, 1]
-    img = vw.rasterize(P, np.array([[0, 1, 2], [0, 2, 3]]), R)[0]
+    img = vw.rasterize(P, np.array([[0, 1, 2], [0, 2, 3]]), R, marks=True)[0]
     c = _centres(R)
     U, V = np.meshgrid(c, c, indexing="ij")
     inside = (np.abs(U) < 0.8 - 1e-9) & (np.abs(V) < 0.8 - 1e-9)
@@ -48,13 +48,17 @@ def test_zbuffer_depth_of_a_tilted_plane_is_exact_at_every_covered_pixel():
     np.testing.assert_allclose(img[0][exact], (1 + w[exact]) / 2, atol=1e-12)
     np.testing.assert_allclose(img[1][exact], (1 - w[exact]) / 2, atol=1e-12)
     assert np.abs(img[0][inside] - (1 + w[inside]) / 2).max() < 1 / R  # within a pixel's depth elsewhere
+    plain = vw.rasterize(P, np.array([[0, 1, 2], [0, 2, 3]]), R)[0]  # the family's z-buffer: no vertex marks
+    np.testing.assert_allclose(plain[0][inside], (1 + w[inside]) / 2, atol=1e-12)
+    assert np.array_equal(plain[2] > 0, inside)
     assert not img[2][(np.abs(U) > 0.8 + 2 / R) | (np.abs(V) > 0.8 + 2 / R)].any()  # no pixel a pixel off
 
 
-def test_zbuffer_of_a_sphere_is_its_analytic_depth_within_a_pixel_and_radially_symmetric():
+@pytest.mark.parametrize("method", ["zbuffer", "zbuffer+vertices"])
+def test_zbuffer_of_a_sphere_is_its_analytic_depth_within_a_pixel_and_radially_symmetric(method):
     S = icosphere(4)
     R = 64
-    imgs = vw.images(S.vertices, S.faces, R)
+    imgs = vw.images(S.vertices, S.faces, R, method, fit=False)
     c = _centres(R)
     U, V = np.meshgrid(c, c, indexing="ij")
     r = np.hypot(U, V)
@@ -72,6 +76,16 @@ def test_zbuffer_of_a_sphere_is_its_analytic_depth_within_a_pixel_and_radially_s
         core = r < 0.8  # a radial picture equals its mirror images (at the rim a pixel's shift is a large depth)
         assert np.abs(front - front[::-1])[core].max() < 2 / R and np.abs(front - front[:, ::-1])[core].max() < 2 / R
         assert np.abs(front - front.T)[core].max() < 2 / R
+
+
+def test_fitted_images_touch_their_border_and_unfitted_ones_fit_in_the_unit_disc():
+    M = _model(3)
+    fitted = vw.images(M.vertices, M.faces, 32, "zbuffer", fit=True)
+    ball = vw.images(M.vertices, M.faces, 32, "zbuffer", fit=False)
+    for a in range(3):
+        sil = fitted[a, 2]
+        assert sil[0].any() or sil[-1].any() or sil[:, 0].any() or sil[:, -1].any()
+        assert ball[a, 2].sum() <= sil.sum()  # the fitted image magnifies
 
 
 def _transform(M: Mesh, A: np.ndarray, scale: float = 1.0, shift=(0.0, 0.0, 0.0)) -> Mesh:
