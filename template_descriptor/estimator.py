@@ -148,6 +148,10 @@ class TemplateDescriptor:
             else:
                 v = getattr(self, p.name)
                 out[p.name] = list(v) if isinstance(v, tuple) else v
+        if "views" in self.families:  # the view family's method and constants (template_descriptor.views)
+            from . import views
+
+            out["views"] = views.tag()
         out["version"] = __version__
         return out
 

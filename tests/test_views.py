@@ -160,3 +160,13 @@ def test_render_views_writes_a_png(tmp_path, capsys):
 
     with Image.open(png) as im:
         assert im.size[0] > 400 and im.size[1] > 300
+
+
+def test_identity_names_the_view_constants_so_an_index_refuses_other_ones():
+    from template_descriptor.errors import IndexMismatchError
+    from template_descriptor.index import check_identity
+
+    idt = TemplateDescriptor(families=("views", "d2")).identity()
+    assert idt["views"] == vw.tag() and "views" not in TemplateDescriptor(families=("d2",)).identity()
+    with pytest.raises(IndexMismatchError, match="views"):
+        check_identity(idt, {**idt, "views": "views:pca3:splats60000:R32"})
