@@ -170,3 +170,17 @@ def test_identity_names_the_view_constants_so_an_index_refuses_other_ones():
     assert idt["views"] == vw.tag() and "views" not in TemplateDescriptor(families=("d2",)).identity()
     with pytest.raises(IndexMismatchError, match="views"):
         check_identity(idt, {**idt, "views": "views:pca3:splats60000:R32"})
+
+
+def test_faiss_l1_serves_view_blocks_as_the_exact_search_does():
+    """The family's metric in FAISS (IVF, METRIC_L1), searched exhaustively, finds the exact L1 neighbours."""
+    pytest.importorskip("faiss")
+    from template_descriptor.search import ExactSearch, FaissSearch
+
+    rng = np.random.default_rng(0)
+    X = rng.gamma(1.0, size=(400, vw.width()))
+    X = (X.reshape(400, 9, -1) / X.reshape(400, 9, -1).sum(axis=2, keepdims=True)).reshape(400, -1)
+    metric = METRICS["views"]
+    d0, i0 = ExactSearch(X, metric).search(X[:20], 5)
+    d1, i1 = FaissSearch(X, "ivf", metric=metric, nlist=8, nprobe=8).search(X[:20], 5)
+    assert np.array_equal(i0, i1) and np.allclose(d0, d1)
