@@ -6,13 +6,14 @@ topology: soups, open meshes and scans are described as they look.
 1. **Frame.** The surface's area-weighted centroid and second moment (exact, from the triangles:
    :func:`template_descriptor._kernels.moments`), its principal axes e_0, e_1, e_2 (largest variance first), and
    the scale that puts the farthest point of the surface (a vertex) at radius 1.
-2. **Images.** Along each axis e_a, orthographic :data:`RESOLUTION` × :data:`RESOLUTION` images of the square
-   [-1, 1]² of the other two axes (the larger-variance one along u): the front depth (1 + w_max) / 2 and the back
-   depth (1 - w_min) / 2 of the surface points over each pixel centre (w the coordinate along e_a, so values in
-   [0, 1], background 0), and the silhouette (1 where the surface covers the pixel).  A compiled z-buffer over
-   the triangles (:func:`rasterize`) computes them; each vertex also marks its pixel, so that triangles smaller
-   than a pixel or seen edge-on are not lost.  Point splats of area-uniform samples (:func:`splat`, the issue's
-   probe) are kept for the study (``scripts/views_study.py``).
+2. **Images.** Along each axis e_a, orthographic :data:`RESOLUTION` × :data:`RESOLUTION` images of the other two
+   axes (the larger-variance one along u), each fitted to the model's projection (:data:`FIT`, :func:`fit_zoom`:
+   the square [-m, m]², m the largest |u|, |v| of the surface; the probe's [-1, 1]² otherwise): the front depth
+   (1 + w_max) / 2 and the back depth (1 - w_min) / 2 of the surface over each pixel centre (w the coordinate
+   along e_a, so values in [0, 1], background 0), and the silhouette (1 where the surface covers the pixel
+   centre).  A compiled z-buffer over the triangles (:func:`rasterize`) computes them (no holes between
+   samples); optionally each vertex also marks its pixel (``"zbuffer+vertices"``).  Point splats of area-uniform
+   samples (:func:`splat`, the issue's probe) are the third :data:`METHODS`.
 3. **Spectra.** PCA fixes the axes up to their signs.  A sign flip of e_a swaps its front and back images, so
    they enter as their sum and their absolute difference; a flip of an image axis mirrors the image, and the
    magnitude of its 2-D DFT is then mirrored too, so |F(k_u, k_v)| + |F(-k_u, k_v)| is kept for 0 ≤ k_u, k_v and
@@ -20,8 +21,9 @@ topology: soups, open meshes and scans are described as they look.
    difference, silhouette) is divided by its L1 norm.  The block has :func:`width` values and is compared by the
    L1 distance (``retrieval.METRICS["views"]``).
 
-The constants below were chosen on one half of the classes of Watertight and shapedb-dev and scored on the
-other (``scripts/views_study.py``, results/views.md).
+The constants below (the z-buffer of the triangles alone, 64², fitted images, the disc of radius 7.5: 468 values,
+L1) were chosen on the halves of the classes of Watertight and shapedb-dev and scored on the other halves
+(``scripts/views_study.py``, results/views.md).
 """
 
 from __future__ import annotations
