@@ -65,6 +65,8 @@ IMAGE_SETS = {"zbuffer-32": ("zbuffer+vertices", 32, False, 1), "zbuffer-64": ("
               "zbuffer-128 fit, no vertex marks": ("zbuffer", 128, True, 1),
               "splats-64 fit": ("splats", 64, True, 1), "splats-32 fit": ("splats", 32, True, 1)}
 MAX_VALUES = 512
+#: The issue's "done when" for the family alone, leave-one-out (NN, FT): the probe's figures.
+TARGETS = {"Watertight": (87.0, 47.0), "shapedb-dev": (90.0, 52.0)}
 
 
 def _freqs() -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -285,10 +287,13 @@ def markdown(res: dict) -> str:
           "`TemplateDescriptor(families=(\"views\",))` described every model (`repair=\"auto\"`: the family takes "
           "the mesh after `basic`); leave-one-out through `search.Retriever` with `QueryConfig()`.", "",
           "| collection | models (refused) | values | views NN / FT / ST / DCG | views re-ranked | "
-          "describe ms per model (one process) |", "|---|---|---:|---|---|---:|"]
+          "issue's target, family alone (NN / FT) | met |", "|---|---|---:|---|---|---|---|"]
     for c, r in res["library"].items():
+        nn, ft = TARGETS[c]
+        met = r["views"]["NN"] >= nn and r["views"]["FT"] >= ft
         L.append(f"| {c} | {r['described']} ({r['refused']}) | {r['width']} | {fmt(r['views'])} | "
-                 f"{fmt(r['views+rerank'])} | {1000 * r['seconds'] / max(1, r['described']):.0f} |")
+                 f"{fmt(r['views+rerank'])} | {nn:g} / {ft:g} | {'yes' if met else 'no'} |")
+    L += ["", "Speed: `python benchmarks/bench_views.py` (ms per model for 1k to 1M faces on one core)."]
     if any("fusion" in r for r in res["library"].values()):
         L += ["", "## Fusion with today's default families (today's rule, `QueryConfig()`)", "",
               "Today's defaults: six templates; template, Shape-DNA, D2; `repair=\"auto\"`.", "",
@@ -297,6 +302,8 @@ def markdown(res: dict) -> str:
             for row, s in r.get("fusion", {}).items():
                 L.append(f"| {c} | {r['fusion_models']} | {row} | {fmt(s)} |")
     L += ["", "## Imaging time per model (this study, one process)", "",
+          "Measured when each image set was first made (the spectra are cached), on a machine shared with other "
+          "work (2 CPUs, load about 10), so only the ratios mean much.", "",
           "| collection | median faces | load + basic repair | frame | " + " | ".join(IMAGE_SETS)
           + " | 60k samples |", "|---|---:|" + "---:|" * (3 + len(IMAGE_SETS))]
     for c, r in res["timing"].items():
