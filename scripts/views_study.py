@@ -14,7 +14,7 @@ Writes ``results/views.md`` (and ``--json``)::
    (:func:`template_descriptor.views.fit_zoom`); at 128² pooled to 64² (a pixel covered where any of its four
    sub-pixels is).  The mirror-symmetrised |DFT| of the nine images (:func:`template_descriptor.views.quadrant`)
    is kept for 0 ≤ k_u, k_v ≤ 8.
-2. **Variants.** Each image set × the frequencies kept (the square |k| ≤ 4, 6, 8, the quarter disc
+2. **Variants.** Each image set × the frequencies kept (the square max(k_u, k_v) ≤ 4, 6, 8, the quarter disc
    k_u² + k_v² ≤ 7.5², and the probe's full 17 × 17 grid, whose entries repeat the quadrant's four times off the
    axes) × the distance (L1, L2).  The classes of each collection are split in two halves at random (seed
    ``--seed``, as ``scripts/template_selection.py`` does); on each half the variant of at most 512 values with the
@@ -75,7 +75,7 @@ def _freqs() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     out = {}
     for k in (4, 6, 8):
         keep = (ku <= k) & (kv <= k)
-        out[f"|k|<={k}"] = (np.stack([ku[keep], kv[keep]], 1), np.ones(keep.sum()))
+        out[f"square k<={k}"] = (np.stack([ku[keep], kv[keep]], 1), np.ones(keep.sum()))
     f = vw.frequencies(7.5)
     out["disc r=7.5"] = (f, np.ones(len(f)))
     mult = np.where(ku > 0, 2, 1) * np.where(kv > 0, 2, 1)
@@ -259,8 +259,8 @@ def markdown(res: dict) -> str:
          "|front - back|, silhouette; |DFT| summed over the mirror flip; each spectrum L1-normalised).", "",
          f"Class split: the classes of each collection in two halves at random (seed {res['seed']}); every "
          "half-row is leave-one-out within the half.  Criterion: mean over the two collections of (NN + FT) / 2; "
-         f"only variants of at most {MAX_VALUES} values are eligible (the probe's grid and |k| <= 8 are shown "
-         "for reference).", ""]
+         f"only variants of at most {MAX_VALUES} values are eligible (the probe's grid and the square k <= 8, "
+         "729 values, are shown for reference).", ""]
     for half in ("A", "B"):
         L += [f"## Variants on half {half}", "",
               "| images | frequencies | values | distance | " + " | ".join(
