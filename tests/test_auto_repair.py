@@ -493,9 +493,9 @@ def test_a_holed_surface_is_told_from_a_soup_by_its_caps():
 
 def test_a_scan_with_many_holes_keeps_its_intrinsic_descriptor():
     """A holed surface with more open edges than the old "few missing faces" line (30): every hole is filled, for
-    the mean-value mapping and for the peers, never remeshed (the remesh is for soups).  Without the cut-off top, the holes
-    alone (3 % of the faces, one face each) lower the 20 eigenvalues (free boundaries lower a spectrum) by under
-    8 % each, 5 % on average (6.4 % and 4 % here)."""
+    the mean-value mapping and for the peers, never remeshed (the remesh is for soups).  Left open, without the
+    cut-off top, the holes alone (3 % of the faces, one face each) lower the 20 eigenvalues (free boundaries
+    lower a spectrum) by under 8 % each, 5 % on average (6.4 % and 4 % here)."""
     S = sphere_mesh(1500)
     z = S.vertices[S.faces].mean(axis=1)[:, 2]
     keep = np.ones(S.n_faces, dtype=bool)
