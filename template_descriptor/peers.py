@@ -110,8 +110,9 @@ def shape_dna(
     Raises
     ------
     MeshError
-        If every face has zero area, or the eigensolver does not converge or does not find every
-        eigenvalue the inertia count says there is (:data:`COUNT_ATTEMPTS` tries).
+        If every face has zero area, or the eigensolver does not converge.  Where it does not find every
+        eigenvalue the inertia count says there is in :data:`COUNT_ATTEMPTS` tries, its last answer is
+        returned with a warning in the log.
 
     Notes
     -----
@@ -258,14 +259,20 @@ def _lanczos_counted(L, M, k: int, label: str) -> np.ndarray:
         sigma = lam[k - 1] * (1.0 + COUNT_MARGIN) + COUNT_MARGIN
         found = int(np.count_nonzero(lam < sigma))
         below = _count_below(L, M, sigma, order)
+        if below is None:  # a zero pivot: no count to check against, ARPACK's answer stands
+            log.debug("%s: no inertia count below %.9g (a zero pivot); ARPACK's spectrum is taken", label, sigma)
+            return lam[:k]
         if below == found:
             return lam[:k]
         log.debug("%s: ARPACK found %d eigenvalues below %.9g, the inertia of L - σM says %s; asking again",
                   label, found, sigma, below)
-        want = max(want, below if below is not None else found) + 2  # a copy or two beyond the count
-    raise MeshError(f"{label}: the Laplace–Beltrami eigensolver did not find every eigenvalue below {sigma:.6g} "
-                    f"({found} found, {below} by the inertia count) in {COUNT_ATTEMPTS} attempts; the mesh may "
-                    "be badly shaped (slivers, needles): remesh it (repair=\"auto\") or ask for fewer eigenvalues")
+        want = max(want, below) + 2  # a copy or two beyond the count
+    # A mesh whose spectrum ARPACK cannot complete (a cluster of hundreds of zero eigenvalues: as many pieces;
+    # slivers): its last, largest answer is taken, loudly, rather than the model refused (shapedb-dev m1713).
+    log.warning("%s: the Laplace–Beltrami eigensolver found %d eigenvalues below %.6g where the inertia count says "
+                "%d, in %d attempts; Shape-DNA may have skipped one (a mesh of many pieces or slivers?)",
+                label, found, sigma, below, COUNT_ATTEMPTS)
+    return lam[:k]
 
 
 def _count_below(L, M, sigma: float, order: np.ndarray) -> int | None:

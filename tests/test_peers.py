@@ -433,3 +433,18 @@ def test_d2_matches_its_numpy_definition():
     r = r / r.mean()
     expect = np.bincount(np.minimum((r * (bins / 4.0)).astype(np.int64), bins - 1), minlength=bins) / n_pairs
     np.testing.assert_array_equal(d2_histogram(M, bins=bins, n_pairs=n_pairs, seed=7), expect)
+
+
+def test_a_spectrum_arpack_cannot_complete_is_taken_loudly_not_refused(monkeypatch, caplog):
+    """Where the count never agrees (a cluster of hundreds of zero eigenvalues, as shapedb-dev's m1713 has), the
+    last answer is returned with a warning: the model keeps its Shape-DNA instead of being refused.  A count that
+    cannot be taken (a zero pivot) leaves ARPACK's first answer standing, with no retry."""
+    want = shape_dna(SPHERE, n=20, weighting="raw")
+    monkeypatch.setattr(peers, "_count_below", lambda L, M, sigma, order: 10**6)
+    with caplog.at_level("WARNING", logger="template_descriptor.peers"):
+        got = shape_dna(SPHERE, n=20, weighting="raw")
+    assert got.shape == (20,) and np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, want, rtol=1e-8)  # the retries asked for more: the same smallest 20
+    assert any("inertia count" in r.getMessage() for r in caplog.records if r.levelname == "WARNING")
+    monkeypatch.setattr(peers, "_count_below", lambda L, M, sigma, order: None)
+    np.testing.assert_allclose(shape_dna(SPHERE, n=20, weighting="raw"), want, rtol=1e-12)
