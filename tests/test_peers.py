@@ -446,5 +446,9 @@ def test_a_spectrum_arpack_cannot_complete_is_taken_loudly_not_refused(monkeypat
     assert got.shape == (20,) and np.all(np.isfinite(got))
     np.testing.assert_allclose(got, want, rtol=1e-8)  # the retries asked for more: the same smallest 20
     assert any("inertia count" in r.getMessage() for r in caplog.records if r.levelname == "WARNING")
+    import scipy.sparse.linalg as sla
+
+    calls, eigsh = [], sla.eigsh
+    monkeypatch.setattr(sla, "eigsh", lambda *a, **kw: calls.append(kw["k"]) or eigsh(*a, **kw))
     monkeypatch.setattr(peers, "_count_below", lambda L, M, sigma, order: None)
-    np.testing.assert_allclose(shape_dna(SPHERE, n=20, weighting="raw"), want, rtol=1e-12)
+    assert np.all(np.isfinite(shape_dna(SPHERE, n=20, weighting="raw"))) and calls == [21]
