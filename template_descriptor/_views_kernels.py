@@ -46,6 +46,20 @@ def _finish(hi, lo, R):  # pragma: no cover - compiled
     return out
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mark_points(hi, lo, a, X, z, R):  # pragma: no cover - compiled
+    """Each point of X (n, 3) marks its pixel of image a (coordinates times z): the nearest and farthest depth."""
+    iu, iv, iw = _axes(a)
+    for p in range(X.shape[0]):
+        i = _pixel(z * X[p, iu], R)
+        j = _pixel(z * X[p, iv], R)
+        w = X[p, iw]
+        if w > hi[a, i, j]:
+            hi[a, i, j] = w
+        if w < lo[a, i, j]:
+            lo[a, i, j] = w
+
+
 @numba.njit(cache=True, nogil=True)
 def rasterize_kernel(P, F, R, zoom, marks):  # pragma: no cover - compiled
     """Z-buffer of the triangles F over vertices P (n, 3) along the three axes, plus (``marks``) each vertex's own
@@ -59,15 +73,8 @@ def rasterize_kernel(P, F, R, zoom, marks):  # pragma: no cover - compiled
     for a in range(3):
         iu, iv, iw = _axes(a)
         z = zoom[a]
-        # every vertex marks its pixel (sub-pixel and edge-on triangles, isolated pieces)
-        for p in range(P.shape[0] if marks else 0):
-            i = _pixel(z * P[p, iu], R)
-            j = _pixel(z * P[p, iv], R)
-            w = P[p, iw]
-            if w > hi[a, i, j]:
-                hi[a, i, j] = w
-            if w < lo[a, i, j]:
-                lo[a, i, j] = w
+        if marks:  # every vertex marks its pixel (sub-pixel and edge-on triangles, isolated pieces)
+            _mark_points(hi, lo, a, P, z, R)
         for t in range(F.shape[0]):
             p0, p1, p2 = F[t, 0], F[t, 1], F[t, 2]
             # pixel coordinates: pixel centres at integers
@@ -110,14 +117,5 @@ def splat_kernel(X, R, zoom):  # pragma: no cover - compiled
     hi = np.full((3, R, R), -np.inf)
     lo = np.full((3, R, R), np.inf)
     for a in range(3):
-        iu, iv, iw = _axes(a)
-        z = zoom[a]
-        for p in range(X.shape[0]):
-            i = _pixel(z * X[p, iu], R)
-            j = _pixel(z * X[p, iv], R)
-            w = X[p, iw]
-            if w > hi[a, i, j]:
-                hi[a, i, j] = w
-            if w < lo[a, i, j]:
-                lo[a, i, j] = w
+        _mark_points(hi, lo, a, X, zoom[a], R)
     return _finish(hi, lo, R)
