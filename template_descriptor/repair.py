@@ -700,6 +700,28 @@ def _decimate_closed(V: np.ndarray, F: np.ndarray, budget: int) -> tuple[np.ndar
     return remove_unreferenced_vertices(np.asarray(Vd, np.float64), np.asarray(Fd, np.int64))[:2]
 
 
+def _boundary_edges(F: np.ndarray, n: int) -> np.ndarray:
+    """The (b, 2) edges of one face each, in their face's direction."""
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key = np.minimum(E[:, 0], E[:, 1]) * n + np.maximum(E[:, 0], E[:, 1])
+    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+    return E[count[inv.ravel()] == 1]
+
+
+def _caps(V: np.ndarray, F: np.ndarray, B: np.ndarray) -> tuple[int, float]:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as cc
+
+    if B.shape[0] == 0:
+        return 0, 0.0
+    n = V.shape[0]
+    _, loop = cc(coo_matrix((np.ones(B.shape[0]), (B[:, 0], B[:, 1])), shape=(n, n)), directed=False)
+    labels, per_edge = np.unique(loop[B[:, 0]], return_inverse=True)
+    S = np.zeros((labels.size, 3))
+    np.add.at(S, per_edge.ravel(), np.cross(V[B[:, 0]], V[B[:, 1]]))
+    return int(labels.size), float(0.5 * np.linalg.norm(S, axis=1).sum() / face_areas(V, F).sum())
+
+
 def hole_caps(V: np.ndarray, F: np.ndarray) -> tuple[int, float]:
     """The boundary loops of a mesh and their caps: ``(number of loops, Σ cap area / surface area)``.
 
@@ -707,21 +729,7 @@ def hole_caps(V: np.ndarray, F: np.ndarray) -> tuple[int, float]:
     area ½|Σ p_i × p_(i+1)| over its edges in the faces' direction, the area of the flattest surface it bounds
     (a hole's patch, or a sheet's own area for an open sheet).  ``(0, 0.0)`` for a closed mesh.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components as cc
-
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    n = V.shape[0]
-    key = np.minimum(E[:, 0], E[:, 1]) * n + np.maximum(E[:, 0], E[:, 1])
-    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
-    B = E[count[inv.ravel()] == 1]
-    if B.shape[0] == 0:
-        return 0, 0.0
-    _, loop = cc(coo_matrix((np.ones(B.shape[0]), (B[:, 0], B[:, 1])), shape=(n, n)), directed=False)
-    labels, per_edge = np.unique(loop[B[:, 0]], return_inverse=True)
-    S = np.zeros((labels.size, 3))
-    np.add.at(S, per_edge.ravel(), np.cross(V[B[:, 0]], V[B[:, 1]]))
-    return int(labels.size), float(0.5 * np.linalg.norm(S, axis=1).sum() / face_areas(V, F).sum())
+    return _caps(V, F, _boundary_edges(F, V.shape[0]))
 
 
 def holed_surface(V: np.ndarray, F: np.ndarray) -> bool:
@@ -730,14 +738,13 @@ def holed_surface(V: np.ndarray, F: np.ndarray) -> bool:
     holes in one surface (the largest open piece at least :data:`HOLED_MAIN_PIECE` of the open pieces' area)."""
     if F.shape[0] == 0 or edge_manifold_report(F)["nonmanifold_edges"]:
         return False
-    loops, caps = hole_caps(V, F)
+    B = _boundary_edges(F, V.shape[0])
+    loops, caps = _caps(V, F, B)
     if loops == 0 or caps > HOLE_CAP_AREA:
         return False
     comp = connected_components(F, V.shape[0])
     area = np.bincount(comp[F[:, 0]], weights=face_areas(V, F))
-    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    _, inv, count = np.unique(E[:, 0] * V.shape[0] + E[:, 1], return_inverse=True, return_counts=True)
-    open_area = area[np.unique(comp[E[count[inv.ravel()] == 1, 0]])]
+    open_area = area[np.unique(comp[B[:, 0]])]
     return bool(open_area.max() >= HOLED_MAIN_PIECE * open_area.sum())
 
 
