@@ -48,6 +48,17 @@ SHIFT = -1e-6
 #: The inertia count that checks the spectrum complete is taken at σ = λ_k·(1 + COUNT_MARGIN) + COUNT_MARGIN.
 COUNT_MARGIN = 1e-8
 
+#: A mesh, or a piece of a mesh of several, with at most this many vertices is solved densely.  Meshes of one
+#: piece have more (:data:`REFINE_BELOW` × 21 for the default n), so this decides only for the pieces of a model
+#: made of many: their spectra are solved piece by piece (the matrices are block diagonal), which ARPACK found
+#: hard as a whole (hundreds of near-zero eigenvalues, copies of identical pieces' eigenvalues).
+DENSE_BELOW = 200
+
+#: ARPACK's relative tolerance on the Ritz values of (S − σI)⁻¹ on the first try (a retry uses 0, machine
+#: precision).  The eigenvalues come out within ~1e-13 of a tol-0 run, in less time; a copy of a repeated
+#: eigenvalue it misses is found by the inertia count and asked for again.
+LANCZOS_TOL = 1e-12
+
 #: How often the eigensolver is asked again where the inertia count says it skipped an eigenvalue.
 COUNT_ATTEMPTS = 3
 
@@ -65,7 +76,8 @@ WEIGHTINGS = ("index", "raw", "log")
 
 
 __all__ = ["shape_dna", "reweight_spectrum", "d2_histogram", "METRICS", "WEIGHTINGS",
-           "DEGENERATE_AREA", "REFINE_BELOW", "SHIFT", "COUNT_MARGIN", "COUNT_ATTEMPTS", "D2_RANGE", "D2_PAIRS"]
+           "DEGENERATE_AREA", "REFINE_BELOW", "DENSE_BELOW", "SHIFT", "LANCZOS_TOL", "COUNT_MARGIN", "COUNT_ATTEMPTS",
+           "D2_RANGE", "D2_PAIRS"]
 
 
 def _as_VF(mesh_or_VF) -> tuple[np.ndarray, np.ndarray, str]:
@@ -130,23 +142,29 @@ def shape_dna(
       the surface stays the same) until it has them: the linear finite elements of a low-poly model (a
       web model of a few dozen vertices) cannot resolve the n-th eigenfunction.
     * One zero eigenvalue per connected component (of the remaining faces) is
-      skipped, so "non-zero" is decided by topology, not by a threshold.
+      skipped, so "non-zero" is decided by topology, not by a threshold.  L and M of
+      a mesh of several pieces are block diagonal, so its spectrum is the union of
+      the pieces': each piece is solved on its own (its n + 1 smallest, densely up to
+      :data:`DENSE_BELOW` vertices), which is exact and spares ARPACK a cluster of as
+      many zero eigenvalues as pieces, and the copies that identical pieces repeat.
+    * M is diagonal (lumped), so the pencil is solved in its standard form S y = λ y, S = M^(-1/2) L M^(-1/2)
+      (the same eigenvalues; ARPACK then needs no M-products).
     * ``scipy.sparse.linalg.eigsh`` in shift-invert mode with σ = :data:`SHIFT`
-      (slightly negative, so L − σM is positive definite) and a fixed start
-      vector, so a rerun gives the same bits; (L − σM)⁻¹ is applied through
+      (slightly negative, so S − σI is positive definite) and a fixed start
+      vector, so a rerun gives the same bits; (S − σI)⁻¹ is applied through
       one sparse LU factorization with SuperLU's symmetric minimum-degree
       ordering (``MMD_AT_PLUS_A``), whose factor has about half the fill of
-      the default column ordering; ARPACK's tolerance stays at machine
-      precision (a looser one missed copies of repeated eigenvalues).  Meshes
-      with too few vertices for ARPACK use a dense solver.
+      the default column ordering.  ARPACK's tolerance is :data:`LANCZOS_TOL`
+      on the first try and machine precision on a retry.  Meshes with too few
+      vertices for ARPACK use a dense solver.
     * Every copy of a repeated eigenvalue (a symmetric model: spheres, cylinders,
       cups) is found on every machine: Lanczos can stop with a copy missing,
       depending on rounding, so the result is checked by an inertia count
-      (Sylvester's law: the negative pivots of an LDLᵀ factorization of L − σM,
+      (Sylvester's law: the negative pivots of an LDLᵀ factorization of S − σI,
       σ just above λ_k, are the eigenvalues below σ), and ARPACK is asked again
       for more eigenvalues where it missed one.  The check costs one more sparse
-      factorization (with the ordering of the first); where ARPACK was complete,
-      the result is its first answer, to the bit.
+      factorization (with the ordering of the first), which the standard form and
+      the tolerance pay for (``benchmarks/bench_shape_dna.py``).
     * Cross-checked against lapy (``TriaMesh``, ``Solver``) in
       ``tests/test_peers.py`` (lapy lumps its mass matrix barycentrically,
       this one with Voronoi areas; docs/DESIGN.md gives the measured
@@ -187,7 +205,6 @@ def _spectrum(V: np.ndarray, F: np.ndarray, n: int, label: str, degenerate: floa
     when L − σM is exactly singular, unless ``last`` (then a MeshError).
     """
     import igl
-    import scipy.linalg
     import scipy.sparse.linalg as sla
 
     A_t = face_areas(V, F)
@@ -205,20 +222,16 @@ def _spectrum(V: np.ndarray, F: np.ndarray, n: int, label: str, degenerate: floa
     k = n + n_comp
     while V.shape[0] < REFINE_BELOW * k:  # a coarse (web, low-poly) model: refine the same surface
         V, F = subdivide_midpoints(V, F)
-    n_v = V.shape[0]
-    L = -igl.cotmatrix(V, F)
-    M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
-    if n_v <= 2 * k + 1:  # too small for ARPACK's Lanczos basis: dense solve
-        lam = scipy.linalg.eigh(L.toarray(), M.toarray(), eigvals_only=True, subset_by_index=[0, k - 1])
-    else:
-        try:
-            lam = _lanczos_counted(L.tocsc(), M.tocsc(), k, label)
-        except RuntimeError as exc:
-            if "singular" in str(exc) and not last:
-                return None, n_comp
-            raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
-        except (sla.ArpackNoConvergence, sla.ArpackError) as exc:
-            raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
+    L = -igl.cotmatrix(V, F).tocsc()
+    M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).tocsc()
+    try:
+        lam = _pencil_spectrum(L, M, F, n, n_comp, label)
+    except RuntimeError as exc:
+        if "singular" in str(exc) and not last:
+            return None, n_comp
+        raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
+    except (sla.ArpackNoConvergence, sla.ArpackError) as exc:
+        raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
     lam = np.sort(np.asarray(lam, dtype=np.float64))
     gap = lam[n_comp]
     if np.abs(lam[:n_comp]).max() > 1e-6 * max(gap, 1e-300):
@@ -229,36 +242,72 @@ def _spectrum(V: np.ndarray, F: np.ndarray, n: int, label: str, degenerate: floa
     return lam, n_comp
 
 
+def _pencil_spectrum(L, M, F: np.ndarray, n: int, n_comp: int, label: str) -> np.ndarray:
+    """The n_comp zero eigenvalues and the n smallest non-zero ones of L φ = λ M φ on a mesh of n_comp pieces.
+
+    One piece: its n + 1 smallest.  Several: L and M are block diagonal, so each piece's n + 1 smallest (its
+    zero one first) are solved on its own, and the union's n smallest non-zero ones kept.
+    """
+    if n_comp == 1:
+        return _smallest(L, M, n + 1, label)
+    comp = connected_components(F, L.shape[0])
+    order = np.argsort(comp, kind="stable")
+    parts = []
+    for idx in np.split(order, np.flatnonzero(np.diff(comp[order])) + 1):
+        sub = np.ix_(idx, idx)
+        parts.append(np.sort(_smallest(L[sub].tocsc(), M[sub].tocsc(), min(n + 1, idx.size), label)))
+    rest = np.sort(np.concatenate([p[1:] for p in parts]))[:n]
+    return np.concatenate([[p[0] for p in parts], rest])
+
+
+def _smallest(L, M, k: int, label: str) -> np.ndarray:
+    """The k smallest eigenvalues of L φ = λ M φ (one connected piece, or a whole mesh): a dense solve up to
+    :data:`DENSE_BELOW` vertices (or too few for ARPACK's Lanczos basis), else :func:`_lanczos_counted`."""
+    import scipy.linalg
+
+    if L.shape[0] <= max(2 * k + 1, DENSE_BELOW):
+        return scipy.linalg.eigh(L.toarray(), M.toarray(), eigvals_only=True, subset_by_index=[0, k - 1])
+    return _lanczos_counted(L, M, k, label)
+
+
 def _lanczos_counted(L, M, k: int, label: str) -> np.ndarray:
     """The k smallest eigenvalues of L φ = λ M φ by shift-invert Lanczos, checked complete by an inertia count.
 
-    ARPACK (shift-invert about :data:`SHIFT`, a fixed start vector) can stop with one copy of a repeated
-    eigenvalue missing: a Krylov space holds one direction of each eigenspace, and the other copies come
-    from rounding, which differs between machines.  Sylvester's law of inertia counts the eigenvalues
-    below σ = λ_k·(1 + m) + m exactly (m = :data:`COUNT_MARGIN`, far above ARPACK's error and far below a
-    gap between eigenvalues): they are the negative pivots of an LDLᵀ factorization of L − σM
-    (:func:`_count_below`).  Where the count exceeds what ARPACK found below σ, it is asked again for that
-    many eigenvalues and two more, from another start vector, until the count agrees.
+    M is the lumped (diagonal) mass matrix, so the pencil is solved in standard form: with
+    D = M^(-1/2), S = D L D has the same eigenvalues (S y = λ y for y = M^(1/2) φ), and ARPACK then needs
+    no M-products or M-inner products.  ARPACK (shift-invert about :data:`SHIFT`, a fixed start vector,
+    tolerance :data:`LANCZOS_TOL`) can stop with one copy of a repeated eigenvalue missing: a Krylov space
+    holds one direction of each eigenspace, and the other copies come from rounding, which differs between
+    machines.  Sylvester's law of inertia counts the eigenvalues below σ = λ_k·(1 + m) + m exactly
+    (m = :data:`COUNT_MARGIN`, far above ARPACK's error and far below a gap between eigenvalues): they are
+    the negative pivots of an LDLᵀ factorization of S − σI, congruent to L − σM (:func:`_count_below`).
+    Where the count exceeds what ARPACK found below σ, it is asked again for that many eigenvalues and two
+    more, from another start vector, until the count agrees.
     """
+    import scipy.sparse as sp
     import scipy.sparse.linalg as sla
 
     n_v = L.shape[0]
-    # (L - σM)⁻¹ from one sparse LU with a symmetric fill-reducing ordering: L - σM is symmetric
+    m = M.diagonal()
+    if M.count_nonzero() != np.count_nonzero(m) or not (m > 0).all():
+        raise MeshError(f"{label}: the mass matrix is not a positive diagonal (lumped) one")
+    D = sp.diags(1.0 / np.sqrt(m))
+    S = (D @ L @ D).tocsc()
+    I = sp.identity(n_v, format="csc")
+    # (S - σI)⁻¹ from one sparse LU with a symmetric fill-reducing ordering: S - σI is symmetric
     # positive definite, and on 28k vertices this factor has half the fill of SuperLU's default
     # (COLAMD) ordering, which halves the cost of the solves the Lanczos iterations are made of.
-    lu = sla.splu((L - SHIFT * M).tocsc(), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+    lu = sla.splu((S - SHIFT * I).tocsc(), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
     OPinv = sla.LinearOperator((n_v, n_v), matvec=lu.solve, dtype=np.float64)
-    order = np.argsort(lu.perm_c)  # the same ordering serves the inertia counts: their matrices have L's pattern
+    order = np.argsort(lu.perm_c)  # the same ordering serves the inertia counts: their matrices have S's pattern
     want = k
     for attempt in range(COUNT_ATTEMPTS):
         v0 = np.random.default_rng(_START_SEED + attempt).random(n_v)  # fixed start: reproducible to the bit
-        # ARPACK's tol stays 0 (machine precision): at 1e-10 Lanczos stopped before it had found
-        # every copy of a repeated eigenvalue more often (the 7-fold l = 3 of a sphere; tests/test_peers.py)
-        lam = np.sort(sla.eigsh(L, k=min(want, n_v - 2), M=M, sigma=SHIFT, which="LM", v0=v0, OPinv=OPinv,
-                                return_eigenvectors=False))
+        lam = np.sort(sla.eigsh(S, k=min(want, n_v - 2), sigma=SHIFT, which="LM", v0=v0, OPinv=OPinv,
+                                tol=LANCZOS_TOL if attempt == 0 else 0.0, return_eigenvectors=False))
         sigma = lam[k - 1] * (1.0 + COUNT_MARGIN) + COUNT_MARGIN
         found = int(np.count_nonzero(lam < sigma))
-        below = _count_below(L, M, sigma, order)
+        below = _count_below(S, I, sigma, order)
         if below is None:  # a zero pivot: no count to check against, ARPACK's answer stands
             log.debug("%s: no inertia count below %.9g (a zero pivot); ARPACK's spectrum is taken", label, sigma)
             return lam[:k]
@@ -267,10 +316,10 @@ def _lanczos_counted(L, M, k: int, label: str) -> np.ndarray:
         log.debug("%s: ARPACK found %d eigenvalues below %.9g, the inertia of L - σM says %s; asking again",
                   label, found, sigma, below)
         want = max(want, below) + 2  # a copy or two beyond the count
-    # A mesh whose spectrum ARPACK cannot complete (a cluster of hundreds of zero eigenvalues: as many pieces;
-    # slivers): its last, largest answer is taken, loudly, rather than the model refused (shapedb-dev m1713).
+    # A mesh whose spectrum ARPACK cannot complete (slivers, an eigenvalue of very high multiplicity): its
+    # last, largest answer is taken, loudly, rather than the model refused.
     log.warning("%s: the Laplace–Beltrami eigensolver found %d eigenvalues below %.6g where the inertia count says "
-                "%d, in %d attempts; Shape-DNA may have skipped one (a mesh of many pieces or slivers?)",
+                "%d, in %d attempts; Shape-DNA may have skipped one (slivers, or a very symmetric mesh?)",
                 label, found, sigma, below, COUNT_ATTEMPTS)
     return lam[:k]
 

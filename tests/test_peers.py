@@ -436,9 +436,10 @@ def test_d2_matches_its_numpy_definition():
 
 
 def test_a_spectrum_arpack_cannot_complete_is_taken_loudly_not_refused(monkeypatch, caplog):
-    """Where the count never agrees (a cluster of hundreds of zero eigenvalues, as shapedb-dev's m1713 has), the
-    last answer is returned with a warning: the model keeps its Shape-DNA instead of being refused.  A count that
-    cannot be taken (a zero pivot) leaves ARPACK's first answer standing, with no retry."""
+    """Where the count never agrees (slivers; before pieces were solved apart, the cluster of 164 zero eigenvalues
+    of shapedb-dev's m1713, a door of 164 pieces), the last answer is returned with a warning: the model keeps
+    its Shape-DNA instead of being refused.  A count that cannot be taken (a zero pivot) leaves ARPACK's first
+    answer standing, with no retry."""
     want = shape_dna(SPHERE, n=20, weighting="raw")
     monkeypatch.setattr(peers, "_count_below", lambda L, M, sigma, order: 10**6)
     with caplog.at_level("WARNING", logger="template_descriptor.peers"):
@@ -452,3 +453,35 @@ def test_a_spectrum_arpack_cannot_complete_is_taken_loudly_not_refused(monkeypat
     monkeypatch.setattr(sla, "eigsh", lambda *a, **kw: calls.append(kw["k"]) or eigsh(*a, **kw))
     monkeypatch.setattr(peers, "_count_below", lambda L, M, sigma, order: None)
     assert np.all(np.isfinite(shape_dna(SPHERE, n=20, weighting="raw"))) and calls == [21]
+
+
+def test_a_mesh_of_many_pieces_has_the_spectrum_of_the_whole_pencil():
+    """A model of many pieces (a door of 164 parts, say): its L and M are block diagonal, so its spectrum is the
+    union of the pieces', each solved on its own (densely for small ones).  Checked against one dense solve of
+    the whole pencil: 6 copies of a large icosahedron (each of its eigenvalues 6 times over), two spheres
+    of different size and a cube (pieces above :data:`~template_descriptor.peers.DENSE_BELOW`, by ARPACK), in
+    shuffled vertex order.  Every eigenvalue and every multiplicity must agree, the zero ones (one a piece) left
+    out."""
+    import igl
+    import scipy.linalg
+
+    ico = icosphere(0)  # 12 vertices
+    pieces = [Mesh(ico.vertices * 1.5 + [4.0 * (i + 1), 0.0, 0.0], ico.faces) for i in range(6)]
+    pieces += [SPHERE, Mesh(icosphere(3).vertices * 0.6 + [0.0, 3.0, 0.0], SPHERE.faces),
+               Mesh(cube(8).vertices + [0.0, 0.0, 3.0], cube(8).faces)]
+    V = np.vstack([p.vertices for p in pieces])
+    F = np.vstack([p.faces + sum(q.n_vertices for q in pieces[:i]) for i, p in enumerate(pieces)])
+    perm = np.random.default_rng(3).permutation(len(V))
+    whole = Mesh(V[perm], np.argsort(perm)[F])
+    assert whole.n_vertices > peers.REFINE_BELOW * (20 + len(pieces))  # not refined: the same pencil below
+    n = 20
+    got = shape_dna(whole, n=n, weighting="raw")
+    Vu = whole.vertices / np.sqrt(whole.area)
+    L = -igl.cotmatrix(Vu, whole.faces).toarray()
+    m = igl.massmatrix(Vu, whole.faces, igl.MASSMATRIX_TYPE_VORONOI).diagonal()
+    with threadpool_limits(1):
+        ref = scipy.linalg.eigh(L / np.sqrt(np.outer(m, m)), eigvals_only=True,
+                                subset_by_index=[0, len(pieces) + n - 1])
+    np.testing.assert_allclose(got, ref[len(pieces):], rtol=1e-9)
+    values, counts = np.unique(np.round(got, 6), return_counts=True)
+    assert counts[0] == 18, (values, counts)  # the largest pieces' first eigenvalue, 6 × 3 times
