@@ -16,7 +16,7 @@ import numpy as np
 
 from .mesh import Mesh, decimate, remove_unreferenced_vertices
 
-__all__ = ["FACE_BUDGET", "within_budget"]
+__all__ = ["FACE_BUDGET", "within_budget", "locality_order"]
 
 #: A mesh with more faces than this is decimated to this many before repair and description.  Above every
 #: benchmark model (Watertight's largest has 55,644 faces, shapedb-dev's 86,361), so that their descriptors are
@@ -52,7 +52,7 @@ def within_budget(mesh: Mesh, budget: int | None = None) -> tuple[Mesh, int]:
     budget = FACE_BUDGET if budget is None else int(budget)
     if mesh.n_faces <= budget:
         return mesh, 0
-    V, F = decimate(mesh.vertices, mesh.faces, budget, agg=AGGRESSIVENESS)
+    V, F = decimate(*locality_order(mesh.vertices, mesh.faces), budget, agg=AGGRESSIVENESS)
     _, inv, count = np.unique(np.sort(F, axis=1), axis=0, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     odd = ((F[:, 0] > F[:, 1]).astype(np.int64) + (F[:, 1] > F[:, 2]) + (F[:, 0] > F[:, 2])) % 2  # winding parity
@@ -60,3 +60,47 @@ def within_budget(mesh: Mesh, budget: int | None = None) -> tuple[Mesh, int]:
     if folded.any():
         V, F, _ = remove_unreferenced_vertices(V, F[~folded])
     return Mesh(V, F, mesh.name), mesh.n_faces
+
+
+def _spread_bits(q: np.ndarray) -> np.ndarray:
+    """The 21 low bits of each uint64 of ``q`` spread to every third bit (bit i to bit 3i)."""
+    q = q & np.uint64(0x1FFFFF)
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        q = (q | (q << np.uint64(shift))) & np.uint64(mask)
+    return q
+
+
+def locality_order(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same mesh with its vertices in Morton (Z-curve) order of their positions and its faces by first vertex.
+
+    Nothing geometric changes: the vertices are permuted and the faces reindexed and reordered.  Neighbours on
+    the surface then lie near each other in memory, which the edge collapse's passes over the faces depend on:
+    on a 3.56-million-face mesh read in a random vertex and face order, fast-simplification took 15 s, and 4.6 s
+    after this reordering (which itself takes well under a second; benchmarks/bench_large_mesh.py).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    V : (n, 3) float64
+        ``V[perm]`` for the Morton order ``perm`` (21 bits a coordinate, over the bounding box).
+    F : (m, 3) int64
+        The faces on the new indices (each face's corners in their order: the winding is kept), sorted by
+        their smallest vertex index.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    lo = V.min(axis=0)
+    scale = (2**21 - 1) / max(float(np.ptp(V, axis=0).max()), 1e-300)
+    q = ((V - lo) * scale).astype(np.uint64)
+    code = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)) | (_spread_bits(q[:, 2]) << np.uint64(2))
+    perm = np.argsort(code, kind="stable")
+    rank = np.empty_like(perm)
+    rank[perm] = np.arange(perm.size)
+    F = rank[F]
+    first = F.min(axis=1).astype(np.int32 if perm.size < 2**31 else np.int64)  # int32 sorts in half the time
+    return np.ascontiguousarray(V[perm]), np.ascontiguousarray(F[np.argsort(first)])
