@@ -49,12 +49,14 @@ def is_missing(block: np.ndarray) -> bool:
     return bool(block.size) and bool(np.isnan(block).all())
 
 
-def _mesh_word(mesh: Mesh, original: Mesh, repaired: Mesh, report: RepairReport) -> str:
+def _mesh_word(mesh: Mesh, original: Mesh, repaired: Mesh, closed: Mesh | None, report: RepairReport) -> str:
     """What a family's mesh is, for ``RepairReport.meshes``: ``"as is"``, ``"cleaned"``, ``"repaired by MeshFix"``,
     ``"holes filled"`` or ``"remeshed"``; ``"decimated from N faces"`` (and ``", cleaned"``) for a mesh that was
     above the face budget and is otherwise as it was."""
-    if mesh is not original and mesh is not repaired:  # the closed surface made for it
+    if mesh is closed and closed is not original and closed is not repaired:  # the closed surface made for it
         return "holes filled" if report.closed_by == "meshfix" else "remeshed"
+    if mesh is not original and mesh is not repaired:  # the peers' own remesh (a holed surface, modelled holes)
+        return "remeshed"
     word = "as is" if mesh is original else "repaired by MeshFix" if report.meshfix_cleaned else "cleaned"
     if report.decimated_from:
         return f"decimated from {report.decimated_from} faces" + ("" if word == "as is" else f", {word}")
@@ -72,8 +74,9 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
 
     Each block gets the least-changed mesh it can use (:func:`~template_descriptor.repair.prepare`): the
     blocks that need a closed surface (the mean-value mapping) the mesh closed where it must be; the
-    peers (Shape-DNA, D2; ``closes_soups``) the watertight remesh wherever ``"auto"`` remeshes a soup
-    and otherwise (a closed mesh, a holed surface) the repaired mesh as it is; the others (Shepard,
+    peers (Shape-DNA, D2; ``closes_soups``) the watertight remesh wherever ``"auto"`` remeshes a soup, a holed
+    surface's filled surface (its remesh where its holes look modelled: :func:`~template_descriptor.repair.soup_mesh`)
+    and otherwise (a closed mesh) the repaired mesh as it is; the others (Shepard,
     projection) the repaired mesh.  A mesh that needs no repair is the one mesh of every block.  A
     ``rotation_free`` block (the sphere energies, :class:`~template_descriptor.descriptor.EnergyBlock`) gets
     its mesh centred and scaled, not rotated.
@@ -146,7 +149,7 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
         closed_idx = []
     for idx, mesh in ((closed_idx, C), (soup_idx, soup), (open_idx, R)):
         for i in idx:
-            report.meshes.setdefault(blocks[i].family, _mesh_word(mesh, M, R, report))
+            report.meshes.setdefault(blocks[i].family, _mesh_word(mesh, M, R, C, report))
         free = [i for i in idx if getattr(blocks[i], "rotation_free", False)]
         for group, rotate in (([i for i in idx if i not in free], True), (free, False)):
             if not group:

@@ -71,7 +71,11 @@ __all__ = [
     "close_surface",
     "hole_caps",
     "holed_surface",
+    "modelled_holes",
     "HOLE_CAP_AREA",
+    "OPENING_CAP",
+    "SLIT_SHAPE",
+    "ROUND_SHAPE",
     "HOLED_MAIN_PIECE",
     "prepare",
     "soup_mesh",
@@ -95,8 +99,9 @@ LEVELS = ("none", "basic", "auto", "full")
 #: change (2: hole filling first, nesting judged on 16 vertices, the remesh in the principal-axes frame;
 #: 3: MeshFix's cleaning no longer a step (a mesh that hole filling does not close is remeshed), the
 #: remesh at 1,000 faces and decimated with folds dropped or by link-condition collapse; 4: holed surfaces
-#: (:func:`holed_surface`) told from soups by their holes' caps: every hole filled, the peers on the mesh as is).
-REPAIR_REVISION = 4
+#: (:func:`holed_surface`) told from soups by their holes' caps: every hole filled, the peers on the mesh as is;
+#: 5: the peers of a holed surface whose holes look modelled (:func:`modelled_holes`) on the watertight remesh).
+REPAIR_REVISION = 5
 
 #: A repair keeps the model when at least this fraction of the input's area lies near its result...
 KEPT_AREA = 0.9
@@ -121,6 +126,20 @@ HOLE_CAP_AREA = 0.2
 #: (a table and its legs, glasses and their lenses) is a soup: on shapedb-dev its families retrieve better on
 #: the remesh (results/holed.md).
 HOLED_MAIN_PIECE = 0.9
+#: The holes of a holed surface *look modelled* (:func:`modelled_holes`) -- left by whoever made a web model,
+#: not by a scanner -- where one hole's cap is more than this fraction of the area (an opening: the mouth of a
+#: cup, a bottle or a vase)...
+OPENING_CAP = 0.05
+#: ...or the holes' isoperimetric quotient 4π·cap / perimeter², averaged over the loops weighted by their
+#: length, is below this (slits: parts that meet along a seam they do not share; a slit's cap is ~0)...
+SLIT_SHAPE = 0.1
+#: ...or above this (round, regular openings: a regular polygon of 7 sides or more has 0.935 or more; a hexagon,
+#: one vertex's ring of faces missing from a regular mesh, 0.907).  The holes a scanner leaves are ragged:
+#: 0.22-0.58 on holed copies of Watertight and of the shared-pose humans (5 of 447 models below 0.1, none above
+#: 0.9; their largest cap at most 0.048), while 30 of shapedb-dev's 44 holed surfaces fall outside.  The peers
+#: of such a model take the watertight remesh, as a soup's do: its classmates are mostly soups and open sheets,
+#: remeshed, and on shapedb-dev Shape-DNA and D2 retrieve better so (results/holed.md).
+ROUND_SHAPE = 0.93
 #: Octree resolution of the watertight remesh (point-cloud-utils' ``make_mesh_watertight``).
 REMESH_RESOLUTION = 2_000
 #: The remesh is decimated to this many faces, or the input's face count if larger (so only inputs under
@@ -180,6 +199,9 @@ class RepairReport:
     holed : bool
         The mesh after ``basic`` is a holed surface (:func:`holed_surface`: a scan with holes, an end cut
         off), not a soup: its holes are filled for the mean-value mapping and the peers take it as it is.
+    modelled : bool
+        A holed surface whose holes look modelled rather than scanned (:func:`modelled_holes`: an opening,
+        slits, round cut-outs): the peers take its watertight remesh, as a soup's do (:func:`soup_mesh`).
     kept_area, bbox_change, hausdorff : float
         :func:`survival` of the closed surface against its input (NaN when no step ran); the
         Hausdorff distance as a fraction of the input's bounding-box diagonal.
@@ -216,6 +238,7 @@ class RepairReport:
     closed_by: str = ""
     closed_faces: int = 0
     holed: bool = False
+    modelled: bool = False
     kept_area: float = float("nan")
     bbox_change: float = float("nan")
     hausdorff: float = float("nan")
@@ -708,18 +731,29 @@ def _boundary_edges(F: np.ndarray, n: int) -> np.ndarray:
     return E[count[inv.ravel()] == 1]
 
 
-def _caps(V: np.ndarray, F: np.ndarray, B: np.ndarray) -> tuple[int, float]:
+def _loops(V: np.ndarray, F: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per boundary loop (a connected component of the boundary edges B): its cap, the vector area
+    ½|Σ p_i × p_(i+1)|, and its perimeter."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components as cc
 
     if B.shape[0] == 0:
-        return 0, 0.0
+        return np.zeros(0), np.zeros(0)
     n = V.shape[0]
     _, loop = cc(coo_matrix((np.ones(B.shape[0]), (B[:, 0], B[:, 1])), shape=(n, n)), directed=False)
     labels, per_edge = np.unique(loop[B[:, 0]], return_inverse=True)
+    per_edge = per_edge.ravel()
     S = np.zeros((labels.size, 3))
-    np.add.at(S, per_edge.ravel(), np.cross(V[B[:, 0]], V[B[:, 1]]))
-    return int(labels.size), float(0.5 * np.linalg.norm(S, axis=1).sum() / face_areas(V, F).sum())
+    np.add.at(S, per_edge, np.cross(V[B[:, 0]], V[B[:, 1]]))
+    length = np.bincount(per_edge, weights=np.linalg.norm(V[B[:, 1]] - V[B[:, 0]], axis=1), minlength=labels.size)
+    return 0.5 * np.linalg.norm(S, axis=1), length
+
+
+def _caps(V: np.ndarray, F: np.ndarray, B: np.ndarray) -> tuple[int, float]:
+    cap, _ = _loops(V, F, B)
+    if cap.size == 0:
+        return 0, 0.0
+    return int(cap.size), float(cap.sum() / face_areas(V, F).sum())
 
 
 def hole_caps(V: np.ndarray, F: np.ndarray) -> tuple[int, float]:
@@ -746,6 +780,20 @@ def holed_surface(V: np.ndarray, F: np.ndarray) -> bool:
     area = np.bincount(comp[F[:, 0]], weights=face_areas(V, F))
     open_area = area[np.unique(comp[B[:, 0]])]
     return bool(open_area.max() >= HOLED_MAIN_PIECE * open_area.sum())
+
+
+def modelled_holes(V: np.ndarray, F: np.ndarray) -> bool:
+    """Whether the holes of an open mesh look modelled rather than scanned: one hole's cap above
+    :data:`OPENING_CAP` of the area (an opening), or the loops' length-weighted isoperimetric quotient
+    4π·cap / perimeter² below :data:`SLIT_SHAPE` (slits) or above :data:`ROUND_SHAPE` (round openings).
+    False for a closed mesh."""
+    cap, length = _loops(V, F, _boundary_edges(F, V.shape[0]))
+    if cap.size == 0:
+        return False
+    if cap.max() > OPENING_CAP * face_areas(V, F).sum():
+        return True
+    shape = float((4.0 * np.pi * cap / np.maximum(length, 1e-300)).sum() / max(float(length.sum()), 1e-300))
+    return not SLIT_SHAPE <= shape <= ROUND_SHAPE
 
 
 def _fan_fill(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -854,6 +902,7 @@ def close_surface(mesh: Mesh, rep: RepairReport) -> Mesh:
     V, F = mesh.vertices, mesh.faces
     rep.holed = holed_surface(V, F)
     if rep.holed:
+        rep.modelled = modelled_holes(V, F)
         what = "MeshFix's hole filling"
         V2, F2 = _fill_holes_pieces(V, F)
         if F2.shape[0] and not closed_defects(F2):
@@ -947,12 +996,38 @@ def soup_mesh(mesh: Mesh, closed: Mesh | None, rep: RepairReport) -> Mesh:
     * A holed surface (:func:`holed_surface`: a scan with holes, an end cut off) whose holes were filled: the
       filled surface, whose spectrum is the closed model's (Shape-DNA on holed copies of Watertight: FT 48.9
       filled, 46.5 as it is, 49.6 for the closed originals; results/holed.md).  Where filling did not close
-      it, the surface as it is (Shape-DNA with a Neumann boundary at the holes), never the remesh.
+      it, the surface as it is (Shape-DNA with a Neumann boundary at the holes).
+    * A holed surface whose holes look modelled (``rep.modelled``, :func:`modelled_holes`: a web model's
+      opening or slits): the watertight remesh of ``mesh``, made here, as for a soup; where the remesh does not
+      keep the model (:data:`KEPT_AREA` within :data:`NEAR_REMESH`), the filled surface, and ``rep.tried`` says
+      why.
     * Otherwise (closed, or not repaired by ``"auto"``) the repaired mesh as it is.
     """
     if closed is None or (rep.holed and rep.closed_by != "meshfix"):
         return mesh
+    if rep.holed and rep.modelled:
+        remeshed = _peers_remesh(mesh, rep)
+        if remeshed is not None:
+            return remeshed
     return closed if rep.closed_by in ("remesh", "meshfix") else mesh
+
+
+def _peers_remesh(mesh: Mesh, rep: RepairReport) -> Mesh | None:
+    """The watertight remesh of a holed surface with modelled holes, for its peers; None (and a line in
+    ``rep.tried``) where it does not come out closed or does not keep the model.  The closed surface's
+    survival figures in ``rep`` stay those of the hole filling."""
+    what = "the peers' watertight remesh"
+    V2, F2 = _remesh(mesh.vertices, mesh.faces)
+    if not F2.shape[0] or closed_defects(F2):
+        rep.tried.append(f"{what}: no closed surface came out")
+        return None
+    out = _oriented(V2, F2, mesh.name)
+    kept, change, _ = survival(mesh, out, NEAR_REMESH)
+    if kept >= KEPT_AREA and change <= BBOX_CHANGE:
+        return out
+    rep.tried.append(f"{what}: kept {100 * kept:.0f} % of the area and changed the bounding box by "
+                     f"{100 * change:.0f} % (needs >= {100 * KEPT_AREA:.0f} % and <= {100 * BBOX_CHANGE:.0f} %)")
+    return None
 
 
 def repair_for(mesh: Mesh, level: str, *, needs_closed: bool, label: str | None = None) -> tuple[Mesh, RepairReport]:

@@ -542,3 +542,67 @@ def test_holes_meshfix_leaves_open_are_fanned():
     assert is_closed_manifold(F) and V.shape[0] == M.n_vertices + 2 and F.shape[0] == M.n_faces + 6
     np.testing.assert_array_equal(F[:M.n_faces], M.faces)
     assert rp.signed_volume(V, F) == pytest.approx(rp.signed_volume(S.vertices, S.faces), rel=0.01)
+
+
+def _slit_torus(nu: int = 32, nv: int = 12, slit: tuple[int, int] = (2, 7)) -> Mesh:
+    """A closed grid torus cut open along part of one seam: the faces of its last column use copies of the seam
+    vertices strictly inside rows ``slit`` (the same positions), so the boundary is one slit whose two sides
+    coincide (cap exactly 0)."""
+    u, v = np.meshgrid(np.arange(nu) / nu, np.arange(nv) / nv, indexing="ij")
+    r = 2 + 0.7 * np.cos(2 * np.pi * v)
+    V = np.column_stack([(r * np.cos(2 * np.pi * u)).ravel(), (r * np.sin(2 * np.pi * u)).ravel(),
+                         (0.7 * np.sin(2 * np.pi * v)).ravel()])
+    i = np.arange(nu * nv).reshape(nu, nv)
+    a, b = i, np.roll(i, -1, axis=0)
+    c, d = np.roll(a, -1, axis=1), np.roll(b, -1, axis=1)
+    F = np.vstack([np.column_stack([a.ravel(), b.ravel(), d.ravel()]), np.column_stack([a.ravel(), d.ravel(),
+                                                                                           c.ravel()])])
+    inner = np.arange(slit[0] + 1, slit[1])  # seam rows whose vertex gets a copy
+    copy = np.arange(nu * nv, nu * nv + inner.size)
+    last = np.isin(F, i[nu - 1]).any(axis=1)  # faces of the last column (they meet the seam column 0)
+    Fl = F[last]
+    for j, k in zip(inner, copy):
+        Fl[Fl == i[0, j]] = k
+    F[last] = Fl
+    return Mesh(np.vstack([V, V[i[0, inner]]]), F)
+
+
+def test_modelled_holes_are_openings_slits_and_round_cutouts_not_a_scanners():
+    """A cup's mouth (one cap over 5 % of the area) and a slit (a seam left open: its quotient 4π·cap / length²
+    is 0) look modelled; single missing faces and a ragged cut-off end, as a scanner leaves them, do not.  The
+    loops' caps and perimeters are exact on the cube less one triangle."""
+    V = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    B = rp._boundary_edges(BOX_FACES[1:], 8)
+    cap, length = rp._loops(V, BOX_FACES[1:], B)
+    np.testing.assert_allclose(cap, [0.5], rtol=1e-12)
+    np.testing.assert_allclose(length, [2 + np.sqrt(2)], rtol=1e-12)
+    assert not rp.modelled_holes(V, BOX_FACES)  # closed
+    S = sphere_mesh(800)
+    z = S.vertices[S.faces].mean(axis=1)[:, 2]
+    cup = _cut(S, z < 0.6)  # the mouth: π·0.8² over 4π, 16 % of the area
+    assert rp.holed_surface(cup.vertices, cup.faces) and rp.modelled_holes(cup.vertices, cup.faces)
+    torus = _slit_torus()
+    assert td.mesh.edge_manifold_report(torus.faces)["boundary_edges"] == 2 * 5  # 5 seam edges, both sides
+    assert rp.hole_caps(torus.vertices, torus.faces) == (1, pytest.approx(0.0, abs=1e-12))
+    assert rp.holed_surface(torus.vertices, torus.faces) and rp.modelled_holes(torus.vertices, torus.faces)
+    keep = np.ones(S.n_faces, dtype=bool)
+    keep[np.random.default_rng(0).choice(S.n_faces, 20, replace=False)] = False
+    scan = _cut(S, keep & (z < 0.9))  # 20 single-face holes and a ragged cut-off top
+    assert rp.holed_surface(scan.vertices, scan.faces) and not rp.modelled_holes(scan.vertices, scan.faces)
+
+
+def test_the_peers_of_a_surface_with_modelled_holes_take_its_remesh():
+    """A cup: the mean-value mapping gets its mouth filled; its peers the watertight remesh, as a soup's peers
+    (on shapedb-dev they retrieve better so: results/holed.md); the record says so per family."""
+    S = sphere_mesh(800)
+    cup = _cut(S, S.vertices[S.faces].mean(axis=1)[:, 2] < 0.6)
+    R, C, rep = prepare(cup, "auto", needs_closed=True, closes_soups=True)
+    assert rep.holed and rep.modelled and rep.closed_by == "meshfix" and is_closed_manifold(C.faces)
+    P = rp.soup_mesh(R, C, rep)
+    assert P is not C and P is not R and is_closed_manifold(P.faces)
+    assert survival(R, P, rp.NEAR_REMESH)[0] >= rp.KEPT_AREA
+    res = TemplateDescriptor(families=("template", "shape-dna", "d2"), templates=["sphere"],
+                             verbose=False).describe_batch([cup], on_error="raise")
+    rec = RepairReport.from_dict(json.loads(res.repairs[0]))
+    assert rec.modelled and rec.meshes == {"template": "holes filled", "shape-dna": "remeshed", "d2": "remeshed"}
+    np.testing.assert_array_equal(res.family("shape-dna")[0], shape_dna(normalize(P), n=20))
