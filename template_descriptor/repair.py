@@ -662,13 +662,16 @@ def survival(before: Mesh, after: Mesh, near: float) -> tuple[float, float, floa
     return kept, change, float(max(db.max(), da.max()) / diag)
 
 
-def _kept(rep: RepairReport, before: Mesh, after: Mesh, near: float, what: str, *, last: bool = False) -> bool:
+def _kept(rep: RepairReport, before: Mesh, after: Mesh, near: float, what: str, *, last: bool = False,
+          record: bool = True) -> bool:
     """Whether a step's result keeps the model (:func:`survival`); ``last``: the last step, taken with a
-    warning when it keeps at least :data:`LOST_AREA` of the area and the bounding box."""
+    warning when it keeps at least :data:`LOST_AREA` of the area and the bounding box.  ``record``: a kept
+    result's survival figures become the report's (those of the closed surface)."""
     kept, change, haus = survival(before, after, near)
     lower = LOST_AREA if last else KEPT_AREA
     if kept >= lower and change <= BBOX_CHANGE:
-        rep.kept_area, rep.bbox_change, rep.hausdorff = kept, change, haus
+        if record:
+            rep.kept_area, rep.bbox_change, rep.hausdorff = kept, change, haus
         if kept < KEPT_AREA:
             rep.warnings.append(f"{what} kept only {100 * kept:.0f} % of the area within "
                                 f"{100 * near:.0f} % of the diagonal (the rest is likely inside the closed "
@@ -1022,12 +1025,7 @@ def _peers_remesh(mesh: Mesh, rep: RepairReport) -> Mesh | None:
         rep.tried.append(f"{what}: no closed surface came out")
         return None
     out = _oriented(V2, F2, mesh.name)
-    kept, change, _ = survival(mesh, out, NEAR_REMESH)
-    if kept >= KEPT_AREA and change <= BBOX_CHANGE:
-        return out
-    rep.tried.append(f"{what}: kept {100 * kept:.0f} % of the area and changed the bounding box by "
-                     f"{100 * change:.0f} % (needs >= {100 * KEPT_AREA:.0f} % and <= {100 * BBOX_CHANGE:.0f} %)")
-    return None
+    return out if _kept(rep, mesh, out, NEAR_REMESH, what, record=False) else None
 
 
 def repair_for(mesh: Mesh, level: str, *, needs_closed: bool, label: str | None = None) -> tuple[Mesh, RepairReport]:
