@@ -2,7 +2,8 @@
 
 The descriptors are computed at a resolution of thousands of faces; nothing needs a scan's millions of faces
 past reading and validating it.  :func:`within_budget` decimates a mesh above :data:`FACE_BUDGET` faces with
-the quadric edge collapse of :func:`~template_descriptor.mesh.decimate` (fast-simplification), before repair,
+the quadric edge collapse of :func:`~template_descriptor.mesh.decimate` (fast-simplification, on the mesh in
+:func:`locality_order`), before repair,
 normalization and the families (:func:`~template_descriptor.pipeline.describe_model`); the repair record keeps
 the face count read (:attr:`~template_descriptor.repair.RepairReport.decimated_from`).  A mesh within the budget
 is passed on as the very same object, so its descriptors are bit-identical with or without the budget.
@@ -76,8 +77,8 @@ def locality_order(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
     Nothing geometric changes: the vertices are permuted and the faces reindexed and reordered.  Neighbours on
     the surface then lie near each other in memory, which the edge collapse's passes over the faces depend on:
-    on a 3.56-million-face mesh read in a random vertex and face order, fast-simplification took 15 s, and 4.6 s
-    after this reordering (which itself takes well under a second; benchmarks/bench_large_mesh.py).
+    a mesh read in a random vertex and face order (as the benchmark's are) is decimated more than twice as fast
+    after it (the face-budget column of results/large_meshes.md, ``benchmarks/bench_large_mesh.py``).
 
     Parameters
     ----------
