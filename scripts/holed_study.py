@@ -2,11 +2,12 @@
 """Holes and soups: what the default index retrieves on collections of closed, holed and soup meshes.
 
 For each collection (``NAME=FOLDER``, a folder of meshes with its ``.cla``) the models are described with the
-index defaults (six templates; template, Shape-DNA and D2; ``repair="auto"``), and each family alone, the
-fused hybrid and its re-ranking are scored leave-one-out through the query path (``search.Retriever``, as
-``ShapeIndex.leave_one_out`` and Table 3 of ``make benchmark`` do).  The repair steps and the holed surfaces
-(``repair.holed_surface``) are counted, and the holes' caps (``repair.hole_caps``) of every open model after
-``basic`` are summarised: where the line between holes and soups (``repair.HOLE_CAP_AREA``) lies::
+index defaults (six templates; template, Shape-DNA and D2, or ``--families``; ``repair="auto"``), and each
+family alone, the fused hybrid of all of them and its re-ranking are scored leave-one-out through the query
+path (``search.Retriever``, as ``ShapeIndex.leave_one_out`` and Table 3 of ``make benchmark`` do).  The repair
+steps and the holed surfaces (``repair.holed_surface``) are counted, and the holes' caps (``repair.hole_caps``)
+of every open model after ``basic`` are summarised: where the line between holes and soups
+(``repair.HOLE_CAP_AREA``) lies::
 
     python scripts/make_holed_collection.py --data ../shared/data/watertight --out /tmp/holed-watertight
     python scripts/holed_study.py watertight=../shared/data/watertight holed=/tmp/holed-watertight \\
@@ -34,8 +35,10 @@ from template_descriptor.params import INDEX_DEFAULTS  # noqa: E402
 from template_descriptor.retrieval import STAT_NAMES, retrieval_stats  # noqa: E402
 from template_descriptor.search import QueryConfig, Retriever  # noqa: E402
 
-ROWS = {"template": (("template",), False), "shape-dna": (("shape-dna",), False), "d2": (("d2",), False),
-        "hybrid": (("template", "shape-dna", "d2"), False), "hybrid+rerank": (("template", "shape-dna", "d2"), True)}
+
+def rows_of(families: tuple[str, ...]) -> dict:
+    """The table's rows: each family alone, then the fused hybrid of all of them, plain and re-ranked."""
+    return {**{f: ((f,), False) for f in families}, "hybrid": (families, False), "hybrid+rerank": (families, True)}
 
 
 def cap_summary(paths) -> dict:
@@ -62,17 +65,18 @@ def cap_summary(paths) -> dict:
     return {"closed": closed, "nonmanifold": nonmanifold, "caps": caps}
 
 
-def study(name: str, folder: str, workers: int, cache: str | None) -> dict:
+def study(name: str, folder: str, workers: int, cache: str | None,
+          families: tuple[str, ...] = INDEX_DEFAULTS["families"]) -> dict:
     ds = Dataset.from_folder(folder)
-    est = TemplateDescriptor(**INDEX_DEFAULTS, n_jobs=workers, verbose=False)
+    est = TemplateDescriptor(**{**INDEX_DEFAULTS, "families": families}, n_jobs=workers, verbose=False)
     t0 = time.perf_counter()
     res = est.describe_batch(list(ds.paths), cache_dir=cache)
     seconds = time.perf_counter() - t0
     keep = [ds.names.index(n) for n in res.names]
     labels = [ds.labels[i] for i in keep]
-    blocks = {f: res.family(f) for f in ("template", "shape-dna", "d2")}
+    blocks = {f: res.family(f) for f in families}
     rows = {}
-    for row, (fams, rerank) in ROWS.items():
+    for row, (fams, rerank) in rows_of(families).items():
         # a family alone is scored on the models that have it; the fusion on every model (a missing family's
         # pairs fused over the families both models have)
         have = np.all([np.isfinite(blocks[f]).all(axis=1) for f in fams], axis=0) if len(fams) == 1 else \
@@ -90,10 +94,10 @@ def study(name: str, folder: str, workers: int, cache: str | None) -> dict:
             "holed": sum(bool(r.get("holed")) for r in records), "caps": cap_summary(ds.paths)}
 
 
-def markdown(results: list[dict], label: str, command: str) -> str:
+def markdown(results: list[dict], label: str, command: str, families: tuple[str, ...]) -> str:
     L = [f"# Holes and soups: the default index on closed, holed and soup collections ({label})", "",
          f"Produced by `{command}`. Leave-one-out through the query path (`search.Retriever`), index defaults "
-         "(six templates; template, Shape-DNA, D2; `repair=\"auto\"`).", ""]
+         f"(six templates; families {', '.join(families)}; `repair=\"auto\"`).", ""]
     L += ["| collection | indexed (refused) | descriptor | models scored | NN | FT | ST | DCG |",
           "|---|---|---|---:|---:|---:|---:|---:|"]
     for r in results:
@@ -124,16 +128,19 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="Markdown file to write (default: print)")
     ap.add_argument("--json", default=None, help="JSON file of the figures")
     ap.add_argument("--label", default="this checkout")
+    ap.add_argument("--families", default=",".join(INDEX_DEFAULTS["families"]),
+                    help="descriptor families, comma-separated (default: the index defaults); the hybrid fuses all")
     args = ap.parse_args(argv)
+    families = tuple(f.strip() for f in args.families.split(",") if f.strip())
     results = []
     for spec in args.collections:
         name, _, folder = spec.partition("=")
         if not folder:
             ap.error(f"{spec!r}: give NAME=FOLDER")
-        results.append(study(name, folder, args.workers, args.cache))
+        results.append(study(name, folder, args.workers, args.cache, families))
         print(f"{name}: {results[-1]['rows']['hybrid+rerank']}", file=sys.stderr)
     command = "python scripts/holed_study.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    text = markdown(results, args.label, command)
+    text = markdown(results, args.label, command, families)
     if args.out:
         Path(args.out).write_text(text)
     else:
