@@ -6,7 +6,9 @@ small script draws each one on its own ``<canvas>`` with a depth-sorted, flat-sh
 (robust where WebGL contexts are scarce, as in a headless browser or a page of fifty views).  Drag
 to rotate a view, scroll to zoom, double-click to reset.  Each view is captioned with the model's
 name, its fused distance, its re-ranking score, its class where a class file was given, and its
-repair record.
+repair record.  With ``views=True`` each view also shows what the views family sees
+(:mod:`template_descriptor.views`): its front and back depth images and its silhouette along each
+principal axis, one embedded grayscale PNG.
 
 After drawing, the script records on ``<body>`` how many views it drew (``data-views``), how many
 came out blank (``data-blank``) and any script error (``data-errors``), which is what
@@ -19,6 +21,8 @@ import base64
 import html
 import json
 import os
+import struct
+import zlib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -44,6 +48,35 @@ def _view_mesh(M: Mesh) -> dict:
     V = V / max(float(np.linalg.norm(V, axis=1).max()), 1e-12)
     enc = lambda a: base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")  # noqa: E731
     return {"v": enc(V.astype("<f4")), "f": enc(F.astype("<u4")), "nv": int(V.shape[0]), "nf": int(F.shape[0])}
+
+
+def _png(img: np.ndarray) -> bytes:
+    """An 8-bit grayscale PNG of a 2-D array of values in [0, 1] (the standard's five chunks, no filter)."""
+    g = np.clip(np.rint(np.asarray(img, np.float64) * 255.0), 0, 255).astype(np.uint8)
+    h, w = g.shape
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    raw = b"".join(b"\x00" + g[r].tobytes() for r in range(h))  # filter type 0 before each row
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
+
+
+def _views_strip(M: Mesh) -> str:
+    """An ``<img>`` of the views family's images of a mesh: one row per principal axis (largest first), columns
+    front depth, back depth, silhouette, as :func:`~template_descriptor.render.render_views` draws them."""
+    from . import views as vw
+
+    imgs = vw.images(M.vertices, M.faces)  # (3 axes, 3 kinds, R, R)
+    R = imgs.shape[-1]
+    tile = np.ones((3 * R + 2, 3 * R + 2))  # one-pixel white gaps
+    for a in range(3):
+        for k in range(3):
+            tile[a * (R + 1):a * (R + 1) + R, k * (R + 1):k * (R + 1) + R] = 1.0 - imgs[a, k]  # dark = near / inside
+    b64 = base64.b64encode(_png(tile)).decode("ascii")
+    return (f"<img class='views' alt='views: front, back, silhouette per principal axis' width='{tile.shape[1]}' "
+            f"height='{tile.shape[0]}' src='data:image/png;base64,{b64}'>")
 
 
 def _repair_text(record: str) -> str:
@@ -136,12 +169,13 @@ h1 { font-size: 1.3em; } h2 { font-size: 1.1em; margin-top: 1.5em; }
 figure { margin: 0; width: 220px; } canvas { border: 1px solid #ccc; border-radius: 4px; cursor: grab; }
 figcaption { font-size: 12px; line-height: 1.35; } figcaption b { font-size: 13px; }
 .query canvas { border-color: #d9a441; } .meta { color: #666; }
+img.views { display: block; margin: 4px 0; image-rendering: pixelated; border: 1px solid #ccc; }
 """
 
 
 def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh | None]], hits: Sequence[Sequence],
                     load, *, classes: dict[str, str] | None = None, repairs: Sequence[str] | None = None,
-                    title: str = "template-descriptor: query hits") -> Path:
+                    views: bool = False, title: str = "template-descriptor: query hits") -> Path:
     """Write the page.
 
     Parameters
@@ -158,6 +192,8 @@ def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh |
         Model name -> class, shown where known.
     repairs : sequence of str, optional
         Each indexed model's repair record (JSON, by row), shown under its view.
+    views : bool, default False
+        Under each view, the views family's images of that mesh (as it was read).
 
     Returns
     -------
@@ -172,8 +208,9 @@ def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh |
         if Q is not None:
             key = f"q{qi}"
             meshes[key] = _view_mesh(Q)
+            strip = _views_strip(Q) if views else ""
             parts.append(f"<figure class='query'><canvas class='view' data-role='query' data-mesh='{key}' "
-                         f"width='220' height='220'></canvas><figcaption><b>query</b><br>"
+                         f"width='220' height='220'></canvas>{strip}<figcaption><b>query</b><br>"
                          f"{html.escape(Path(str(label)).name)}</figcaption></figure>")
         for r, h in enumerate(hs, 1):
             M = load(h)
@@ -190,8 +227,9 @@ def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh |
             key = f"m{h.index}"
             if key not in meshes:
                 meshes[key] = _view_mesh(M)
+            strip = _views_strip(M) if views else ""
             parts.append(f"<figure><canvas class='view' data-role='hit' data-mesh='{key}' width='220' "
-                         f"height='220'></canvas><figcaption>{'<br>'.join(cap)}</figcaption></figure>")
+                         f"height='220'></canvas>{strip}<figcaption>{'<br>'.join(cap)}</figcaption></figure>")
         parts.append("</div>")
     doc = ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
            f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>"

@@ -57,3 +57,56 @@ def test_the_page_loads_without_errors_and_draws_every_view_in_chromium(page, tm
     attrs = dict(re.findall(r'data-(\w+)="([^"]*)"', body.group(1)))
     assert attrs.get("ready") == "1" and "errors" not in attrs, attrs
     assert attrs["views"] == str(2 * (1 + 4)) and attrs["blank"] == "0", attrs
+
+
+def _read_png(data: bytes):
+    """The 8-bit grayscale image of a PNG without filters (what the page writes), every chunk's CRC checked."""
+    import struct
+    import zlib
+
+    import numpy as np
+
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    pos, chunks = 8, {}
+    while pos < len(data):
+        (n,) = struct.unpack(">I", data[pos:pos + 4])
+        kind, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
+        assert struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])[0] == zlib.crc32(kind + body)
+        chunks[kind] = chunks.get(kind, b"") + body
+        pos += 12 + n
+    w, h, depth, color = struct.unpack(">IIBB", chunks[b"IHDR"][:10])
+    assert (depth, color) == (8, 0) and b"IEND" in chunks
+    rows = np.frombuffer(zlib.decompress(chunks[b"IDAT"]), np.uint8).reshape(h, w + 1)
+    assert not rows[:, 0].any()  # filter type 0 on every row
+    return rows[:, 1:]
+
+
+def test_the_page_shows_what_the_views_family_sees(tmp_path):
+    """`query --html --views`: under each view an embedded PNG of the views family's nine images of that mesh
+    (front and back depth, silhouette, per principal axis), pixel for pixel what ``views.images`` computes (dark
+    = near or inside); without --html, --views is refused with a message."""
+    import base64
+
+    import numpy as np
+
+    from template_descriptor import views as vw
+    from template_descriptor.io import load_mesh
+
+    models = [str(SAMPLE / f"{i}.off") for i in (1, 2, 21, 22)]
+    assert main(["index", "build", *models, "--out", str(tmp_path / "i"), "-t", "sphere", "--family", "template",
+                 "--no-cache", "--quiet"]) == 0
+    out = tmp_path / "hits.html"
+    assert main(["query", models[2], "--index", str(tmp_path / "i"), "--top", "3", "--html", str(out),
+                 "--views"]) == 0
+    strips = re.findall(r"<img class='views'[^>]*src='data:image/png;base64,([^']+)'", out.read_text())
+    assert len(strips) == 1 + 3  # the query and its three hits
+    M = load_mesh(models[2])
+    imgs = vw.images(M.vertices, M.faces)
+    R = imgs.shape[-1]
+    got = _read_png(base64.b64decode(strips[0])).astype(np.float64) / 255.0  # the query's strip
+    assert got.shape == (3 * R + 2, 3 * R + 2)
+    for a in range(3):
+        for k in range(3):
+            tile = got[a * (R + 1):a * (R + 1) + R, k * (R + 1):k * (R + 1) + R]
+            np.testing.assert_allclose(tile, 1.0 - imgs[a, k], atol=0.5 / 255 + 1e-12)
+    assert main(["query", models[2], "--index", str(tmp_path / "i"), "--views"]) == 2

@@ -124,6 +124,8 @@ def _cmd_query(args) -> int:
         idx.search = args.search
     if args.top < 1:
         raise TemplateDescriptorError(f"--top must be at least 1, got {args.top}")
+    if args.views and not args.html:
+        raise TemplateDescriptorError("--views draws the views family's images on the --html page; give --html PAGE")
     given = _query_identity(args, idx)
     if given is not None:  # refuse before describing anything
         check_identity(idx.identity, given, "the query's parameters", "leave them out to use the index's")
@@ -188,7 +190,8 @@ def _html(args, idx, labels, meshes, hits) -> None:
             return None
 
     classes = read_cla(args.classes) if args.classes else None
-    write_hits_page(args.html, list(zip(labels, meshes)), hits, load, classes=classes, repairs=idx.repairs)
+    write_hits_page(args.html, list(zip(labels, meshes)), hits, load, classes=classes, repairs=idx.repairs,
+                    views=args.views)
 
 
 def _render(out: str, labels, meshes, hits) -> None:
@@ -274,6 +277,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--html", metavar="HTML", help="write one self-contained page: each query and its hits as 3D "
                    "views to turn, with names, distances, scores, classes (--classes) and repair records")
     p.add_argument("--classes", metavar="CLA", help="a Princeton .cla class file: the page shows each hit's class")
+    p.add_argument("--views", action="store_true", help="with --html: under each view, the views family's images "
+                   "(front and back depth, silhouette, per principal axis)")
     search_flag(p, None, "override the index's search method")
     p.add_argument("--rerank", action=argparse.BooleanOptionalAction, default=None,
                    help="re-rank by diffusion on the collection's fused k-NN graph (default: as the index says, "
