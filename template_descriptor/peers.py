@@ -48,10 +48,11 @@ SHIFT = -1e-6
 #: The inertia count that checks the spectrum complete is taken at σ = λ_k·(1 + COUNT_MARGIN) + COUNT_MARGIN.
 COUNT_MARGIN = 1e-8
 
-#: A mesh, or a piece of a mesh of several, with at most this many vertices is solved densely.  Meshes of one
-#: piece have more (:data:`REFINE_BELOW` × 21 for the default n), so this decides only for the pieces of a model
-#: made of many: their spectra are solved piece by piece (the matrices are block diagonal), which ARPACK found
-#: hard as a whole (hundreds of near-zero eigenvalues, copies of identical pieces' eigenvalues).
+#: A mesh, or a piece of a mesh of several, with at most this many vertices is solved densely (exactly, and
+#: faster than ARPACK at that size).  A mesh of one piece has at least :data:`REFINE_BELOW` × (n + 1) vertices,
+#: 210 for the default n = 20, so there this decides for the pieces of a model made of many: their spectra are
+#: solved piece by piece (the matrices are block diagonal), which ARPACK found hard as a whole (hundreds of
+#: near-zero eigenvalues, copies of identical pieces' eigenvalues).
 DENSE_BELOW = 200
 
 #: ARPACK's relative tolerance on the Ritz values of (S − σI)⁻¹ on the first try (a retry uses 0, machine
