@@ -141,7 +141,7 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     report.decimated_from = decimated_from
     out: list[np.ndarray | None] = [None] * len(blocks)
     warn_if_several_pieces(R)
-    soup = soup_mesh(R, C, report)
+    soup = soup_mesh(R, C, report) if soup_idx else R  # (a holed surface's peers may need a remesh made)
     if missing:
         for i in closed_idx:
             out[i] = missing_block(blocks[i].width)

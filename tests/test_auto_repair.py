@@ -606,3 +606,19 @@ def test_the_peers_of_a_surface_with_modelled_holes_take_its_remesh():
     rec = RepairReport.from_dict(json.loads(res.repairs[0]))
     assert rec.modelled and rec.meshes == {"template": "holes filled", "shape-dna": "remeshed", "d2": "remeshed"}
     np.testing.assert_array_equal(res.family("shape-dna")[0], shape_dna(normalize(P), n=20))
+
+
+def test_the_peers_remesh_is_made_only_for_the_peers(monkeypatch):
+    """Described with the template family alone, a surface with modelled holes gets its holes filled and no
+    remesh is made (the remesh is the peers' mesh only)."""
+    S = sphere_mesh(800)
+    cup = _cut(S, S.vertices[S.faces].mean(axis=1)[:, 2] < 0.6)
+
+    def no_remesh(V, F):
+        raise AssertionError("the remesh was made for a family that does not take it")
+
+    monkeypatch.setattr(rp, "_remesh", no_remesh)
+    res = TemplateDescriptor(families=("template",), templates=["sphere"], verbose=False).describe_batch(
+        [cup], on_error="raise")
+    rec = RepairReport.from_dict(json.loads(res.repairs[0]))
+    assert rec.modelled and rec.meshes == {"template": "holes filled"}
