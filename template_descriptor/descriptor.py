@@ -34,7 +34,7 @@ from .errors import ParameterError
 from .features import get_feature
 from .mesh import Mesh, require_closed_manifold
 from .params import MAPPINGS, block_params, param
-from .peers import d2_histogram, shape_dna
+from .peers import d2_histogram, d2_points, shape_dna
 from .template import Template
 
 log = logging.getLogger(__name__)
@@ -179,10 +179,19 @@ class PeerBlock:
         return block_params(self.family, {width: self.width, "random_state": self.random_state,
                                           "shape_dna_weighting": self.weighting})
 
+    @property
+    def takes_points(self) -> bool:
+        """D2 is defined on points too (pairs of the cloud's points); Shape-DNA needs a surface."""
+        return self.family == "d2"
+
     def compute(self, S: Mesh) -> np.ndarray:
         if self.family == "shape-dna":
             return shape_dna(S, n=self.width, weighting=self.weighting)
         return d2_histogram(S, bins=self.width, seed=self.random_state)
+
+    def compute_points(self, points: np.ndarray) -> np.ndarray:
+        """The D2 block of a point cloud (:func:`~template_descriptor.peers.d2_points`)."""
+        return d2_points(points, bins=self.width, seed=self.random_state)
 
 
 @dataclass(frozen=True)
@@ -241,6 +250,7 @@ class ViewsBlock:
     needs_closed = False
     closes_soups = False
     rotation_free = True
+    takes_points = True
     mean_value_tolerance = None
 
     @property
@@ -262,6 +272,12 @@ class ViewsBlock:
         from . import views
 
         return views.views_block(S.vertices, S.faces)
+
+    def compute_points(self, points: np.ndarray) -> np.ndarray:
+        """The views block of a point cloud (:func:`~template_descriptor.views.points_block`: point splats)."""
+        from . import views
+
+        return views.points_block(points)
 
 
 def family_blocks(estimator) -> list:

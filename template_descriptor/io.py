@@ -37,6 +37,7 @@ import numpy as np
 
 from .errors import MeshError, MeshFormatError
 from .mesh import MAX_ELEMENTS, Mesh, face_areas, remove_unreferenced_vertices
+from .points import PointCloud
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,7 @@ __all__ = [
     "MAX_FILE_BYTES",
     "WELDED_ON_LOAD",
     "load_mesh",
+    "load_model",
     "read_mesh_arrays",
     "save_mesh",
     "weld_exact",
@@ -118,7 +120,28 @@ def read_mesh_arrays(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 
     Same checks and errors as :func:`load_mesh`; unreferenced vertices are kept.
     """
+    return _read_arrays(Path(path), points_ok=False)
+
+
+def load_model(path: str | os.PathLike) -> Mesh | PointCloud:
+    """A model file as a :class:`Mesh`, or as a :class:`~template_descriptor.points.PointCloud` where it holds
+    points only (a PLY file with a vertex element and no face element, ASCII or binary; other properties of the
+    vertices, normals and colours, are read past).
+
+    Raises
+    ------
+    MeshFormatError, MeshError
+        As :func:`load_mesh`; a file of another format with no faces is refused as there ("no triangles were
+        read").
+    """
     p = Path(path)
+    V, F = _read_arrays(p, points_ok=True)
+    if F.shape[0] == 0:
+        return PointCloud(V, name=p.stem)
+    return load_mesh(p)
+
+
+def _read_arrays(p: Path, *, points_ok: bool) -> tuple[np.ndarray, np.ndarray]:
     if not p.exists():
         raise MeshFormatError(f"{p}: no such file")
     if p.is_dir():
@@ -138,9 +161,11 @@ def read_mesh_arrays(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         raise
     except (MemoryError, OverflowError) as exc:  # a count that passed the checks but still cannot be allocated
         raise MeshFormatError(f"{p}: too large to read ({type(exc).__name__}: {exc})") from None
-    if V.shape[0] == 0 or F.shape[0] == 0:
+    if V.shape[0] == 0 or (F.shape[0] == 0 and not (points_ok and suffix == ".ply")):
+        hint = ("; a PLY file of points alone is read as a point cloud by load_model (families views, d2)"
+                if suffix == ".ply" and V.shape[0] else "")
         raise MeshFormatError(f"{p}: no triangles were read (the file holds {V.shape[0]} vertices, "
-                              f"{F.shape[0]} faces)")
+                              f"{F.shape[0]} faces){hint}")
     if suffix in WELDED_ON_LOAD:
         V, F, n_welded = weld_exact(V, F)
         if n_welded:
@@ -608,18 +633,21 @@ def _read_ply(p: Path) -> tuple[np.ndarray, np.ndarray]:
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise MeshFormatError(f"{p}: unknown PLY format {fmt!r}")
     names = [e["name"] for e in elements]
-    if "vertex" not in names or "face" not in names:
-        raise MeshFormatError(f"{p}: a PLY mesh needs 'vertex' and 'face' elements, found {names}")
+    if "vertex" not in names:
+        raise MeshFormatError(f"{p}: a PLY file needs a 'vertex' element, found {names}")
     vprops = [q[0] for q in elements[names.index("vertex")]["props"]]
     if not all(c in vprops for c in "xyz"):
         raise MeshFormatError(f"{p}: the PLY vertex element lacks x, y or z")
-    fe = elements[names.index("face")]
-    flist = [q for q in fe["props"] if q[2] is not None and q[0] in ("vertex_indices", "vertex_index")]
-    if not flist:
-        raise MeshFormatError(f"{p}: the PLY face element has no vertex_indices list")
+    if "face" in names:
+        fe = elements[names.index("face")]
+        flist = [q for q in fe["props"] if q[2] is not None and q[0] in ("vertex_indices", "vertex_index")]
+        if not flist:
+            raise MeshFormatError(f"{p}: the PLY face element has no vertex_indices list")
     if fmt == "ascii":
-        return _ply_ascii(p, body, elements, data[:nl + 1].count(b"\n"))
-    return _ply_binary(p, body, elements, "<" if fmt == "binary_little_endian" else ">")
+        V, F = _ply_ascii(p, body, elements, data[:nl + 1].count(b"\n"))
+    else:
+        V, F = _ply_binary(p, body, elements, "<" if fmt == "binary_little_endian" else ">")
+    return V, np.zeros((0, 3), np.int64) if F is None else F  # no face element: a point cloud
 
 
 def _ply_ascii(p: Path, body: bytes, elements: list[dict], n_header: int) -> tuple[np.ndarray, np.ndarray]:

@@ -76,7 +76,7 @@ D2_PAIRS = 1024 * 1024
 WEIGHTINGS = ("index", "raw", "log")
 
 
-__all__ = ["shape_dna", "reweight_spectrum", "d2_histogram", "METRICS", "WEIGHTINGS",
+__all__ = ["shape_dna", "reweight_spectrum", "d2_histogram", "d2_points", "METRICS", "WEIGHTINGS",
            "DEGENERATE_AREA", "REFINE_BELOW", "DENSE_BELOW", "SHIFT", "LANCZOS_TOL", "COUNT_MARGIN", "COUNT_ATTEMPTS",
            "D2_RANGE", "D2_PAIRS"]
 
@@ -474,6 +474,12 @@ def d2_histogram(
     for start in range(0, n_pairs, chunk):
         m = min(chunk, n_pairs - start)
         draw.pair_distances(m, rng, out=d[start : start + m])  # p: the next m samples, q: the m after
+    return _d2_bins(d, bins, r_max, label)
+
+
+def _d2_bins(d: np.ndarray, bins: int, r_max: float, label: str) -> np.ndarray:
+    """The D2 histogram of pair distances ``d``: divided by their mean, ``bins`` bins over [0, r_max], the last
+    bin taking everything beyond; fractions of the pairs."""
     mean = d.mean()
     if not mean > 0:
         raise MeshError(f"{label}: all sampled point pairs coincide; the surface is degenerate")
@@ -482,9 +488,41 @@ def d2_histogram(
     if over.any():
         log.debug(
             "%s: %d of %d D2 distances beyond %g mean distances go to the last bin",
-            label, int(over.sum()), n_pairs, r_max,
+            label, int(over.sum()), d.size, r_max,
         )
     idx = np.minimum((r * (bins / r_max)).astype(np.int64), bins - 1)
     h = np.bincount(idx, minlength=bins).astype(np.float64)
-    return h / n_pairs
+    return h / d.size
+
+
+def d2_points(points: np.ndarray, bins: int = 64, n_pairs: int = D2_PAIRS, seed: int = 0, *,
+              r_max: float = D2_RANGE, label: str = "point cloud") -> np.ndarray:
+    """D2 (:func:`d2_histogram`) of a point cloud: the distances of ``n_pairs`` pairs of its points, each point
+    drawn uniformly (with replacement) from ``points``, in batches of 2¹⁸ pairs from one generator seeded
+    ``seed``: first the batch's first points, then its second points.
+
+    The points stand for the surface's area-uniform samples, so a cloud sampled evenly over a surface has the
+    D2 of that surface, up to sampling noise; an uneven scan weights its denser parts more.
+
+    Returns
+    -------
+    h : (bins,) ndarray of float64
+        As :func:`d2_histogram`'s; sums to 1.
+    """
+    if bins < 1:
+        raise ParameterError(f"bins must be positive, got {bins}")
+    if n_pairs < 1:
+        raise ParameterError(f"n_pairs must be positive, got {n_pairs}")
+    if not (np.isfinite(r_max) and r_max > 0):
+        raise ParameterError(f"r_max must be a positive number of mean distances, got {r_max}")
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    d = np.empty(n_pairs)
+    chunk = 1 << 18
+    for start in range(0, n_pairs, chunk):
+        m = min(chunk, n_pairs - start)
+        i = rng.integers(0, len(P), m)
+        j = rng.integers(0, len(P), m)
+        d[start:start + m] = np.sqrt(((P[i] - P[j]) ** 2).sum(axis=1))
+    return _d2_bins(d, bins, r_max, label)
 

@@ -28,8 +28,9 @@ import numpy as np
 from .budget import within_budget
 from .descriptor import describe_blocks
 from .errors import ArgumentTypeError, MeshError
-from .io import load_mesh
+from .io import load_model
 from .mesh import Mesh, normalize, warn_if_several_pieces
+from .points import PointCloud
 from .repair import RepairReport, soup_mesh
 from .repair import prepare as repair_mesh
 
@@ -84,7 +85,8 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     Parameters
     ----------
     item : Mesh or path
-        The model S, or its file (read with :func:`~template_descriptor.io.load_mesh`).
+        The model S (a Mesh, or a PointCloud for the families that take points), or its file (read with
+        :func:`~template_descriptor.io.load_model`: a vertex-only PLY is a point cloud).
     blocks : sequence
         Descriptor blocks (:func:`~template_descriptor.descriptor.family_blocks`).
     repair : {"none", "basic", "auto", "full"}, default "auto"
@@ -109,13 +111,15 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     TemplateDescriptorError
         If the model cannot be read, repaired or described (the message names it).
     """
-    if isinstance(item, Mesh):
-        M, label = item, item.name or "mesh"
+    if isinstance(item, (Mesh, PointCloud)):
+        M, label = item, item.name or ("mesh" if isinstance(item, Mesh) else "point cloud")
     elif isinstance(item, (str, os.PathLike)):
-        M, label = load_mesh(item), str(item)
+        M, label = load_model(item), str(item)
     else:
-        raise ArgumentTypeError(f"need a Mesh or a mesh file, got {type(item).__name__}; "
+        raise ArgumentTypeError(f"need a Mesh, a PointCloud or a model file, got {type(item).__name__}; "
                                 "use load_mesh(path) or Mesh(V, F)")
+    if isinstance(M, PointCloud):
+        return _describe_points(M, blocks, label, repair)
     M, decimated_from = within_budget(M)  # a mesh above the face budget: decimated before anything costly
     closed_idx = [i for i, b in enumerate(blocks) if b.needs_closed]
     soup_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and getattr(b, "closes_soups", False)]
@@ -158,6 +162,21 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
             for i, v in zip(group, describe_blocks(S, [blocks[i] for i in group])):
                 out[i] = v
     return out, report  # type: ignore[return-value]
+
+
+def _describe_points(P: PointCloud, blocks: Sequence, label: str, repair: str) -> tuple[list[np.ndarray],
+                                                                                     RepairReport]:
+    """The blocks of a point cloud: every block must take points (``takes_points``: D2, views); nothing is
+    repaired, and the record says each family saw the points."""
+    need_surface = list(dict.fromkeys(b.family for b in blocks if not getattr(b, "takes_points", False)))
+    if need_surface:
+        takes = ", ".join(sorted({"d2", "views"}))
+        raise MeshError(f"{label}: a point cloud ({P.n_points} points, no faces): the {', '.join(need_surface)} "
+                        f"famil{'ies need' if len(need_surface) > 1 else 'y needs'} a surface; describe it with "
+                        f"the families that take points (--family {takes.replace(', ', ',')})")
+    report = RepairReport(level=repair, vertices_before=P.n_points, vertices_after=P.n_points)
+    report.meshes = {b.family: "points" for b in blocks}
+    return [np.asarray(b.compute_points(P.points), dtype=np.float64) for b in blocks], report
 
 
 def suspicious(block: np.ndarray) -> str | None:

@@ -195,3 +195,29 @@ def tag() -> str:
 def views_block(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """The views block of a mesh as it is, with the module's constants: (:func:`width`,) float64."""
     return spectra(images(V, F))
+
+
+def point_frame(points: np.ndarray) -> np.ndarray:
+    """The points in their own frame, as :func:`frame` puts a surface in its: centred on their mean, along their
+    principal axes (largest variance first), the farthest at radius 1.  Each point stands for an equal share of
+    the surface (the area weights of :func:`frame`)."""
+    P = np.asarray(points, dtype=np.float64)
+    c = P.mean(axis=0)
+    X = P - c
+    w, U = np.linalg.eigh(X.T @ X / len(X))
+    X = X @ U[:, np.argsort(w)[::-1]]
+    s = float(np.sqrt((X ** 2).sum(axis=1).max()))
+    return np.ascontiguousarray(X / (s if s > 0 else 1.0))
+
+
+def points_images(points: np.ndarray, resolution: int = RESOLUTION, *, fit: bool = FIT) -> np.ndarray:
+    """The (3, 3, R, R) images of a point cloud: its points in :func:`point_frame`, splatted (:func:`splat`)."""
+    P = point_frame(points)
+    zoom = fit_zoom(P, np.arange(len(P))[:, None]) if fit else None
+    return splat(P, resolution, zoom)
+
+
+def points_block(points: np.ndarray) -> np.ndarray:
+    """The views block of a point cloud (:func:`points_images`): (:func:`width`,) float64, compared with a mesh's
+    by the same metric."""
+    return spectra(points_images(points))

@@ -116,7 +116,8 @@ def _npz_queries(path: Path) -> tuple[list[str], object, dict]:
 def _cmd_query(args) -> int:
     from ..batch import record_line
     from ..index import ShapeIndex, check_identity
-    from ..io import load_mesh
+    from ..io import load_model
+    from ..mesh import Mesh
 
     idx = ShapeIndex.load(args.index)
     idx.check_templates()
@@ -143,7 +144,9 @@ def _cmd_query(args) -> int:
             labels.append(str(q))
             queries.append(str(q))  # described (and repaired) by the index: unreadable → exit 2, no output
     hits = idx.query_many(queries, args.top, rerank=args.rerank, repair=args.repair)
-    meshes = [load_mesh(q) if isinstance(q, str) else None for q in queries] if args.render or args.html else []
+    # the page and the picture draw surfaces: a point-cloud query (a vertex-only PLY) has none to draw
+    meshes = ([(m if isinstance(m := load_model(q), Mesh) else None) if isinstance(q, str) else None
+               for q in queries] if args.render or args.html else [])
     if args.render:
         _render(args.render, labels, meshes, hits)
     if args.html:

@@ -1,0 +1,130 @@
+"""Point clouds: a vertex-only PLY read as a PointCloud, described by the families that take points (D2, views)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from template_descriptor import views as vw
+from template_descriptor.cli import main
+from template_descriptor.errors import MeshError, MeshFormatError
+from template_descriptor.io import load_mesh, load_model
+from template_descriptor.mapping import sample_surface
+from template_descriptor.peers import d2_histogram, d2_points
+from template_descriptor.pipeline import describe_model
+from template_descriptor.points import PointCloud
+
+SAMPLE = Path(__file__).resolve().parents[1] / "template_descriptor" / "sample"
+
+
+def _write_ascii(path: Path, P: np.ndarray) -> None:
+    """ASCII PLY, x y z and an RGB colour per point, no face element."""
+    head = (f"ply\nformat ascii 1.0\ncomment a scan\nelement vertex {len(P)}\nproperty float x\nproperty float y\n"
+            "property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+    rows = P.astype(np.float32).astype(np.float64)  # float32 values, written exactly (repr round-trips)
+    path.write_text(head + "".join(f"{x!r} {y!r} {z!r} 200 100 50\n" for x, y, z in rows.tolist()))
+
+
+def _write_binary(path: Path, P: np.ndarray, order: str = "<") -> None:
+    """Binary PLY, normals before the coordinates (the reader finds x, y, z by name)."""
+    fmt = "binary_little_endian" if order == "<" else "binary_big_endian"
+    head = (f"ply\nformat {fmt} 1.0\nelement vertex {len(P)}\nproperty float nx\nproperty float ny\n"
+            "property float nz\nproperty double x\nproperty double y\nproperty double z\nend_header\n")
+    rec = np.zeros(len(P), dtype=[("n", order + "f4", (3,)), ("p", order + "f8", (3,))])
+    rec["p"] = P
+    path.write_bytes(head.encode("ascii") + rec.tobytes())
+
+
+@pytest.fixture(scope="module")
+def cloud() -> tuple[np.ndarray, object]:
+    M = load_mesh(SAMPLE / "1.off")
+    P, _ = sample_surface(M.vertices, M.faces, 20_000, seed=0)
+    return P, M
+
+
+def test_a_vertex_only_ply_is_a_point_cloud_ascii_and_binary(tmp_path, cloud):
+    P, _ = cloud
+    a, b, c = tmp_path / "a.ply", tmp_path / "b.ply", tmp_path / "c.ply"
+    _write_ascii(a, P)
+    _write_binary(b, P)
+    _write_binary(c, P, ">")
+    A, B, C = load_model(a), load_model(b), load_model(c)
+    assert isinstance(A, PointCloud) and A.name == "a" and A.n_points == len(P)
+    np.testing.assert_array_equal(A.points, P.astype(np.float32).astype(np.float64))  # repr round-trips float32
+    np.testing.assert_array_equal(B.points, P)
+    np.testing.assert_array_equal(C.points, P)
+    with pytest.raises(MeshFormatError, match="no triangles were read.*point cloud by load_model"):
+        load_mesh(a)  # a mesh reader still wants faces
+    assert load_model(SAMPLE / "1.off").n_faces > 0  # a mesh file is a mesh
+
+
+def test_a_point_cloud_is_validated():
+    for bad, why in ((np.zeros((3, 3)), "at least 4"), (np.full((5, 3), np.nan), "NaN"),
+                     (np.ones((6, 3)), "same point"), (np.zeros((5, 2)), "shape")):
+        with pytest.raises(MeshError, match=why):
+            PointCloud(bad)
+
+
+def test_d2_of_points_is_the_pair_distance_distribution():
+    """The corners of a regular tetrahedron: a pair is the same corner with probability 1/4 (distance 0, bin 0),
+    else at the edge length, 4/3 of the mean distance (bin ⌊4/3 · bins / 4⌋); the fraction of the first within
+    five standard deviations of 1/4.  A dense, even cloud has its surface's D2 up to sampling noise."""
+    T = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)
+    n = 100_000
+    h = d2_points(T, bins=16, n_pairs=n, seed=3)
+    assert h.sum() == pytest.approx(1.0, abs=1e-12) and np.count_nonzero(h) == 2
+    assert h[0] == pytest.approx(0.25, abs=5 * np.sqrt(0.25 * 0.75 / n))
+    assert h[int(4 / 3 * 16 / 4)] == pytest.approx(1 - h[0], abs=1e-12)
+    np.testing.assert_array_equal(h, d2_points(T, bins=16, n_pairs=n, seed=3))  # seeded: the same bits
+    M = load_mesh(SAMPLE / "1.off")
+    P, _ = sample_surface(M.vertices, M.faces, 50_000, seed=1)
+    assert np.abs(d2_points(P, seed=2) - d2_histogram(M, seed=2)).sum() < 0.03  # L1, the family's metric
+
+
+def test_views_of_points_find_their_frame_and_their_mesh(cloud):
+    """The views block of a cloud does not change when the cloud is turned and shifted (its frame is its own),
+    and the cloud sampled from a sample model is nearer, by the family's L1, to that model's mesh block than to
+    any other sample model's."""
+    P, M = cloud
+    q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((3, 3)))
+    x = vw.points_block(P)
+    np.testing.assert_allclose(vw.points_block(P @ q.T * 2.5 + [1.0, -2.0, 3.0]), x, atol=1e-3)
+    names = sorted(p.stem for p in SAMPLE.glob("*.off"))
+    d = {n: np.abs(vw.views_block(*(lambda m: (m.vertices, m.faces))(load_mesh(SAMPLE / f"{n}.off"))) - x).sum()
+         for n in names}
+    assert min(d, key=d.get) == "1", sorted(d.items(), key=lambda kv: kv[1])[:3]
+
+
+def test_describe_takes_a_point_cloud_for_views_and_d2_only(tmp_path, cloud):
+    from template_descriptor import TemplateDescriptor
+
+    P, _ = cloud
+    f = tmp_path / "scan.ply"
+    _write_binary(f, P)
+    est = TemplateDescriptor(families=("views", "d2"), verbose=False)
+    vals, rep = describe_model(f, est.blocks())
+    assert [v.shape for v in vals] == [(b.width,) for b in est.blocks()]
+    assert rep.meshes == {"views": "points", "d2": "points"}
+    with pytest.raises(MeshError, match=r"point cloud \(20000 points.*shape-dna famil.*--family d2,views"):
+        describe_model(f, TemplateDescriptor(families=("shape-dna", "d2"), verbose=False).blocks())
+    # the command line: describe, an index of meshes, and the cloud as a query finds its own model first
+    out = tmp_path / "scan.npz"
+    assert main(["describe", str(f), "--family", "views,d2", "--out", str(out), "--quiet"]) == 0
+    assert main(["index", "build", str(SAMPLE), "--family", "views,d2", "--out", str(tmp_path / "i"),
+                 "--no-cache", "--quiet"]) == 0
+    assert main(["query", str(f), "-i", str(tmp_path / "i"), "--top", "1", "--json"]) == 0
+
+
+def test_a_point_cloud_query_finds_its_model_first(tmp_path, cloud, capsys):
+    P, _ = cloud
+    f = tmp_path / "scan.ply"
+    _write_ascii(f, P)
+    assert main(["index", "build", str(SAMPLE), "--family", "views,d2", "--out", str(tmp_path / "i"),
+                 "--no-cache", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["query", str(f), "-i", str(tmp_path / "i"), "--top", "3", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["hits"][0]["name"] == "1"
