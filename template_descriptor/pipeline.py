@@ -119,7 +119,7 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
         raise ArgumentTypeError(f"need a Mesh, a PointCloud or a model file, got {type(item).__name__}; "
                                 "use load_mesh(path) or Mesh(V, F)")
     if isinstance(M, PointCloud):
-        return _describe_points(M, blocks, label, repair)
+        return _describe_points(M, blocks, label, repair, missing_ok)
     M, decimated_from = within_budget(M)  # a mesh above the face budget: decimated before anything costly
     closed_idx = [i for i, b in enumerate(blocks) if b.needs_closed]
     soup_idx = [i for i, b in enumerate(blocks) if not b.needs_closed and getattr(b, "closes_soups", False)]
@@ -164,19 +164,30 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
     return out, report  # type: ignore[return-value]
 
 
-def _describe_points(P: PointCloud, blocks: Sequence, label: str, repair: str) -> tuple[list[np.ndarray],
-                                                                                     RepairReport]:
-    """The blocks of a point cloud: every block must take points (``takes_points``: D2, views); nothing is
-    repaired, and the record says each family saw the points."""
-    need_surface = list(dict.fromkeys(b.family for b in blocks if not getattr(b, "takes_points", False)))
-    if need_surface:
-        takes = ", ".join(sorted({"d2", "views"}))
-        raise MeshError(f"{label}: a point cloud ({P.n_points} points, no faces): the {', '.join(need_surface)} "
-                        f"famil{'ies need' if len(need_surface) > 1 else 'y needs'} a surface; describe it with "
-                        f"the families that take points (--family {takes.replace(', ', ',')})")
+def _describe_points(P: PointCloud, blocks: Sequence, label: str, repair: str,
+                     missing_ok: bool | None) -> tuple[list[np.ndarray], RepairReport]:
+    """The blocks of a point cloud: the blocks that take points (``takes_points``: D2, views) from them, nothing
+    repaired.  The others need a surface: under ``"auto"``, where some block takes points (or ``missing_ok``),
+    they come back missing, as a mesh's mean-value blocks do where no repair closes it; else a MeshError names
+    the families that take points.  The record says which family saw the points."""
+    need_surface = [i for i, b in enumerate(blocks) if not getattr(b, "takes_points", False)]
+    if missing_ok is None:
+        missing_ok = len(need_surface) < len(blocks)
+    if need_surface and (repair != "auto" or not missing_ok):
+        fams = list(dict.fromkeys(blocks[i].family for i in need_surface))
+        raise MeshError(f"{label}: a point cloud ({P.n_points} points, no faces): the {', '.join(fams)} "
+                        f"famil{'ies need' if len(fams) > 1 else 'y needs'} a surface; describe it with the "
+                        "families that take points (--family d2,views)")
     report = RepairReport(level=repair, vertices_before=P.n_points, vertices_after=P.n_points)
-    report.meshes = {b.family: "points" for b in blocks}
-    return [np.asarray(b.compute_points(P.points), dtype=np.float64) for b in blocks], report
+    out = []
+    for i, b in enumerate(blocks):
+        if i in need_surface:
+            out.append(missing_block(b.width))
+            report.meshes.setdefault(b.family, "missing: a point cloud has no surface")
+        else:
+            out.append(np.asarray(b.compute_points(P.points), dtype=np.float64))
+            report.meshes.setdefault(b.family, "points")
+    return out, report
 
 
 def suspicious(block: np.ndarray) -> str | None:

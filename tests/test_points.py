@@ -98,7 +98,7 @@ def test_views_of_points_find_their_frame_and_their_mesh(cloud):
     assert min(d, key=d.get) == "1", sorted(d.items(), key=lambda kv: kv[1])[:3]
 
 
-def test_describe_takes_a_point_cloud_for_views_and_d2_only(tmp_path, cloud):
+def test_describe_takes_a_point_cloud_for_views_and_d2_and_leaves_the_others_missing(tmp_path, cloud):
     from template_descriptor import TemplateDescriptor
 
     P, _ = cloud
@@ -108,8 +108,14 @@ def test_describe_takes_a_point_cloud_for_views_and_d2_only(tmp_path, cloud):
     vals, rep = describe_model(f, est.blocks())
     assert [v.shape for v in vals] == [(b.width,) for b in est.blocks()]
     assert rep.meshes == {"views": "points", "d2": "points"}
+    both = TemplateDescriptor(families=("shape-dna", "d2"), verbose=False).blocks()
     with pytest.raises(MeshError, match=r"point cloud \(20000 points.*shape-dna famil.*--family d2,views"):
-        describe_model(f, TemplateDescriptor(families=("shape-dna", "d2"), verbose=False).blocks())
+        describe_model(f, both, "basic")  # a repair level that does not leave families missing
+    with pytest.raises(MeshError, match=r"the shape-dna family needs a surface"):
+        describe_model(f, both[:1])  # no family left to describe it
+    vals, rep = describe_model(f, both)  # under "auto": Shape-DNA missing, D2 from the points
+    assert np.isnan(vals[0]).all() and np.isfinite(vals[1]).all()
+    assert rep.meshes == {"shape-dna": "missing: a point cloud has no surface", "d2": "points"}
     # the command line: describe, an index of meshes, and the cloud as a query finds its own model first
     out = tmp_path / "scan.npz"
     assert main(["describe", str(f), "--family", "views,d2", "--out", str(out), "--quiet"]) == 0
@@ -128,3 +134,19 @@ def test_a_point_cloud_query_finds_its_model_first(tmp_path, cloud, capsys):
     assert main(["query", str(f), "-i", str(tmp_path / "i"), "--top", "3", "--json"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["hits"][0]["name"] == "1"
+
+
+def test_a_default_index_takes_a_point_cloud_and_a_cloud_query_fuses_over_d2(tmp_path, cloud, capsys):
+    """The default families: a point cloud enters the index with the template and Shape-DNA blocks missing (the
+    record says why) and D2 from its points; queried with the same cloud, the index finds that entry first
+    (distance 0, D2 alone fused) and the mesh the cloud was sampled from next."""
+    P, _ = cloud
+    f = tmp_path / "scan.ply"
+    _write_binary(f, P)
+    models = [str(SAMPLE / f"{i}.off") for i in (1, 2, 21, 22, 41, 42)]
+    assert main(["index", "build", *models, str(f), "--out", str(tmp_path / "i"), "-t", "sphere", "--no-cache",
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["query", str(f), "-i", str(tmp_path / "i"), "--top", "2", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [h["name"] for h in res["hits"]] == ["scan", "1"] and res["hits"][0]["distance"] == 0
