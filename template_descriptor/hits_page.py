@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .mesh import Mesh
+from .points import PointCloud
 from .storage import atomic_write_text
 
 __all__ = ["VIEW_FACES", "write_hits_page"]
@@ -63,12 +64,14 @@ def _png(img: np.ndarray) -> bytes:
             + chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
 
 
-def _views_strip(M: Mesh) -> str:
-    """An ``<img>`` of the views family's images of a mesh: one row per principal axis (largest first), columns
-    front depth, back depth, silhouette, as :func:`~template_descriptor.render.render_views` draws them."""
+def _views_strip(M: Mesh | PointCloud) -> str:
+    """An ``<img>`` of the views family's images of a mesh (or of a point cloud's splats): one row per principal
+    axis (largest first), columns front depth, back depth, silhouette, as
+    :func:`~template_descriptor.render.render_views` draws them."""
     from . import views as vw
 
-    imgs = vw.images(M.vertices, M.faces)  # (3 axes, 3 kinds, R, R)
+    # (3 axes, 3 kinds, R, R)
+    imgs = vw.points_images(M.points) if isinstance(M, PointCloud) else vw.images(M.vertices, M.faces)
     R = imgs.shape[-1]
     tile = np.ones((3 * R + 2, 3 * R + 2))  # one-pixel white gaps
     for a in range(3):
@@ -182,12 +185,13 @@ def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh |
     ----------
     path : path
         The ``.html`` file (written atomically).
-    queries : sequence of (label, Mesh or None)
-        Each query's label and mesh (None: a descriptor without a surface; no view then).
+    queries : sequence of (label, Mesh, PointCloud or None)
+        Each query's label and model (a point cloud: no 3D view, its views with ``views``; None: a descriptor
+        without a surface, no view).
     hits : sequence of sequences of :class:`~template_descriptor.index.Hit`
         Each query's hits, best first.
     load : callable
-        ``load(hit) -> Mesh | None``: a hit's mesh (None when its file is gone).
+        ``load(hit) -> Mesh | PointCloud | None``: a hit's model (None when its file is gone).
     classes : dict, optional
         Model name -> class, shown where known.
     repairs : sequence of str, optional
@@ -205,7 +209,12 @@ def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh |
              "distance to the query; score: the re-ranking (diffusion) score, 1 for the highest.</p>"]
     for qi, ((label, Q), hs) in enumerate(zip(queries, hits)):
         parts.append(f"<h2>{html.escape(str(label))}</h2><div class='row'>")
-        if Q is not None:
+        if isinstance(Q, PointCloud):
+            strip = _views_strip(Q) if views else ""
+            parts.append(f"<figure class='query'><p>a point cloud, {Q.n_points} points: no surface to turn</p>"
+                         f"{strip}<figcaption><b>query</b><br>{html.escape(Path(str(label)).name)}</figcaption>"
+                         "</figure>")
+        elif Q is not None:
             key = f"q{qi}"
             meshes[key] = _view_mesh(Q)
             strip = _views_strip(Q) if views else ""
@@ -220,9 +229,11 @@ def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh |
                 cap.append(f"class {html.escape(classes[h.name])}")
             if repairs is not None and 0 <= h.index < len(repairs):
                 cap.append(html.escape(_repair_text(repairs[h.index])))
-            if M is None:
-                parts.append(f"<figure><p>(file missing: {html.escape(h.path)})</p>"
-                             f"<figcaption>{'<br>'.join(cap)}</figcaption></figure>")
+            if M is None or isinstance(M, PointCloud):
+                what = (f"a point cloud, {M.n_points} points: no surface to turn" if M is not None
+                        else f"(file missing: {html.escape(h.path)})")
+                strip = _views_strip(M) if views and M is not None else ""
+                parts.append(f"<figure><p>{what}</p>{strip}<figcaption>{'<br>'.join(cap)}</figcaption></figure>")
                 continue
             key = f"m{h.index}"
             if key not in meshes:

@@ -144,13 +144,11 @@ def _cmd_query(args) -> int:
             labels.append(str(q))
             queries.append(str(q))  # described (and repaired) by the index: unreadable → exit 2, no output
     hits = idx.query_many(queries, args.top, rerank=args.rerank, repair=args.repair)
-    # the page and the picture draw surfaces: a point-cloud query (a vertex-only PLY) has none to draw
-    meshes = ([(m if isinstance(m := load_model(q), Mesh) else None) if isinstance(q, str) else None
-               for q in queries] if args.render or args.html else [])
-    if args.render:
-        _render(args.render, labels, meshes, hits)
+    models = [load_model(q) if isinstance(q, str) else None for q in queries] if args.render or args.html else []
+    if args.render:  # the picture draws surfaces: a point-cloud query (a vertex-only PLY) has none
+        _render(args.render, labels, [m if isinstance(m, Mesh) else None for m in models], hits)
     if args.html:
-        _html(args, idx, labels, meshes, hits)
+        _html(args, idx, labels, models, hits)
     for label, hs, record in zip(labels, hits, idx.last_query_repairs):
         if args.json:
             print(json.dumps({"query": label, **({"repair": json.loads(record)} if record else {}),
@@ -184,11 +182,11 @@ def _missing_note(record: str) -> str:
 def _html(args, idx, labels, meshes, hits) -> None:
     from ..datasets import read_cla
     from ..hits_page import write_hits_page
-    from ..io import load_mesh
+    from ..io import load_model
 
     def load(h):
         try:
-            return load_mesh(h.path) if h.path else None
+            return load_model(h.path) if h.path else None
         except TemplateDescriptorError:
             return None
 
