@@ -69,7 +69,7 @@ def needs_closed(blocks: Sequence) -> bool:
     return any(b.needs_closed for b in blocks)
 
 
-def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str = "auto", *,
+def describe_model(item: Mesh | PointCloud | str | os.PathLike, blocks: Sequence, repair: str = "auto", *,
                    normalized: bool = False, missing_ok: bool | None = None) -> tuple[list[np.ndarray], RepairReport]:
     """The blocks of one model, and what repair did to it.
 
@@ -84,7 +84,7 @@ def describe_model(item: Mesh | str | os.PathLike, blocks: Sequence, repair: str
 
     Parameters
     ----------
-    item : Mesh or path
+    item : Mesh, PointCloud or path
         The model S (a Mesh, or a PointCloud for the families that take points), or its file (read with
         :func:`~template_descriptor.io.load_model`: a vertex-only PLY is a point cloud).
     blocks : sequence
