@@ -456,13 +456,7 @@ def d2_histogram(
     """
     V, F, name = _as_VF(mesh_or_VF)
     label = f"mesh {name!r}" if name else "mesh"
-    bins, n_pairs = int(bins), int(n_pairs)
-    if bins < 1:
-        raise ParameterError(f"bins must be positive, got {bins}")
-    if n_pairs < 1:
-        raise ParameterError(f"n_pairs must be positive, got {n_pairs}")
-    if not (np.isfinite(r_max) and r_max > 0):
-        raise ParameterError(f"r_max must be a positive number of mean distances, got {r_max}")
+    bins, n_pairs = _d2_args(bins, n_pairs, r_max)
     from .mapping.shepard import surface_sampler
 
     if not face_areas(V, F).sum() > 0:
@@ -475,6 +469,18 @@ def d2_histogram(
         m = min(chunk, n_pairs - start)
         draw.pair_distances(m, rng, out=d[start : start + m])  # p: the next m samples, q: the m after
     return _d2_bins(d, bins, r_max, label)
+
+
+def _d2_args(bins, n_pairs, r_max) -> tuple[int, int]:
+    """D2's ``bins`` and ``n_pairs`` as ints, checked with ``r_max`` (:func:`d2_histogram`, :func:`d2_points`)."""
+    bins, n_pairs = int(bins), int(n_pairs)
+    if bins < 1:
+        raise ParameterError(f"bins must be positive, got {bins}")
+    if n_pairs < 1:
+        raise ParameterError(f"n_pairs must be positive, got {n_pairs}")
+    if not (np.isfinite(r_max) and r_max > 0):
+        raise ParameterError(f"r_max must be a positive number of mean distances, got {r_max}")
+    return bins, n_pairs
 
 
 def _d2_bins(d: np.ndarray, bins: int, r_max: float, label: str) -> np.ndarray:
@@ -509,12 +515,7 @@ def d2_points(points: np.ndarray, bins: int = 64, n_pairs: int = D2_PAIRS, seed:
     h : (bins,) ndarray of float64
         As :func:`d2_histogram`'s; sums to 1.
     """
-    if bins < 1:
-        raise ParameterError(f"bins must be positive, got {bins}")
-    if n_pairs < 1:
-        raise ParameterError(f"n_pairs must be positive, got {n_pairs}")
-    if not (np.isfinite(r_max) and r_max > 0):
-        raise ParameterError(f"r_max must be a positive number of mean distances, got {r_max}")
+    bins, n_pairs = _d2_args(bins, n_pairs, r_max)
     P = np.ascontiguousarray(points, dtype=np.float64)
     rng = np.random.default_rng(seed)
     d = np.empty(n_pairs)
