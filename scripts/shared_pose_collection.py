@@ -88,6 +88,18 @@ def build(data: Path, faces: int, sources=SOURCES, distractors=DISTRACTORS) -> t
     return meshes, labels, pose_of
 
 
+def save(meshes, labels, folder: Path) -> None:
+    """The meshes as ``folder/NAME.off`` and their classes as ``folder/shared_pose.cla`` (Princeton format)."""
+    import igl
+
+    from template_descriptor.datasets import write_cla
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for M in meshes:
+        igl.write_triangle_mesh(str(folder / f"{M.name}.off"), M.vertices, np.asarray(M.faces, np.int64))
+    write_cla(folder / "shared_pose.cla", {M.name: f"id{lab}" for M, lab in zip(meshes, labels)})
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "watertight" / "off")
@@ -96,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sources", default=",".join(SOURCES), help="comma-separated model ids bent into every pose")
     ap.add_argument("--distractors", default=",".join(DISTRACTORS), help="ids bent into the first two poses")
     ap.add_argument("--out", type=Path, required=True, help=".npz of the descriptors (outside the repository)")
+    ap.add_argument("--save", type=Path, default=None,
+                    help="also write the bent meshes (OFF) and their classes (shared_pose.cla) to this folder, "
+                         "a collection for the other studies (outside the repository)")
     args = ap.parse_args(argv)
     from template_descriptor import TemplateDescriptor
     from template_descriptor.params import HYBRID_FAMILIES, HYBRID_TEMPLATES
@@ -103,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     meshes, labels, pose_of = build(args.data, args.faces, args.sources.split(","), args.distractors.split(","))
+    if args.save is not None:
+        save(meshes, labels, args.save)
     est = TemplateDescriptor(templates=HYBRID_TEMPLATES, families=HYBRID_FAMILIES, n_jobs=args.workers,
                              verbose=False)
     res = est.describe_batch(meshes, on_error="raise")

@@ -32,7 +32,7 @@ import numpy as np
 from . import __version__
 from .batch import describe_blocks_batch, repair_steps
 from .datasets import Dataset
-from .descriptor import PeerBlock, TemplateBlock
+from .descriptor import PeerBlock, TemplateBlock, ViewsBlock
 from .errors import MeshError, ParameterError
 from .estimator import TemplateDescriptor
 from .params import HYBRID_FAMILIES, HYBRID_TEMPLATES, param
@@ -104,15 +104,28 @@ def _sub(D: dict, idx: np.ndarray) -> dict:
 CRITERIA = {"mean4": ("NN", "FT", "ST", "DCG"), "FT": ("FT",)}
 
 
+def default_fusion(distances: dict, families: Sequence[str]) -> np.ndarray:
+    """The dense form of the index's default fusion: each family's distances over its scale, weighed by its fixed
+    weight (:func:`~template_descriptor.retrieval.family_weights`) times its coherence prior."""
+    from .retrieval import COHERENCE_K, coherence, coherence_prior, family_weights
+
+    mats = {f: distances[f] for f in families}
+    n = len(next(iter(mats.values())))
+    w = family_weights(list(mats))
+    if len(mats) > 1 and n > 2:
+        w = w * coherence_prior([coherence(D, min(COHERENCE_K, n - 1)) for D in mats.values()])
+    return fuse(mats, weights=w / w.sum())
+
+
 def rerank_grid(distances: dict, labels, families=HYBRID, grid_k=GRID_K, grid_alpha=GRID_ALPHA) -> dict:
-    """Statistics of the re-ranked adaptive fusion of ``families`` for every (k, α) of the grid.
+    """Statistics of the re-ranked default fusion of ``families`` for every (k, α) of the grid.
 
     Returns
     -------
     dict
         statistic name -> (len(grid_k), len(grid_alpha)) array (NaN where k ≥ the collection size).
     """
-    F = fuse({f: distances[f] for f in families})
+    F = default_fusion(distances, families)
     G = {s: np.full((len(grid_k), len(grid_alpha)), np.nan) for s in STAT_NAMES}
     for i, k in enumerate(grid_k):
         if k >= len(labels):
@@ -168,7 +181,7 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
         k, alpha = GRID_K[picks[a][0]], GRID_ALPHA[picks[a][1]]
         Ds = _sub(distances, idx[b])
         folds.append({"chosen_on": a + 1, "reported_on": b + 1, "k": k, "alpha": alpha,
-                      "hybrid+rerank": _stat_row(rerank(fuse({f: Ds[f] for f in families}), k=k, alpha=alpha),
+                      "hybrid+rerank": _stat_row(rerank(default_fusion(Ds, families), k=k, alpha=alpha),
                                                  labels[idx[b]]),
                       "shape-dna": _stat_row(Ds["shape-dna"], labels[idx[b]])})
     return {"seed": seed, "criterion": criterion, "halves": halves,
@@ -188,7 +201,7 @@ def _loo(descriptors: dict, families: Sequence[str], reranked: bool, config: Que
 
 
 def table3(descriptors: dict, labels, *, config: QueryConfig | None = None, seed: int = 0) -> dict:
-    """Table 3: each family, the adaptive hybrid, and their re-ranked forms, as ``query`` returns them.
+    """Table 3: each family, the fused hybrid, and their re-ranked forms, as ``query`` returns them.
 
     Every row is leave-one-out through :meth:`ShapeIndex.query <template_descriptor.index.ShapeIndex.query>`'s
     path (:meth:`~template_descriptor.index.ShapeIndex.leave_one_out`): the table is what a user of the index
@@ -198,8 +211,8 @@ def table3(descriptors: dict, labels, *, config: QueryConfig | None = None, seed
     Parameters
     ----------
     descriptors : dict
-        ``{"template": (n, 120), "shape-dna": (n, 20), "d2": (n, 64)}``: the 6-template combined
-        descriptor and the peers.
+        ``{"template": (n, 120), "shape-dna": (n, 20), "d2": (n, 64), "views": (n, d)}``: the 6-template
+        combined descriptor and the peers (the hybrid fuses those of the index defaults that are given).
     labels : sequence of n class labels
     config : QueryConfig, optional
         The query path's settings (default: the index defaults).
@@ -213,26 +226,33 @@ def table3(descriptors: dict, labels, *, config: QueryConfig | None = None, seed
         ``weights`` (class -> mean adaptive weight per hybrid family), ``k``, ``alpha``.
     """
     config = config or QueryConfig()
+    hybrid = tuple(f for f in HYBRID if f in descriptors)  # the index defaults that were described
     rows_cfg = {"combined": (("template",), False), "shape-dna": (("shape-dna",), False), "d2": (("d2",), False),
-                "hybrid": (HYBRID, False), "combined+rerank": (("template",), True),
-                "shape-dna+rerank": (("shape-dna",), True), "hybrid+rerank": (HYBRID, True),
-                # two families only (an earlier hybrid; shown for comparison)
+                **({"views": (("views",), False)} if "views" in descriptors else {}),
+                "hybrid": (hybrid, False), "combined+rerank": (("template",), True),
+                "shape-dna+rerank": (("shape-dna",), True),
+                **({"views+rerank": (("views",), True)} if "views" in descriptors else {}),
+                "hybrid+rerank": (hybrid, True),
+                # earlier hybrids, shown for comparison: three families, two
+                **({"template+shape-dna+d2+rerank": (("template", "shape-dna", "d2"), True)}
+                   if "views" in descriptors else {}),
                 "template+shape-dna+rerank": (("template", "shape-dna"), True)}
     dists, W = {}, None
     for name, (fams, rr) in rows_cfg.items():
         dists[name], w = _loo(descriptors, fams, rr, config)
-        if fams == HYBRID:
+        if fams == hybrid:
             W = w
     rows = {name: _stat_row(M, labels) for name, M in dists.items()}
     per_class = {name: {c: {s: float(v[s]) for s in ("NN", "FT")} for c, v in
                         retrieval_stats(dists[name], labels, per_class=True)["per_class"].items()}
                  for name in ("combined", "shape-dna", "d2", "hybrid+rerank")}
     lab = np.asarray(labels)
-    weights = {c: {f: float(W[lab == c, i].mean()) for i, f in enumerate(HYBRID)} for c in dict.fromkeys(lab.tolist())}
+    weights = {c: {f: float(W[lab == c, i].mean()) for i, f in enumerate(hybrid)} for c in dict.fromkeys(lab.tolist())}
     D = {f: distance_matrix(X, metric=METRICS.get(f, "euclidean")) for f, X in descriptors.items()}
-    grid = rerank_grid(D, labels)
+    grid = rerank_grid(D, labels, hybrid)
     return {"rows": rows, "distances": dists, "grid": {st: grid[st].tolist() for st in ("NN", "FT")},
-            "cv": cross_validate_rerank(D, labels, seed=seed), "weights": weights, "per_class": per_class,
+            "cv": cross_validate_rerank(D, labels, seed=seed, families=hybrid), "weights": weights,
+            "per_class": per_class, "families": list(hybrid),
             "k": config.rerank_k, "alpha": config.rerank_alpha}
 
 
@@ -240,7 +260,7 @@ def _family_seconds(paths, estimator: TemplateDescriptor, n: int = 10) -> dict:
     """Wall seconds per model of each family, on ``n`` models spread over the benchmark, one process, no cache."""
     pick = [paths[i] for i in np.linspace(0, len(paths) - 1, min(n, len(paths))).round().astype(int)]
     out = {}
-    for fam in ("template", "shape-dna", "d2"):
+    for fam in ("template", "shape-dna", "d2", "views"):
         e = TemplateDescriptor(**{**estimator.get_params(), "templates": TABLE2_TEMPLATES, "mapping": "mean-value",
                                   "families": (fam,), "n_jobs": 1, "verbose": False})
         t = time.perf_counter()
@@ -316,7 +336,7 @@ def run_benchmark(
     names = list(table1_cfg) + [f"mv-{n}" for n in table2_cfg if n != "sphere"]
 
     pcfg = [PeerBlock("shape-dna", estimator.n_eigenvalues, seed, estimator.shape_dna_weighting),
-            PeerBlock("d2", estimator.d2_bins, seed)] if peers else []
+            PeerBlock("d2", estimator.d2_bins, seed), ViewsBlock()] if peers else []
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     # one pass over the models for every block: each file is read, repaired and normalized once
@@ -565,11 +585,12 @@ def _table3_md(t3: dict, m_tol: float) -> list[str]:
     lines = ["### Table 3: fusion and re-ranking", "",
              "Every row is computed by the search `query` runs (`ShapeIndex` / `search.Retriever`, leave-one-out: "
              "each model queried against the others). combined: the six templates' descriptor (Table 2); hybrid: "
-             "combined, Shape-DNA and D2 fused (each family's distances divided by its median distance; per-query "
-             "weights from how sharply the query's 10 nearest neighbours stand out in each family, no labels); "
+             f"{', '.join(t3.get('families', HYBRID))} fused (each family's distances divided by its median "
+             "distance, weighed by the family's fixed weight (retrieval.FAMILY_WEIGHTS) times its coherence "
+             "prior; no labels; results/fusion_collections.md); "
              f"+rerank: diffusion on the symmetric fused k-NN graph, k = {t3['k']}, α = {t3['alpha']} "
              "(the library defaults, chosen by the cross-validation below in scripts/fusion_study.py); "
-             "template+shape-dna+rerank: the hybrid without D2, for comparison.", "",
+             "template+shape-dna+d2+rerank and template+shape-dna+rerank: earlier hybrids, for comparison.", "",
              "| descriptor | " + " | ".join(STAT_NAMES) + " |", "|---|" + "---:|" * len(STAT_NAMES)]
     for name, r in rows.items():
         lines.append(f"| {name} | " + " | ".join(f"{r[s]:.1f}" for s in STAT_NAMES) + " |")
@@ -608,10 +629,12 @@ def _table3_md(t3: dict, m_tol: float) -> list[str]:
 def _weights_md(t3: dict, m_tol: float) -> list[str]:
     lines: list[str] = []
     w = t3["weights"]
-    lines += ["**Adaptive weights per class** (mean over the class's queries):", "",
-              "| class | " + " | ".join(f"w {f}" for f in HYBRID) + " |", "|---|" + "---:|" * len(HYBRID)]
+    fams = list(next(iter(w.values()))) if w else list(HYBRID)
+    lines += ["**Fusion weights per class** (mean over the class's queries; the same for every query under "
+              "fixed weights):", "",
+              "| class | " + " | ".join(f"w {f}" for f in fams) + " |", "|---|" + "---:|" * len(fams)]
     for c, ws in w.items():
-        lines.append(f"| {c} | " + " | ".join(f"{ws[f]:.2f}" for f in HYBRID) + " |")
+        lines.append(f"| {c} | " + " | ".join(f"{ws[f]:.2f}" for f in fams) + " |")
     sec = t3.get("seconds_per_model", {})
     if sec:
         lines += ["", "**Time per model** (one process, no cache, 10 models spread over the benchmark): "

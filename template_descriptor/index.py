@@ -46,7 +46,7 @@ import json
 import logging
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -269,7 +269,7 @@ class ShapeIndex:
     def build(cls, paths_or_meshes, templates: Any = HYBRID_TEMPLATES, families: Sequence[str] = HYBRID_FAMILIES, *,
               estimator: TemplateDescriptor | None = None, cache_dir: str | os.PathLike | None = None,
               on_error: str = "collect", search: str = "auto", config: QueryConfig | None = None,
-              **params: Any) -> ShapeIndex:
+              classes: Mapping[str, str] | str | os.PathLike | None = None, **params: Any) -> ShapeIndex:
         """Describe a collection and index it: its descriptors, fusion state and re-ranking graph.
 
         Parameters
@@ -289,6 +289,9 @@ class ShapeIndex:
         search : {"auto", "exact", "faiss"}
         config : QueryConfig, optional
             How the index is meant to be queried (default: fused, re-ranked).
+        classes : mapping model name -> class, or path of a ``.cla`` file, optional
+            Labels of some of the models: the families' fusion weights are then fitted on them
+            (:meth:`fit_weights`) instead of the defaults.
 
         Returns
         -------
@@ -301,7 +304,65 @@ class ShapeIndex:
         idx = cls(np.zeros((0, sum(b.width for b in estimator.blocks()))), [], [], estimator, search=search,
                   config=config)
         idx.add(paths_or_meshes, cache_dir=cache_dir, on_error=on_error)
+        if classes is not None:
+            idx.fit_weights(classes)
         return idx
+
+    def fit_weights(self, classes: Mapping[str, str] | str | os.PathLike, *, use: str = "auto") -> dict:
+        """Fit the families' fusion weights on labelled models (supervised fusion).
+
+        Parameters
+        ----------
+        classes : mapping model name -> class, or path of a ``.cla`` file
+            Any subset of the index's models (by :attr:`names`); names the index does not hold are
+            ignored (their count is reported), unlabelled models stay out of the fit.
+        use : {"auto", "fitted"}, default "auto"
+            ``"auto"``: the fitted weights replace the defaults only where their cross-validated first tier
+            is clearly above the defaults' (the report's ``better``, by
+            :data:`~template_descriptor.search.WEIGHT_CV_MARGIN`; fits on few labels are noisy:
+            results/fusion_collections.md);
+            ``"fitted"``: always.
+
+        Returns
+        -------
+        dict
+            :func:`~template_descriptor.search.fit_family_weights`'s report (the weights, the in-sample and
+            cross-validated FT and NN of the fitted and default weights), plus ``unknown``, the labels
+            of models the index does not hold, and ``applied`` ("fitted" or "defaults").  It is saved with
+            the index and shown by ``index info``.
+
+        Raises
+        ------
+        ShapeIndexError
+            With fewer than two labelled models in each of two classes, or a single family.
+        """
+        from .datasets import read_cla
+        from .search import fit_family_weights
+
+        if not isinstance(classes, Mapping):
+            classes = read_cla(classes)
+        if len(self.families) < 2:
+            raise ShapeIndexError(f"the index has one family ({self.families[0]}); there are no weights to fit")
+        r = self.retriever()
+        names = {n: i for i, n in enumerate(self.names)}
+        labels: list[str | None] = [None] * len(self)
+        for name, c in classes.items():
+            if str(name) in names:
+                labels[names[str(name)]] = str(c)
+        unknown = sum(str(name) not in names for name in classes)
+        blocks = self.blocks(self.descriptors)
+        if use not in ("auto", "fitted"):
+            raise ShapeIndexError(f"use must be 'auto' or 'fitted', got {use!r}")
+        w, report = fit_family_weights(blocks, labels, state=r.state, config=self.config)
+        report["unknown"] = int(unknown)
+        report["applied"] = "fitted" if use == "fitted" or report["better"] else "defaults"
+        if report["applied"] == "defaults":
+            w = r.state.fixed_weights
+        self._retriever = Retriever(blocks, self.config, state=r.state.with_weights(w, fitted=report),
+                                    search=self.search)
+        if self.config.rerank:
+            self._retriever.ensure_graph()
+        return report
 
     def add(self, paths_or_meshes, *, cache_dir: str | os.PathLike | None = None, on_error: str = "collect",
             n_jobs: int | None = None, scheduler: str | None = None, verbose: bool | None = None) -> list[str]:
@@ -513,6 +574,8 @@ class ShapeIndex:
         if st is not None:
             out["fusion_scales"] = dict(zip(st.families, st.scales.tolist()))
             out["fusion_prior"] = dict(zip(st.families, st.priors.tolist()))
+            out["fusion_weights"] = dict(zip(st.families, st.fixed_weights.tolist()))
+            out["fusion_fit"] = st.fitted  # None: the default weights
         return out
 
     @staticmethod

@@ -49,8 +49,10 @@ SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
 #: built with unless told otherwise, and the hybrid the benchmark reports.
 HYBRID_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
 #: Not FAMILIES: the rotation-invariant "energy" family (issue 24) is opt-in, since adding it did not raise the
-#: hybrid's first tier on every held-out class half (results/templates.md, part 2).
-HYBRID_FAMILIES = ("template", "shape-dna", "d2")
+#: hybrid's first tier on every held-out class half (results/templates.md, part 2).  The views family joined with
+#: the fixed fusion weights: it raised the fused first tier on every collection measured, Watertight 71.1 → 73.6,
+#: shapedb-dev 50.3 → 63.5 (results/fusion_collections.md).
+HYBRID_FAMILIES = ("template", "shape-dna", "d2", "views")
 #: The parameters an index is built with where they are not given (``index build``, ``ShapeIndex.build``).
 INDEX_DEFAULTS = {"templates": HYBRID_TEMPLATES, "families": HYBRID_FAMILIES}
 

@@ -8,8 +8,9 @@
 * :class:`FusedSearch` searches several families at once without an n × n matrix: each family's own
   search gives candidates, their union is re-scored by the fused distance
   ``D(q, j) = Σ_f w_f(q) d_f(q, j) / s_f`` (:func:`~template_descriptor.retrieval.fuse`'s definition), the
-  robust scales s_f being fixed when the collection is indexed (:class:`FusionState`) and the
-  query-adaptive weights w_f(q) needing only each family's nearest rows and a fixed reference sample.
+  robust scales s_f and the families' fixed weights being set when the collection is indexed
+  (:class:`FusionState`); the optional query-adaptive factor of w_f(q) needs only each family's nearest
+  rows and a fixed reference sample.
 
 A family may be *missing* for some models (its block NaN: a model no repair closes has no mean-value
 blocks, :mod:`template_descriptor.pipeline`), in the collection or in a query.  Each family's search
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import IndexMismatchError, ParameterError, ShapeIndexError
+from .errors import IndexMismatchError, ParameterError, RetrievalError, ShapeIndexError
 from .retrieval import (
     COHERENCE_K,
     FUSION_K,
@@ -37,6 +38,7 @@ from .retrieval import (
     RERANK_K,
     coherence_of_neighbours,
     coherence_prior,
+    family_weights,
 )
 
 __all__ = ["FAISS_PARAMS", "FAISS_MIN_SIZE", "CANDIDATES", "REFERENCE_SIZE", "ExactSearch", "FaissSearch",
@@ -54,7 +56,12 @@ FAISS_MIN_SIZE = 50_000
 #: the fused nearest (benchmarks/bench_fused.py: 64 give fused recall@10 0.77 at 10⁶, 0.97 at 10⁵).
 CANDIDATES = 64
 CANDIDATES_GROW = 100_000
-#: The weight rule: each family's separation excess max(r_f − 1, 0) raised to this power (1: proportional)...
+#: The weight rule: each family's fixed weight (FusionState.weights: retrieval.FAMILY_WEIGHTS, or fitted on labels)...
+#: ...times, where adaptive, the query's separation excess max(r_f − 1, 0) in the family: off by default, since
+#: with the default families fixed weights retrieved better on every large collection measured
+#: (results/fusion_collections.md; without views the adaptive rule did, results/fusion_three_families.md)...
+FUSION_ADAPTIVE = False
+#: ...raised to this power (1: proportional)...
 FUSION_POWER = 1.0
 #: ...and divided by 1 + the overlap of its k nearest with each other family's (families that agree share a vote).
 FUSION_SHARED_VOTES = False
@@ -73,6 +80,8 @@ SCALE_ALL_PAIRS = 2_000
 SCALE_PAIRS = 200_000
 
 _METRICS = ("euclidean", "cityblock")
+#: :func:`row_distances` measures at most this many query–row values at a time (64 MiB of differences).
+ROW_CHUNK_VALUES = 1 << 23
 
 
 def as_queries(Q, dim: int, families: Mapping[str, slice] | None = None) -> np.ndarray:
@@ -142,8 +151,15 @@ def row_distances(X: np.ndarray, Q: np.ndarray, rows: np.ndarray, metric: str = 
     (m, c) float64
     """
     ok = rows >= 0
-    diff = X[np.where(ok, rows, 0)] - Q[:, None, :]
-    d = np.sqrt(np.einsum("mcd,mcd->mc", diff, diff)) if metric == "euclidean" else np.abs(diff).sum(axis=2)
+    m, c = rows.shape
+    d = np.empty((m, c))
+    # a few queries at a time: the differences take m · c · dim values (a leave-one-out of a views index, c ≈ n,
+    # held 1.5 GB at once); each row's distances are computed alike whatever the chunk, so the result is the same
+    step = max(1, ROW_CHUNK_VALUES // max(1, c * X.shape[1]))
+    for s in range(0, m, step):
+        diff = X[np.where(ok[s:s + step], rows[s:s + step], 0)] - Q[s:s + step, None, :]
+        d[s:s + step] = (np.sqrt(np.einsum("mcd,mcd->mc", diff, diff)) if metric == "euclidean"
+                         else np.abs(diff).sum(axis=2))
     return np.where(ok, d, np.inf)
 
 
@@ -397,6 +413,12 @@ class FusionState:
         Each family's collection-level factor on its weights
         (:func:`~template_descriptor.retrieval.coherence_prior` of the families' coherence on the
         collection, or on a seeded sample of :data:`SCALE_ALL_PAIRS` of its models); ones for one family.
+    weights : (F,) float64, optional
+        Each family's fixed weight w_f, summing to 1 (:func:`~template_descriptor.retrieval.family_weights`:
+        :data:`~template_descriptor.retrieval.FAMILY_WEIGHTS`, or fitted on labelled models by
+        :func:`fit_family_weights`).  None (an index saved before fixed weights) counts as equal weights.
+    fitted : dict, optional
+        How the weights were fitted on labels (:func:`fit_family_weights`'s report), None for the defaults.
     """
 
     families: tuple[str, ...]
@@ -405,16 +427,24 @@ class FusionState:
     reference: np.ndarray
     k: int = FUSION_K
     prior: np.ndarray | None = None
+    weights: np.ndarray | None = None
+    fitted: dict | None = None
 
     @classmethod
     def fit(cls, blocks: Mapping[str, np.ndarray], metrics: Mapping[str, str] | None = None, *,
-            k: int = FUSION_K, seed: int = 0) -> FusionState:
-        """The state of a collection: its families' scales and its reference sample."""
+            k: int = FUSION_K, seed: int = 0, weights: Mapping[str, float] | Sequence[float] | None = None
+            ) -> FusionState:
+        """The state of a collection: its families' scales, coherence prior and reference sample, and the
+        families' fixed weights (``weights``, default :data:`~template_descriptor.retrieval.FAMILY_WEIGHTS`)."""
         from scipy.spatial.distance import pdist
 
         names = tuple(blocks)
         table = {**METRICS, **(metrics or {})}
         mets = tuple(_check_metric(table.get(f, "euclidean")) for f in names)
+        try:
+            fixed = family_weights(names, weights)
+        except RetrievalError as exc:
+            raise ShapeIndexError(str(exc)) from None
         n = len(next(iter(blocks.values())))
         if n < 2:
             raise ShapeIndexError(f"a fused search needs at least two models, got {n}")
@@ -457,24 +487,51 @@ class FusionState:
                 coh.append(coherence_of_neighbours(N))
             prior = coherence_prior(coh)
         return cls(names, mets, np.asarray(scales, np.float64), reference.astype(np.int64), int(k),
-                   np.asarray(prior, np.float64))
+                   np.asarray(prior, np.float64), fixed)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """The state as plain arrays (for an ``.npz``)."""
-        return {"families": np.array(self.families, dtype=np.str_), "metrics": np.array(self.metrics, dtype=np.str_),
-                "scales": self.scales, "reference": self.reference, "k": np.array(self.k),
-                "prior": self.priors}
+        """The state as plain arrays (for an ``.npz``; :attr:`fitted` travels as JSON text)."""
+        import json
+
+        out = {"families": np.array(self.families, dtype=np.str_), "metrics": np.array(self.metrics, dtype=np.str_),
+               "scales": self.scales, "reference": self.reference, "k": np.array(self.k),
+               "prior": self.priors, "weights": self.fixed_weights}
+        if self.fitted is not None:
+            out["fitted"] = np.array(json.dumps(self.fitted, sort_keys=True))
+        return out
 
     @property
     def priors(self) -> np.ndarray:
         """:attr:`prior`, ones where the state has none (an index of format 2)."""
         return np.ones(len(self.families)) if self.prior is None else np.asarray(self.prior, np.float64)
 
+    @property
+    def fixed_weights(self) -> np.ndarray:
+        """:attr:`weights`, equal weights where the state has none (an index saved before fixed weights)."""
+        F = len(self.families)
+        return np.full(F, 1.0 / F) if self.weights is None else np.asarray(self.weights, np.float64)
+
+    def with_weights(self, weights: Mapping[str, float] | Sequence[float], fitted: dict | None = None
+                     ) -> FusionState:
+        """The same state with other fixed weights (normalised:
+        :func:`~template_descriptor.retrieval.family_weights`)."""
+        from dataclasses import replace
+
+        try:
+            w = family_weights(self.families, weights)
+        except RetrievalError as exc:
+            raise ShapeIndexError(str(exc)) from None
+        return replace(self, weights=w, fitted=fitted)
+
     @classmethod
     def from_arrays(cls, z: Mapping[str, np.ndarray]) -> FusionState:
+        import json
+
         return cls(tuple(str(s) for s in z["families"]), tuple(str(s) for s in z["metrics"]),
                    np.asarray(z["scales"], np.float64), np.asarray(z["reference"], np.int64), int(z["k"]),
-                   np.asarray(z["prior"], np.float64) if "prior" in z else None)
+                   np.asarray(z["prior"], np.float64) if "prior" in z else None,
+                   np.asarray(z["weights"], np.float64) if "weights" in z else None,
+                   json.loads(str(z["fitted"])) if "fitted" in z else None)
 
 
 class FusedSearch:
@@ -484,8 +541,10 @@ class FusedSearch:
 
         D(q, j) = Σ_f w_f(q) · d_f(q, j) / s_f,
 
-    with the scales s_f of :class:`FusionState` and the query-adaptive weights of
-    :func:`~template_descriptor.retrieval.fusion_weights` (rule ``"excess"``): w_f(q) ∝ max(r_f − 1, 0),
+    with the scales s_f of :class:`FusionState` and w_f(q) ∝ ω_f · π_f, the family's fixed weight ω_f
+    (:attr:`FusionState.weights`) times its coherence prior π_f (:attr:`FusionState.prior`).  With
+    ``adaptive=True`` the weights also follow the query, as in
+    :func:`~template_descriptor.retrieval.fusion_weights` (rule ``"excess"``): times max(r_f − 1, 0) ** power,
     r_f = (median distance from q to the reference models) / (mean distance to its k nearest), an exact
     match (distance 0: q itself, when it is in the collection) left out of both.  The candidates are
     the union of each family's nearest :data:`CANDIDATES` (at least k + 1; more in a collection of over
@@ -504,13 +563,17 @@ class FusedSearch:
     candidates : int, default :data:`CANDIDATES`
     prebuilt : mapping family -> bytes, optional
         Serialized FAISS indexes of the families (from a saved index).
+    adaptive, power, shared_votes, prior
+        The weight rule (:data:`FUSION_ADAPTIVE`, :data:`FUSION_POWER`, :data:`FUSION_SHARED_VOTES`,
+        :data:`FUSION_PRIOR`); ``power`` and ``shared_votes`` act only where ``adaptive``.
     """
 
     def __init__(self, blocks: Mapping[str, np.ndarray], state: FusionState | None = None, *, search: str = "auto",
                  candidates: int = CANDIDATES, prebuilt: Mapping[str, bytes] | None = None,
                  power: float = FUSION_POWER, shared_votes: bool = FUSION_SHARED_VOTES,
-                 prior: bool = FUSION_PRIOR) -> None:
+                 prior: bool = FUSION_PRIOR, adaptive: bool = FUSION_ADAPTIVE) -> None:
         self.state = state or FusionState.fit(blocks)
+        self.adaptive = bool(adaptive)
         self.power = float(power)
         self.shared_votes = bool(shared_votes)
         self.prior = bool(prior)
@@ -575,11 +638,16 @@ class FusedSearch:
 
     def weights(self, Q: Mapping[str, np.ndarray], near: Mapping[str, np.ndarray],
                 near_idx: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
-        """(m, F) query-adaptive weights from each family's nearest distances ``near[f]`` (m, c), ascending,
-        and (for ``shared_votes``) the models ``near_idx[f]`` they belong to."""
+        """(m, F) weights of the queries: the fixed weights times the priors, or, where ``adaptive``, these times
+        each query's separation from each family's nearest distances ``near[f]`` (m, c), ascending, and (for
+        ``shared_votes``) the models ``near_idx[f]`` they belong to."""
         st = self.state
         if len(st.families) == 1:
             return np.ones((len(near[st.families[0]]), 1))
+        if not self.adaptive:
+            S = np.broadcast_to(st.fixed_weights * (st.priors if self.prior else 1.0),
+                                (len(near[st.families[0]]), len(st.families))).copy()
+            return self._normalised(Q, S)
         sep, hoods = [], []
         for f, m in zip(st.families, st.metrics):
             d = near[f]
@@ -607,6 +675,14 @@ class FusedSearch:
                         both = (hoods[i][:, :, None] == hoods[j][:, None, :]) & (hoods[i][:, :, None] >= 0)
                         O[:, i] += both.any(axis=2).sum(axis=1) / st.k
             S = S / (1.0 + O)
+        if st.weights is not None:  # an index saved before fixed weights had none: its queries as they were
+            S = S * st.fixed_weights
+        return self._normalised(Q, S)
+
+    def _normalised(self, Q: Mapping[str, np.ndarray], S: np.ndarray) -> np.ndarray:
+        """Unnormalised weights S (m, F) → each row summing to 1 (equal where all are 0), a family the query
+        lacks given none."""
+        st = self.state
         total = S.sum(axis=1, keepdims=True)
         W = np.where(total > 0, S / np.where(total > 0, total, 1.0), 1.0 / len(st.families))
         lacks = np.stack([~np.isfinite(Q[f]).all(axis=1) for f in st.families], axis=1)
@@ -760,9 +836,10 @@ class QueryConfig:
         (:data:`~template_descriptor.retrieval.RERANK_K`, :data:`~template_descriptor.retrieval.RERANK_ALPHA`).
     fusion_k : int
         Neighbourhood of the query-adaptive weights (:data:`~template_descriptor.retrieval.FUSION_K`).
-    fusion_power, fusion_shared_votes, fusion_prior : float, bool, bool
-        The weight rule (:data:`FUSION_POWER`, :data:`FUSION_SHARED_VOTES`, :data:`FUSION_PRIOR`;
-        :class:`FusedSearch`).
+    fusion_adaptive, fusion_power, fusion_shared_votes, fusion_prior : bool, float, bool, bool
+        The weight rule (:data:`FUSION_ADAPTIVE`, :data:`FUSION_POWER`, :data:`FUSION_SHARED_VOTES`,
+        :data:`FUSION_PRIOR`; :class:`FusedSearch`).  An index saved before ``fusion_adaptive`` existed
+        reads as adaptive, the rule it was built with.
     candidates : int
         Candidates per family (:data:`CANDIDATES`).
     local_nodes : int
@@ -779,6 +856,7 @@ class QueryConfig:
     rerank_k: int = RERANK_K
     rerank_alpha: float = RERANK_ALPHA
     fusion_k: int = FUSION_K
+    fusion_adaptive: bool = FUSION_ADAPTIVE
     fusion_power: float = FUSION_POWER
     fusion_shared_votes: bool = FUSION_SHARED_VOTES
     fusion_prior: bool = FUSION_PRIOR
@@ -787,11 +865,15 @@ class QueryConfig:
     clear_match: float = CLEAR_MATCH
 
     def to_dict(self) -> dict:
-        return {"fusion": "adaptive", **{k: getattr(self, k) for k in self.__dataclass_fields__}}
+        return {"fusion": "adaptive" if self.fusion_adaptive else "fixed",
+                **{k: getattr(self, k) for k in self.__dataclass_fields__}}
 
     @classmethod
     def from_dict(cls, d: Mapping) -> QueryConfig:
-        return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
+        kw = {k: d[k] for k in cls.__dataclass_fields__ if k in d}
+        if "fusion_adaptive" not in d and d.get("fusion") == "adaptive":  # saved before fixed weights
+            kw["fusion_adaptive"] = True
+        return cls(**kw)
 
 
 @dataclass(frozen=True)
@@ -840,7 +922,8 @@ class Retriever:
         """The fused search of ``blocks`` with this retriever's search mode and query configuration."""
         c = self.config
         return FusedSearch(blocks, state, search=self.search_mode, candidates=c.candidates, prebuilt=prebuilt,
-                           power=c.fusion_power, shared_votes=c.fusion_shared_votes, prior=c.fusion_prior)
+                           power=c.fusion_power, shared_votes=c.fusion_shared_votes, prior=c.fusion_prior,
+                           adaptive=c.fusion_adaptive)
 
     @property
     def n(self) -> int:
@@ -955,3 +1038,173 @@ class Retriever:
         idx[rows], dist[rows], radii[rows] = ni, nd, nr
         self.graph = (idx, dist, radii)
         return rows
+
+
+# ------------------------------------------------------------------ weights fitted on labels
+
+#: Finest simplex step whose grid of weight vectors stays within this many candidates (:func:`weight_grid`).
+WEIGHT_GRID_SIZE = 300
+#: Folds of the cross-validated figures of :func:`fit_family_weights`.
+WEIGHT_FOLDS = 2
+#: Fitted weights count as better than the defaults when their cross-validated FT is at least this many points
+#: above (:func:`fit_family_weights`'s ``better``): with a few labels per class the cross-validated gain is noisy,
+#: and smaller gains did not carry over to the whole collection (results/fusion_collections.md).
+WEIGHT_CV_MARGIN = 2.0
+
+
+def weight_grid(n_families: int, size: int = WEIGHT_GRID_SIZE) -> tuple[np.ndarray, float]:
+    """Every weight vector of ``n_families`` non-negative weights summing to 1 in steps of 1/m, for the
+    largest m in (20, 10, 5, 4, 2, 1) whose grid holds at most ``size`` vectors: ``(grid (g, F), step)``.
+
+    >>> weight_grid(2)[0].shape, weight_grid(4)[1]
+    ((21, 2), 0.1)
+    """
+    from itertools import combinations
+    from math import comb
+
+    F = int(n_families)
+    if F < 1:
+        raise ParameterError(f"need at least one family, got {n_families}")
+    m = next((m for m in (20, 10, 5, 4, 2, 1) if comb(m + F - 1, F - 1) <= size), 1)
+    rows = []
+    for bars in combinations(range(m + F - 1), F - 1):  # stars and bars
+        edges = (-1, *bars, m + F - 1)
+        rows.append([edges[i + 1] - edges[i] - 1 for i in range(F)])
+    return np.asarray(rows, np.float64) / m, 1.0 / m
+
+
+def _labelled(labels, n: int) -> np.ndarray:
+    if len(labels) != n:
+        raise ShapeIndexError(f"got {len(labels)} labels for {n} models; give one per model (None: unlabelled)")
+    return np.array([lab is not None and str(lab) != "" for lab in labels])
+
+
+def _fused_matrix(Ds: Sequence[np.ndarray], w: np.ndarray) -> np.ndarray:
+    """The fused (n, n) distances of fixed weights ``w`` (normalised here) over the families a pair shares: what
+    :meth:`FusedSearch.fused_distances` gives with fixed weights (D_f already divided by its scale, NaN where
+    the family is missing)."""
+    from .retrieval import fuse
+
+    w = np.asarray(w, np.float64)
+    return fuse(list(Ds), weights=w / w.sum(), scales=np.ones(len(Ds)), missing=True)
+
+
+def _score(D: np.ndarray, labels: Sequence[str], config: QueryConfig) -> tuple[float, float]:
+    from .retrieval import rerank, retrieval_stats
+
+    D = np.where(np.isfinite(D), D, np.nanmax(np.where(np.isfinite(D), D, np.nan)) * 10 + 1)
+    if config.rerank and len(D) > config.rerank_k:
+        D = rerank(D, config.rerank_k, config.rerank_alpha)
+    s = retrieval_stats(D, list(labels))
+    return float(s["FT"]), float(s["NN"])
+
+
+def fit_family_weights(blocks: Mapping[str, np.ndarray], labels: Sequence[str | None], *,
+                       state: FusionState | None = None, config: QueryConfig | None = None,
+                       folds: int = WEIGHT_FOLDS, seed: int = 0) -> tuple[np.ndarray, dict]:
+    """Fixed family weights fitted on the labelled models of a collection (supervised fusion).
+
+    Every weight vector of :func:`weight_grid` is tried: the labelled models are queried against each
+    other, leave-one-out, with the fused distance Σ_f w_f π_f d_f / s_f (the scales s_f and coherence
+    priors π_f of ``state``, the collection's) and, where ``config.rerank``, its diffusion; the vector of
+    the highest first tier (FT) wins (ties: the higher NN, then the vector nearer the defaults).  The same
+    choice made on each of ``folds`` class-stratified parts of the labelled models, and its queries scored
+    over all of them but that part's own queries, gives the cross-validated figures of the fitted and the
+    default weights: what to expect on models whose labels were not used.
+
+    Parameters
+    ----------
+    blocks : mapping family -> (n, d_f) array
+    labels : sequence of n class names, None (or "") for an unlabelled model
+        Any subset of the models; at least two classes with two labelled models each.
+    state : FusionState, optional
+        The collection's (default: :meth:`FusionState.fit` of the blocks).
+    config : QueryConfig, optional
+        Its re-ranking parameters are used in the scoring (default: ``QueryConfig()``).
+    folds : int, default :data:`WEIGHT_FOLDS`
+    seed : int
+        Of the folds' split.
+
+    Returns
+    -------
+    weights : (F,) ndarray, summing to 1
+    report : dict
+        ``weights`` (family -> weight), ``defaults`` (the state's weights before), ``labelled``,
+        ``classes``, ``step`` of the grid, ``fit`` (FT, NN of the fitted and default weights on the
+        labelled models, in sample), ``cv`` (the same cross-validated; None with too few labels for
+        ``folds`` parts: two labelled models of a class in each part) and ``better``: whether the
+        cross-validated FT of the fitted weights is :data:`WEIGHT_CV_MARGIN` points or more above the
+        defaults' (False without ``cv``).
+    """
+    st = state or FusionState.fit(blocks)
+    config = config or QueryConfig()
+    names = st.families
+    n = len(np.asarray(blocks[names[0]]))
+    lab = _labelled(labels, n)
+    classes = {}
+    for i in np.flatnonzero(lab):
+        classes.setdefault(str(labels[i]), []).append(int(i))
+    pairs = {c: ix for c, ix in classes.items() if len(ix) >= 2}
+    if len(pairs) < 2:
+        raise ShapeIndexError(f"fitting the family weights needs two labelled models in each of at least two "
+                              f"classes; got {int(lab.sum())} labelled models, {len(pairs)} class(es) with two or more")
+    L = np.flatnonzero(lab)
+    from .retrieval import distance_matrix, query_stats, rerank
+
+    Ds = []
+    for f, m, s in zip(names, st.metrics, st.scales):
+        X = np.asarray(blocks[f], np.float64)[L]
+        have = np.isfinite(X).all(axis=1)
+        D = np.full((len(L), len(L)), np.nan)
+        if have.sum() >= 1:
+            D[np.ix_(have, have)] = distance_matrix(X[have], metric=m) / float(s)
+        Ds.append(D)
+    prior = st.priors if config.fusion_prior else np.ones(len(names))
+    grid, step = weight_grid(len(names))
+    default = st.fixed_weights
+    Ls = [str(labels[i]) for i in L]
+
+    def best(rows: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
+        sub = [D[np.ix_(rows, rows)] for D in Ds]
+        subl = [Ls[i] for i in rows]
+        scored = [(_score(_fused_matrix(sub, w * prior), subl, config), -float(np.abs(w - default).sum()), i)
+                  for i, w in enumerate(grid)]
+        (ft, nn), _, i = max(scored)
+        return grid[i], (ft, nn)
+
+    everyone = np.arange(len(L))
+    w, (ft, nn) = best(everyone)
+    fit = {"fitted": {"FT": ft, "NN": nn},
+           "default": dict(zip(("FT", "NN"), _score(_fused_matrix(Ds, default * prior), Ls, config)))}
+    cv = None
+    per = min(len(ix) for ix in pairs.values())
+    if per >= 2 * folds:
+        rng = np.random.default_rng(seed)
+        part = np.full(len(L), -1)
+        pos = {int(i): k for k, i in enumerate(L)}
+        for _, ix in sorted(pairs.items()):
+            order = rng.permutation(len(ix))
+            for r, j in enumerate(order):
+                part[pos[ix[j]]] = r % folds
+        got = {"fitted": [], "default": []}
+        for p in range(folds):
+            train = np.flatnonzero((part != p) & (part >= 0))
+            wp, _ = best(train)
+            test_q = np.flatnonzero(part == p)
+            for key, wk in (("fitted", wp), ("default", default)):
+                D = _fused_matrix(Ds, wk * prior)
+                # the held-out part's queries, ranked over every labelled model (their rankings were not fitted)
+                if config.rerank and len(D) > config.rerank_k:
+                    D = rerank(np.where(np.isfinite(D), D, 1e12), config.rerank_k, config.rerank_alpha)
+                qs = query_stats(D, Ls)
+                got[key].append((100.0 * float(np.nanmean(qs["FT"][test_q])),
+                                 100.0 * float(np.nanmean(qs["NN"][test_q]))))
+        cv = {k: {"FT": float(np.mean([a for a, _ in v])), "NN": float(np.mean([b for _, b in v]))}
+              for k, v in got.items()}
+        cv["folds"] = folds
+    better = cv is not None and cv["fitted"]["FT"] >= cv["default"]["FT"] + WEIGHT_CV_MARGIN
+    report = {"weights": dict(zip(names, w.tolist())), "defaults": dict(zip(names, default.tolist())),
+              "labelled": int(lab.sum()), "classes": len(classes), "step": step, "fit": fit, "cv": cv,
+              "better": bool(better), "rule": "grid", "prior": bool(config.fusion_prior),
+              "rerank": bool(config.rerank)}
+    return w / w.sum(), report

@@ -42,7 +42,7 @@ def test_json_has_every_row_with_five_percentages(run):
     js = run["json"]
     assert list(js["table1"]) == list(PAPER_TABLE1)
     assert list(js["table2"]) == [*TABLE2_TEMPLATES, "combined"] == list(PAPER_TABLE2)
-    assert list(js["peers"]) == ["shape-dna", "d2", "shape-dna (raw λ·A)", "d2 (L2)"]
+    assert list(js["peers"]) == ["shape-dna", "d2", "views", "shape-dna (raw λ·A)", "d2 (L2)"]
     for table, name, row in _rows(js):
         assert list(row) == list(STAT_NAMES), (table, name)
         assert all(0.0 <= v <= 100.0 for v in row.values()), (table, name, row)

@@ -67,20 +67,31 @@ def test_families_sharp_about_another_grouping_do_not_outvote_the_coherent_one()
 
 @pytest.mark.slow
 def test_a_noise_family_costs_watertight_at_most_half_a_point_and_the_defaults_hold(watertight):
-    """Through the query path on the 400 models: the default hybrid+rerank keeps Table 3's NN 90.8 and FT 71.1
-    (within one query's flip of NN, 0.25, and 0.2 of FT: descriptors move by rounding across machines,
-    tests/test_regression.py), and a fourth family of seeded Gaussian noise lowers FT by at most 0.5."""
+    """Through the query path on a class half of Watertight (the half ``watertight/h0`` of
+    results/fusion_collections.md: 10 of the 20 classes, 200 models): the default families and fusion give the
+    published hybrid+rerank NN and FT (within one query's flip of NN, 0.5, and 0.3 of FT: descriptors move by
+    rounding across machines, tests/test_regression.py), and a fifth family of seeded Gaussian noise lowers FT
+    by at most 0.5.  (Half the collection keeps ``make test`` short; ``make benchmark`` gives all 400.)"""
+    import json
+    from pathlib import Path
+
     from template_descriptor import TemplateDescriptor
     from template_descriptor.datasets import Dataset
-    from template_descriptor.params import HYBRID_FAMILIES, HYBRID_TEMPLATES
+    from template_descriptor.params import INDEX_DEFAULTS
 
+    published = json.loads((Path(__file__).resolve().parents[1] / "results" / "fusion_collections.json").read_text())
+    want = published["sets"]["watertight/h0"]["default"]
     ds = Dataset.from_folder(watertight)
-    est = TemplateDescriptor(templates=HYBRID_TEMPLATES, families=HYBRID_FAMILIES, n_jobs=2, verbose=False)
+    classes = sorted(set(ds.labels))
+    np.random.default_rng(0).shuffle(classes)  # scripts/fusion_collections.py's split
+    ds = ds.subset([i for i, lab in enumerate(ds.labels) if lab in set(classes[::2])])
+    est = TemplateDescriptor(**INDEX_DEFAULTS, n_jobs=2, verbose=False)
     res = est.describe_batch(ds.paths, on_error="raise")
-    blocks = {f: res.family(f) for f in HYBRID_FAMILIES}
+    blocks = {f: res.family(f) for f in INDEX_DEFAULTS["families"]}
     labels = list(ds.labels)
+    assert len(labels) == published["sets"]["watertight/h0"]["models"]
     base = retrieval_stats(Retriever(blocks).leave_one_out(rerank=True), labels)
-    assert base["NN"] >= 90.75 - 0.25 and base["FT"] >= 71.1 - 0.2
+    assert base["NN"] >= want["NN"] - 0.5 and base["FT"] >= want["FT"] - 0.3, (base, want)
     noisy = {**blocks, "noise": np.random.default_rng(0).standard_normal((len(labels), 40))}
     r = Retriever(noisy)
     assert r.state.priors[-1] < 0.01

@@ -150,7 +150,7 @@ def test_build_save_load_round_trip(built):
         assert z["missing"].dtype == bool and not z["missing"].any()  # the sample: no family missing
     with np.load(built / manifest["fusion"]["file"], allow_pickle=False) as z:  # the fusion state and the graph
         assert z["graph_indices"].shape == (38, manifest["query"]["rerank_k"]) and z["scales"].tolist() == [1.0]
-    assert manifest["query"]["rerank"] is True and manifest["query"]["fusion"] == "adaptive"
+    assert manifest["query"]["rerank"] is True and manifest["query"]["fusion"] == "fixed"
 
 
 @pytest.mark.parametrize("model,seed", [("21", 1), ("242", 2)])
@@ -535,3 +535,52 @@ def test_the_index_loads_its_templates_once_for_every_query(built, monkeypatch):
     n_first = len(calls)
     assert [idx.query(mesh, k=3) for _ in range(3)] == [first] * 3
     assert len(calls) == n_first <= 1
+
+
+def test_build_with_classes_fits_the_weights_and_info_shows_them(tmp_path, cache, capsys):
+    """index build --classes: the fit's report is printed, kept in the index, shown by index info; with two labels
+    per class there is no cross-validation, so use="auto" keeps the default weights (and says so)."""
+    out = tmp_path / "i"
+    args = ["index", "build", str(SAMPLE), "--out", str(out), "-t", "sphere", "--family", "template,d2",
+            "--cache", str(cache), "--quiet"]
+    assert main([*args, "--classes", str(SAMPLE / "sample.cla")]) == 0
+    printed = capsys.readouterr().out
+    assert "fusion weights fitted on 38 labelled models of 19 classes" in printed
+    assert "not cross-validated" in printed and "keeps the default weights" in printed
+    idx = ShapeIndex.load(out)
+    info = idx.info()
+    assert info["fusion_fit"]["labelled"] == 38 and info["fusion_fit"]["applied"] == "defaults"
+    assert info["fusion_weights"] == pytest.approx({"template": 0.5, "d2": 0.5})  # FAMILY_WEIGHTS, renormalised
+    assert main(["index", "info", str(out)]) == 0
+    shown = capsys.readouterr().out
+    assert "fusion: fixed weights template 0.50, d2 0.50" in shown and "fitted on 38 labelled models" in shown
+    # the fitted weights themselves, where asked for: saved and loaded with the index, the graph rebuilt
+    rep = idx.fit_weights(SAMPLE / "sample.cla", use="fitted")
+    want = [rep["weights"][f] for f in idx.families]
+    idx.save(tmp_path / "j")
+    again = ShapeIndex.load(tmp_path / "j")
+    np.testing.assert_allclose(again.retriever().state.fixed_weights, np.array(want) / sum(want))
+    assert again.info()["fusion_fit"]["applied"] == "fitted"
+    hits = again.query(SAMPLE / "1.off", k=3)
+    assert hits[0].name == "1" and hits[0].distance == 0.0
+    bad = tmp_path / "bad.cla"
+    bad.write_text("not a class file\n")
+    capsys.readouterr()
+    assert main(["index", "build", str(SAMPLE), "--out", str(tmp_path / "k"), *args[5:], "--classes", str(bad)]) == 2
+    assert "header must be 'PSB 1'" in capsys.readouterr().err and not (tmp_path / "k").exists()  # before any work
+
+
+def test_build_with_adaptive_fusion_is_stored_and_queried_so(tmp_path, cache, capsys):
+    out = tmp_path / "a"
+    assert main(["index", "build", str(SAMPLE), "--out", str(out), "-t", "sphere", "--family", "template,d2",
+                 "--cache", str(cache), "--quiet", "--fusion", "adaptive"]) == 0
+    manifest = json.loads((out / "index.json").read_text())
+    assert manifest["query"]["fusion"] == "adaptive" and manifest["query"]["fusion_adaptive"] is True
+    idx = ShapeIndex.load(out)
+    assert idx.config.fusion_adaptive and idx.retriever().fused.adaptive
+    capsys.readouterr()
+    assert main(["index", "info", str(out)]) == 0
+    assert "fusion: adaptive weights" in capsys.readouterr().out
+    # the per-query weights differ from query to query; fixed ones would not
+    d, i, W = idx.retriever().fused.search(idx.retriever().fused.X, 3)
+    assert np.ptp(W[:, 0]) > 0

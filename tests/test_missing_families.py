@@ -266,7 +266,7 @@ def test_index_build_query_save_load_with_a_model_the_remesh_cannot_close(tmp_pa
     assert "meshes: template missing: no repair closes it" in text[1]
     assert text[2].split()[1] == "open" and text[2].endswith("(template missing)")
     one = text.index(next(t for t in text if t.endswith("1.off:") or t.startswith(str(folder / "1.off"))))
-    assert text[one + 1].strip() == "meshes: template, shape-dna, d2 as is" and text[one + 2].split()[1] == "1"
+    assert text[one + 1].strip() == "meshes: template, shape-dna, d2, views as is" and text[one + 2].split()[1] == "1"
     # add to it, and the HTML page shows the line, not the raw record
     save_mesh(tmp_path / "open2.off", _holed(SAMPLE / "81.off", seed=1))
     assert main(["index", "add", str(out), str(tmp_path / "open2.off"), "--no-cache", "--quiet"]) == 0

@@ -6,7 +6,7 @@ import tracemalloc
 
 import numpy as np
 
-from template_descriptor.retrieval import family_distances, fuse, fusion_weights
+from template_descriptor.retrieval import FAMILY_WEIGHTS, family_distances, fuse, fusion_weights
 from template_descriptor.search import (
     ExactSearch,
     FusedSearch,
@@ -38,8 +38,9 @@ def test_l1_exact_search_is_brute_force():
 
 
 def test_fused_search_is_the_dense_fusion_when_candidates_cover_the_collection():
+    """The query-adaptive rule with equal fixed weights is retrieval.fuse's, to rounding."""
     B = _blocks(300)
-    fs = FusedSearch(B, candidates=300)
+    fs = FusedSearch(B, FusionState.fit(B, weights=[1, 1, 1]), candidates=300, adaptive=True)
     mats = family_distances(B)
     d, i, W = fs.search(B, 300)
     np.testing.assert_allclose(W, fusion_weights(mats), rtol=0, atol=1e-12)  # the same weights, no labels
@@ -47,6 +48,19 @@ def test_fused_search_is_the_dense_fusion_when_candidates_cover_the_collection()
     np.testing.assert_array_equal(i, np.argsort(H, axis=1, kind="stable"))
     np.testing.assert_allclose(d, np.sort(H, axis=1), rtol=0, atol=1e-12)
     np.testing.assert_allclose(fs.state.scales, [np.median(M[~np.eye(300, dtype=bool)]) for M in mats.values()])
+
+
+def test_default_fixed_weights_are_the_dense_fusion_with_those_weights():
+    """The default rule: every query weighs family f by ω_f π_f / Σ (FAMILY_WEIGHTS times the coherence prior),
+    which is retrieval.fuse with those fixed weights."""
+    B = _blocks(300)
+    fs = FusedSearch(B, candidates=300)
+    w = np.array([FAMILY_WEIGHTS[f] for f in B]) * fs.state.priors
+    d, i, W = fs.search(B, 300)
+    np.testing.assert_allclose(W, np.broadcast_to(w / w.sum(), W.shape), rtol=0, atol=1e-15)
+    H = fuse(family_distances(B), weights=w / w.sum())
+    np.testing.assert_allclose(d, np.sort(H, axis=1), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(i, np.argsort(H, axis=1, kind="stable"))
 
 
 def test_fused_candidates_find_the_exact_fused_neighbours():
@@ -159,7 +173,11 @@ def test_build_peak_memory_below_a_dense_matrix():
 
 def test_query_config_round_trips():
     c = QueryConfig(rerank=False, candidates=32)
-    assert QueryConfig.from_dict(c.to_dict()) == c and c.to_dict()["fusion"] == "adaptive"
+    assert QueryConfig.from_dict(c.to_dict()) == c and c.to_dict()["fusion"] == "fixed"
+    a = QueryConfig(fusion_adaptive=True)
+    assert QueryConfig.from_dict(a.to_dict()) == a and a.to_dict()["fusion"] == "adaptive"
+    # an index saved before fixed weights recorded only "fusion": "adaptive": it is queried as it was built
+    assert QueryConfig.from_dict({"fusion": "adaptive", "rerank": True}).fusion_adaptive is True
 
 
 def test_a_copy_of_a_model_held_twice_finds_both_first_despite_the_diffusion(monkeypatch):

@@ -42,16 +42,53 @@ def _cmd_build(args) -> int:
     ShapeIndex.check_target(out)
     estimator = TemplateDescriptor.from_args(args, defaults=INDEX_DEFAULTS)  # every value checked before any work
     estimator.template_objects()
+    classes = None
+    if args.classes:
+        from ..datasets import read_cla
+
+        classes = read_cla(args.classes)  # a bad class file is refused before any work
+        if len(estimator.families) < 2:
+            raise TemplateDescriptorError("--classes fits the weights of the fused families; give two or more "
+                                          "with --family")
     paths = collect_mesh_paths(args.inputs)
     if not paths:
         raise TemplateDescriptorError(f"no mesh files found in {' '.join(args.inputs)}")
-    idx = ShapeIndex.build(paths, estimator=estimator, cache_dir=cache_dir(args), search=args.search)
+    from ..search import QueryConfig
+
+    config = QueryConfig() if args.fusion is None else QueryConfig(fusion_adaptive=args.fusion == "adaptive")
+    idx = ShapeIndex.build(paths, estimator=estimator, cache_dir=cache_dir(args), search=args.search, config=config)
     if len(idx) == 0:
         report_failures(idx.failures, 0, "indexed")
         raise TemplateDescriptorError("no model could be described; nothing was written")
+    if classes is not None:
+        print(fit_summary(idx.fit_weights(classes)))
     idx.save(out)
     report_failures(idx.failures, len(idx), f"wrote {out}: indexed", idx.repairs)
     return 1 if idx.failures else 0
+
+
+def fit_summary(rep: dict) -> str:
+    """A few lines on fusion weights fitted on labels (:meth:`ShapeIndex.fit_weights`'s report)."""
+    w = ", ".join(f"{f} {v:.2f}" for f, v in rep["weights"].items())
+    d = ", ".join(f"{f} {v:.2f}" for f, v in rep["defaults"].items())
+    L = [f"fusion weights fitted on {rep['labelled']} labelled models of {rep['classes']} classes: {w} "
+         f"(defaults: {d})"]
+    fit = rep["fit"]
+    L.append(f"  on the labelled models: FT {fit['fitted']['FT']:.1f} (defaults {fit['default']['FT']:.1f}), "
+             f"NN {fit['fitted']['NN']:.1f} (defaults {fit['default']['NN']:.1f})")
+    cv = rep.get("cv")
+    if cv:
+        L.append(f"  cross-validated ({cv['folds']} folds): FT {cv['fitted']['FT']:.1f} "
+                 f"(defaults {cv['default']['FT']:.1f}), NN {cv['fitted']['NN']:.1f} "
+                 f"(defaults {cv['default']['NN']:.1f})")
+    else:
+        L.append("  not cross-validated: that needs 4 labelled models in every labelled class")
+    if "applied" in rep:
+        L.append("  the index uses the fitted weights" if rep["applied"] == "fitted" else
+                 "  the index keeps the default weights: the fitted ones did not cross-validate clearly above them")
+    if rep.get("unknown"):
+        L.append(f"  {rep['unknown']} labels name models the index does not hold; they were ignored")
+    return "\n".join(L)
 
 
 def _cmd_add(args) -> int:
@@ -86,6 +123,12 @@ def _cmd_info(args) -> int:
     for k in sorted(ident):
         print(f"  {k}: {ident[k]}")
     print(f"  search: {info['search']} (used now: {info['search_used']})")
+    if info.get("fusion_weights"):
+        rule = "adaptive" if info["query"].get("fusion_adaptive") else "fixed"
+        print(f"  fusion: {rule} weights " + ", ".join(f"{f} {v:.2f}" for f, v in info["fusion_weights"].items())
+              + ("; coherence prior " + ", ".join(f"{f} {v:.2f}" for f, v in info["fusion_prior"].items())))
+        if info.get("fusion_fit"):
+            print("  " + fit_summary(info["fusion_fit"]).replace("\n", "\n  "))
     print(f"  created: {info['created']}")
     return 0
 
@@ -252,6 +295,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     search_flag(p, "auto", "each family's search, stored in the index (default auto: FAISS for large indexes when "
                 "installed)")
     p.add_argument("--force", action="store_true", help="replace an existing index at --out")
+    p.add_argument("--fusion", choices=("fixed", "adaptive"), default=None,
+                   help="the families' weights: fixed (retrieval.FAMILY_WEIGHTS times a coherence prior, the best "
+                   "measured with the default families) or adaptive (also times each query's separation in each "
+                   "family, the better rule measured for template, shape-dna, d2 without views: "
+                   "results/fusion_three_families.md); default: search.FUSION_ADAPTIVE (fixed); stored in the index")
+    p.add_argument("--classes", metavar="FILE.cla", default=None,
+                   help="classes of some of the models (Princeton .cla, model names as the index names them): the "
+                   "families' fusion weights are fitted on them, with cross-validated figures (index info shows them)")
     p.set_defaults(func=_cmd_build)
 
     p = isub.add_parser("add", help="describe more meshes with the index's parameters and add them")

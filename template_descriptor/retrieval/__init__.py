@@ -1,7 +1,7 @@
 """Retrieval (paper §3, and past it): distances, leave-one-out statistics, fusion of families, re-ranking.
 
 * :mod:`.stats` -- distance matrices, ranked lists, NN / FT / ST / DCG / ADR, precision–recall;
-* :mod:`.fusion` -- each family's own metric, robust scales, query-adaptive fusion weights;
+* :mod:`.fusion` -- each family's own metric, robust scales, fixed and query-adaptive fusion weights;
 * :mod:`.rerank` -- diffusion on the collection's k-nearest-neighbour graph, new queries included.
 
 Every public name is importable from here (``from template_descriptor.retrieval import fuse``).
@@ -11,8 +11,10 @@ from __future__ import annotations
 
 from .fusion import (
     COHERENCE_K,
+    FAMILY_WEIGHTS,
     FUSION_K,
     METRICS,
+    OTHER_FAMILY_WEIGHT,
     PRIOR_POWER,
     PRIOR_RATIO,
     SCALES,
@@ -21,6 +23,7 @@ from .fusion import (
     coherence_of_neighbours,
     coherence_prior,
     family_distances,
+    family_weights,
     fuse,
     fusion_weights,
     robust_scale,
@@ -54,6 +57,9 @@ __all__ = [
     "robust_scale",
     "fusion_weights",
     "fuse",
+    "FAMILY_WEIGHTS",
+    "OTHER_FAMILY_WEIGHT",
+    "family_weights",
     "coherence",
     "coherence_of_neighbours",
     "coherence_prior",

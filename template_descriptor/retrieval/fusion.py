@@ -60,6 +60,59 @@ def family_distances(descriptors: Mapping[str, np.ndarray], metrics: Mapping[str
     return out
 
 
+#: Each family's fixed weight in the default fusion of a collection (before the coherence prior): fitted over the
+#: collections of results/fusion_collections.md (``scripts/fusion_collections.py``), where the fixed weights
+#: retrieved better than the query-adaptive ones with the views family among them.  A family not named here gets
+#: :data:`OTHER_FAMILY_WEIGHT`.
+FAMILY_WEIGHTS: dict[str, float] = {"template": 0.1, "shape-dna": 0.2, "d2": 0.1, "views": 0.6}
+#: The fixed weight of a family :data:`FAMILY_WEIGHTS` does not name (the energy family, a user's own).
+OTHER_FAMILY_WEIGHT = 0.25
+
+
+def family_weights(families: Sequence[str], weights: Mapping[str, float] | Sequence[float] | None = None
+                   ) -> np.ndarray:
+    """The fixed weights w_f of some families, summing to 1.
+
+    Parameters
+    ----------
+    families : sequence of str
+    weights : mapping name -> weight, or sequence of one weight per family, optional
+        Default :data:`FAMILY_WEIGHTS` (:data:`OTHER_FAMILY_WEIGHT` for a family it does not name).  A mapping
+        may leave families out (they get the default).
+
+    Returns
+    -------
+    (F,) ndarray of float64, non-negative, summing to 1
+
+    Examples
+    --------
+    >>> family_weights(["template", "shape-dna", "d2"]).round(3).tolist()
+    [0.25, 0.5, 0.25]
+    >>> family_weights(["views", "d2"], {"views": 3, "d2": 1}).tolist()
+    [0.75, 0.25]
+    """
+    names = list(families)
+    if weights is None or isinstance(weights, Mapping):
+        given = dict(weights or {})
+        unknown = sorted(set(given) - set(names))
+        if unknown:
+            raise RetrievalError(f"weights given for {', '.join(map(repr, unknown))}, which is not among the "
+                                 f"families ({', '.join(names)})")
+        w = [given.get(f, FAMILY_WEIGHTS.get(f, OTHER_FAMILY_WEIGHT)) if weights is not None
+             else FAMILY_WEIGHTS.get(f, OTHER_FAMILY_WEIGHT) for f in names]
+    else:
+        w = list(weights)
+        if len(w) != len(names):
+            raise RetrievalError(f"got {len(w)} weights for {len(names)} families ({', '.join(names)})")
+    try:
+        a = np.asarray(w, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise RetrievalError(f"family weights must be numbers, got {w!r}") from None
+    if not np.isfinite(a).all() or (a < 0).any() or not a.sum() > 0:
+        raise RetrievalError(f"family weights must be finite, non-negative and not all zero, got {a.tolist()}")
+    return a / a.sum()
+
+
 # -------------------------------------------------------------------- fusion
 
 #: Scale rules of :func:`robust_scale`.
@@ -75,8 +128,9 @@ FUSION_K = 10
 COHERENCE_K = 5
 #: A family whose coherence is below this fraction of the most coherent family's is discounted...
 PRIOR_RATIO = 0.8
-#: ...by (its fraction / PRIOR_RATIO) to this power (:func:`coherence_prior`).
-PRIOR_POWER = 16
+#: ...by (its fraction / PRIOR_RATIO) to this power (:func:`coherence_prior`; 32 since the fixed weights: with them
+#: 16 let the extrinsic families cost the shared-pose collection 1.5 FT, results/fusion_collections.md).
+PRIOR_POWER = 32
 
 
 def coherence(D: np.ndarray, k: int = COHERENCE_K) -> float:
