@@ -1044,6 +1044,9 @@ class Retriever:
 
 #: Finest simplex step whose grid of weight vectors stays within this many candidates (:func:`weight_grid`).
 WEIGHT_GRID_SIZE = 300
+#: :func:`fit_family_weights` scores at most this many labelled models (a seeded sample of them above): each
+#: of the grid's vectors re-ranks their (m, m) fused matrix three times.
+WEIGHT_FIT_MODELS = 1000
 #: Folds of the cross-validated figures of :func:`fit_family_weights`.
 WEIGHT_FOLDS = 2
 #: Fitted weights count as better than the defaults when their cross-validated FT is at least this many points
@@ -1116,7 +1119,8 @@ def fit_family_weights(blocks: Mapping[str, np.ndarray], labels: Sequence[str | 
     ----------
     blocks : mapping family -> (n, d_f) array
     labels : sequence of n class names, None (or "") for an unlabelled model
-        Any subset of the models; at least two classes with two labelled models each.
+        Any subset of the models; at least two classes with two labelled models each.  Above
+        :data:`WEIGHT_FIT_MODELS` labelled models a seeded sample of them is scored.
     state : FusionState, optional
         The collection's (default: :meth:`FusionState.fit` of the blocks).
     config : QueryConfig, optional
@@ -1149,6 +1153,12 @@ def fit_family_weights(blocks: Mapping[str, np.ndarray], labels: Sequence[str | 
         raise ShapeIndexError(f"fitting the family weights needs two labelled models in each of at least two "
                               f"classes; got {int(lab.sum())} labelled models, {len(pairs)} class(es) with two or more")
     L = np.flatnonzero(lab)
+    if len(L) > WEIGHT_FIT_MODELS:  # a seeded sample keeps the fit's cost bounded
+        L = np.sort(np.random.default_rng(seed).choice(L, WEIGHT_FIT_MODELS, replace=False))
+        pairs = {}
+        for i in L:
+            pairs.setdefault(str(labels[i]), []).append(int(i))
+        pairs = {c: ix for c, ix in pairs.items() if len(ix) >= 2}
     from .retrieval import distance_matrix, query_stats, rerank
 
     Ds = []
@@ -1204,7 +1214,7 @@ def fit_family_weights(blocks: Mapping[str, np.ndarray], labels: Sequence[str | 
         cv["folds"] = folds
     better = cv is not None and cv["fitted"]["FT"] >= cv["default"]["FT"] + WEIGHT_CV_MARGIN
     report = {"weights": dict(zip(names, w.tolist())), "defaults": dict(zip(names, default.tolist())),
-              "labelled": int(lab.sum()), "classes": len(classes), "step": step, "fit": fit, "cv": cv,
+              "labelled": int(lab.sum()), "scored": len(L), "classes": len(classes), "step": step, "fit": fit, "cv": cv,
               "better": bool(better), "rule": "grid", "prior": bool(config.fusion_prior),
               "rerank": bool(config.rerank)}
     return w / w.sum(), report

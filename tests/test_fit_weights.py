@@ -85,3 +85,12 @@ def test_fitted_weights_travel_with_the_state():
     assert st2.fitted == rep
     old = {k: v for k, v in st.to_arrays().items() if k != "weights"}  # a state saved before fixed weights
     np.testing.assert_array_equal(FusionState.from_arrays(old).fixed_weights, np.full(3, 1 / 3))
+
+
+def test_many_labels_are_sampled_to_bound_the_fit(monkeypatch):
+    import template_descriptor.search as search
+
+    blocks, labels = three_families()
+    monkeypatch.setattr(search, "WEIGHT_FIT_MODELS", 40)
+    w, rep = fit_family_weights(blocks, labels)
+    assert rep["labelled"] == 80 and rep["scored"] == 40 and w.sum() == pytest.approx(1.0)
