@@ -497,7 +497,7 @@ class FusionState:
                "scales": self.scales, "reference": self.reference, "k": np.array(self.k),
                "prior": self.priors, "weights": self.fixed_weights}
         if self.fitted is not None:
-            out["fitted"] = np.array(json.dumps(self.fitted, sort_keys=True))
+            out["fitted"] = np.array(json.dumps(self.fitted))  # in the families' order, as index info shows it
         return out
 
     @property
