@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from template_descriptor.benchmark import GRID_ALPHA, GRID_K, HYBRID, cross_validate_rerank, rerank_grid
+from template_descriptor.benchmark import GRID_ALPHA, GRID_K, adaptive_fusion, cross_validate_rerank, rerank_grid
 from template_descriptor.datasets import read_cla
 from template_descriptor.peers import reweight_spectrum
 from template_descriptor.retrieval import (
@@ -85,6 +85,11 @@ def fmt_table(rows: dict, title: str, label: str = "descriptor") -> list[str]:
 
 def sub(D: dict, idx) -> dict:
     return {k: v[np.ix_(idx, idx)] for k, v in D.items()}
+
+
+#: The hybrid this study measured: three families fused with query-adaptive weights (before the views family and
+#: the fixed weights of results/fusion_collections.md).
+HYBRID = ("template", "shape-dna", "d2")
 
 
 def hybrid(D: dict, families=HYBRID, *, k=10, alpha=0.9, do_rerank=True, **fuse_kw):
@@ -155,7 +160,8 @@ def main(argv=None) -> int:
 
     # ----------------------------------------------- cross-validated (k, α)
     L += [f"## Re-ranking parameters by 2-fold cross-validation over classes (seed {args.seed})", ""]
-    cvs = {c: cross_validate_rerank(D, labels, seed=args.seed, criterion=c) for c in ("FT", "mean4")}
+    cvs = {c: cross_validate_rerank(D, labels, seed=args.seed, criterion=c, families=HYBRID, fusion=adaptive_fusion)
+           for c in ("FT", "mean4")}
     halves = cvs["mean4"]["halves"]
     L += [f"Half 1: {', '.join(halves[0])}.", f"Half 2: {', '.join(halves[1])}.", ""]
     for c, cv in cvs.items():
@@ -205,7 +211,7 @@ def main(argv=None) -> int:
           + (f" (missed: {', '.join(missed)})" if missed else "") + ".", ""]
 
     # ------------------------------------------------- sensitivity grid
-    Gall = rerank_grid(D, labels)
+    Gall = rerank_grid(D, labels, HYBRID, fusion=adaptive_fusion)
     L += [f"### Sensitivity: NN / FT / ST / DCG of hybrid+rerank on all {n} models", "",
           "| k \\ α | " + " | ".join(str(a) for a in GRID_ALPHA) + " |", "|---|" + "---:|" * len(GRID_ALPHA)]
     for i, k in enumerate(GRID_K):

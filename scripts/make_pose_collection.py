@@ -23,7 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from template_descriptor.benchmark import HYBRID
+#: The hybrid this study measured: three families, query-adaptive weights (retrieval.fuse's default; before the
+#: views family and the fixed weights of results/fusion_collections.md).
+HYBRID = ("template", "shape-dna", "d2")
 
 #: Source models of the default collection (Watertight ids): articulated classes and a few others.
 DEFAULT_MODELS = ("1", "81", "121", "181", "201", "221", "241", "381")

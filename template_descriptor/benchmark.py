@@ -117,15 +117,23 @@ def default_fusion(distances: dict, families: Sequence[str]) -> np.ndarray:
     return fuse(mats, weights=w / w.sum())
 
 
-def rerank_grid(distances: dict, labels, families=HYBRID, grid_k=GRID_K, grid_alpha=GRID_ALPHA) -> dict:
-    """Statistics of the re-ranked default fusion of ``families`` for every (k, α) of the grid.
+def adaptive_fusion(distances: dict, families: Sequence[str]) -> np.ndarray:
+    """The dense query-adaptive fusion (:func:`~template_descriptor.retrieval.fuse`'s default), the rule before
+    fixed weights; for the studies of that rule (scripts/fusion_study.py, scripts/make_pose_collection.py)."""
+    return fuse({f: distances[f] for f in families})
+
+
+def rerank_grid(distances: dict, labels, families=HYBRID, grid_k=GRID_K, grid_alpha=GRID_ALPHA, *,
+                fusion=default_fusion) -> dict:
+    """Statistics of the re-ranked fusion of ``families`` (``fusion``: :func:`default_fusion`, or
+    :func:`adaptive_fusion`) for every (k, α) of the grid.
 
     Returns
     -------
     dict
         statistic name -> (len(grid_k), len(grid_alpha)) array (NaN where k ≥ the collection size).
     """
-    F = default_fusion(distances, families)
+    F = fusion(distances, families)
     G = {s: np.full((len(grid_k), len(grid_alpha)), np.nan) for s in STAT_NAMES}
     for i, k in enumerate(grid_k):
         if k >= len(labels):
@@ -142,7 +150,7 @@ def _criterion(G: dict, criterion: str) -> np.ndarray:
 
 
 def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HYBRID,
-                          criterion: str = "mean4") -> dict:
+                          criterion: str = "mean4", fusion=default_fusion) -> dict:
     """2-fold cross-validation of (k, α) over classes.
 
     The classes are split in two halves by a seeded permutation; each half is a collection of its
@@ -166,7 +174,7 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
     h = len(classes) // 2
     halves = [sorted(classes[i] for i in perm[:h]), sorted(classes[i] for i in perm[h:])]
     idx = [np.flatnonzero(np.isin(labels, half)) for half in halves]
-    grids = [rerank_grid(_sub(distances, ix), labels[ix], families) for ix in idx]
+    grids = [rerank_grid(_sub(distances, ix), labels[ix], families, fusion=fusion) for ix in idx]
     crit = [_criterion(G, criterion) for G in grids]
     if any(np.all(np.isnan(C)) for C in crit):  # a half has no more models than the grid's smallest k
         return None
@@ -181,7 +189,7 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
         k, alpha = GRID_K[picks[a][0]], GRID_ALPHA[picks[a][1]]
         Ds = _sub(distances, idx[b])
         folds.append({"chosen_on": a + 1, "reported_on": b + 1, "k": k, "alpha": alpha,
-                      "hybrid+rerank": _stat_row(rerank(default_fusion(Ds, families), k=k, alpha=alpha),
+                      "hybrid+rerank": _stat_row(rerank(fusion(Ds, families), k=k, alpha=alpha),
                                                  labels[idx[b]]),
                       "shape-dna": _stat_row(Ds["shape-dna"], labels[idx[b]])})
     return {"seed": seed, "criterion": criterion, "halves": halves,
