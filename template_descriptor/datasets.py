@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import ClassFileError, MeshFormatError, ParameterError
-from .io import MESH_SUFFIXES, load_mesh
+from .io import MESH_SUFFIXES, MODEL_SUFFIXES, load_mesh
 from .mesh import Mesh
 
 log = logging.getLogger(__name__)
@@ -542,7 +542,8 @@ def watertight_root() -> Path:
 
 
 def collect_mesh_paths(inputs: list[str]) -> list[Path]:
-    """Mesh files from files and folders (folders searched recursively, natural order).
+    """Model files from files and folders (folders searched recursively, natural order): meshes and point-cloud
+    files (:data:`~template_descriptor.io.MODEL_SUFFIXES`).
 
     A path that does not exist is kept, so the batch reports it as a failure.
     """
@@ -550,12 +551,12 @@ def collect_mesh_paths(inputs: list[str]) -> list[Path]:
     for item in inputs:
         p = Path(item)
         if p.is_dir():
-            found = sorted((q for q in p.rglob("*") if q.suffix.lower() in MESH_SUFFIXES and q.is_file()),
+            found = sorted((q for q in p.rglob("*") if q.suffix.lower() in MODEL_SUFFIXES and q.is_file()),
                            key=natural_key)
             if not found:
-                log.warning("%s: no mesh files (%s) in this folder", p, ", ".join(MESH_SUFFIXES))
+                log.warning("%s: no mesh files (%s) in this folder", p, ", ".join(MODEL_SUFFIXES))
             other = Counter(q.suffix.lower() or "(none)" for q in p.rglob("*")
-                            if q.is_file() and q.suffix.lower() not in MESH_SUFFIXES and not q.name.startswith("."))
+                            if q.is_file() and q.suffix.lower() not in MODEL_SUFFIXES and not q.name.startswith("."))
             if other:  # named, never skipped silently (a .gltf's .bin buffers and .mtl files are among them)
                 log.warning("%s: left out %d files that are not of a readable mesh format (%s)", p,
                             sum(other.values()), ", ".join(f"{k} {v}" for k, v in sorted(other.items())))

@@ -44,6 +44,14 @@ log = logging.getLogger(__name__)
 #: File suffixes :func:`load_mesh` reads.
 MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl", ".glb", ".gltf")
 
+#: Point-cloud text files :func:`load_model` reads: one point per line, x y z first (spaces, tabs or commas), more
+#: columns (intensity, colour, normal) read past; ``#`` and ``//`` lines are comments; a first line holding a single
+#: integer (the point count of Leica's PTS) is skipped.
+POINT_SUFFIXES = (".xyz", ".pts")
+
+#: Every suffix :func:`load_model` reads: meshes and point clouds (what a folder of models is searched for).
+MODEL_SUFFIXES = MESH_SUFFIXES + POINT_SUFFIXES
+
 #: File suffixes :func:`save_mesh` writes (through libigl).
 WRITE_SUFFIXES = (".off", ".obj", ".ply", ".stl")
 
@@ -55,6 +63,8 @@ WELDED_ON_LOAD = (".stl", ".glb", ".gltf")
 
 __all__ = [
     "MESH_SUFFIXES",
+    "POINT_SUFFIXES",
+    "MODEL_SUFFIXES",
     "WRITE_SUFFIXES",
     "MAX_ELEMENTS",
     "MAX_FILE_BYTES",
@@ -125,8 +135,9 @@ def read_mesh_arrays(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 
 def load_model(path: str | os.PathLike) -> Mesh | PointCloud:
     """A model file as a :class:`Mesh`, or as a :class:`~template_descriptor.points.PointCloud` where it holds
-    points only (a PLY file with a vertex element and no face element, ASCII or binary; other properties of the
-    vertices, normals and colours, are read past).
+    points only: a PLY file with a vertex element and no face element (ASCII or binary; other properties of the
+    vertices, normals and colours, are read past), or a point text file (:data:`POINT_SUFFIXES`: ``.xyz``,
+    ``.pts``).
 
     Raises
     ------
@@ -135,25 +146,80 @@ def load_model(path: str | os.PathLike) -> Mesh | PointCloud:
         read").
     """
     p = Path(path)
+    if p.suffix.lower() in POINT_SUFFIXES:
+        _check_file(p)
+        return _cloud(p, _read_points_text(p))
     V, F = _read_arrays(p, points_ok=True)
     if F.shape[0] == 0:
-        return PointCloud(V, name=p.stem)
+        return _cloud(p, V)
     return load_mesh(p)
 
 
-def _read_arrays(p: Path, *, points_ok: bool) -> tuple[np.ndarray, np.ndarray]:
+def _cloud(p: Path, V: np.ndarray) -> PointCloud:
+    try:
+        return PointCloud(V, name=p.stem)
+    except MeshError as exc:  # the file named, as the mesh readers' errors do
+        raise type(exc)(f"{p}: {exc}") from None
+
+
+def _check_file(p: Path) -> None:
     if not p.exists():
         raise MeshFormatError(f"{p}: no such file")
     if p.is_dir():
         raise MeshFormatError(f"{p}: is a folder, not a mesh file")
-    suffix = p.suffix.lower()
-    if suffix not in MESH_SUFFIXES:
-        raise MeshFormatError(f"{p}: unknown mesh format {suffix!r}; readable formats are {', '.join(MESH_SUFFIXES)}")
     size = p.stat().st_size
     if size == 0:
         raise MeshFormatError(f"{p}: the file is empty")
     if size > MAX_FILE_BYTES:
         raise MeshFormatError(f"{p}: {size} bytes is above the limit of {MAX_FILE_BYTES} bytes (MAX_FILE_BYTES)")
+
+
+def _read_points_text(p: Path) -> np.ndarray:
+    """(n, 3) float64 points of a ``.xyz`` / ``.pts`` file (:data:`POINT_SUFFIXES`)."""
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise MeshFormatError(f"{p}: not a text file of points (it is not UTF-8 text)") from None
+    rows = []
+    first = True
+    for no, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith(("#", "//")):
+            continue
+        ts = s.replace(",", " ").split()
+        if first and len(ts) == 1 and ts[0].isdigit():  # PTS: the point count
+            first = False
+            continue
+        first = False
+        if len(ts) < 3:
+            raise MeshFormatError(f"{p}, line {no}: a point needs x y z, got {s[:60]!r}")
+        try:
+            xyz = [float(t) for t in ts[:3]]
+        except ValueError:
+            raise MeshFormatError(f"{p}, line {no}: x y z must be numbers, got {s[:60]!r}") from None
+        if not all(np.isfinite(xyz)):
+            raise MeshFormatError(f"{p}, line {no}: a coordinate is not finite ({s[:60]!r})")
+        rows.append(xyz)
+        if len(rows) > MAX_ELEMENTS:
+            raise MeshFormatError(f"{p}: more than {MAX_ELEMENTS} points (MAX_ELEMENTS)")
+    if not rows:
+        raise MeshFormatError(f"{p}: no points were read")
+    return np.asarray(rows, np.float64)
+
+
+def _read_arrays(p: Path, *, points_ok: bool) -> tuple[np.ndarray, np.ndarray]:
+    suffix = p.suffix.lower()
+    if suffix in POINT_SUFFIXES and p.is_file():
+        raise MeshFormatError(f"{p}: a {suffix} file holds points, not triangles; it is read as a point cloud by "
+                              "load_model (families views, d2)")
+    if not p.exists():
+        raise MeshFormatError(f"{p}: no such file")
+    if p.is_dir():
+        raise MeshFormatError(f"{p}: is a folder, not a mesh file")
+    if suffix not in MESH_SUFFIXES:
+        raise MeshFormatError(f"{p}: unknown mesh format {suffix!r}; readable formats are {', '.join(MESH_SUFFIXES)}"
+                              f" (point clouds: {', '.join(POINT_SUFFIXES)}, read by load_model)")
+    _check_file(p)
     reader = _READERS[suffix]
     try:
         V, F = reader(p)

@@ -47,6 +47,32 @@ def test_reader_on_random_bytes(tmp_path, data, suffix):
     assert M.faces.min() >= 0 and M.faces.max() < M.n_vertices
 
 
+@SETTINGS
+@given(body=st.lists(st.sampled_from(["0", "1", "-1", "2.5", "nan", "inf", "x", ",", "\t", "\n", "#", "//", "7",
+                                      "1e400", "3"]), max_size=120), suffix=st.sampled_from([".xyz", ".pts"]))
+def test_point_text_reader_never_fails_unexpectedly(tmp_path, body, suffix):
+    """Any text gives either a valid PointCloud or a MeshError naming the file."""
+    from template_descriptor.io import load_model
+
+    p = tmp_path / f"c{suffix}"
+    p.write_text(" ".join(body))
+    try:
+        C = load_model(p)
+    except MeshError as exc:
+        assert p.name in str(exc), exc
+        return
+    assert np.isfinite(C.points).all() and C.points.shape[1] == 3
+
+
+def test_a_point_file_too_small_names_the_file(tmp_path):
+    from template_descriptor.io import load_model
+
+    p = tmp_path / "few.xyz"
+    p.write_text("1 2 3\n4 5 6\n")
+    with pytest.raises(MeshError, match="few.xyz.*at least 4"):
+        load_model(p)
+
+
 _BASE = sphere_mesh(60)
 
 

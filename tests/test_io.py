@@ -111,8 +111,8 @@ def test_binary_ply_index_checked_and_truncation(tmp_path):
 
 
 def test_unknown_format_names_the_file(tmp_path):
-    p = _write(tmp_path, "m.xyz", "1 2 3\n")
-    with pytest.raises(MeshFormatError, match=r"m\.xyz: unknown mesh format '\.xyz'"):
+    p = _write(tmp_path, "m.dae", "1 2 3\n")
+    with pytest.raises(MeshFormatError, match=r"m\.dae: unknown mesh format '\.dae'.*point clouds: \.xyz, \.pts"):
         load_mesh(p)
     assert ".glb" in MESH_SUFFIXES and ".gltf" in MESH_SUFFIXES
 
@@ -207,11 +207,12 @@ def test_folder_files_of_other_formats_are_named_not_skipped_silently(tmp_path, 
 
     save_mesh(tmp_path / "a.off", model)
     (tmp_path / "b.glb").write_bytes(b"")  # a readable suffix: kept, the batch reports it if it fails
-    (tmp_path / "c.xyz").write_text("1 2 3\n")
+    (tmp_path / "c.xyz").write_text("1 2 3\n")  # a point cloud: kept too
+    (tmp_path / "d.dae").write_text("1 2 3\n")
     with caplog.at_level("WARNING"):
         found = collect_mesh_paths([str(tmp_path)])
-    assert [p.name for p in found] == ["a.off", "b.glb"]
-    assert "left out 1 files" in caplog.text and ".xyz 1" in caplog.text
+    assert [p.name for p in found] == ["a.off", "b.glb", "c.xyz"]
+    assert "left out 1 files" in caplog.text and ".dae 1" in caplog.text
 
 
 _OFF_BODY = "0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n"

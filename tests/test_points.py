@@ -138,8 +138,8 @@ def test_a_point_cloud_query_finds_its_model_first(tmp_path, cloud, capsys):
 
 def test_a_default_index_takes_a_point_cloud_and_a_cloud_query_fuses_over_d2(tmp_path, cloud, capsys):
     """The default families: a point cloud enters the index with the template and Shape-DNA blocks missing (the
-    record says why) and D2 from its points; queried with the same cloud, the index finds that entry first
-    (distance 0, D2 alone fused) and the mesh the cloud was sampled from next."""
+    record says why) and D2 and the views from its points; queried with the same cloud, the index finds that entry
+    first (distance 0, D2 and views fused) and the mesh the cloud was sampled from next."""
     P, _ = cloud
     f = tmp_path / "scan.ply"
     _write_binary(f, P)
@@ -155,3 +155,45 @@ def test_a_default_index_takes_a_point_cloud_and_a_cloud_query_fuses_over_d2(tmp
     text = page.read_text()
     assert text.count(f"a point cloud, {len(P)} points") == 2 and text.count("<img class='views'") == 3
     assert text.count("class='view'") == 1 and "file missing" not in text  # the one mesh hit
+
+
+def test_xyz_and_pts_text_files_are_point_clouds(tmp_path, cloud):
+    """One point per line, x y z first: spaces, tabs or commas, extra columns read past, comments skipped, a PTS
+    count line skipped; a bad line is refused with its number; a mesh reader refuses them with a hint."""
+    P, _ = cloud
+    Q = P[:500]
+    a = tmp_path / "a.xyz"
+    a.write_text("# x y z\n" + "\n".join(f"{x:.17g} {y:.17g}\t{z:.17g}" for x, y, z in Q) + "\n")
+    b = tmp_path / "b.xyz"
+    b.write_text("\n".join(f"{x:.17g},{y:.17g},{z:.17g},0.5,255,0,0" for x, y, z in Q))
+    c = tmp_path / "c.pts"
+    c.write_text(f"{len(Q)}\n" + "\n".join(f"{x:.17g} {y:.17g} {z:.17g} -1200 10 20 30" for x, y, z in Q) + "\n\n")
+    for f in (a, b, c):
+        C = load_model(f)
+        assert isinstance(C, PointCloud) and C.name == f.stem
+        np.testing.assert_array_equal(C.points, Q)
+    for text, why in (("1 2 3\n4 5\n", "line 2: a point needs x y z"), ("1 2 3\n1 x 3\n", "line 2: x y z must be"),
+                      ("1 2 3\n1 nan 3\n", "line 2: a coordinate is not finite"), ("# only\n", "no points were read")):
+        bad = tmp_path / "bad.xyz"
+        bad.write_text(text)
+        with pytest.raises(MeshFormatError, match=why):
+            load_model(bad)
+    with pytest.raises(MeshFormatError, match="holds points, not triangles.*load_model"):
+        load_mesh(a)
+    with pytest.raises(MeshFormatError, match="no such file"):
+        load_model(tmp_path / "missing.xyz")
+
+
+def test_a_folder_with_xyz_scans_is_indexed_and_queried(tmp_path, cloud, capsys):
+    P, _ = cloud
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    for i in (1, 2, 21, 22):
+        (folder / f"{i}.off").write_bytes((SAMPLE / f"{i}.off").read_bytes())
+    (folder / "scan.xyz").write_text("\n".join(f"{x:.17g} {y:.17g} {z:.17g}" for x, y, z in P))
+    assert main(["index", "build", str(folder), "--family", "views,d2", "--out", str(tmp_path / "i"), "--no-cache",
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["query", str(folder / "scan.xyz"), "-i", str(tmp_path / "i"), "--top", "2", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [h["name"] for h in res["hits"]] == ["scan", "1"] and res["hits"][0]["distance"] == 0
