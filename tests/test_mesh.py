@@ -133,7 +133,7 @@ def test_load_bad_files(tmp_path, content, match):
 def test_load_missing_and_unknown(tmp_path):
     with pytest.raises(MeshFormatError, match="no such file"):
         load_mesh(tmp_path / "nope.off")
-    q = tmp_path / "m.xyz"
+    q = tmp_path / "m.dae"
     q.write_text("1 2 3\n")
     with pytest.raises(MeshFormatError, match="unknown mesh format"):
         load_mesh(q)

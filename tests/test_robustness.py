@@ -68,9 +68,9 @@ def test_cli_debug_shows_traceback(tmp_path):
 
 
 def test_unknown_format_and_missing_path(tmp_path):
-    (tmp_path / "m.xyz").write_text("{}")
+    (tmp_path / "m.dae").write_text("{}")
     with pytest.raises(MeshFormatError, match="unknown mesh format"):
-        load_mesh(tmp_path / "m.xyz")
+        load_mesh(tmp_path / "m.dae")
     with pytest.raises(MeshFormatError, match="no such file"):
         load_mesh(tmp_path / "missing.off")
 
