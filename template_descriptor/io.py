@@ -37,17 +37,13 @@ import numpy as np
 
 from .errors import MeshError, MeshFormatError
 from .mesh import MAX_ELEMENTS, Mesh, face_areas, remove_unreferenced_vertices
+from .point_io import POINT_SUFFIXES, read_points
 from .points import PointCloud
 
 log = logging.getLogger(__name__)
 
 #: File suffixes :func:`load_mesh` reads.
 MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl", ".glb", ".gltf")
-
-#: Point-cloud text files :func:`load_model` reads: one point per line, x y z first (spaces, tabs or commas), more
-#: columns (intensity, colour, normal) read past; ``#`` and ``//`` lines are comments; a first line holding a single
-#: integer (the point count of Leica's PTS) is skipped.
-POINT_SUFFIXES = (".xyz", ".pts")
 
 #: Every suffix :func:`load_model` reads: meshes and point clouds (what a folder of models is searched for).
 MODEL_SUFFIXES = MESH_SUFFIXES + POINT_SUFFIXES
@@ -136,8 +132,8 @@ def read_mesh_arrays(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 def load_model(path: str | os.PathLike) -> Mesh | PointCloud:
     """A model file as a :class:`Mesh`, or as a :class:`~template_descriptor.points.PointCloud` where it holds
     points only: a PLY file with a vertex element and no face element (ASCII or binary; other properties of the
-    vertices, normals and colours, are read past), or a point text file (:data:`POINT_SUFFIXES`: ``.xyz``,
-    ``.pts``).
+    vertices, normals and colours, are read past), or a point file (:data:`POINT_SUFFIXES`: ``.xyz``, ``.pts``,
+    ``.csv`` text, PCD, LAS/LAZ; :mod:`template_descriptor.point_io` says how each is read).
 
     Raises
     ------
@@ -148,7 +144,7 @@ def load_model(path: str | os.PathLike) -> Mesh | PointCloud:
     p = Path(path)
     if p.suffix.lower() in POINT_SUFFIXES:
         _check_file(p)
-        return _cloud(p, _read_points_text(p))
+        return _cloud(p, read_points(p))
     V, F = _read_arrays(p, points_ok=True)
     if F.shape[0] == 0:
         return _cloud(p, V)
@@ -172,39 +168,6 @@ def _check_file(p: Path) -> None:
         raise MeshFormatError(f"{p}: the file is empty")
     if size > MAX_FILE_BYTES:
         raise MeshFormatError(f"{p}: {size} bytes is above the limit of {MAX_FILE_BYTES} bytes (MAX_FILE_BYTES)")
-
-
-def _read_points_text(p: Path) -> np.ndarray:
-    """(n, 3) float64 points of a ``.xyz`` / ``.pts`` file (:data:`POINT_SUFFIXES`)."""
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise MeshFormatError(f"{p}: not a text file of points (it is not UTF-8 text)") from None
-    rows = []
-    first = True
-    for no, line in enumerate(text.splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith(("#", "//")):
-            continue
-        ts = s.replace(",", " ").split()
-        if first and len(ts) == 1 and ts[0].isdigit():  # PTS: the point count
-            first = False
-            continue
-        first = False
-        if len(ts) < 3:
-            raise MeshFormatError(f"{p}, line {no}: a point needs x y z, got {s[:60]!r}")
-        try:
-            xyz = [float(t) for t in ts[:3]]
-        except ValueError:
-            raise MeshFormatError(f"{p}, line {no}: x y z must be numbers, got {s[:60]!r}") from None
-        if not all(np.isfinite(xyz)):
-            raise MeshFormatError(f"{p}, line {no}: a coordinate is not finite ({s[:60]!r})")
-        rows.append(xyz)
-        if len(rows) > MAX_ELEMENTS:
-            raise MeshFormatError(f"{p}: more than {MAX_ELEMENTS} points (MAX_ELEMENTS)")
-    if not rows:
-        raise MeshFormatError(f"{p}: no points were read")
-    return np.asarray(rows, np.float64)
 
 
 def _read_arrays(p: Path, *, points_ok: bool) -> tuple[np.ndarray, np.ndarray]:

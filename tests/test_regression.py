@@ -38,6 +38,7 @@ import os
 import platform
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -132,15 +133,25 @@ def test_a_change_of_ten_tolerances_in_one_descriptor_fails(reference):
 
 X86 = platform.machine().lower() in ("x86_64", "amd64")
 
-#: Environments that make this machine compute as another one would: numba's code for a generic CPU
-#: (no FMA, no wide vectors); an AVX2 + FMA machine without AVX-512 (numba for Haswell, OpenBLAS's
-#: Haswell kernels); OpenBLAS's Sandybridge kernels (AVX without FMA) on one thread.
+#: Environments that make this machine compute as another one would: numba's code for a generic CPU (no FMA,
+#: no wide vectors) with OpenBLAS's Sandybridge kernels (AVX without FMA) on one thread; an AVX2 + FMA machine
+#: without AVX-512 (numba for Haswell, OpenBLAS's Haswell kernels).  The first is one subprocess, not two: each
+#: subprocess compiles the kernels afresh for its CPU (most of its minute), and the two changes are independent.
 CONFIGS = {
-    "numba-generic": {"NUMBA_CPU_NAME": "generic"},
+    "generic-numba-sandybridge-blas-1-thread": {"NUMBA_CPU_NAME": "generic", "OPENBLAS_CORETYPE": "Sandybridge",
+                                                "NUMBA_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                                                "OMP_NUM_THREADS": "1"},
     "avx2-fma": {"NUMBA_CPU_NAME": "haswell", "OPENBLAS_CORETYPE": "Haswell"},
-    "sandybridge-blas-1-thread": {"OPENBLAS_CORETYPE": "Sandybridge", "NUMBA_NUM_THREADS": "1",
-                                  "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},
 }
+
+
+def this_machine(env: dict) -> dict:
+    """``env`` without what this machine cannot do: off x86-64, numba's x86 CPU names and OpenBLAS's x86 kernel
+    sets are dropped (numba's generic CPU and the thread counts stay)."""
+    if X86:
+        return dict(env)
+    return {k: v for k, v in env.items()
+            if k != "OPENBLAS_CORETYPE" and not (k == "NUMBA_CPU_NAME" and v != "generic")}
 
 
 def run_reference_script(tmp_path: Path, env: dict) -> dict:
@@ -176,17 +187,19 @@ def sample_statistics(arrays: dict, labels) -> dict:
 @pytest.mark.slow
 @pytest.mark.parametrize("config", list(CONFIGS))
 def test_other_code_paths_agree_with_the_reference(reference, tmp_path, config):
-    env = CONFIGS[config]
-    if not X86 and env.get("NUMBA_CPU_NAME", "generic") != "generic":
-        pytest.skip(f"{config} names x86-64 targets; this is {platform.machine()}")
-    if not X86 and "OPENBLAS_CORETYPE" in env:
-        pytest.skip(f"OPENBLAS_CORETYPE={env['OPENBLAS_CORETYPE']} is an x86-64 kernel set")
+    env = this_machine(CONFIGS[config])
+    if not {"NUMBA_CPU_NAME", "OPENBLAS_CORETYPE"} & env.keys():
+        pytest.skip(f"{config} names x86-64 targets only; this is {platform.machine()}")
     got = run_reference_script(tmp_path, env)
     m = got["machine"]
     if "OPENBLAS_CORETYPE" in env:
         arch = {b["architecture"] for b in m["blas"]}
         if arch != {env["OPENBLAS_CORETYPE"]}:
-            pytest.skip(f"this BLAS build ignores OPENBLAS_CORETYPE={env['OPENBLAS_CORETYPE']} (kernels {arch})")
+            # A BLAS build that ignores the kernel choice still lets the numba half of the config be checked.
+            if "NUMBA_CPU_NAME" not in env:
+                pytest.skip(f"this BLAS build ignores OPENBLAS_CORETYPE={env['OPENBLAS_CORETYPE']} (kernels {arch})")
+            warnings.warn(f"this BLAS build ignores OPENBLAS_CORETYPE={env['OPENBLAS_CORETYPE']} (kernels {arch}); "
+                          "only numba's code path is checked", stacklevel=1)
     if "NUMBA_CPU_NAME" in env:
         assert m["numba_cpu_name"] == env["NUMBA_CPU_NAME"]
     if "NUMBA_NUM_THREADS" in env:
