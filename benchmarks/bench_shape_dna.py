@@ -79,7 +79,7 @@ def _per_solve(f):
     return g
 
 
-def _main_pencil(L, M, F, n: int, n_comp: int, label: str) -> np.ndarray:
+def _main_pencil(L, M, comp, n: int, n_comp: int, label: str) -> np.ndarray:
     """main's solve of the pencil: all pieces at once, k = n + n_comp, densely only below 2k + 2 vertices."""
     import scipy.linalg
 

@@ -3,7 +3,8 @@
 :func:`write_hits_page` writes one file that needs nothing else (no network, no library, no GPU): the
 meshes are embedded (decimated to at most :data:`VIEW_FACES` faces, base64 float32 / uint32), and a
 small script draws each one on its own ``<canvas>`` with a depth-sorted, flat-shaded 2D painter
-(robust where WebGL contexts are scarce, as in a headless browser or a page of fifty views).  Drag
+(robust where WebGL contexts are scarce, as in a headless browser or a page of fifty views); a point
+cloud (a scan given as the query, or indexed) is drawn as depth-sorted dots, at most :data:`VIEW_POINTS`.  Drag
 to rotate a view, scroll to zoom, double-click to reset.  Each view is captioned with the model's
 name, its fused distance, its re-ranking score, its class where a class file was given, and its
 repair record.  With ``views=True`` each view also shows what the views family sees
@@ -32,10 +33,13 @@ from .mesh import Mesh
 from .points import PointCloud
 from .storage import atomic_write_text
 
-__all__ = ["VIEW_FACES", "write_hits_page"]
+__all__ = ["VIEW_FACES", "VIEW_POINTS", "write_hits_page"]
 
 #: Faces kept per view (a larger mesh is decimated for the page only).
 VIEW_FACES = 4_000
+
+#: Points kept per view of a point cloud (a seeded random subset, for the page only).
+VIEW_POINTS = 6_000
 
 
 def _view_mesh(M: Mesh) -> dict:
@@ -49,6 +53,17 @@ def _view_mesh(M: Mesh) -> dict:
     V = V / max(float(np.linalg.norm(V, axis=1).max()), 1e-12)
     enc = lambda a: base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")  # noqa: E731
     return {"v": enc(V.astype("<f4")), "f": enc(F.astype("<u4")), "nv": int(V.shape[0]), "nf": int(F.shape[0])}
+
+
+def _view_points(C: PointCloud) -> dict:
+    """A point cloud for the page: at most VIEW_POINTS of its points (a seeded random subset), in the unit ball."""
+    V = np.asarray(C.points, np.float64)
+    if V.shape[0] > VIEW_POINTS:
+        V = V[np.sort(np.random.default_rng(0).choice(V.shape[0], VIEW_POINTS, replace=False))]
+    V = V - (V.min(axis=0) + V.max(axis=0)) / 2
+    V = V / max(float(np.linalg.norm(V, axis=1).max()), 1e-12)
+    return {"v": base64.b64encode(V.astype("<f4").tobytes()).decode("ascii"), "f": "", "nv": int(V.shape[0]),
+            "nf": 0, "points": True}
 
 
 def _png(img: np.ndarray) -> bytes:
@@ -105,8 +120,8 @@ _SCRIPT = r"""
   }
   function View(canvas, mesh, color) {
     const V = decode(mesh.v, Float32Array), F = decode(mesh.f, Uint32Array);
-    const ctx = canvas.getContext("2d"), P = new Float32Array(V.length), order = new Uint32Array(mesh.nf);
-    const depth = new Float32Array(mesh.nf);
+    const ctx = canvas.getContext("2d"), P = new Float32Array(V.length);
+    const items = mesh.points ? mesh.nv : mesh.nf, order = new Uint32Array(items), depth = new Float32Array(items);
     let ax = -0.5, ay = 0.6, zoom = 1, drag = null;
     function draw() {
       const R = rot(ax, ay), w = canvas.width, h = canvas.height, s = 0.45 * Math.min(w, h) * zoom;
@@ -116,12 +131,22 @@ _SCRIPT = r"""
         P[3 * i + 1] = R[3] * x + R[4] * y + R[5] * z;
         P[3 * i + 2] = R[6] * x + R[7] * y + R[8] * z;
       }
-      for (let t = 0; t < mesh.nf; t++) {
+      for (let t = 0; t < items; t++) {
         order[t] = t;
-        depth[t] = P[3 * F[3 * t] + 2] + P[3 * F[3 * t + 1] + 2] + P[3 * F[3 * t + 2] + 2];
+        depth[t] = mesh.points ? P[3 * t + 2] : P[3 * F[3 * t] + 2] + P[3 * F[3 * t + 1] + 2] + P[3 * F[3 * t + 2] + 2];
       }
       order.sort((a, b) => depth[a] - depth[b]);
       ctx.fillStyle = "#ffffff"; ctx.fillRect(0, 0, w, h);
+      if (mesh.points) {  // a point cloud: back to front, each point a dot shaded by its depth
+        const dot = Math.max(1.5, 2.2 * zoom);
+        for (const t of order) {
+          const shade = 0.35 + 0.65 * (P[3 * t + 2] + 1) / 2;
+          const [r, g, bl] = color.map(x => Math.round(x * shade));
+          ctx.fillStyle = `rgb(${r},${g},${bl})`;
+          ctx.fillRect(w / 2 + s * P[3 * t] - dot / 2, h / 2 - s * P[3 * t + 1] - dot / 2, dot, dot);
+        }
+        return;
+      }
       for (const t of order) {
         const a = 3 * F[3 * t], b = 3 * F[3 * t + 1], c = 3 * F[3 * t + 2];
         const ux = P[b] - P[a], uy = P[b + 1] - P[a + 1], uz = P[b + 2] - P[a + 2];
@@ -186,8 +211,8 @@ def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh |
     path : path
         The ``.html`` file (written atomically).
     queries : sequence of (label, Mesh, PointCloud or None)
-        Each query's label and model (a point cloud: no 3D view, its views with ``views``; None: a descriptor
-        without a surface, no view).
+        Each query's label and model (a point cloud is drawn as dots, at most :data:`VIEW_POINTS` of them;
+        None: a descriptor without a surface, no view).
     hits : sequence of sequences of :class:`~template_descriptor.index.Hit`
         Each query's hits, best first.
     load : callable
@@ -209,18 +234,15 @@ def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh |
              "distance to the query; score: the re-ranking (diffusion) score, 1 for the highest.</p>"]
     for qi, ((label, Q), hs) in enumerate(zip(queries, hits)):
         parts.append(f"<h2>{html.escape(str(label))}</h2><div class='row'>")
-        if isinstance(Q, PointCloud):
-            strip = _views_strip(Q) if views else ""
-            parts.append(f"<figure class='query'><p>a point cloud, {Q.n_points} points: no surface to turn</p>"
-                         f"{strip}<figcaption><b>query</b><br>{html.escape(Path(str(label)).name)}</figcaption>"
-                         "</figure>")
-        elif Q is not None:
+        if Q is not None:
             key = f"q{qi}"
-            meshes[key] = _view_mesh(Q)
+            cloud = isinstance(Q, PointCloud)
+            meshes[key] = _view_points(Q) if cloud else _view_mesh(Q)
             strip = _views_strip(Q) if views else ""
+            what = f"<br>a point cloud, {Q.n_points} points" if cloud else ""
             parts.append(f"<figure class='query'><canvas class='view' data-role='query' data-mesh='{key}' "
                          f"width='220' height='220'></canvas>{strip}<figcaption><b>query</b><br>"
-                         f"{html.escape(Path(str(label)).name)}</figcaption></figure>")
+                         f"{html.escape(Path(str(label)).name)}{what}</figcaption></figure>")
         for r, h in enumerate(hs, 1):
             M = load(h)
             cap = [f"<b>{r}. {html.escape(h.name)}</b>", f"distance {h.distance:.4g}"
@@ -229,15 +251,15 @@ def write_hits_page(path: str | os.PathLike, queries: Sequence[tuple[str, Mesh |
                 cap.append(f"class {html.escape(classes[h.name])}")
             if repairs is not None and 0 <= h.index < len(repairs):
                 cap.append(html.escape(_repair_text(repairs[h.index])))
-            if M is None or isinstance(M, PointCloud):
-                what = (f"a point cloud, {M.n_points} points: no surface to turn" if M is not None
-                        else f"(file missing: {html.escape(h.path)})")
-                strip = _views_strip(M) if views and M is not None else ""
-                parts.append(f"<figure><p>{what}</p>{strip}<figcaption>{'<br>'.join(cap)}</figcaption></figure>")
+            if M is None:
+                parts.append(f"<figure><p>(file missing: {html.escape(h.path)})</p><figcaption>"
+                             f"{'<br>'.join(cap)}</figcaption></figure>")
                 continue
+            if isinstance(M, PointCloud):
+                cap.append(f"a point cloud, {M.n_points} points")
             key = f"m{h.index}"
             if key not in meshes:
-                meshes[key] = _view_mesh(M)
+                meshes[key] = _view_points(M) if isinstance(M, PointCloud) else _view_mesh(M)
             strip = _views_strip(M) if views else ""
             parts.append(f"<figure><canvas class='view' data-role='hit' data-mesh='{key}' width='220' "
                          f"height='220'></canvas>{strip}<figcaption>{'<br>'.join(cap)}</figcaption></figure>")

@@ -21,6 +21,9 @@ An index is a directory::
                             families missing for each model (their block NaN; optional)
       faiss-<sha12>.bin     optional: the FAISS index (FAISS's own serialization,
                             ``faiss.serialize_index``), for indexes searched with FAISS
+      scans-<sha12>.npy     optional (``index build --partial``): (n, directions, width) float32,
+                            the views blocks of each model's simulated one-sided scans, which
+                            ``query --partial`` compares a one-sided scan with
       .lock                 taken (flock) while a process writes the index
 
 ``index.json`` holds ``format`` (``"template-descriptor-index"``),
@@ -226,6 +229,9 @@ class ShapeIndex:
         self._stored: dict = {}  # what a loaded index brings: fusion state, graph, FAISS indexes
         self._describers: dict[str, TemplateDescriptor] = {}  # describe queries (by repair level), built once
         self.last_query_repairs: list[str] = []
+        #: (n, directions, width) float32: the views blocks of each model's simulated one-sided scans
+        #: (:meth:`add_scans`), or None.
+        self.scans: np.ndarray | None = None
 
     # ------------------------------------------------------------ building
 
@@ -269,7 +275,8 @@ class ShapeIndex:
     def build(cls, paths_or_meshes, templates: Any = HYBRID_TEMPLATES, families: Sequence[str] = HYBRID_FAMILIES, *,
               estimator: TemplateDescriptor | None = None, cache_dir: str | os.PathLike | None = None,
               on_error: str = "collect", search: str = "auto", config: QueryConfig | None = None,
-              classes: Mapping[str, str] | str | os.PathLike | None = None, **params: Any) -> ShapeIndex:
+              classes: Mapping[str, str] | str | os.PathLike | None = None, partial: bool = False,
+              **params: Any) -> ShapeIndex:
         """Describe a collection and index it: its descriptors, fusion state and re-ranking graph.
 
         Parameters
@@ -292,6 +299,9 @@ class ShapeIndex:
         classes : mapping model name -> class, or path of a ``.cla`` file, optional
             Labels of some of the models: the families' fusion weights are then fitted on them
             (:meth:`fit_weights`) instead of the defaults.
+        partial : bool, default False
+            Also simulate one-sided scans of every model (:meth:`add_scans`), so that :meth:`query_partial`
+            can match one-sided scans.
 
         Returns
         -------
@@ -303,6 +313,8 @@ class ShapeIndex:
             estimator = estimator.with_runtime(**params)
         idx = cls(np.zeros((0, sum(b.width for b in estimator.blocks()))), [], [], estimator, search=search,
                   config=config)
+        if partial:
+            idx.scans = np.zeros((0, *_scan_shape()), np.float32)
         idx.add(paths_or_meshes, cache_dir=cache_dir, on_error=on_error)
         if classes is not None:
             idx.fit_weights(classes)
@@ -397,16 +409,46 @@ class ShapeIndex:
         res = estimator.describe_batch(items, cache_dir=cache_dir, on_error=on_error, desc="index")
         sel = self._succeeded(items, res)
         self.failures = list(res.failures)
-        self.append(res.descriptors, res.names, [paths[i] for i in sel], [shas[i] for i in sel], res.repairs)
+        scans = None
+        if self.scans is not None and len(sel):
+            scans = _simulated_scans([items[i] for i in sel], n_jobs=estimator.n_jobs, verbose=estimator.verbose)
+        self.append(res.descriptors, res.names, [paths[i] for i in sel], [shas[i] for i in sel], res.repairs,
+                    scans=scans)
         return list(res.names)
 
+    def add_scans(self, *, n_jobs: int | None = None, verbose: bool | None = None) -> None:
+        """Simulate one-sided scans of every model (from its file), for :meth:`query_partial`.
+
+        Each mesh is seen from :data:`~template_descriptor.views.SCAN_DIRECTIONS` directions spread over the
+        sphere (:func:`~template_descriptor.views.scan_blocks`: the surface samples a camera sees, in their
+        own frame, as views blocks); a point cloud in the index is a scan already (its views block stands for
+        every direction).  Later :meth:`add` calls keep them up to date.
+
+        Raises
+        ------
+        ShapeIndexError
+            If a model's file cannot be read (it moved, or the index was built from meshes in memory).
+        """
+        e = self.estimator
+        self.scans = _simulated_scans(self.paths, n_jobs=e.n_jobs if n_jobs is None else n_jobs,
+                                      verbose=e.verbose if verbose is None else verbose)
+
     def append(self, descriptors, names: Sequence[str], paths: Sequence[str], sha256: Sequence[str] | None = None,
-               repairs: Sequence[str] | None = None) -> None:
-        """Append described models (rows of this index's width) and bring the query path up to date."""
+               repairs: Sequence[str] | None = None, *, scans: np.ndarray | None = None) -> None:
+        """Append described models (rows of this index's width) and bring the query path up to date.
+
+        ``scans``: their simulated scans, where the index has them (default: simulated from ``paths``)."""
         D = np.asarray(descriptors, dtype=np.float64).reshape(-1, self.dim)
         if len(D) == 0:
             return
         k = len(D)
+        if self.scans is not None:
+            S = _simulated_scans(list(paths), n_jobs=1, verbose=False) if scans is None else \
+                np.asarray(scans, np.float32)
+            if S.shape != (k, *self.scans.shape[1:]):
+                raise ShapeIndexError(f"scans of shape {S.shape} for {k} models, expected "
+                                      f"({k}, {', '.join(map(str, self.scans.shape[1:]))})")
+            self.scans = np.concatenate([self.scans, S])
         self.descriptors = np.vstack([self.descriptors, D])
         self.names += [str(s) for s in names]
         self.paths += [str(s) for s in paths]
@@ -552,6 +594,46 @@ class ShapeIndex:
             out.append(hits[:int(k)])
         return out
 
+    def query_partial(self, query, k: int = 10) -> list[Hit]:
+        """The k models a one-sided scan (a point cloud, or a partial mesh) most likely shows.
+
+        The query's views block (of its points, or of area-uniform samples of a mesh:
+        :func:`~template_descriptor.views.points_block`) is compared by L1 with each model's simulated one-sided
+        scans (:meth:`add_scans`), and the models ranked by the nearest of them
+        (:func:`~template_descriptor.views.partial_distances`): a scan shows a part of a model, which the
+        model's whole views do not look like.  No fusion and no re-ranking: the other families describe whole
+        models.
+
+        Raises
+        ------
+        ShapeIndexError
+            If the index has no simulated scans (build it with ``partial=True``, CLI ``index build --partial``,
+            or call :meth:`add_scans`), or is empty.
+        """
+        from . import views
+        from .io import load_model
+        from .mapping import sample_surface
+        from .points import PointCloud
+
+        if self.scans is None:
+            raise ShapeIndexError("this index has no simulated one-sided scans; build it with `index build "
+                                  "--partial` (ShapeIndex.build(..., partial=True)) or add them with "
+                                  "`index scans INDEX` (ShapeIndex.add_scans)")
+        if len(self) == 0:
+            raise ShapeIndexError("the index is empty; add models with ShapeIndex.add or `index add`")
+        if int(k) < 1:
+            raise ShapeIndexError(f"k must be at least 1, got {k}")
+        M = load_model(query) if isinstance(query, (str, os.PathLike)) else query
+        if isinstance(M, PointCloud):
+            P = M.points
+        elif isinstance(M, Mesh):
+            P, _ = sample_surface(M.vertices, M.faces, views.SCAN_SAMPLES, seed=0)
+        else:
+            raise ShapeIndexError("a partial query is a path, a Mesh or a PointCloud (not a descriptor)")
+        d = views.partial_distances(views.points_block(P), self.scans)
+        order = np.argsort(d, kind="stable")[:int(k)]
+        return [Hit(self.names[j], self.paths[j], float(d[j]), int(j), None, self.repairs[j]) for j in order]
+
     def leave_one_out(self, *, rerank: bool | None = None) -> np.ndarray:
         """Each model queried with its own descriptor against the others: an (n, n) rank matrix
         (:meth:`Retriever.leave_one_out <template_descriptor.search.Retriever.leave_one_out>`), the path of
@@ -569,6 +651,7 @@ class ShapeIndex:
             "search": self.search, "search_used": resolve_search(self.search, len(self)),
             "query": self.config.to_dict(), "created": self.created,
             "missing": dict(zip(self.families, self.missing.sum(axis=0).tolist())),
+            "scans": None if self.scans is None else {"directions": int(self.scans.shape[1]), "tag": _scan_tag()},
         }
         st = self._retriever.state if self._retriever is not None else self._stored.get("state")
         if st is not None:
@@ -629,8 +712,13 @@ class ShapeIndex:
                         name, bsha = self._content_file(p, f"faiss.{fam}.bin", lambda fh, b=blob: fh.write(b))
                         faiss_entries[fam] = {"file": name, "sha256": bsha, "metric": searcher.metric,
                                               **FAISS_PARAMS, "faiss_version": __import__("faiss").__version__}
+            scans_entry = None
+            if self.scans is not None:
+                name, ssha = self._content_file(p, "scans.npy", lambda fh: np.save(fh, self.scans))
+                scans_entry = {"file": name, "sha256": ssha, "tag": _scan_tag()}
             manifest = {
                 "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
+                "scans": scans_entry,
                 "identity": self.identity, "template_sources": _template_sources(self.estimator),
                 "n": len(self), "dim": self.dim, "search": self.search, "query": self.config.to_dict(),
                 "data": data, "data_sha256": sha, "fusion": fusion_entry, "faiss": faiss_entries or None,
@@ -638,9 +726,11 @@ class ShapeIndex:
             }
             atomic_write_text(p / "index.json", json.dumps(manifest, indent=1, sort_keys=True) + "\n",
                               sync_dir=True)  # the commit point
-            keep = {data, *(e["file"] for e in faiss_entries.values()), fusion_entry["file"] if fusion_entry else None}
+            keep = {data, *(e["file"] for e in faiss_entries.values()), fusion_entry["file"] if fusion_entry else None,
+                    scans_entry["file"] if scans_entry else None}
             for q in p.iterdir():  # data of earlier versions, leftovers of killed saves
                 if q.name not in keep and (q.name.startswith(("data-", "fusion-")) and q.suffix == ".npz"
+                                           or q.name.startswith("scans-") and q.suffix == ".npy"
                                            or q.name.startswith("faiss-") and q.suffix == ".bin"
                                            or q.name.startswith(".") and q.suffix in (".tmp", ".new")):
                     q.unlink(missing_ok=True)
@@ -713,6 +803,16 @@ class ShapeIndex:
                     if "graph_indices" in z.files:
                         stored["graph"] = (z["graph_indices"], z["graph_distances"], z["graph_radii"])
             stored["faiss"] = {fam: checked(e, "FAISS").read_bytes() for fam, e in (m.get("faiss") or {}).items()}
+            scans = None
+            if m.get("scans"):
+                scans = np.load(checked(m["scans"], "scans"), allow_pickle=False)
+                if scans.dtype != np.float32 or scans.shape[0] != n or scans.ndim != 3:
+                    raise ValueError(f"scans of shape {scans.shape}, dtype {scans.dtype}, expected ({n}, directions, "
+                                     "width) float32")
+                if m["scans"].get("tag") != _scan_tag():
+                    log.warning("%s: its simulated scans were made otherwise (%s; this version: %s) and are left "
+                                "out; add them again with `index scans %s`", p, m["scans"].get("tag"), _scan_tag(), p)
+                    scans = None
             sources = m.get("template_sources") or ident["templates"]
             estimator = TemplateDescriptor.from_identity({**ident, "templates": sources})
             config = QueryConfig.from_dict(m.get("query") or {})
@@ -728,6 +828,7 @@ class ShapeIndex:
                   identity=ident, created=m.get("created"), config=config,
                   repairs=None if repairs is None else repairs.tolist())
         idx._stored = stored
+        idx.scans = scans
         return idx
 
     def check_templates(self) -> None:
@@ -761,3 +862,61 @@ class _Lock:
 
         fcntl.flock(self.fh, fcntl.LOCK_UN)
         self.fh.close()
+
+
+def _scan_tag() -> str:
+    """What identifies the simulated scans (they must be made as a query's views block is)."""
+    from . import views
+
+    return f"{views.tag()}:scans{views.SCAN_DIRECTIONS}:fibonacci:{views.SCAN_SAMPLES}:vis{views.VISIBLE_RESOLUTION}" \
+           f":{views.VISIBLE_TOLERANCE:g}"
+
+
+def _scan_shape() -> tuple[int, int]:
+    from . import views
+
+    return views.SCAN_DIRECTIONS, views.width()
+
+
+def _model_scans(item) -> np.ndarray:
+    """One model's simulated scans (:func:`~template_descriptor.views.scan_blocks`) as float32; a point cloud's
+    views block repeated (a cloud is a scan already)."""
+    from . import views
+    from .io import load_model
+    from .points import PointCloud
+    from .repair import repair
+
+    if isinstance(item, (str, os.PathLike)) and not str(item):
+        raise ShapeIndexError("a model of the index has no file (it was given in memory); its one-sided scans "
+                              "cannot be simulated")
+    try:
+        M = load_model(item) if isinstance(item, (str, os.PathLike)) else item
+    except TemplateDescriptorError as exc:
+        raise ShapeIndexError(f"cannot simulate the one-sided scans of {item}: {exc}") from None
+    if isinstance(M, PointCloud):
+        return np.repeat(views.points_block(M.points)[None].astype(np.float32), views.SCAN_DIRECTIONS, axis=0)
+    R, _ = repair(M, "basic")  # the mesh as the views family takes it
+    return views.scan_blocks(R.vertices, R.faces).astype(np.float32)
+
+
+def _simulated_scans(items: Sequence, *, n_jobs: int = 1, verbose: bool = False) -> np.ndarray:
+    """(len(items), directions, width) float32 simulated scans of models (paths or meshes), with a progress bar."""
+    from .batch import progress_bar
+
+    items = list(items)
+    if not items:
+        return np.zeros((0, *_scan_shape()), np.float32)
+    with progress_bar(len(items), desc="one-sided scans", progress=verbose) as bar:
+        if n_jobs and n_jobs != 1 and len(items) > 1:
+            from joblib import Parallel, delayed
+
+            out = []
+            for r in Parallel(n_jobs=n_jobs, return_as="generator")(delayed(_model_scans)(it) for it in items):
+                out.append(r)
+                bar.update(1)
+        else:
+            out = []
+            for it in items:
+                out.append(_model_scans(it))
+                bar.update(1)
+    return np.stack(out)

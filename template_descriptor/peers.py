@@ -66,6 +66,12 @@ COUNT_ATTEMPTS = 3
 #: Seed of ARPACK's start vector (a private hook: the tests vary it as another machine's rounding would).
 _START_SEED = 0
 
+#: Neighbours of each point in the point-cloud Laplacian of :func:`shape_dna_points` (robust-laplacian's default).
+POINT_NEIGHBORS = 30
+
+#: A point cloud is subsampled to at most this many points for :func:`shape_dna_points`.
+POINT_SAMPLES = 10_000
+
 #: D2 distances are divided by their mean; the histogram covers [0, D2_RANGE] of those units.
 D2_RANGE = 4.0
 
@@ -76,9 +82,9 @@ D2_PAIRS = 1024 * 1024
 WEIGHTINGS = ("index", "raw", "log")
 
 
-__all__ = ["shape_dna", "reweight_spectrum", "d2_histogram", "d2_points", "METRICS", "WEIGHTINGS",
+__all__ = ["shape_dna", "shape_dna_points", "reweight_spectrum", "d2_histogram", "d2_points", "METRICS", "WEIGHTINGS",
            "DEGENERATE_AREA", "REFINE_BELOW", "DENSE_BELOW", "SHIFT", "LANCZOS_TOL", "COUNT_MARGIN", "COUNT_ATTEMPTS",
-           "D2_RANGE", "D2_PAIRS"]
+           "D2_RANGE", "D2_PAIRS", "POINT_NEIGHBORS", "POINT_SAMPLES"]
 
 
 def _as_VF(mesh_or_VF) -> tuple[np.ndarray, np.ndarray, str]:
@@ -226,7 +232,7 @@ def _spectrum(V: np.ndarray, F: np.ndarray, n: int, label: str, degenerate: floa
     L = -igl.cotmatrix(V, F).tocsc()
     M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).tocsc()
     try:
-        lam = _pencil_spectrum(L, M, F, n, n_comp, label)
+        lam = _pencil_spectrum(L, M, connected_components(F, V.shape[0]), n, n_comp, label)
     except RuntimeError as exc:
         if "singular" in str(exc) and not last:
             return None, n_comp
@@ -243,15 +249,80 @@ def _spectrum(V: np.ndarray, F: np.ndarray, n: int, label: str, degenerate: floa
     return lam, n_comp
 
 
-def _pencil_spectrum(L, M, F: np.ndarray, n: int, n_comp: int, label: str) -> np.ndarray:
-    """The n_comp zero eigenvalues and the n smallest non-zero ones of L φ = λ M φ on a mesh of n_comp pieces.
+def shape_dna_points(points: np.ndarray, n: int = 20, weighting: str = "index", *,
+                     n_neighbors: int = POINT_NEIGHBORS, max_points: int = POINT_SAMPLES, seed: int = 0,
+                     label: str = "point cloud") -> np.ndarray:
+    """Shape-DNA of a point cloud: :func:`shape_dna` with the Laplacian of the points (Sharp & Crane 2020).
+
+    L and M are robust-laplacian's ``point_cloud_laplacian`` (the intrinsic Delaunay Laplacian of the tufted
+    cover of each point's local triangulation of its ``n_neighbors`` nearest neighbours, and its lumped mass);
+    the pencil is solved as :func:`shape_dna` solves a mesh's, on the cloud scaled to unit area (ΣM = 1), one
+    zero eigenvalue skipped per connected piece of L's graph.
+
+    Parameters
+    ----------
+    points : (n_p, 3) array_like
+        The cloud, at least ``n_neighbors`` + 1 points.
+    n, weighting
+        As :func:`shape_dna`.
+    n_neighbors : int, default :data:`POINT_NEIGHBORS`
+    max_points : int, default :data:`POINT_SAMPLES`
+        A larger cloud is subsampled to this many points (uniformly at random without replacement, seeded
+        ``seed``) first: the low eigenvalues need no more, and the cost grows with the points.
+
+    Returns
+    -------
+    lam : (n,) ndarray of float64
+        As :func:`shape_dna`'s, comparable with a mesh's by the same metric.
+
+    Raises
+    ------
+    MeshError
+        Too few points, or the eigensolver fails.
+    """
+    try:
+        import robust_laplacian
+    except ImportError:
+        raise MeshError(f"{label}: Shape-DNA of a point cloud needs robust-laplacian: pip install "
+                        "'template-descriptor[points]'") from None
+    from scipy.sparse.csgraph import connected_components as graph_components
+
+    n = int(n)
+    if n < 1:
+        raise ParameterError(f"n must be a positive number of eigenvalues, got {n}")
+    _check_weighting(weighting)
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    if len(P) > max_points:
+        P = P[np.sort(np.random.default_rng(seed).choice(len(P), max_points, replace=False))]
+    if len(P) < max(n_neighbors + 1, 2 * (n + 1)):
+        raise MeshError(f"{label}: {len(P)} points are too few for the Shape-DNA of points "
+                        f"(at least {max(n_neighbors + 1, 2 * (n + 1))})")
+    P = P - P.mean(axis=0)
+    P /= np.abs(P).max()  # the Laplacian's construction is scale-free; this keeps its mollification so too
+    L, M = robust_laplacian.point_cloud_laplacian(P, mollify_factor=1e-5, n_neighbors=int(n_neighbors))
+    L, M = L.tocsc(), M.tocsc()
+    area = float(M.diagonal().sum())
+    if not area > 0:
+        raise MeshError(f"{label}: the points span no area; Shape-DNA needs a surface")
+    M = (M / area).tocsc()  # unit area: the eigenvalues are λ·A
+    n_comp, comp = graph_components(L, directed=False)
+    try:
+        lam = _pencil_spectrum(L, M, comp, n, int(n_comp), label)
+    except RuntimeError as exc:
+        raise MeshError(f"{label}: the Laplace–Beltrami eigensolver failed ({exc})") from None
+    lam = np.sort(np.asarray(lam, dtype=np.float64))
+    return reweight_spectrum(lam[n_comp:n_comp + n], weighting)
+
+
+def _pencil_spectrum(L, M, comp: np.ndarray, n: int, n_comp: int, label: str) -> np.ndarray:
+    """The n_comp zero eigenvalues and the n smallest non-zero ones of L φ = λ M φ on a surface of n_comp pieces
+    (``comp``: each vertex's piece).
 
     One piece: its n + 1 smallest.  Several: L and M are block diagonal, so each piece's n + 1 smallest (its
     zero one first) are solved on its own, and the union's n smallest non-zero ones kept.
     """
     if n_comp == 1:
         return _smallest(L, M, n + 1, label)
-    comp = connected_components(F, L.shape[0])
     order = np.argsort(comp, kind="stable")
     parts = []
     for idx in np.split(order, np.flatnonzero(np.diff(comp[order])) + 1):

@@ -221,3 +221,93 @@ def points_block(points: np.ndarray) -> np.ndarray:
     """The views block of a point cloud (:func:`points_images`): (:func:`width`,) float64, compared with a mesh's
     by the same metric."""
     return spectra(points_images(points))
+
+
+# ------------------------------------------------------------------ one-sided scans (issue 36)
+
+#: View directions of :func:`scan_blocks`: this many points of a Fibonacci lattice on the unit sphere.
+SCAN_DIRECTIONS = 32
+#: Surface samples a simulated scan keeps where visible (:func:`scan_points`).
+SCAN_SAMPLES = 10_000
+#: Z-buffer pixels along each side in :func:`visible`, and how far behind the nearest surface (a fraction of the
+#: model's diameter) a sample still counts as seen.
+VISIBLE_RESOLUTION = 256
+VISIBLE_TOLERANCE = 0.01
+
+
+def fibonacci_directions(n: int = SCAN_DIRECTIONS) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly over the sphere (the Fibonacci lattice)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (1.0 + 5.0 ** 0.5) * k
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def visible(V: np.ndarray, F: np.ndarray, points: np.ndarray, direction: np.ndarray, *,
+            resolution: int = VISIBLE_RESOLUTION, tolerance: float = VISIBLE_TOLERANCE) -> np.ndarray:
+    """Which ``points`` (on the surface (V, F)) a camera looking along ``direction`` sees (orthographic).
+
+    The triangles are z-buffered (:func:`rasterize`) along the direction; a point is seen where its depth is
+    within ``tolerance`` × the model's diameter of the nearest surface over its pixel (at the rim, where the
+    pixel's centre misses the surface, of its neighbours').
+    """
+    d = np.asarray(direction, np.float64)
+    d = d / np.linalg.norm(d)
+    a = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    R = np.stack([d, a, np.cross(d, a)])  # image axis 0 is the direction: the camera sees the smallest w first
+    V = np.asarray(V, np.float64)
+    c = (V.min(axis=0) + V.max(axis=0)) / 2
+    Vc = (V - c) @ R.T
+    s = float(np.abs(Vc).max()) or 1.0
+    Vc /= s
+    Pc = (np.asarray(points, np.float64) - c) @ R.T / s
+    img = rasterize(Vc, F, int(resolution))[0]  # axis 0: back = (1 - w_min) / 2, silhouette
+    near = np.where(img[2] > 0, 1.0 - 2.0 * img[1], np.inf)  # the nearest surface over each pixel centre
+    # a pixel whose centre misses the surface (at the rim) takes the nearest surface of its 3 x 3 neighbours
+    padded = np.pad(near, 1, constant_values=np.inf)
+    around = np.min([padded[1 + a:padded.shape[0] - 1 + a, 1 + b:padded.shape[1] - 1 + b]
+                     for a in (-1, 0, 1) for b in (-1, 0, 1)], axis=0)
+    near = np.where(np.isfinite(near), near, around)
+    i = np.clip(np.floor((Pc[:, 1] + 1.0) * 0.5 * resolution).astype(np.int64), 0, resolution - 1)
+    j = np.clip(np.floor((Pc[:, 2] + 1.0) * 0.5 * resolution).astype(np.int64), 0, resolution - 1)
+    w_seen = near[i, j]  # inf where no surface is near: seen
+    diameter = float(np.linalg.norm(Vc.max(axis=0) - Vc.min(axis=0)))
+    return Pc[:, 0] <= w_seen + tolerance * diameter
+
+
+def scan_points(V: np.ndarray, F: np.ndarray, direction: np.ndarray, *, samples: int = SCAN_SAMPLES,
+                seed: int = 0) -> np.ndarray:
+    """A simulated one-sided scan: the area-uniform surface samples (``samples`` drawn, seed ``seed``) a camera
+    looking along ``direction`` sees (:func:`visible`)."""
+    from .mapping import sample_surface
+
+    P, _ = sample_surface(np.asarray(V, np.float64), np.asarray(F, np.int64), int(samples), seed=seed)
+    return P[visible(V, F, P, direction)]
+
+
+def scan_blocks(V: np.ndarray, F: np.ndarray, directions: np.ndarray | None = None, *,
+                samples: int = SCAN_SAMPLES, seed: int = 0) -> np.ndarray:
+    """The views blocks (:func:`points_block`) of the one-sided scans of a mesh from each direction
+    (default :func:`fibonacci_directions`): ``(len(directions), width())``.  A one-sided query is compared with
+    a model by the smallest L1 distance to these (:func:`partial_distances`): like with like, a part of a model
+    as a scanner sees it, in that part's own frame."""
+    from .mapping import sample_surface
+
+    D = fibonacci_directions() if directions is None else np.asarray(directions, np.float64)
+    V = np.asarray(V, np.float64)
+    F = np.asarray(F, np.int64)
+    P, _ = sample_surface(V, F, int(samples), seed=seed)
+    out = np.empty((len(D), width()))
+    for k, d in enumerate(D):
+        seen = P[visible(V, F, P, d)]
+        out[k] = points_block(seen) if len(seen) >= 4 else points_block(P)
+    return out
+
+
+def partial_distances(query: np.ndarray, blocks: np.ndarray) -> np.ndarray:
+    """The L1 distance of a one-sided query's views block (``(width(),)``) to each model's nearest simulated scan:
+    ``blocks`` ``(n, directions, width())`` → ``(n,)``."""
+    q = np.asarray(query, np.float64).reshape(1, 1, -1)
+    return np.abs(np.asarray(blocks, np.float64) - q).sum(axis=2).min(axis=1)

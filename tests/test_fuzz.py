@@ -65,8 +65,8 @@ def test_point_text_reader_never_fails_unexpectedly(tmp_path, body, suffix):
     assert np.isfinite(C.points).all() and C.points.shape[1] == 3
 
 
-_PCD_HEAD = ("VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\nWIDTH 6\nHEIGHT 1\n"
-             "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 6\nDATA binary\n").encode()
+_PCD_HEAD = (b"VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\nWIDTH 6\nHEIGHT 1\n"
+             b"VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 6\nDATA binary\n")
 
 
 @SETTINGS

@@ -43,7 +43,8 @@ def test_the_page_is_self_contained(page):
     assert "meshes: template as is" in text and "&quot;level&quot;" not in text and '"level"' not in text
 
 
-def test_the_page_loads_without_errors_and_draws_every_view_in_chromium(page, tmp_path):
+def _rendered(page: Path, tmp_path: Path) -> dict:
+    """The ``data-`` attributes the page's script leaves on ``<body>`` in a headless Chromium (skip without one)."""
     browser = _browser()
     if browser is None:
         pytest.skip("no Chromium found (install the system package `chromium`, or set $CHROME to a browser)")
@@ -54,9 +55,46 @@ def test_the_page_loads_without_errors_and_draws_every_view_in_chromium(page, tm
     assert r.returncode == 0, r.stderr[-2000:]
     body = re.search(r"<body([^>]*)>", r.stdout)
     assert body, r.stdout[:2000]
-    attrs = dict(re.findall(r'data-(\w+)="([^"]*)"', body.group(1)))
+    return dict(re.findall(r'data-(\w+)="([^"]*)"', body.group(1)))
+
+
+def test_the_page_loads_without_errors_and_draws_every_view_in_chromium(page, tmp_path):
+    attrs = _rendered(page, tmp_path)
     assert attrs.get("ready") == "1" and "errors" not in attrs, attrs
     assert attrs["views"] == str(2 * (1 + 4)) and attrs["blank"] == "0", attrs
+
+
+def test_a_point_cloud_query_is_drawn_as_dots(tmp_path):
+    """A scan given as the query gets a view too: at most VIEW_POINTS of its points, centred in the unit ball,
+    drawn (in Chromium, where one is installed) without errors and not blank."""
+    import base64
+    import json
+
+    import numpy as np
+
+    from template_descriptor.hits_page import VIEW_POINTS
+    from template_descriptor.io import load_mesh
+    from template_descriptor.mapping import sample_surface
+
+    models = [str(SAMPLE / f"{i}.off") for i in (1, 2, 21, 22)]
+    assert main(["index", "build", *models, "--out", str(tmp_path / "i"), "--family", "views,d2", "--no-cache",
+                 "--quiet"]) == 0
+    M = load_mesh(models[2])
+    P, _ = sample_surface(M.vertices, M.faces, VIEW_POINTS + 2000, seed=0)
+    scan = tmp_path / "scan.xyz"
+    scan.write_text("".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in P.tolist()))
+    out = tmp_path / "hits.html"
+    assert main(["query", str(scan), "--index", str(tmp_path / "i"), "--top", "3", "--html", str(out)]) == 0
+    text = out.read_text()
+    assert text.count("class='view'") == 1 + 3 and "a point cloud, 8000 points" in text
+    embedded = json.loads(re.search(r"<script id='meshes' type='application/json'>(.*?)</script>", text).group(1))
+    q = embedded["q0"]
+    assert q["points"] is True and q["nf"] == 0 and q["nv"] == VIEW_POINTS
+    V = np.frombuffer(base64.b64decode(q["v"]), "<f4").reshape(-1, 3)
+    assert len(V) == VIEW_POINTS and np.linalg.norm(V, axis=1).max() == pytest.approx(1, abs=1e-6)
+    attrs = _rendered(out, tmp_path)
+    assert attrs.get("ready") == "1" and "errors" not in attrs, attrs
+    assert attrs["views"] == "4" and attrs["blank"] == "0", attrs
 
 
 def _read_png(data: bytes):

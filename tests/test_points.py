@@ -150,11 +150,12 @@ def test_a_default_index_takes_a_point_cloud_and_a_cloud_query_fuses_over_d2(tmp
     assert main(["query", str(f), "-i", str(tmp_path / "i"), "--top", "2", "--json"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert [h["name"] for h in res["hits"]] == ["scan", "1"] and res["hits"][0]["distance"] == 0
-    page = tmp_path / "hits.html"  # the page: no 3D view of a cloud (query or hit), its views with --views
+    page = tmp_path / "hits.html"  # the page: a view of each, the clouds (query and hit) as dots, and the images
     assert main(["query", str(f), "-i", str(tmp_path / "i"), "--top", "2", "--html", str(page), "--views"]) == 0
     text = page.read_text()
     assert text.count(f"a point cloud, {len(P)} points") == 2 and text.count("<img class='views'") == 3
-    assert text.count("class='view'") == 1 and "file missing" not in text  # the one mesh hit
+    assert text.count("class='view'") == 3 and "file missing" not in text
+    assert text.count('"points": true') == 2  # the cloud, embedded once as the query and once as a hit
 
 
 def test_xyz_and_pts_text_files_are_point_clouds(tmp_path, cloud):

@@ -4,9 +4,11 @@ Registered by :func:`template_descriptor.cli.build_parser`::
 
     template-descriptor index build MESH_OR_DIR... --out INDEX [--template NAME ...] [--family ...]
                                     [--workers N | --scheduler local:N | --scheduler tcp://HOST:8786]
+                                    [--partial] [--classes FILE.cla]
     template-descriptor index add INDEX MESH_OR_DIR... [--workers N | --scheduler ADDRESS]
+    template-descriptor index scans INDEX [--workers N]
     template-descriptor index info INDEX [--json]
-    template-descriptor query MESH... --index INDEX [--top 10] [--json] [--render hits.png]
+    template-descriptor query MESH... --index INDEX [--top 10] [--json] [--render hits.png] [--partial]
 
 Library errors propagate; ``cli.main`` prints them as ``error: ...`` (exit 2),
 and nothing is written then.  A build or add in which some models failed
@@ -56,7 +58,8 @@ def _cmd_build(args) -> int:
     from ..search import QueryConfig
 
     config = QueryConfig() if args.fusion is None else QueryConfig(fusion_adaptive=args.fusion == "adaptive")
-    idx = ShapeIndex.build(paths, estimator=estimator, cache_dir=cache_dir(args), search=args.search, config=config)
+    idx = ShapeIndex.build(paths, estimator=estimator, cache_dir=cache_dir(args), search=args.search, config=config,
+                           partial=args.partial)
     if len(idx) == 0:
         report_failures(idx.failures, 0, "indexed")
         raise TemplateDescriptorError("no model could be described; nothing was written")
@@ -109,6 +112,17 @@ def _cmd_add(args) -> int:
     return 1 if idx.failures else 0
 
 
+def _cmd_scans(args) -> int:
+    from ..index import ShapeIndex
+
+    idx = ShapeIndex.load(args.index)
+    idx.add_scans(n_jobs=args.n_jobs, verbose=args.verbose)
+    idx.save(args.index)
+    print(f"{args.index}: simulated one-sided scans of {len(idx)} models from {idx.scans.shape[1]} directions; "
+          "query one-sided scans with `query --partial`", file=sys.stderr)
+    return 0
+
+
 def _cmd_info(args) -> int:
     from ..index import ShapeIndex
 
@@ -129,6 +143,8 @@ def _cmd_info(args) -> int:
               + ("; coherence prior " + ", ".join(f"{f} {v:.2f}" for f, v in info["fusion_prior"].items())))
         if info.get("fusion_fit"):
             print("  " + fit_summary(info["fusion_fit"]).replace("\n", "\n  "))
+    if info.get("scans"):
+        print(f"  one-sided scans: {info['scans']['directions']} directions per model (query --partial)")
     print(f"  created: {info['created']}")
     return 0
 
@@ -186,7 +202,14 @@ def _cmd_query(args) -> int:
         else:
             labels.append(str(q))
             queries.append(str(q))  # described (and repaired) by the index: unreadable → exit 2, no output
-    hits = idx.query_many(queries, args.top, rerank=args.rerank, repair=args.repair)
+    if args.partial:
+        if any(not isinstance(q, str) for q in queries):
+            raise TemplateDescriptorError("--partial compares a scan's points with the index's simulated scans; give "
+                                          "point clouds or meshes, not descriptor files")
+        hits = [idx.query_partial(q, args.top) for q in queries]
+        idx.last_query_repairs = [""] * len(queries)
+    else:
+        hits = idx.query_many(queries, args.top, rerank=args.rerank, repair=args.repair)
     models = [load_model(q) if isinstance(q, str) else None for q in queries] if args.render or args.html else []
     if args.render:  # the picture draws surfaces: a point-cloud query (a vertex-only PLY) has none
         _render(args.render, labels, [m if isinstance(m, Mesh) else None for m in models], hits)
@@ -303,7 +326,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--classes", metavar="FILE.cla", default=None,
                    help="classes of some of the models (Princeton .cla, model names as the index names them): the "
                    "families' fusion weights are fitted on them, with cross-validated figures (index info shows them)")
+    p.add_argument("--partial", action="store_true",
+                   help="also simulate one-sided scans of every model (views.SCAN_DIRECTIONS directions; about half "
+                   "a second a model), so that `query --partial` matches one-sided scans")
     p.set_defaults(func=_cmd_build)
+
+    p = isub.add_parser("scans", help="simulate one-sided scans of every model of an index (for query --partial)")
+    p.add_argument("index", metavar="INDEX")
+    add_arguments(p, only=("n_jobs", "verbose"))
+    p.set_defaults(func=_cmd_scans)
 
     p = isub.add_parser("add", help="describe more meshes with the index's parameters and add them")
     p.add_argument("index", metavar="INDEX")
@@ -336,6 +367,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="re-rank by diffusion on the collection's fused k-NN graph (default: as the index says, "
                         "which is yes unless it was built otherwise); hits keep their fused distances and show "
                         "the re-ranking score beside them")
+    p.add_argument("--partial", action="store_true",
+                   help="the query is a one-sided scan (one depth-camera frame, a scan from one side): compare it "
+                   "with each model's simulated one-sided scans (the index needs them: index build --partial, or "
+                   "index scans INDEX); the views family alone, no fusion, no re-ranking")
     add_arguments(p, only=("repair",), defaults={"repair": None})  # prepares the query; not part of the identity
     g = p.add_argument_group("descriptor parameters (optional: the index's are used; others are refused)")
     descriptor = [q.name for q in PARAMS if q.applies is not None and q.flags]

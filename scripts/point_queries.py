@@ -1,0 +1,221 @@
+#!/usr/bin/env python
+"""Point-cloud queries against a collection's default mesh index (issue 36): scans made from every model.
+
+::
+
+    python scripts/point_queries.py watertight=../shared/data/watertight shapedb-dev=../shared/data/shapedb-dev \\
+        --cache /tmp/cache-pts --out results/point_queries.md --json results/point_queries.json
+
+1. **The index.** Every model described with the index defaults (:data:`~template_descriptor.params.INDEX_DEFAULTS`:
+   six templates; template, Shape-DNA, D2, views; ``repair="auto"``), as ``index build`` does; the query path
+   is :class:`~template_descriptor.search.Retriever` with ``QueryConfig()`` (fixed family weights, coherence
+   prior, diffusion re-ranking), the path of ``query -i``.
+2. **The scans.** From each model, loaded as it is (``load_mesh``, ``basic`` repair), ``--points`` area-uniform
+   surface samples (seed: the model's row), rotated by a uniformly random rotation (seeded likewise), with
+   isotropic Gaussian noise of ``--noise`` × the diagonal of the model's bounding box.  ``--one-sided``: only
+   the samples that a camera at the end of a random direction (seeded likewise) sees, the points whose nearest
+   surface is in front along the view (an orthographic z-buffer of the triangles, the point kept where it is
+   within 1 % of the diagonal of the depth seen at its pixel), before the rotation and the noise.
+3. **The query blocks** are the production's (``family_blocks`` of the index's estimator, ``compute_points``):
+   D2 from point pairs, the views from point splats; the template family (and Shape-DNA, unless
+   ``--shape-dna-points``) missing, and the query fused over the families both sides have.  ``--partial`` adds
+   the one-sided rule: each model's views blocks of its simulated scans from :data:`views.SCAN_DIRECTIONS`
+   directions (:func:`views.scan_blocks`), the models ranked by the nearest of them to the query's views block
+   (:func:`views.partial_distances`).
+   ``--shape-dna-points`` also computes Shape-DNA from robust-laplacian's point-cloud Laplacian
+   (:func:`~template_descriptor.peers.shape_dna_points`) and reports its eigenvalue error against the mesh's
+   Shape-DNA block.
+4. **The figures.** *Own first*: the scan's own model ranked first; *class first*: the first model other than
+   its own is of its class (the own model dropped from the ranking, as the mesh leave-one-out drops the query);
+   beside them the mesh queries' leave-one-out NN on the same index.  Rows: each query-family choice.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from template_descriptor import TemplateDescriptor
+from template_descriptor import views as vw
+from template_descriptor.datasets import Dataset
+from template_descriptor.descriptor import family_blocks
+from template_descriptor.io import load_mesh
+from template_descriptor.mapping import sample_surface
+from template_descriptor.params import INDEX_DEFAULTS
+from template_descriptor.peers import shape_dna_points
+from template_descriptor.repair import repair
+from template_descriptor.retrieval import retrieval_stats
+from template_descriptor.search import FusionState, QueryConfig, Retriever
+
+FAMILIES = tuple(INDEX_DEFAULTS["families"])
+#: Query-family choices: the families the scan brings (the others missing in the query).
+CHOICES = {"views": ("views",), "d2": ("d2",), "views+d2": ("views", "d2")}
+CHOICES_SDNA = {"shape-dna (points)": ("shape-dna",), "views+d2+shape-dna (points)": ("views", "d2", "shape-dna")}
+
+
+def say(*a) -> None:
+    print(*a, file=sys.stderr, flush=True)
+
+
+def load(folder: str, cache: str | None, workers: int):
+    ds = Dataset.from_folder(folder)
+    est = TemplateDescriptor(**INDEX_DEFAULTS, n_jobs=workers, verbose=False)
+    res = est.describe_batch(list(ds.paths), cache_dir=cache)
+    keep = [ds.names.index(n) for n in res.names]
+    return est, {f: res.family(f) for f in FAMILIES}, [ds.labels[i] for i in keep], [ds.paths[i] for i in keep]
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """A uniformly random rotation (QR of a Gaussian matrix, signs fixed, det +1)."""
+    Q, R = np.linalg.qr(rng.normal(size=(3, 3)))
+    Q = Q * np.sign(np.diag(R))
+    if np.linalg.det(Q) < 0:
+        Q[:, 0] = -Q[:, 0]
+    return Q
+
+
+def scan(path, row: int, n_points: int, noise: float, one_sided: bool) -> np.ndarray:
+    R, _ = repair(load_mesh(path), "basic")
+    V, F = R.vertices, R.faces
+    rng = np.random.default_rng(row)
+    P, _ = sample_surface(V, F, n_points * (4 if one_sided else 1), seed=row)
+    if one_sided:
+        P = P[vw.visible(V, F, P, rng.normal(size=3))][:n_points]
+    P = P @ random_rotation(rng).T
+    diag = float(np.linalg.norm(V.max(0) - V.min(0)))
+    return P + rng.normal(scale=noise * diag, size=P.shape)
+
+
+def partial_blocks(name: str, paths, cache: str | None) -> np.ndarray:
+    """Each model's views blocks of its simulated one-sided scans (:func:`views.scan_blocks`), cached."""
+    f = Path(cache) / f"partial-{name}-{vw.SCAN_DIRECTIONS}-{vw.SCAN_SAMPLES}.npy" if cache else None
+    if f is not None and f.exists():
+        return np.load(f)
+    t = time.time()
+    out = []
+    for path in paths:
+        R, _ = repair(load_mesh(path), "basic")
+        out.append(vw.scan_blocks(R.vertices, R.faces).astype(np.float32))
+    out = np.stack(out)
+    say(f"{name}: simulated scans of {len(paths)} models ({time.time() - t:.0f} s)")
+    if f is not None:
+        np.save(f, out)
+    return out
+
+
+def study(name: str, folder: str, args) -> dict:
+    t0 = time.time()
+    est, blocks, labels, paths = load(folder, args.cache, args.workers)
+    say(f"{name}: {len(labels)} models described ({time.time() - t0:.0f} s)")
+    state = FusionState.fit(blocks)
+    R = Retriever(blocks, QueryConfig(), state=state)
+    mesh = retrieval_stats(R.leave_one_out(rerank=True), labels)
+    say(f"{name}: mesh leave-one-out NN {mesh['NN']:.1f} FT {mesh['FT']:.1f}")
+    point_blocks = {b.family: b for b in family_blocks(est) if getattr(b, "takes_points", False)}
+    choices = dict(CHOICES, **(CHOICES_SDNA if args.shape_dna_points else {}))
+    scans = partial_blocks(name, paths, args.cache) if args.partial else None
+    if scans is not None:
+        choices["views, partial (nearest of the simulated scans)"] = ("partial",)
+    hits = {c: {"own": 0, "class": 0} for c in choices}
+    err, n_pts, times, dump = [], [], [], []
+    lab = np.array(labels)
+    for row, path in enumerate(paths):
+        P = scan(path, row, args.points, args.noise, args.one_sided)
+        n_pts.append(len(P))
+        t = time.perf_counter()
+        q = {f: np.asarray(b.compute_points(P), np.float64)[None, :] for f, b in point_blocks.items()}
+        if args.shape_dna_points:
+            q["shape-dna"] = shape_dna_points(P, n=blocks["shape-dna"].shape[1])[None, :]
+            ref = blocks["shape-dna"][row]
+            if np.isfinite(ref).all():
+                err.append(float(np.median(np.abs(q["shape-dna"][0] / ref - 1))))
+        times.append(time.perf_counter() - t)
+        dump.append(q)
+        for c, fams in choices.items():
+            if fams == ("partial",):
+                order = np.argsort(vw.partial_distances(q["views"][0], scans), kind="stable")[:10]
+            else:
+                Q = {f: (q[f] if f in fams else np.full((1, X.shape[1]), np.nan)) for f, X in blocks.items()}
+                order = R.query(Q, min(len(labels), 10))[0].indices
+            hits[c]["own"] += int(order[0] == row)
+            other = order[order != row]
+            hits[c]["class"] += int(other.size > 0 and lab[other[0]] == lab[row])
+        if (row + 1) % 50 == 0:
+            say(f"  {name}: {row + 1}/{len(paths)} scans; " + ", ".join(
+                f"{c} {100 * h['own'] / (row + 1):.1f}/{100 * h['class'] / (row + 1):.1f}" for c, h in hits.items()))
+    n = len(paths)
+    if args.dump:
+        np.savez(Path(args.dump) / f"queries-{name}.npz", labels=lab,
+                 **{f: np.vstack([d[f] for d in dump]) for f in dump[0]})
+    out = {"models": n, "mesh_NN": float(mesh["NN"]), "mesh_FT": float(mesh["FT"]),
+           "points_median": float(np.median(n_pts)), "seconds_per_query_blocks": float(np.median(times)),
+           "rows": {c: {"own_first": 100 * h["own"] / n, "class_first": 100 * h["class"] / n}
+                    for c, h in hits.items()}}
+    if err:
+        out["shape_dna_points_median_rel_error"] = float(np.median(err))
+        out["shape_dna_points_rel_error_quartiles"] = [float(np.percentile(err, 25)), float(np.percentile(err, 75))]
+    out["seconds"] = time.time() - t0
+    return out
+
+
+def markdown(res: dict, args, command: str) -> str:
+    kind = "one-sided scans" if args.one_sided else "full point clouds"
+    lines = [f"# Point-cloud queries against the default mesh index: {kind}", "",
+             f"Written by `{command}` on {datetime.now():%Y-%m-%d %H:%M} ({platform.python_version()}, "
+             f"one process).  {args.points} points a scan (median kept: see the table), noise σ = "
+             f"{100 * args.noise:g} % of the bounding-box diagonal, random rotation; how the scans and queries "
+             "are made: the docstring of `scripts/point_queries.py`.", "",
+             "| collection | models | mesh queries, leave-one-out NN / FT | query families | own model first | "
+             "class first (own model dropped) |", "|---|---:|---|---|---:|---:|"]
+    for name, r in res.items():
+        for c, v in r["rows"].items():
+            lines.append(f"| {name} | {r['models']} | {r['mesh_NN']:.1f} / {r['mesh_FT']:.1f} | {c} | "
+                         f"{v['own_first']:.1f} | {v['class_first']:.1f} |")
+    lines += ["", "| collection | points a scan (median) | query blocks, s (median) | Shape-DNA of points: median "
+              "relative eigenvalue error (quartiles) | run, s |", "|---|---:|---:|---|---:|"]
+    for name, r in res.items():
+        e = (f"{r['shape_dna_points_median_rel_error']:.3f} ({r['shape_dna_points_rel_error_quartiles'][0]:.3f}"
+             f" – {r['shape_dna_points_rel_error_quartiles'][1]:.3f})"
+             if "shape_dna_points_median_rel_error" in r else "–")
+        lines.append(f"| {name} | {r['points_median']:.0f} | {r['seconds_per_query_blocks']:.3f} | {e} | "
+                     f"{r['seconds']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("collections", nargs="+", help="NAME=FOLDER (a folder of models with one .cla)")
+    ap.add_argument("--cache", default=None)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--points", type=int, default=10_000)
+    ap.add_argument("--noise", type=float, default=0.005)
+    ap.add_argument("--one-sided", action="store_true")
+    ap.add_argument("--shape-dna-points", action="store_true")
+    ap.add_argument("--partial", action="store_true", help="also rank by the nearest simulated one-sided scan")
+    ap.add_argument("--dump", default=None, help="folder: each collection's query blocks as queries-NAME.npz")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    res = {}
+    for spec in args.collections:
+        name, _, folder = spec.partition("=")
+        res[name] = study(name, folder, args)
+    command = "python scripts/point_queries.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    md = markdown(res, args, command)
+    print(md)
+    if args.out:
+        Path(args.out).write_text(md)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"command": command, "results": res}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
