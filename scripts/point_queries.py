@@ -18,7 +18,10 @@
    within 1 % of the diagonal of the depth seen at its pixel), before the rotation and the noise.
 3. **The query blocks** are the production's (``family_blocks`` of the index's estimator, ``compute_points``):
    D2 from point pairs, the views from point splats; the template family (and Shape-DNA, unless
-   ``--shape-dna-points``) missing, and the query fused over the families both sides have.  ``--partial`` adds
+   ``--shape-dna-points``) missing, and the query fused over the families both sides have, queried as a scan
+   (``Retriever.query(..., points=True)``, as ``query -i`` does a point cloud: weights
+   :data:`retrieval.POINT_FAMILY_WEIGHTS`, its nearest model by fused distance first) or, for comparison, as a
+   mesh would be (the index's weights, re-ranked).  ``--partial`` adds
    the one-sided rule: each model's views blocks of its simulated scans from :data:`views.SCAN_DIRECTIONS`
    directions (:func:`views.scan_blocks`), the models ranked by the nearest of them to the query's views block
    (:func:`views.partial_distances`).
@@ -55,9 +58,13 @@ from template_descriptor.retrieval import retrieval_stats
 from template_descriptor.search import FusionState, QueryConfig, Retriever
 
 FAMILIES = tuple(INDEX_DEFAULTS["families"])
-#: Query-family choices: the families the scan brings (the others missing in the query).
-CHOICES = {"views": ("views",), "d2": ("d2",), "views+d2": ("views", "d2")}
-CHOICES_SDNA = {"shape-dna (points)": ("shape-dna",), "views+d2+shape-dna (points)": ("views", "d2", "shape-dna")}
+#: Query-family choices: the families the scan brings (the others missing in the query), and whether it is
+#: queried as a scan (``points``: retrieval.POINT_FAMILY_WEIGHTS, nearest first) or as a mesh would be.
+CHOICES = {"views": (("views",), True), "d2": (("d2",), True),
+           "views+d2, queried as a mesh (the index's weights, re-ranked)": (("views", "d2"), False),
+           "views+d2, queried as a scan (the default)": (("views", "d2"), True)}
+CHOICES_SDNA = {"shape-dna (points)": (("shape-dna",), True),
+                "views+d2+shape-dna (points), queried as a scan": (("views", "d2", "shape-dna"), True)}
 
 
 def say(*a) -> None:
@@ -110,6 +117,22 @@ def partial_blocks(name: str, paths, cache: str | None) -> np.ndarray:
     return out
 
 
+#: Two models are copies of one mesh (filed twice) where their views and D2 blocks are this close (L1; the
+#: nearest other model is typically at 1 to 3 in views).
+DUPLICATE_VIEWS, DUPLICATE_D2 = 0.01, 0.05
+
+
+def duplicates(blocks: dict) -> list[set]:
+    """Each model's copies in the collection (:data:`DUPLICATE_VIEWS`, :data:`DUPLICATE_D2`)."""
+    from scipy.spatial.distance import cdist
+
+    Dv = cdist(blocks["views"], blocks["views"], "cityblock")
+    Dd = cdist(blocks["d2"], blocks["d2"], "cityblock")
+    close = (Dv < DUPLICATE_VIEWS) & (Dd < DUPLICATE_D2)
+    np.fill_diagonal(close, False)
+    return [set(np.flatnonzero(r).tolist()) for r in close]
+
+
 def study(name: str, folder: str, args) -> dict:
     t0 = time.time()
     est, blocks, labels, paths = load(folder, args.cache, args.workers)
@@ -122,8 +145,9 @@ def study(name: str, folder: str, args) -> dict:
     choices = dict(CHOICES, **(CHOICES_SDNA if args.shape_dna_points else {}))
     scans = partial_blocks(name, paths, args.cache) if args.partial else None
     if scans is not None:
-        choices["views, partial (nearest of the simulated scans)"] = ("partial",)
-    hits = {c: {"own": 0, "class": 0} for c in choices}
+        choices["views, partial (nearest of the simulated scans)"] = (("partial",), True)
+    twins = duplicates(blocks)
+    hits = {c: {"own": 0, "own_or_twin": 0, "class": 0} for c in choices}
     err, n_pts, times, dump = [], [], [], []
     lab = np.array(labels)
     for row, path in enumerate(paths):
@@ -138,13 +162,14 @@ def study(name: str, folder: str, args) -> dict:
                 err.append(float(np.median(np.abs(q["shape-dna"][0] / ref - 1))))
         times.append(time.perf_counter() - t)
         dump.append(q)
-        for c, fams in choices.items():
+        for c, (fams, as_scan) in choices.items():
             if fams == ("partial",):
                 order = np.argsort(vw.partial_distances(q["views"][0], scans), kind="stable")[:10]
             else:
                 Q = {f: (q[f] if f in fams else np.full((1, X.shape[1]), np.nan)) for f, X in blocks.items()}
-                order = R.query(Q, min(len(labels), 10))[0].indices
+                order = R.query(Q, min(len(labels), 10), points=np.array([as_scan]))[0].indices
             hits[c]["own"] += int(order[0] == row)
+            hits[c]["own_or_twin"] += int(order[0] == row or order[0] in twins[row])
             other = order[order != row]
             hits[c]["class"] += int(other.size > 0 and lab[other[0]] == lab[row])
         if (row + 1) % 50 == 0:
@@ -156,8 +181,9 @@ def study(name: str, folder: str, args) -> dict:
                  **{f: np.vstack([d[f] for d in dump]) for f in dump[0]})
     out = {"models": n, "mesh_NN": float(mesh["NN"]), "mesh_FT": float(mesh["FT"]),
            "points_median": float(np.median(n_pts)), "seconds_per_query_blocks": float(np.median(times)),
-           "rows": {c: {"own_first": 100 * h["own"] / n, "class_first": 100 * h["class"] / n}
-                    for c, h in hits.items()}}
+           "duplicated": int(sum(1 for t in twins if t)),
+           "rows": {c: {"own_first": 100 * h["own"] / n, "own_or_duplicate_first": 100 * h["own_or_twin"] / n,
+                        "class_first": 100 * h["class"] / n} for c, h in hits.items()}}
     if err:
         out["shape_dna_points_median_rel_error"] = float(np.median(err))
         out["shape_dna_points_rel_error_quartiles"] = [float(np.percentile(err, 25)), float(np.percentile(err, 75))]
@@ -172,12 +198,17 @@ def markdown(res: dict, args, command: str) -> str:
              f"one process).  {args.points} points a scan (median kept: see the table), noise σ = "
              f"{100 * args.noise:g} % of the bounding-box diagonal, random rotation; how the scans and queries "
              "are made: the docstring of `scripts/point_queries.py`.", "",
-             "| collection | models | mesh queries, leave-one-out NN / FT | query families | own model first | "
-             "class first (own model dropped) |", "|---|---:|---|---|---:|---:|"]
+             "*Own model first*: the scan's own file ranked first; *or a copy*: its file or a copy of it in the "
+             "collection (a model whose views and D2 blocks are within "
+             f"{DUPLICATE_VIEWS:g} and {DUPLICATE_D2:g} of its own, L1: the same mesh filed twice; the collection's "
+             "models that have one are counted in the table).", "",
+             "| collection | models (with a copy) | mesh queries, leave-one-out NN / FT | query | own model first | "
+             "own model or a copy first | class first (own model dropped) |", "|---|---|---|---|---:|---:|---:|"]
     for name, r in res.items():
         for c, v in r["rows"].items():
-            lines.append(f"| {name} | {r['models']} | {r['mesh_NN']:.1f} / {r['mesh_FT']:.1f} | {c} | "
-                         f"{v['own_first']:.1f} | {v['class_first']:.1f} |")
+            lines.append(f"| {name} | {r['models']} ({r['duplicated']}) | {r['mesh_NN']:.1f} / {r['mesh_FT']:.1f} "
+                         f"| {c} | {v['own_first']:.1f} | {v['own_or_duplicate_first']:.1f} | "
+                         f"{v['class_first']:.1f} |")
     lines += ["", "| collection | points a scan (median) | query blocks, s (median) | Shape-DNA of points: median "
               "relative eigenvalue error (quartiles) | run, s |", "|---|---:|---:|---|---:|"]
     for name, r in res.items():

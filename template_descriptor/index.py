@@ -581,7 +581,8 @@ class ShapeIndex:
             d = [float(np.linalg.norm(q - self.descriptors[0])) for q in Q]
             return [[Hit(self.names[0], self.paths[0], x, 0)] for x in d]
         own = [sum(1 for x in self.sha256 if x == sha) if sha else 0 for sha in shas]  # the query's own file(s)
-        ranked = self.retriever().query(self.blocks(Q), int(k) + max(own, default=0), rerank=rerank)
+        points = np.array([_from_points(r) for r in records], bool)  # scans: weighted and ranked as scans
+        ranked = self.retriever().query(self.blocks(Q), int(k) + max(own, default=0), rerank=rerank, points=points)
         out = []
         for r, sha in zip(ranked, shas):
             hits = [Hit(self.names[j], self.paths[j], float(d), int(j), None if r.scores is None else float(s),
@@ -920,3 +921,14 @@ def _simulated_scans(items: Sequence, *, n_jobs: int = 1, verbose: bool = False)
                 out.append(_model_scans(it))
                 bar.update(1)
     return np.stack(out)
+
+
+def _from_points(record: str) -> bool:
+    """Whether a query's repair record says its families came from points (a point cloud: a scan)."""
+    if not record:
+        return False
+    try:
+        meshes = json.loads(record).get("meshes") or {}
+    except (ValueError, AttributeError):
+        return False
+    return any(v == "points" for v in meshes.values())

@@ -39,6 +39,7 @@ from .retrieval import (
     coherence_of_neighbours,
     coherence_prior,
     family_weights,
+    point_family_weights,
 )
 
 __all__ = ["FAISS_PARAMS", "FAISS_MIN_SIZE", "CANDIDATES", "REFERENCE_SIZE", "ExactSearch", "FaissSearch",
@@ -72,6 +73,10 @@ CLEAR_MATCH = 0.5
 #: ...and so do the nearest g ≤ CLEAR_GROUP models (the largest such g) when the g-th is nearer than that
 #: fraction of the next (a copy of a model that the collection holds twice: shapedb-dev has duplicate files).
 CLEAR_GROUP = 3
+#: A point-cloud query (a scan) is weighted by retrieval.POINT_FAMILY_WEIGHTS, and with re-ranking its nearest
+#: model by fused distance stays first (the object scanned; the diffusion ranks the rest, its class):
+#: results/point_queries.md.
+POINT_NEAREST_FIRST = True
 #: Models of the collection whose distances give each query's typical distance (all of them when fewer).
 REFERENCE_SIZE = 1024
 #: Up to this many models the fusion scales are the medians of all pairwise distances; above, of a sample.
@@ -637,16 +642,21 @@ class FusedSearch:
         return out
 
     def weights(self, Q: Mapping[str, np.ndarray], near: Mapping[str, np.ndarray],
-                near_idx: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+                near_idx: Mapping[str, np.ndarray] | None = None, points: np.ndarray | None = None) -> np.ndarray:
         """(m, F) weights of the queries: the fixed weights times the priors, or, where ``adaptive``, these times
         each query's separation from each family's nearest distances ``near[f]`` (m, c), ascending, and (for
-        ``shared_votes``) the models ``near_idx[f]`` they belong to."""
+        ``shared_votes``) the models ``near_idx[f]`` they belong to.  ``points`` (m,) bool: the queries whose
+        families come from points, whose fixed weights are :func:`~template_descriptor.retrieval.point_family_weights`
+        (the index's own, fitted or default, are for its models)."""
         st = self.state
         if len(st.families) == 1:
             return np.ones((len(near[st.families[0]]), 1))
+        m = len(near[st.families[0]])
+        fixed = np.broadcast_to(st.fixed_weights, (m, len(st.families))).copy()
+        if points is not None and np.any(points):
+            fixed[np.asarray(points, bool)] = point_family_weights(st.families)
         if not self.adaptive:
-            S = np.broadcast_to(st.fixed_weights * (st.priors if self.prior else 1.0),
-                                (len(near[st.families[0]]), len(st.families))).copy()
+            S = fixed * (st.priors if self.prior else 1.0)
             return self._normalised(Q, S)
         sep, hoods = [], []
         for f, m in zip(st.families, st.metrics):
@@ -676,7 +686,7 @@ class FusedSearch:
                         O[:, i] += both.any(axis=2).sum(axis=1) / st.k
             S = S / (1.0 + O)
         if st.weights is not None:  # an index saved before fixed weights had none: its queries as they were
-            S = S * st.fixed_weights
+            S = S * fixed
         return self._normalised(Q, S)
 
     def _normalised(self, Q: Mapping[str, np.ndarray], S: np.ndarray) -> np.ndarray:
@@ -723,7 +733,7 @@ class FusedSearch:
         return np.where(ok & (shared > 0), out, np.inf)
 
     # ------------------------------------------------------------------ queries
-    def search(self, Q: Mapping[str, np.ndarray], k: int, *, batch: int = 256
+    def search(self, Q: Mapping[str, np.ndarray], k: int, *, batch: int = 256, points: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The k models nearest to each query in the fused distance.
 
@@ -733,6 +743,8 @@ class FusedSearch:
         k : int
         batch : int
             Queries handled together (memory: about batch · F · candidates · d values).
+        points : (m,) bool, optional
+            The queries whose families come from points (:meth:`weights`).
 
         Returns
         -------
@@ -754,7 +766,8 @@ class FusedSearch:
         for s in range(0, m, batch):
             Qb = {f: Q[f][s:s + batch] for f in st.families}
             nb = self.family_neighbours(Qb, c)
-            W = self.weights(Qb, {f: nb[f][0] for f in st.families}, {f: nb[f][1] for f in st.families})
+            W = self.weights(Qb, {f: nb[f][0] for f in st.families}, {f: nb[f][1] for f in st.families},
+                             None if points is None else np.asarray(points, bool)[s:s + batch])
             rows = np.concatenate([nb[f][1] for f in st.families], axis=1)
             rows = np.sort(rows, axis=1)
             rows[:, 1:][rows[:, 1:] == rows[:, :-1]] = -1  # each candidate once
@@ -948,14 +961,21 @@ class Retriever:
             self._reranker = Reranker(idx.shape[1], self.config.rerank_alpha).fit_neighbors(idx, dist)
         return self._reranker
 
-    def query(self, Q: Mapping[str, np.ndarray], k: int, *, rerank: bool | None = None) -> list[Ranked]:
-        """The k best models of each query (:class:`Ranked`, one per query row)."""
+    def query(self, Q: Mapping[str, np.ndarray], k: int, *, rerank: bool | None = None,
+              points: np.ndarray | None = None) -> list[Ranked]:
+        """The k best models of each query (:class:`Ranked`, one per query row).
+
+        ``points`` (m,) bool: the queries whose families come from points (scans): weighted by
+        :func:`~template_descriptor.retrieval.point_family_weights`, and, with re-ranking, their nearest model
+        by fused distance first (:data:`POINT_NEAREST_FIRST`).
+        """
         rerank = self.config.rerank if rerank is None else bool(rerank)
         k = min(int(k), self.n)
         first = Q[self.state.families[0]]
         m = len(first)
+        pts = np.zeros(m, bool) if points is None else np.asarray(points, bool).reshape(m)
         kc = max(k, self.config.rerank_k) if rerank else k
-        d, i, W = self.fused.search(Q, kc)
+        d, i, W = self.fused.search(Q, kc, points=pts)
         if not rerank:
             return [Ranked(i[r][i[r] >= 0][:k], d[r][i[r] >= 0][:k]) for r in range(m)]
         R = self.reranker()
@@ -969,6 +989,8 @@ class Retriever:
             pos = f > 0
             by_f = sub[pos][np.lexsort((sub[pos], -f[pos]))]
             lead = cand[cd == 0]  # exact matches
+            if pts[r] and POINT_NEAREST_FIRST and cand.size:
+                lead = np.r_[lead, cand[:1]]  # a scan: the object scanned first
             rest = np.flatnonzero(cd > 0)
             for g in range(min(CLEAR_GROUP, rest.size - 1), 0, -1):  # the largest clear nearest group stays first:
                 if cd[rest[g - 1]] < self.config.clear_match * cd[rest[g]]:  # a copy of a model (and its

@@ -34,7 +34,9 @@ from .errors import ParameterError
 
 __all__ = ["METHODS", "METHOD", "RESOLUTION", "FIT", "FREQUENCY_RADIUS", "FREQUENCY_SHAPE", "SAMPLES", "frame",
            "in_frame", "fit_zoom", "images", "rasterize", "splat", "quadrant", "spectra", "frequencies", "width",
-           "views_block", "tag"]
+           "views_block", "tag", "point_frame", "points_images", "points_block", "denoise_points", "POINT_SAMPLES",
+           "POINT_NEIGHBORS", "SCAN_DIRECTIONS", "SCAN_SAMPLES", "fibonacci_directions", "visible", "scan_points",
+           "scan_blocks", "partial_distances"]
 
 #: How the images are made: ``"zbuffer"`` (the triangles, depth at each pixel centre), ``"zbuffer+vertices"`` (and
 #: each vertex marks its pixel), ``"splats"`` (:data:`SAMPLES` area-uniform samples, seed 0, each marking its pixel).
@@ -52,6 +54,11 @@ FREQUENCY_SHAPE = "disc"
 SAMPLES = 60_000
 #: Images per axis: the sum and the absolute difference of the front and back depths, the silhouette.
 IMAGES_PER_AXIS = 3
+#: A point cloud's views are made from at most this many of its points (a seeded random subset)...
+POINT_SAMPLES = 60_000
+#: ...each moved onto the plane of its this many nearest (:func:`denoise_points`; 0: as they are).  A scan's noise
+#: of 0.5 % of the diagonal otherwise costs its own model's rank: results/point_queries.md.
+POINT_NEIGHBORS = 32
 
 
 def _kernels():
@@ -189,7 +196,7 @@ def tag() -> str:
     """What identifies the block in caches and indexes (changes with the module's constants)."""
     extra = f"{SAMPLES}" if METHOD == "splats" else ""
     return (f"views:pca3:{METHOD}{extra}:R{RESOLUTION}:{'fit' if FIT else 'ball'}:{FREQUENCY_SHAPE}{FREQUENCY_RADIUS:g}"
-            ":sum,absdiff,silhouette:mirror-sym:l1norm")
+            f":sum,absdiff,silhouette:mirror-sym:l1norm:points{POINT_SAMPLES}:plane{POINT_NEIGHBORS}")
 
 
 def views_block(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -210,9 +217,31 @@ def point_frame(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(X / (s if s > 0 else 1.0))
 
 
+def denoise_points(points: np.ndarray, k: int = POINT_NEIGHBORS) -> np.ndarray:
+    """Each point moved onto the least-squares plane of its ``k`` nearest points (itself among them): a scanner's
+    noise across the surface taken out, the surface kept (``k`` < 3: the points as they are)."""
+    from scipy.spatial import cKDTree
+
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    k = min(int(k), len(P))
+    if k < 3:
+        return P
+    _, nb = cKDTree(P).query(P, k)
+    c = P[nb].mean(axis=1)
+    D = P[nb] - c[:, None, :]
+    _, U = np.linalg.eigh(np.einsum("nki,nkj->nij", D, D))
+    normal = U[:, :, 0]  # the direction of least spread
+    return P - ((P - c) * normal).sum(axis=1, keepdims=True) * normal
+
+
 def points_images(points: np.ndarray, resolution: int = RESOLUTION, *, fit: bool = FIT) -> np.ndarray:
-    """The (3, 3, R, R) images of a point cloud: its points in :func:`point_frame`, splatted (:func:`splat`)."""
-    P = point_frame(points)
+    """The (3, 3, R, R) images of a point cloud: at most :data:`POINT_SAMPLES` of its points (a seeded random
+    subset), moved onto their local planes (:func:`denoise_points`, :data:`POINT_NEIGHBORS`), in
+    :func:`point_frame`, splatted (:func:`splat`)."""
+    P = np.asarray(points, dtype=np.float64)
+    if len(P) > POINT_SAMPLES:
+        P = P[np.sort(np.random.default_rng(0).choice(len(P), POINT_SAMPLES, replace=False))]
+    P = point_frame(denoise_points(P, POINT_NEIGHBORS))
     zoom = fit_zoom(P, np.arange(len(P))[:, None]) if fit else None
     return splat(P, resolution, zoom)
 

@@ -198,3 +198,49 @@ def test_a_folder_with_xyz_scans_is_indexed_and_queried(tmp_path, cloud, capsys)
     assert main(["query", str(folder / "scan.xyz"), "-i", str(tmp_path / "i"), "--top", "2", "--json"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert [h["name"] for h in res["hits"]] == ["scan", "1"] and res["hits"][0]["distance"] == 0
+
+
+def test_a_scan_is_weighted_as_a_scan_and_its_nearest_model_leads(tmp_path, cloud):
+    """A point-cloud query gets retrieval.POINT_FAMILY_WEIGHTS (times the priors) instead of the index's weights,
+    and with re-ranking its nearest model by fused distance first; a mesh query keeps the index's weights."""
+    from template_descriptor.index import ShapeIndex
+    from template_descriptor.retrieval import POINT_FAMILY_WEIGHTS, point_family_weights
+
+    np.testing.assert_allclose(point_family_weights(["views", "d2"]), [0.5, 0.5])
+    w = point_family_weights(["template", "shape-dna", "d2", "views"])
+    assert w.sum() == pytest.approx(1) and w[2] == w[3] == pytest.approx(POINT_FAMILY_WEIGHTS["views"] / 1.3)
+    P, _ = cloud
+    f = tmp_path / "scan.xyz"
+    f.write_text("".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in P.tolist()))
+    models = [str(SAMPLE / f"{i}.off") for i in (1, 2, 21, 22, 41, 42, 61, 62)]
+    idx = ShapeIndex.build(models, families=("views", "d2"))
+    fs = idx.retriever().fused
+    Q = idx.blocks(idx.describe(str(f))[None, :])
+    near = {fam: np.zeros((1, 3)) + 1.0 for fam in fs.state.families}
+    as_mesh, as_scan = fs.weights(Q, near), fs.weights(Q, near, points=np.array([True]))
+    prior = fs.state.priors
+    np.testing.assert_allclose(as_scan[0], point_family_weights(fs.state.families) * prior
+                               / (point_family_weights(fs.state.families) * prior).sum())
+    np.testing.assert_allclose(as_mesh[0], fs.state.fixed_weights * prior / (fs.state.fixed_weights * prior).sum())
+    plain = idx.query(str(f), k=4, rerank=False)
+    ranked = idx.query(str(f), k=4)
+    assert ranked[0].name == plain[0].name == "1" and ranked[0].score is not None
+
+
+def test_with_re_ranking_a_scans_nearest_model_stays_first():
+    """Retriever.query(points=True): the first hit is the nearest model by fused distance, where the diffusion
+    alone (points=False) puts another model first for some queries."""
+    from template_descriptor.search import QueryConfig, Retriever
+
+    rng = np.random.default_rng(0)
+    centres = rng.normal(size=(6, 8))
+    X = np.repeat(centres, 10, axis=0) + 0.6 * rng.normal(size=(60, 8))
+    blocks = {"views": np.abs(X), "d2": np.abs(X[:, ::-1] + 0.3 * rng.normal(size=(60, 8)))}
+    R = Retriever(blocks, QueryConfig())
+    Q = {f: np.abs(B[rng.integers(0, 60, 40)] + 0.5 * rng.normal(size=(40, 8))) for f, B in blocks.items()}
+    nearest = [r.indices[0] for r in R.query(Q, 5, rerank=False, points=np.ones(40, bool))]
+    as_scan = [r.indices[0] for r in R.query(Q, 5, points=np.ones(40, bool))]
+    assert as_scan == nearest
+    plain_nearest = [r.indices[0] for r in R.query(Q, 5, rerank=False)]
+    as_mesh = [r.indices[0] for r in R.query(Q, 5)]
+    assert as_mesh != plain_nearest  # the rule changes something here

@@ -15,6 +15,7 @@ from .fusion import (
     FUSION_K,
     METRICS,
     OTHER_FAMILY_WEIGHT,
+    POINT_FAMILY_WEIGHTS,
     PRIOR_POWER,
     PRIOR_RATIO,
     SCALES,
@@ -26,6 +27,7 @@ from .fusion import (
     family_weights,
     fuse,
     fusion_weights,
+    point_family_weights,
     robust_scale,
 )
 from .rerank import LOCAL_NODES, RERANK_ALPHA, RERANK_K, Reranker, knn_euclidean, rerank
@@ -58,8 +60,10 @@ __all__ = [
     "fusion_weights",
     "fuse",
     "FAMILY_WEIGHTS",
+    "POINT_FAMILY_WEIGHTS",
     "OTHER_FAMILY_WEIGHT",
     "family_weights",
+    "point_family_weights",
     "coherence",
     "coherence_of_neighbours",
     "coherence_prior",

@@ -67,6 +67,17 @@ def family_distances(descriptors: Mapping[str, np.ndarray], metrics: Mapping[str
 FAMILY_WEIGHTS: dict[str, float] = {"template": 0.1, "shape-dna": 0.2, "d2": 0.1, "views": 0.6}
 #: The fixed weight of a family :data:`FAMILY_WEIGHTS` does not name (the energy family, a user's own).
 OTHER_FAMILY_WEIGHT = 0.25
+#: The weights of a point-cloud query (a scan: its families come from points), in place of :data:`FAMILY_WEIGHTS`
+#: for its families: the views of a scan's splats and its D2 weigh alike.  Chosen on Watertight's scans and
+#: checked on shapedb-dev's (results/point_queries.md, ``scripts/point_queries.py``): a scan's own model is
+#: found first more often than with the meshes' weights (views 6 : D2 1), at the same class first.
+POINT_FAMILY_WEIGHTS: dict[str, float] = {"views": 0.5, "d2": 0.5}
+
+
+def point_family_weights(families: Sequence[str]) -> np.ndarray:
+    """The fixed weights of a point-cloud query over ``families``: :data:`POINT_FAMILY_WEIGHTS` where it names the
+    family, :data:`FAMILY_WEIGHTS` otherwise, summing to 1."""
+    return family_weights(families, {f: POINT_FAMILY_WEIGHTS[f] for f in families if f in POINT_FAMILY_WEIGHTS})
 
 
 def family_weights(families: Sequence[str], weights: Mapping[str, float] | Sequence[float] | None = None
