@@ -1,29 +1,39 @@
-"""The view family: a model described by how it looks along its principal axes (issue 34).
+"""The view family: a model described by how it looks along its principal axes and its cube diagonals.
 
 Computed on the mesh as it is (after ``basic`` repair, never on the watertight remesh), so it needs no
 topology: soups, open meshes and scans are described as they look.
 
 1. **Frame.** The surface's area-weighted centroid and second moment (exact, from the triangles:
    :func:`template_descriptor._kernels.moments`), its principal axes e_0, e_1, e_2 (largest variance first), and
-   the scale that puts the farthest point of the surface (a vertex) at radius 1.
-2. **Images.** Along each axis e_a, orthographic :data:`RESOLUTION` × :data:`RESOLUTION` images of the other two
-   axes (the larger-variance one along u), each fitted to the model's projection (:data:`FIT`, :func:`fit_zoom`:
-   the square [-m, m]², m the largest |u|, |v| of the surface; the probe's [-1, 1]² otherwise): the front depth
-   (1 + w_max) / 2 and the back depth (1 - w_min) / 2 of the surface over each pixel centre (w the coordinate
-   along e_a, so values in [0, 1], background 0), and the silhouette (1 where the surface covers the pixel
-   centre).  A compiled z-buffer over the triangles (:func:`rasterize`) computes them (no holes between
-   samples); optionally each vertex also marks its pixel (``"zbuffer+vertices"``).  Point splats of area-uniform
-   samples (:func:`splat`, the issue's probe) are the third :data:`METHODS`.
-3. **Spectra.** PCA fixes the axes up to their signs.  A sign flip of e_a swaps its front and back images, so
-   they enter as their sum and their absolute difference; a flip of an image axis mirrors the image, and the
-   magnitude of its 2-D DFT is then mirrored too, so |F(k_u, k_v)| + |F(-k_u, k_v)| is kept for 0 ≤ k_u, k_v and
-   k_u² + k_v² ≤ :data:`FREQUENCY_RADIUS`² (the rest repeats it).  Each of the nine spectra (3 axes × sum,
-   difference, silhouette) is divided by its L1 norm.  The block has :func:`width` values and is compared by the
-   L1 distance (``retrieval.METRICS["views"]``).
+   the scale that puts the farthest used vertex at radius 1 (:func:`frame`).
+2. **Views.** Seven orthographic views (:func:`view_matrices`): along each principal axis e_a (image axes u, v the
+   other two, smaller index along u) and along the four cube diagonals (1, 1, 1), (1, 1, -1), (1, -1, 1),
+   (1, -1, -1) of the frame.  Each view is zoomed to the model's projection (:func:`fit_zoom`: 1 / max |u|, |v|
+   over the used vertices, so the projection touches the image's border).
+3. **Images.** A compiled z-buffer over the triangles (:func:`zbuffer`, no vertex marks) at
+   :data:`SUPERSAMPLE` × :data:`RESOLUTION` pixels per side computes, over each pixel centre, the front depth
+   (1 + w_max) / 2, the back depth (1 - w_min) / 2 (w the coordinate along the view, so values in [0, 1],
+   background 0) and the silhouette (1 where the surface covers the centre); each image is then mean-pooled
+   :data:`SUPERSAMPLE` × :data:`SUPERSAMPLE` to :data:`RESOLUTION` × :data:`RESOLUTION` (fractional coverage at the
+   rims).  A point cloud's images are splats of its points (:func:`splat`) at the same resolutions.
+4. **Axis spectra.** PCA fixes the axes up to their signs.  A sign flip of e_a swaps its front and back images, so
+   they enter as their sum and their absolute difference, with the silhouette; a flip of an image axis mirrors the
+   image, and the magnitude of its 2-D DFT is then mirrored too, so Q(k_u, k_v) = |F(k_u, k_v)| + |F(-k_u, k_v)|
+   is kept for 0 ≤ k_u, k_v ≤ :data:`KMAX` (:func:`quadrant`), compressed to Q ** :data:`MAGNITUDE_POWER`.  Each of
+   the nine spectra (3 axes × sum, difference, silhouette) keeps the entries with k_u² + k_v² ≤
+   :data:`FREQUENCY_RADIUS`² (:func:`frequencies`, row-major) and :data:`RING_WEIGHT` × the ring sums of Q over
+   round(√(k_u² + k_v²)) = :data:`RING_MIN` … :data:`KMAX` (:func:`rings`), and is divided by its L2 norm.
+5. **Diagonal spectra.** For each diagonal view only the silhouette, as Q ** :data:`MAGNITUDE_POWER` summed over
+   the rings 0 … :data:`KMAX` (rotation-invariant in the image plane, so the diagonals' in-plane frames do not
+   matter), divided by its L2 norm and multiplied by :data:`DIAGONAL_WEIGHT`.
 
-The constants below (the z-buffer of the triangles alone, 64², fitted images, the disc of radius 7.5: 468 values,
-L1) were chosen on the halves of the classes of Watertight and shapedb-dev and scored on the other halves
-(``scripts/views_study.py``, results/views.md).
+The block has :func:`width` values (the nine axis spectra first, then the four diagonal ones) and is compared by
+the L1 distance (``retrieval.METRICS["views"]``).  A sign flip of a principal axis leaves the axis spectra as they
+are and permutes the four diagonal spectra among themselves.
+
+The recipe (the seven views, the pooled 128² z-buffer, the magnitude power, the disc and its ring tail, the
+weights) was chosen in a study of variants on the halves of the classes of Watertight and shapedb-dev, scored on
+the other halves and on the whole collections by the plain L1 distance.
 """
 
 from __future__ import annotations
@@ -32,26 +42,32 @@ import numpy as np
 
 from .errors import ParameterError
 
-__all__ = ["METHODS", "METHOD", "RESOLUTION", "FIT", "FREQUENCY_RADIUS", "FREQUENCY_SHAPE", "SAMPLES", "frame",
-           "in_frame", "fit_zoom", "images", "rasterize", "splat", "quadrant", "spectra", "frequencies", "width",
-           "views_block", "tag", "point_frame", "points_images", "points_block", "denoise_points", "POINT_SAMPLES",
-           "POINT_NEIGHBORS", "SCAN_DIRECTIONS", "SCAN_SAMPLES", "fibonacci_directions", "visible", "scan_points",
-           "scan_blocks", "partial_distances"]
+__all__ = ["RESOLUTION", "SUPERSAMPLE", "DIAGONALS", "KMAX", "FREQUENCY_RADIUS", "RING_MIN", "MAGNITUDE_POWER",
+           "RING_WEIGHT", "DIAGONAL_WEIGHT", "AXIS_VIEWS", "frame", "in_frame", "view_matrices", "fit_zoom",
+           "zbuffer", "rasterize", "splat", "pool", "view_images", "images", "quadrant", "frequencies", "rings",
+           "spectra", "axis_width", "width", "views_block", "tag", "point_frame", "points_view_images", "points_images",
+           "points_block", "denoise_points", "POINT_SAMPLES", "POINT_NEIGHBORS", "SCAN_DIRECTIONS", "SCAN_SAMPLES",
+           "fibonacci_directions", "visible", "scan_points", "scan_blocks", "partial_distances"]
 
-#: How the images are made: ``"zbuffer"`` (the triangles, depth at each pixel centre), ``"zbuffer+vertices"`` (and
-#: each vertex marks its pixel), ``"splats"`` (:data:`SAMPLES` area-uniform samples, seed 0, each marking its pixel).
-METHODS = ("zbuffer", "zbuffer+vertices", "splats")
-METHOD = "zbuffer"
-#: Pixels along each side of each image.
+#: Pixels along each side of each image (after pooling).
 RESOLUTION = 64
-#: Each image fitted to the model's projection (:func:`fit_zoom`) rather than to the unit ball.
-FIT = True
-#: DFT frequencies kept: 0 ≤ k_u, k_v with k_u² + k_v² ≤ FREQUENCY_RADIUS² (``"disc"``) or max(k_u, k_v) ≤
-#: FREQUENCY_RADIUS (``"square"``).
-FREQUENCY_RADIUS = 7.5
-FREQUENCY_SHAPE = "disc"
-#: Samples of the ``"splats"`` method.
-SAMPLES = 60_000
+#: The z-buffer (and the splats) are made at SUPERSAMPLE × RESOLUTION pixels per side, then mean-pooled.
+SUPERSAMPLE = 2
+#: The cube diagonals viewed after the three principal axes (in the frame; each up to its antipode).
+DIAGONALS = ((1, 1, 1), (1, 1, -1), (1, -1, 1), (1, -1, -1))
+#: Views along the principal axes (the first ones), each giving three spectra.
+AXIS_VIEWS = 3
+#: DFT frequencies looked at: 0 ≤ k_u, k_v ≤ KMAX (and the rings up to KMAX).
+KMAX = 12
+#: Axis spectra: the entries with k_u² + k_v² ≤ FREQUENCY_RADIUS² kept one by one...
+FREQUENCY_RADIUS = 6.5
+#: ...and the ring sums for round(√(k_u² + k_v²)) = RING_MIN … KMAX, times RING_WEIGHT.
+RING_MIN = 7
+RING_WEIGHT = 0.5
+#: Each |DFT| entry (mirror-symmetrised) is raised to this power.
+MAGNITUDE_POWER = 0.75
+#: The diagonal spectra (L2-normalised) are multiplied by this.
+DIAGONAL_WEIGHT = 1.5
 #: Images per axis: the sum and the absolute difference of the front and back depths, the silhouette.
 IMAGES_PER_AXIS = 3
 #: A point cloud's views are made from at most this many of its points (a seeded random subset)...
@@ -63,10 +79,10 @@ POINT_NEIGHBORS = 32
 
 def _kernels():
     from . import _compile
-    from ._views_kernels import rasterize_kernel, splat_kernel
+    from ._views_kernels import splat_kernel, zbuffer_kernel
 
-    _compile.announce(rasterize_kernel, splat_kernel)
-    return rasterize_kernel, splat_kernel
+    _compile.announce(zbuffer_kernel, splat_kernel)
+    return zbuffer_kernel, splat_kernel
 
 
 def frame(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -96,112 +112,180 @@ def in_frame(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray((np.asarray(V, dtype=np.float64) - c) @ axes.T / s)
 
 
-def rasterize(P: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, zoom=None, *,
-              marks: bool = False) -> np.ndarray:
-    """Front depth, back depth and silhouette along each axis of vertices ``P`` already in the frame.
+def _plane_frame(w) -> np.ndarray:
+    """Rows u, v, w: an orthonormal frame whose third axis is along ``w``."""
+    w = np.asarray(w, np.float64)
+    w = w / np.linalg.norm(w)
+    t = np.array([1.0, 0.0, 0.0]) if abs(w[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = t - (t @ w) * w
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(w, u), w])
 
-    ``zoom`` (3,): along axis a the image coordinates are multiplied by ``zoom[a]`` (default 1: the unit ball
-    fills the image; :func:`fit_zoom` fills each image with the model's projection); ``marks``: each vertex also
-    marks its own pixel.
+
+def view_matrices(diagonals: bool = True) -> np.ndarray:
+    """The view frames, (7, 3, 3) (rows u, v, w of each; (3, 3, 3) without ``diagonals``).
+
+    Along principal axis a: u, v the other two axes in increasing order, w = e_a.  Along the diagonal S·(1, 1, 1),
+    S = diag(1, ±1, ±1): the frame of (1, 1, 1) with its columns multiplied by S (:data:`DIAGONALS`).
+    """
+    E = np.eye(3)
+    out = [np.stack([E[1], E[2], E[0]]), np.stack([E[0], E[2], E[1]]), np.stack([E[0], E[1], E[2]])]
+    if diagonals:
+        B = _plane_frame(DIAGONALS[0])
+        out += [B * np.asarray(d, np.float64)[None, :] for d in DIAGONALS]
+    return np.ascontiguousarray(np.stack(out))
+
+
+def fit_zoom(P: np.ndarray, F: np.ndarray | None = None, mats: np.ndarray | None = None) -> np.ndarray:
+    """Per view, the zoom that makes the projection of the surface touch the image's border: 1 / max |u|, |v| over
+    the vertices ``P`` used by the faces ``F`` (all of them without ``F``); views ``mats`` (default the three
+    principal axes)."""
+    P = np.asarray(P, np.float64)
+    if F is not None:
+        used = np.zeros(len(P), bool)
+        used[np.asarray(F).ravel()] = True
+        P = P[used]
+    M = view_matrices(False) if mats is None else np.asarray(mats, np.float64)
+    m = np.abs(np.einsum("dij,nj->dni", M[:, :2], P)).max(axis=(1, 2)) if len(P) else np.zeros(len(M))
+    return 1.0 / np.maximum(m, 1e-12)
+
+
+def zbuffer(P: np.ndarray, F: np.ndarray, mats: np.ndarray, zoom, resolution: int, *,
+            marks: bool = False) -> np.ndarray:
+    """Front depth, back depth and silhouette of the triangles ``F`` over vertices ``P`` (already in the frame)
+    in each view of ``mats`` (d, 3, 3), image coordinates times ``zoom`` (d,); ``marks``: each vertex also marks
+    its own pixel.
 
     Returns
     -------
-    (3, 3, R, R) float64
-        ``[axis, (front, back, silhouette), u, v]``.
+    (d, 3, R, R) float64
+        ``[view, (front, back, silhouette), u, v]``.
     """
     k, _ = _kernels()
-    P = np.ascontiguousarray(P, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    z = np.ones(3) if zoom is None else np.ascontiguousarray(zoom, dtype=np.float64)
-    return k(P, F, int(resolution), z, bool(marks))
+    return k(np.ascontiguousarray(P, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64),
+             np.ascontiguousarray(mats, dtype=np.float64), np.ascontiguousarray(zoom, dtype=np.float64),
+             int(resolution), bool(marks))
 
 
-def fit_zoom(P: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Per axis a, the zoom that makes the projection of the surface touch the image's border: 1 / max |u|, |v|."""
-    used = np.zeros(len(P), bool)
-    used[np.asarray(F).ravel()] = True
-    m = np.abs(P[used]).max(axis=0)
-    ext = np.array([max(m[1], m[2]), max(m[0], m[2]), max(m[0], m[1])])
-    return 1.0 / np.maximum(ext, 1e-12)
+def rasterize(P: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, zoom=None, *,
+              marks: bool = False) -> np.ndarray:
+    """:func:`zbuffer` along the three axes of the frame, not pooled: (3, 3, R, R) ``[axis, (front, back,
+    silhouette), u, v]``.  ``zoom`` (3,): default 1, the unit ball fills the image."""
+    z = np.ones(3) if zoom is None else zoom
+    return zbuffer(P, F, view_matrices(False), z, resolution, marks=marks)
 
 
-def splat(points: np.ndarray, resolution: int = RESOLUTION, zoom=None) -> np.ndarray:
-    """As :func:`rasterize`, from point samples (already in the frame): each sample marks its pixel."""
+def splat(points: np.ndarray, resolution: int = RESOLUTION, zoom=None, mats: np.ndarray | None = None) -> np.ndarray:
+    """As :func:`zbuffer`, from points (already in the frame): each point marks its pixel; views ``mats`` (default
+    the three axes), ``zoom`` default 1."""
     _, k = _kernels()
-    z = np.ones(3) if zoom is None else np.ascontiguousarray(zoom, dtype=np.float64)
-    return k(np.ascontiguousarray(points, dtype=np.float64), int(resolution), z)
+    M = view_matrices(False) if mats is None else np.asarray(mats, np.float64)
+    z = np.ones(len(M)) if zoom is None else zoom
+    return k(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(M),
+             np.ascontiguousarray(z, dtype=np.float64), int(resolution))
 
 
-def images(V: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION, method: str = METHOD, *,
-           fit: bool = FIT, samples: int = SAMPLES, seed: int = 0) -> np.ndarray:
-    """The (3, 3, R, R) images of a mesh (any frame) by one of :data:`METHODS`."""
-    if method not in METHODS:
-        raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+def pool(imgs: np.ndarray, factor: int = SUPERSAMPLE) -> np.ndarray:
+    """Images (..., R·factor, R·factor) mean-pooled factor × factor to (..., R, R)."""
+    s = imgs.shape
+    R = s[-1] // factor
+    return imgs.reshape(*s[:-2], R, factor, R, factor).mean(axis=(-3, -1))
+
+
+def view_images(V: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION) -> np.ndarray:
+    """The (7, 3, R, R) images of a mesh (any frame): the seven :func:`view_matrices`, each fitted
+    (:func:`fit_zoom`), z-buffered at :data:`SUPERSAMPLE` × ``resolution`` and pooled."""
     F = np.ascontiguousarray(F, dtype=np.int64)
     P = in_frame(V, F)
-    zoom = fit_zoom(P, F) if fit else None
-    if method != "splats":
-        return rasterize(P, F, resolution, zoom, marks=method == "zbuffer+vertices")
-    from .mapping import sample_surface
-
-    pts, _ = sample_surface(P, F, int(samples), seed=seed)
-    return splat(pts, resolution, zoom)
+    M = view_matrices()
+    return pool(zbuffer(P, F, M, fit_zoom(P, F, M), SUPERSAMPLE * int(resolution)))
 
 
-def frequencies(radius: float = FREQUENCY_RADIUS, shape: str = FREQUENCY_SHAPE) -> np.ndarray:
-    """The (k_u, k_v) kept, 0 ≤ k_u, k_v and k_u² + k_v² ≤ radius² (``"disc"``) or max(k_u, k_v) ≤ radius
-    (``"square"``), as an (n, 2) int array (row-major order)."""
+def images(V: np.ndarray, F: np.ndarray, resolution: int = RESOLUTION) -> np.ndarray:
+    """The (3, 3, R, R) images of a mesh along its principal axes (the first three of :func:`view_images`)."""
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    P = in_frame(V, F)
+    M = view_matrices(False)
+    return pool(zbuffer(P, F, M, fit_zoom(P, F, M), SUPERSAMPLE * int(resolution)))
+
+
+def frequencies(radius: float = FREQUENCY_RADIUS) -> np.ndarray:
+    """The (k_u, k_v) kept one by one, 0 ≤ k_u, k_v and k_u² + k_v² ≤ radius², as an (n, 2) int array (row-major
+    order)."""
     r = int(np.floor(radius))
     ku, kv = np.meshgrid(np.arange(r + 1), np.arange(r + 1), indexing="ij")
-    if shape == "disc":
-        keep = ku ** 2 + kv ** 2 <= radius ** 2 + 1e-9
-    elif shape == "square":
-        keep = np.ones_like(ku, bool)
-    else:
-        raise ParameterError(f"frequency shape must be 'disc' or 'square', got {shape!r}")
+    keep = ku ** 2 + kv ** 2 <= radius ** 2 + 1e-9
     return np.stack([ku[keep], kv[keep]], axis=1)
 
 
-def quadrant(imgs: np.ndarray, kmax: int) -> np.ndarray:
-    """|DFT| symmetrised over mirror flips, 0 ≤ k_u, k_v ≤ kmax, unnormalised: (3, 3, kmax+1, kmax+1).
+def rings(kmax: int = KMAX) -> np.ndarray:
+    """(kmax + 1, kmax + 1) int: the ring round(√(k_u² + k_v²)) of each (k_u, k_v)."""
+    k = np.arange(kmax + 1)
+    return np.rint(np.hypot(k[:, None], k[None, :])).astype(np.int64)
 
-    ``imgs`` are (3, 3, R, R) front/back/silhouette images; the nine spectra are of (front + back,
-    |front - back|, silhouette) per axis.
+
+def quadrant(imgs: np.ndarray, kmax: int = KMAX) -> np.ndarray:
+    """|DFT| symmetrised over mirror flips, 0 ≤ k_u, k_v ≤ kmax, unnormalised, not compressed:
+    (d, 3, kmax+1, kmax+1).
+
+    ``imgs`` are (d, 3, R, R) front/back/silhouette images; the spectra are of (front + back, |front - back|,
+    silhouette) per view: Q(k_u, k_v) = |F(k_u, k_v)| + |F(-k_u, k_v)|.
     """
     front, back, sil = imgs[:, 0], imgs[:, 1], imgs[:, 2]
-    stack = np.stack([front + back, np.abs(front - back), sil], axis=1)
-    M = np.abs(np.fft.fft2(stack))
+    return _quadrant(np.stack([front + back, np.abs(front - back), sil], axis=1), kmax)
+
+
+def _quadrant(stack: np.ndarray, kmax: int) -> np.ndarray:
+    M = np.abs(np.fft.rfft2(stack))  # k_v >= 0 only: the rest mirrors it
     k = np.arange(kmax + 1)
-    pos = M[:, :, k][:, :, :, k]
-    neg = M[:, :, (-k) % M.shape[2]][:, :, :, k]
-    return pos + neg
+    return M[..., k, :][..., k] + M[..., (-k) % stack.shape[-2], :][..., k]
 
 
-def spectra(imgs: np.ndarray, radius: float = FREQUENCY_RADIUS, shape: str = FREQUENCY_SHAPE) -> np.ndarray:
-    """The block from (3, 3, R, R) images: nine L1-normalised symmetrised spectra, concatenated."""
-    f = frequencies(radius, shape)
-    Q = quadrant(imgs, int(f.max()) if f.size else 0)
-    S = Q[:, :, f[:, 0], f[:, 1]].reshape(9, -1)
-    n = S.sum(axis=1, keepdims=True)
-    S = np.divide(S, n, out=np.zeros_like(S), where=n > 0)
-    return S.ravel()
+def _normalised(S: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(S, axis=-1, keepdims=True)
+    return np.divide(S, n, out=np.zeros_like(S), where=n > 0)
 
 
-def width(radius: float = FREQUENCY_RADIUS, shape: str = FREQUENCY_SHAPE) -> int:
-    """Values per model: 3 axes × 3 images × the frequencies kept."""
-    return 3 * IMAGES_PER_AXIS * len(frequencies(radius, shape))
+def spectra(imgs: np.ndarray) -> np.ndarray:
+    """The block from (7, 3, R, R) images (:func:`view_images`): the nine axis spectra, then the four diagonal
+    ones, concatenated: (:func:`width`,)."""
+    ax = imgs[:AXIS_VIEWS]
+    front, back, sil = ax[:, 0], ax[:, 1], ax[:, 2]
+    stack = np.concatenate([np.stack([front + back, np.abs(front - back), sil], axis=1).reshape(-1, *sil.shape[1:]),
+                            imgs[AXIS_VIEWS:, 2]])
+    Q = _quadrant(stack, KMAX) ** MAGNITUDE_POWER
+    ring = rings(KMAX)
+    f = frequencies()
+    A = Q[:3 * AXIS_VIEWS]
+    A = np.concatenate([A[:, f[:, 0], f[:, 1]],
+                        RING_WEIGHT * np.stack([A[:, ring == r].sum(axis=1) for r in range(RING_MIN, KMAX + 1)], 1)],
+                       axis=1)
+    D = Q[3 * AXIS_VIEWS:]
+    D = np.stack([D[:, ring == r].sum(axis=1) for r in range(KMAX + 1)], 1)
+    return np.concatenate([_normalised(A).ravel(), DIAGONAL_WEIGHT * _normalised(D).ravel()])
+
+
+def axis_width() -> int:
+    """Values per axis spectrum: the disc's entries and the ring tail."""
+    return len(frequencies()) + KMAX + 1 - RING_MIN
+
+
+def width() -> int:
+    """Values per model: 9 axis spectra of :func:`axis_width` values, 4 diagonal spectra of KMAX + 1 ring sums."""
+    return AXIS_VIEWS * IMAGES_PER_AXIS * axis_width() + len(DIAGONALS) * (KMAX + 1)
 
 
 def tag() -> str:
     """What identifies the block in caches and indexes (changes with the module's constants)."""
-    extra = f"{SAMPLES}" if METHOD == "splats" else ""
-    return (f"views:pca3:{METHOD}{extra}:R{RESOLUTION}:{'fit' if FIT else 'ball'}:{FREQUENCY_SHAPE}{FREQUENCY_RADIUS:g}"
-            f":sum,absdiff,silhouette:mirror-sym:l1norm:points{POINT_SAMPLES}:plane{POINT_NEIGHBORS}")
+    return (f"views2:pca3+diag{len(DIAGONALS)}:zbuffer:R{SUPERSAMPLE * RESOLUTION}/{SUPERSAMPLE}:fit"
+            f":sum,absdiff,silhouette:mirror-sym:pow{MAGNITUDE_POWER:g}:disc{FREQUENCY_RADIUS:g}"
+            f"+rings{RING_MIN}-{KMAX}x{RING_WEIGHT:g}:diag-sil-rings0-{KMAX}x{DIAGONAL_WEIGHT:g}:l2norm"
+            f":points{POINT_SAMPLES}:plane{POINT_NEIGHBORS}")
 
 
 def views_block(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """The views block of a mesh as it is, with the module's constants: (:func:`width`,) float64."""
-    return spectra(images(V, F))
+    return spectra(view_images(V, F))
 
 
 def point_frame(points: np.ndarray) -> np.ndarray:
@@ -234,22 +318,36 @@ def denoise_points(points: np.ndarray, k: int = POINT_NEIGHBORS) -> np.ndarray:
     return P - ((P - c) * normal).sum(axis=1, keepdims=True) * normal
 
 
-def points_images(points: np.ndarray, resolution: int = RESOLUTION, *, fit: bool = FIT) -> np.ndarray:
-    """The (3, 3, R, R) images of a point cloud: at most :data:`POINT_SAMPLES` of its points (a seeded random
-    subset), moved onto their local planes (:func:`denoise_points`, :data:`POINT_NEIGHBORS`), in
-    :func:`point_frame`, splatted (:func:`splat`)."""
+def _cloud_in_frame(points: np.ndarray) -> np.ndarray:
     P = np.asarray(points, dtype=np.float64)
     if len(P) > POINT_SAMPLES:
         P = P[np.sort(np.random.default_rng(0).choice(len(P), POINT_SAMPLES, replace=False))]
-    P = point_frame(denoise_points(P, POINT_NEIGHBORS))
-    zoom = fit_zoom(P, np.arange(len(P))[:, None]) if fit else None
-    return splat(P, resolution, zoom)
+    return point_frame(denoise_points(P, POINT_NEIGHBORS))
+
+
+def _points_images(points: np.ndarray, M: np.ndarray, resolution: int) -> np.ndarray:
+    P = _cloud_in_frame(points)
+    return pool(splat(P, SUPERSAMPLE * int(resolution), fit_zoom(P, None, M), M))
+
+
+def points_view_images(points: np.ndarray, resolution: int = RESOLUTION) -> np.ndarray:
+    """The (7, 3, R, R) images of a point cloud: at most :data:`POINT_SAMPLES` of its points (a seeded random
+    subset), moved onto their local planes (:func:`denoise_points`, :data:`POINT_NEIGHBORS`), in
+    :func:`point_frame`, splatted (:func:`splat`) in the seven :func:`view_matrices`, each fitted
+    (:func:`fit_zoom` over the points), at :data:`SUPERSAMPLE` × ``resolution`` and pooled."""
+    return _points_images(points, view_matrices(), resolution)
+
+
+def points_images(points: np.ndarray, resolution: int = RESOLUTION) -> np.ndarray:
+    """The (3, 3, R, R) images of a point cloud along its principal axes (the first three of
+    :func:`points_view_images`)."""
+    return _points_images(points, view_matrices(False), resolution)
 
 
 def points_block(points: np.ndarray) -> np.ndarray:
-    """The views block of a point cloud (:func:`points_images`): (:func:`width`,) float64, compared with a mesh's
-    by the same metric."""
-    return spectra(points_images(points))
+    """The views block of a point cloud (:func:`points_view_images`): (:func:`width`,) float64, compared with a
+    mesh's by the same metric."""
+    return spectra(points_view_images(points))
 
 
 # ------------------------------------------------------------------ one-sided scans (issue 36)
@@ -277,7 +375,7 @@ def visible(V: np.ndarray, F: np.ndarray, points: np.ndarray, direction: np.ndar
             resolution: int = VISIBLE_RESOLUTION, tolerance: float = VISIBLE_TOLERANCE) -> np.ndarray:
     """Which ``points`` (on the surface (V, F)) a camera looking along ``direction`` sees (orthographic).
 
-    The triangles are z-buffered (:func:`rasterize`) along the direction; a point is seen where its depth is
+    The triangles are z-buffered (:func:`zbuffer`) along the direction; a point is seen where its depth is
     within ``tolerance`` × the model's diameter of the nearest surface over its pixel (at the rim, where the
     pixel's centre misses the surface, of its neighbours').
     """
@@ -292,7 +390,8 @@ def visible(V: np.ndarray, F: np.ndarray, points: np.ndarray, direction: np.ndar
     s = float(np.abs(Vc).max()) or 1.0
     Vc /= s
     Pc = (np.asarray(points, np.float64) - c) @ R.T / s
-    img = rasterize(Vc, F, int(resolution))[0]  # axis 0: back = (1 - w_min) / 2, silhouette
+    # the first principal-axis view (w along axis 0): back = (1 - w_min) / 2, silhouette
+    img = zbuffer(Vc, F, view_matrices(False)[:1], np.ones(1), int(resolution))[0]
     near = np.where(img[2] > 0, 1.0 - 2.0 * img[1], np.inf)  # the nearest surface over each pixel centre
     # a pixel whose centre misses the surface (at the rim) takes the nearest surface of its 3 x 3 neighbours
     padded = np.pad(near, 1, constant_values=np.inf)
