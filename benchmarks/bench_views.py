@@ -7,9 +7,10 @@ Run from the repository root::
 
 The models are bumpy tori of 2 · n_u · n_v triangles (n_u = 2 n_v), made here so that the face counts are exact.
 Timed: :func:`template_descriptor.views.views_block` on the mesh (frame from the triangles, the z-buffer along the
-three axes, the nine spectra), and the z-buffer alone, after one warm-up call (the kernels are loaded or compiled
-first), best of ``--repeats`` runs; one thread (``NUMBA_NUM_THREADS``, ``OPENBLAS_NUM_THREADS`` and
-``OMP_NUM_THREADS`` set to 1 before numpy loads).  The issue's goal: at most 50 ms per 10,000-face model.
+seven views at 128² pooled to 64², the thirteen spectra), and the z-buffer alone, after one warm-up call (the
+kernels are loaded or compiled first), best of ``--repeats`` runs; one thread (``NUMBA_NUM_THREADS``,
+``OPENBLAS_NUM_THREADS`` and ``OMP_NUM_THREADS`` set to 1 before numpy loads).  The issue's goal: at most 50 ms
+per 10,000-face model.
 """
 
 from __future__ import annotations
@@ -65,13 +66,13 @@ def main() -> None:
         reps = args.repeats if n < 1_000_000 else max(1, min(args.repeats, 3))
         best_total = best_raster = np.inf
         P = vw.in_frame(V, F)
-        zoom = vw.fit_zoom(P, F) if vw.FIT else None
+        mats = vw.view_matrices()
+        zoom = vw.fit_zoom(P, F, mats)
         for _ in range(reps):
             t0 = time.perf_counter()
             vw.views_block(V, F)
             t1 = time.perf_counter()
-            if vw.METHOD != "splats":
-                vw.rasterize(P, F, vw.RESOLUTION, zoom, marks=vw.METHOD == "zbuffer+vertices")
+            vw.zbuffer(P, F, mats, zoom, vw.SUPERSAMPLE * vw.RESOLUTION)
             t2 = time.perf_counter()
             best_total = min(best_total, t1 - t0)
             best_raster = min(best_raster, t2 - t1)

@@ -318,6 +318,8 @@ def markdown(res: dict) -> str:
 
 def library_variant() -> tuple[str, str, str] | None:
     """The study's name of the variant that :mod:`template_descriptor.views`'s constants compute, if it has one."""
+    if not hasattr(vw, "METHOD"):  # the module's recipe (seven views, pooled z-buffer) is none of these variants
+        return None
     for name, (method, res, fit, pool) in IMAGE_SETS.items():
         if (method, res, fit, pool) == (vw.METHOD, vw.RESOLUTION, vw.FIT, 1):
             for f, (freq, mult) in FREQS.items():

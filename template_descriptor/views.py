@@ -40,8 +40,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import ParameterError
-
 __all__ = ["RESOLUTION", "SUPERSAMPLE", "DIAGONALS", "KMAX", "FREQUENCY_RADIUS", "RING_MIN", "MAGNITUDE_POWER",
            "RING_WEIGHT", "DIAGONAL_WEIGHT", "AXIS_VIEWS", "frame", "in_frame", "view_matrices", "fit_zoom",
            "zbuffer", "rasterize", "splat", "pool", "view_images", "images", "quadrant", "frequencies", "rings",

@@ -85,13 +85,20 @@ def test_d2_of_points_is_the_pair_distance_distribution():
 
 
 def test_views_of_points_find_their_frame_and_their_mesh(cloud):
-    """The views block of a cloud does not change when the cloud is turned and shifted (its frame is its own),
-    and the cloud sampled from a sample model is nearer, by the family's L1, to that model's mesh block than to
-    any other sample model's."""
+    """The views block of a cloud does not change when the cloud is turned and shifted (its frame is its own; the
+    signs of its axes may change, which permutes the four diagonal spectra among themselves), and the cloud sampled
+    from a sample model is nearer, by the family's L1, to that model's mesh block than to any other sample
+    model's."""
+    import itertools
+
     P, M = cloud
     q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((3, 3)))
     x = vw.points_block(P)
-    np.testing.assert_allclose(vw.points_block(P @ q.T * 2.5 + [1.0, -2.0, 3.0]), x, atol=1e-3)
+    y = vw.points_block(P @ q.T * 2.5 + [1.0, -2.0, 3.0])
+    ax = vw.width() - 4 * (vw.KMAX + 1)  # the axis spectra, then the four diagonal ones
+    np.testing.assert_allclose(y[:ax], x[:ax], atol=1e-3)
+    X, Y = x[ax:].reshape(4, -1), y[ax:].reshape(4, -1)
+    assert min(np.abs(Y[list(p)] - X).max() for p in itertools.permutations(range(4))) < 1e-3
     names = sorted(p.stem for p in SAMPLE.glob("*.off"))
     d = {n: np.abs(vw.views_block(*(lambda m: (m.vertices, m.faces))(load_mesh(SAMPLE / f"{n}.off"))) - x).sum()
          for n in names}

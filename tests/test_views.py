@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -54,45 +55,135 @@ def test_zbuffer_depth_of_a_tilted_plane_is_exact_at_every_covered_pixel():
     assert not img[2][(np.abs(U) > 0.8 + 2 / R) | (np.abs(V) > 0.8 + 2 / R)].any()  # no pixel a pixel off
 
 
-@pytest.mark.parametrize("method", ["zbuffer", "zbuffer+vertices"])
-def test_zbuffer_of_a_sphere_is_its_analytic_depth_within_a_pixel_and_radially_symmetric(method):
+def test_zbuffer_along_a_turned_frame_is_the_axis_zbuffer_of_the_turned_vertices():
+    """The generic kernel along a view frame M (rows u, v, w) draws what the axis kernel draws of the vertices
+    turned into that frame (along axis 2 u, v, w are x, y, z)."""
+    S = icosphere(3)
+    P = S.vertices * [0.9, 0.6, 0.4]  # an ellipsoid: no view looks like another
+    q, _ = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))
+    got = vw.zbuffer(P, S.faces, q[None], [1.3], 48)[0]
+    ref = vw.rasterize(P @ q.T, S.faces, 48, [1.3, 1.3, 1.3])[2]
+    assert np.mean(np.abs(got - ref) > 1e-9) < 0.01  # the same pixels, but for a few on the rim
+    np.testing.assert_allclose(got[2].sum(), ref[2].sum(), rtol=0.01)
+
+
+def test_view_frames_are_the_principal_axes_then_the_four_cube_diagonals():
+    M = vw.view_matrices()
+    assert M.shape == (7, 3, 3) and vw.view_matrices(False).shape == (3, 3, 3)
+    for m in M:  # each a rotation or a reflection: orthonormal rows
+        np.testing.assert_allclose(m @ m.T, np.eye(3), atol=1e-12)
+    np.testing.assert_array_equal(M[:3, 2], np.eye(3))  # w along e_a, u and v the other two in increasing order
+    np.testing.assert_array_equal(M[0, :2], np.eye(3)[[1, 2]])
+    np.testing.assert_array_equal(M[1, :2], np.eye(3)[[0, 2]])
+    np.testing.assert_array_equal(M[2, :2], np.eye(3)[[0, 1]])
+    np.testing.assert_allclose(M[3:, 2], np.array(vw.DIAGONALS) / np.sqrt(3), atol=1e-12)
+
+
+def test_zbuffer_of_a_sphere_is_its_analytic_depth_in_every_view_and_radially_symmetric():
     S = icosphere(4)
     R = 64
-    imgs = vw.images(S.vertices, S.faces, R, method, fit=False)
+    M = vw.view_matrices()
+    imgs = vw.zbuffer(S.vertices, S.faces, M, np.ones(len(M)), R)
     c = _centres(R)
     U, V = np.meshgrid(c, c, indexing="ij")
     r = np.hypot(U, V)
     inner = r < 1 - 2 / R
-    for a in range(3):
+    for a in range(len(M)):
         front, back, sil = imgs[a]
-        assert sil[inner].all() and not sil[r > 1 + 2 / R].any()
-        ri = r[inner]
-        exact = (1 + np.sqrt(1 - ri ** 2)) / 2
-        # within a pixel: the depth of the sphere at most a pixel's half-diagonal from the centre (a vertex marks
-        # its pixel with its own depth), plus the facets' sag
-        tol = ri / (2 * np.sqrt(1 - ri ** 2)) * np.sqrt(2) / R + 2e-3
-        assert np.all(np.abs(front[inner] - exact) <= tol) and np.all(np.abs(back[inner] - exact) <= tol)
-        assert np.abs(front[inner] - exact).mean() < 0.1 / R
-        core = r < 0.8  # a radial picture equals its mirror images (at the rim a pixel's shift is a large depth)
-        assert np.abs(front - front[::-1])[core].max() < 2 / R and np.abs(front - front[:, ::-1])[core].max() < 2 / R
-        assert np.abs(front - front.T)[core].max() < 2 / R
+        assert sil[inner].all() and not sil[r > 1 + 1e-9].any()
+        exact = (1 + np.sqrt(1 - r[inner] ** 2)) / 2
+        assert np.abs(front[inner] - exact).max() < 3e-3 and np.abs(back[inner] - exact).max() < 3e-3  # facets' sag
+        core = r < 0.8
+        assert np.abs(front - front[::-1])[core].max() < 2 / R and np.abs(front - front.T)[core].max() < 2 / R
 
 
-def test_fitted_images_touch_their_border_and_unfitted_ones_fit_in_the_unit_disc():
+def test_images_are_pooled_supersampled_zbuffers_fitted_to_each_view():
     M = _model(3)
-    fitted = vw.images(M.vertices, M.faces, 32, "zbuffer", fit=True)
-    ball = vw.images(M.vertices, M.faces, 32, "zbuffer", fit=False)
-    for a in range(3):
-        sil = fitted[a, 2]
+    imgs = vw.view_images(M.vertices, M.faces)
+    assert imgs.shape == (7, 3, vw.RESOLUTION, vw.RESOLUTION) and imgs.min() >= 0 and imgs.max() <= 1
+    P = vw.in_frame(M.vertices, M.faces)
+    mats = vw.view_matrices()
+    zoom = vw.fit_zoom(P, M.faces, mats)
+    fine = vw.zbuffer(P, M.faces, mats, zoom, vw.SUPERSAMPLE * vw.RESOLUTION)
+    np.testing.assert_allclose(imgs, fine.reshape(7, 3, 64, 2, 64, 2).mean(axis=(3, 5)), atol=1e-12)
+    assert set(np.unique(imgs[:, 2])) <= {0, 0.25, 0.5, 0.75, 1}  # fractional coverage of the four sub-pixels
+    for a in range(7):  # the projection touches the border (fitted) ...
+        sil = imgs[a, 2]
         assert sil[0].any() or sil[-1].any() or sil[:, 0].any() or sil[:, -1].any()
-        assert ball[a, 2].sum() <= sil.sum()  # the fitted image magnifies
+    uv = np.einsum("dij,nj->dni", mats[:, :2], P)  # ... and fills it: the largest |u|, |v| is 1 after the zoom
+    np.testing.assert_allclose(np.abs(uv * zoom[:, None, None]).max(axis=(1, 2)), 1, atol=1e-12)
+    np.testing.assert_allclose(vw.images(M.vertices, M.faces), imgs[:3], atol=1e-12)  # the axis views, drawn
 
 
 def _transform(M: Mesh, A: np.ndarray, scale: float = 1.0, shift=(0.0, 0.0, 0.0)) -> Mesh:
     return Mesh(scale * M.vertices @ A.T + np.asarray(shift), M.faces)
 
 
-def test_block_is_invariant_to_flips_of_principal_axes_scale_and_translation():
+AX = 3 * vw.IMAGES_PER_AXIS * vw.axis_width()  # the axis spectra come first, then the 4 diagonal ones
+
+
+def _diag_l1(a, b) -> float:
+    """L1 between the diagonal spectra of two blocks, the best of the 24 orders of the second's four."""
+    A, B = a[AX:].reshape(4, -1), b[AX:].reshape(4, -1)
+    return min(float(np.abs(A - B[list(p)]).sum()) for p in itertools.permutations(range(4)))
+
+
+def test_width_and_layout():
+    f = vw.frequencies()
+    assert len(f) == 41 and vw.axis_width() == 47 and vw.width() == 9 * 47 + 4 * 13 == 475 <= 512
+    assert (f ** 2).sum(axis=1).max() <= 6.5 ** 2 and {tuple(k) for k in f} >= {(6, 2), (2, 6), (0, 6), (4, 5)}
+    ring = vw.rings()
+    assert ring.shape == (13, 13) and ring[12, 0] == 12 and ring[3, 4] == 5 and ring[12, 12] == 17
+    assert "views2" in vw.tag() and "diag4" in vw.tag()
+
+
+def test_block_matches_a_direct_computation_of_the_recipe():
+    """From the seven pooled images: full 2-D FFTs, mirror-summed, to the power 0.75; the axis spectra as the 41
+    disc entries and half the rings 7..12, L2-normalised; the diagonal silhouettes as their rings 0..12,
+    L2-normalised, times 1.5."""
+    M = _model(2)
+    imgs = vw.view_images(M.vertices, M.faces)
+    k = np.arange(13)
+    ring = np.rint(np.hypot(k[:, None], k[None, :]))
+    parts = []
+    for a in range(7):
+        f, b, s = imgs[a]
+        for x in ([f + b, np.abs(f - b), s] if a < 3 else [s]):
+            F = np.abs(np.fft.fft2(x))
+            Q = (F[np.ix_(k, k)] + F[np.ix_(-k % 64, k)]) ** 0.75
+            if a < 3:
+                v = np.concatenate([[Q[i, j] for i in k for j in k if i * i + j * j <= 42.25],
+                                    [0.5 * Q[ring == r].sum() for r in range(7, 13)]])
+                parts.append(v / np.linalg.norm(v))
+            else:
+                v = np.array([Q[ring == r].sum() for r in range(13)])
+                parts.append(1.5 * v / np.linalg.norm(v))
+    np.testing.assert_allclose(vw.views_block(M.vertices, M.faces), np.concatenate(parts), atol=1e-12)
+
+
+def test_spectra_ignore_mirror_flips_of_the_images_and_swapped_depths():
+    """A sign flip of a principal axis swaps front and back and mirrors the other views' images; the axis spectra
+    do not change.  The diagonal spectra (ring sums) do not change when their images are mirrored or turned."""
+    M = _model(4)
+    imgs = vw.view_images(M.vertices, M.faces)
+    b = vw.spectra(imgs)
+    flipped = imgs.copy()
+    flipped[0] = imgs[0][[1, 0, 2]]  # front <-> back along e_0
+    flipped[1] = imgs[1][:, ::-1]  # mirror u
+    flipped[2] = imgs[2][:, :, ::-1]  # mirror v
+    flipped[3] = imgs[3][:, ::-1, ::-1]
+    flipped[4] = imgs[4].transpose(0, 2, 1)
+    flipped[5] = np.rot90(imgs[5], axes=(1, 2))
+    np.testing.assert_allclose(vw.spectra(flipped), b, atol=1e-10)
+    other = imgs.copy()
+    other[6, 2] = np.roll(imgs[6, 2], 5, axis=0)  # a shift changes no |DFT|; a real change does
+    np.testing.assert_allclose(vw.spectra(other), b, atol=1e-10)
+    assert not np.allclose(vw.spectra(imgs[[0, 1, 2, 3, 4, 5, 3]]), b)
+
+
+def test_block_is_invariant_to_scale_and_translation_and_to_mirror_flips_up_to_the_diagonals_order():
+    """Reflections and half-turns about the principal axes leave the axis spectra as they are and permute the
+    four diagonal spectra (a flip of an axis maps the cube diagonals onto each other)."""
     M = _model(0)
     b = vw.views_block(M.vertices, M.faces)
     other = _model(5)
@@ -100,9 +191,10 @@ def test_block_is_invariant_to_flips_of_principal_axes_scale_and_translation():
     c, axes, _ = vw.frame(M.vertices, M.faces)
     Mc = Mesh(M.vertices - c, M.faces)
     for signs in ((-1, 1, 1), (1, -1, 1), (1, 1, -1), (-1, -1, 1), (-1, -1, -1)):
-        A = axes.T @ np.diag(signs) @ axes  # reflections and half-turns about the principal axes
+        A = axes.T @ np.diag(signs) @ axes
         T = _transform(Mc, A, scale=3.7, shift=(5.0, -2.0, 0.5))
-        assert _l1(b, vw.views_block(T.vertices, T.faces)) < 1e-3 * far
+        t = vw.views_block(T.vertices, T.faces)
+        assert _l1(b[:AX], t[:AX]) < 1e-3 * far and _diag_l1(b, t) < 1e-3 * far
     T = _transform(M, np.eye(3), scale=0.01, shift=(100.0, 0, 0))
     assert _l1(b, vw.views_block(T.vertices, T.faces)) < 1e-3 * far
 
@@ -112,21 +204,40 @@ def test_block_barely_moves_under_a_random_rotation():
     q, _ = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))
     b = vw.views_block(M.vertices, M.faces)
     T = _transform(M, q)
+    t = vw.views_block(T.vertices, T.faces)
     other = _model(5)
-    assert _l1(b, vw.views_block(T.vertices, T.faces)) < 0.05 * _l1(b, vw.views_block(other.vertices,
-                                                                                        other.faces))
+    far = _l1(b, vw.views_block(other.vertices, other.faces))
+    assert _l1(b[:AX], t[:AX]) + _diag_l1(b, t) < 0.05 * far
 
 
 def test_block_width_finite_normalised_and_the_family_in_the_api():
-    assert vw.width() <= 512
     est = TemplateDescriptor(families=("views",), verbose=False)
     res = est.describe_batch([str(p) for p in SAMPLE.paths[:3]])
     X = res.family("views")
-    assert X.shape == (3, vw.width()) and np.isfinite(X).all()
-    np.testing.assert_allclose(X.reshape(3, 9, -1).sum(axis=2), 1.0, atol=1e-9)  # nine L1-normalised spectra
-    assert METRICS["views"] in ("cityblock", "euclidean")
+    assert X.shape == (3, vw.width()) and np.isfinite(X).all() and (X >= 0).all()
+    np.testing.assert_allclose(np.linalg.norm(X[:, :AX].reshape(3, 9, -1), axis=2), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(X[:, AX:].reshape(3, 4, -1), axis=2), vw.DIAGONAL_WEIGHT, atol=1e-9)
+    assert METRICS["views"] == "cityblock"
     (b,) = est.blocks()
     assert b.family == "views" and not b.needs_closed and not b.closes_soups and b.width == vw.width()
+
+
+def test_a_point_cloud_of_a_mesh_is_near_the_mesh_block():
+    """Splats of 60k area-uniform samples (at 128, pooled) give nearly the z-buffer's block: nearer than any other
+    sample model's."""
+    from template_descriptor.mapping import sample_surface
+
+    M = _model(0)
+    P, _ = sample_surface(M.vertices, M.faces, 60_000, seed=0)
+    x = vw.points_block(P)
+    assert x.shape == (vw.width(),) and np.isfinite(x).all()
+    np.testing.assert_allclose(np.linalg.norm(x[:AX].reshape(9, -1), axis=1), 1, atol=1e-9)
+    b = vw.views_block(M.vertices, M.faces)
+    near = _l1(b[:AX], x[:AX]) + _diag_l1(b, x)
+    for i in (5, 10, 20):
+        o = _model(i)
+        assert near < _l1(vw.views_block(o.vertices, o.faces), x)
+    assert vw.points_view_images(P).shape == (7, 3, 64, 64) and vw.points_images(P).shape == (3, 3, 64, 64)
 
 
 def test_open_soup_is_described_as_it_is():
@@ -179,7 +290,7 @@ def test_faiss_l1_serves_view_blocks_as_the_exact_search_does():
 
     rng = np.random.default_rng(0)
     X = rng.gamma(1.0, size=(400, vw.width()))
-    X = (X.reshape(400, 9, -1) / X.reshape(400, 9, -1).sum(axis=2, keepdims=True)).reshape(400, -1)
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
     metric = METRICS["views"]
     d0, i0 = ExactSearch(X, metric).search(X[:20], 5)
     d1, i1 = FaissSearch(X, "ivf", metric=metric, nlist=8, nprobe=8).search(X[:20], 5)
