@@ -238,8 +238,8 @@ class EnergyBlock:
 
 @dataclass(frozen=True)
 class ViewsBlock:
-    """The view family (:mod:`template_descriptor.views`): depth images and silhouettes along the principal axes,
-    as flip-symmetric DFT magnitudes.
+    """The view family (:mod:`template_descriptor.views`): depth images and silhouettes along the principal axes
+    and the cube diagonals, as flip-symmetric DFT magnitudes.
 
     It takes the mesh as it is (after ``basic`` repair): no closed surface (``needs_closed``), never the remesh of a
     soup (``closes_soups`` False), and finds its own frame from the triangles (``rotation_free``: the pipeline

@@ -725,8 +725,9 @@ def render_views(
     out: str | os.PathLike | None = None,
     dpi: int = 100,
 ) -> Rendering:
-    """The images the view family sees (:mod:`template_descriptor.views`): one row per principal axis (largest
-    variance first), its front depth, back depth and silhouette, and the symmetrised |DFT| it keeps.
+    """The images the view family sees along the principal axes (:mod:`template_descriptor.views`; its four
+    diagonal views are not drawn): one row per axis (largest variance first), its front depth, back depth and
+    silhouette, and the symmetrised |DFT| of front + back over the disc of frequencies it keeps one by one.
 
     Drawn with matplotlib (no GPU or display needed).
 
