@@ -15,10 +15,11 @@ where ``taskset`` exists):
   again, and the families that take points) and ``ShapeIndex.query`` of the descriptor (fused search and
   re-ranking) are timed;
 * *CLI*: ``template-descriptor query -i IDX CLOUD --top 10 --json``, the whole command's wall time (interpreter
-  start, imports, index loading, kernels from numba's cache, the query).
+  start, imports, index loading, kernels from numba's cache, the query), and the same with ``--partial`` (the
+  cloud as a one-sided scan, against the index's simulated scans).
 
-The index is the defaults' (``index build`` of the sample: six templates; template, Shape-DNA, D2, views), so a
-cloud's query is fused over the families it has.
+The index is the defaults' (``index build --partial`` of the sample: six templates; template, Shape-DNA, D2,
+views; simulated one-sided scans), so a cloud's query is fused over the families it has.
 """
 
 from __future__ import annotations
@@ -124,7 +125,7 @@ def main(argv=None) -> int:
             index = str(tmp / "index")
             t = time.time()
             subprocess.run([str(exe), "index", "build", str(SAMPLE), "--out", index, "--workers", str(args.workers),
-                            "--quiet", "--no-cache"], check=True, env=os.environ)
+                            "--quiet", "--no-cache", "--partial"], check=True, env=os.environ)
             print(f"index of the sample built in {time.time() - t:.0f} s", file=sys.stderr)
         rows = []
         for n in args.points:
@@ -138,6 +139,12 @@ def main(argv=None) -> int:
                 res["cli"] = time.perf_counter() - t
                 ru2 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 res["cli_cpu"] = ru2.ru_utime + ru2.ru_stime - ru.ru_utime - ru.ru_stime
+                t, ru = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
+                r = subprocess.run(one_core([str(exe), "query", "-i", index, str(f), "--top", "10", "--json",
+                                             "--partial"]), capture_output=True, text=True, env=env)
+                res["partial"] = time.perf_counter() - t if r.returncode == 0 else None
+                ru2 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                res["partial_cpu"] = ru2.ru_utime + ru2.ru_stime - ru.ru_utime - ru.ru_stime
                 res.update(file=f.suffix, bytes=f.stat().st_size, n=n)
                 rows.append(res)
                 print(f"{n} points {f.suffix}: read {res['read']:.2f} s, describe {res['describe']:.2f} s, "
@@ -151,13 +158,14 @@ def main(argv=None) -> int:
              "`template-descriptor query -i IDX CLOUD --top 10 --json` "
              "from a fresh interpreter, start-up and index loading included.", "",
              "| points | file | MB | read (wall / CPU) | describe: read + families (wall / CPU) | query | in process, "
-             "describe + query | CLI end to end (wall / CPU) | peak RSS MB | top hit |",
-             "|---:|---|---:|---|---|---:|---:|---|---:|---|"]
+             "describe + query | CLI end to end (wall / CPU) | CLI `--partial` (wall / CPU) | peak RSS MB | top hit |",
+             "|---:|---|---:|---|---|---:|---:|---|---|---:|---|"]
     for r in rows:
         lines.append(f"| {r['n']} | {r['file']} | {r['bytes'] / 1e6:.1f} | {r['read']:.2f} / {r['read_cpu']:.2f} | "
                      f"{r['describe']:.2f} / {r['describe_cpu']:.2f} | {r['query']:.3f} | "
                      f"{r['describe'] + r['query']:.2f} | {r['cli']:.2f} / {r['cli_cpu']:.2f} | "
-                     f"{r['peak_rss_mb']:.0f} | {r['hits'][0]} |")
+                     + (f"{r['partial']:.2f} / {r['partial_cpu']:.2f}" if r["partial"] is not None else "failed")
+                     + f" | {r['peak_rss_mb']:.0f} | {r['hits'][0]} |")
     md = "\n".join(lines) + "\n"
     print(md)
     if args.out:
