@@ -102,7 +102,10 @@ def scan(path, row: int, n_points: int, noise: float, one_sided: bool) -> np.nda
 
 def partial_blocks(name: str, paths, cache: str | None) -> np.ndarray:
     """Each model's views blocks of its simulated one-sided scans (:func:`views.scan_blocks`), cached."""
-    f = Path(cache) / f"partial-{name}-{vw.SCAN_DIRECTIONS}-{vw.SCAN_SAMPLES}.npy" if cache else None
+    import hashlib
+
+    recipe = hashlib.sha256(f"{vw.tag()}:{vw.SCAN_DIRECTIONS}:{vw.SCAN_SAMPLES}".encode()).hexdigest()[:12]
+    f = Path(cache) / f"partial-{name}-{recipe}.npy" if cache else None
     if f is not None and f.exists():
         return np.load(f)
     t = time.time()
