@@ -160,6 +160,34 @@ def _labelled_runs(blocks: dict, labels: list[str], lab: np.ndarray, st: FusionS
     return out
 
 
+def _ranking(res: dict, power: int) -> tuple[list[int], np.ndarray]:
+    """The grid's vectors at ``power`` by collections cleared, then mean FT; and how many each clears."""
+    sets = res["sets"]
+    names = list(sets)
+    bestFT = np.array([max(v["FT"] for v in sets[n]["alone"].values()) for n in names])
+    bestNN = np.array([sets[n]["alone"][max(sets[n]["alone"], key=lambda f: sets[n]["alone"][f]["FT"])]["NN"]
+                       for n in names])
+    FT = np.array([[x["FT"] for x in sets[n]["grid"][str(power)]] for n in names])
+    NN = np.array([[x["NN"] for x in sets[n]["grid"][str(power)]] for n in names])
+    ok = (FT >= bestFT[:, None]) & (NN >= bestNN[:, None] - 0.5)
+    order = sorted(range(len(res["grid"])), key=lambda g: (-ok[:, g].sum(), -FT[:, g].mean()))
+    return order, ok.sum(axis=0)
+
+
+def _default_item(res: dict, gi: int, chosen: np.ndarray) -> str:
+    """Item 3 of the write-up: where the library's default vector ranks in the power-32 table."""
+    order, cleared = _ranking(res, 32)
+    w = dict(zip(FAMILIES, chosen.tolist()))
+    if order[0] == gi:
+        return (f"3. **The default** is the first vector of the power-32 table (most collections cleared, then the "
+                f"highest mean FT): {w}.")
+    first = "/".join(f"{v:.1f}" for v in np.array(res["grid"])[order[0]])
+    return (f"3. **The default** {w} was the first vector of the power-32 table when it was chosen; with the families "
+            f"measured here it ranks {order.index(gi) + 1} (it clears {int(cleared[gi])} of {len(res['sets'])} sets; "
+            f"the first, {first}, clears {int(cleared[order[0]])}): see the per-collection figures below for what "
+            "each gives on the large collections.")
+
+
 def markdown(res: dict, command: str) -> str:
     grid = np.array(res["grid"])
     sets = res["sets"]
@@ -182,8 +210,7 @@ def markdown(res: dict, command: str) -> str:
          "fail the shared-pose collection, where even small weights on the extrinsic families cost Shape-DNA; at "
          "power 32 they clear it. The prior power went to 32 (a family whose coherence is within 0.8 of the best "
          "has prior 1 at either power, so Watertight, shapedb-dev and the holed sets do not move).",
-         f"3. **The default** is the first vector of the power-32 table (most collections cleared, then the "
-         f"highest mean FT): {dict(zip(FAMILIES, chosen.tolist()))}.",
+         _default_item(res, gi, chosen),
          "4. **Fitted elsewhere** (column below): the vector with the best mean FT over the other collections, "
          "scored on the one left out. On shapedb-dev, the only collection of web soups, the weights fitted "
          "without it put less on the views than the default does, and fall short of the views alone: the "

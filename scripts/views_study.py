@@ -279,10 +279,15 @@ def markdown(res: dict) -> str:
                  + " | ".join(fmt(ch["held_out"][c]) for c in cols) + " | "
                  + "; ".join(f"{c} {fmt(ch['probe'][c])}" for c in cols) + " |")
     lc = res["library_constants"]
-    L += ["", f"Chosen: **{res['final_variant']}** ({res['final_rule']}).  The library's constants "
-          f"(`template_descriptor.views`, tag `{lc['tag']}`, {lc['width']} values) compute "
-          f"{lc['variant'] or 'no variant of this table'}: "
-          f"{'the choice' if lc['is_the_choice'] else 'NOT the choice; set them and rerun'}.", "",
+    if lc["variant"] is None:
+        verdict = ("none of this table's variants: the second-round recipe (seven views: the principal axes and the "
+                   "four cube diagonals; the z-buffer at 128² pooled to 64²; |DFT|^0.75, L2-normalised, with ring "
+                   "sums), chosen after this study; the sections below measure it")
+    else:
+        verdict = (f"{lc['variant']}: "
+                   f"{'the choice' if lc['is_the_choice'] else 'NOT the choice; set them and rerun'}")
+    L += ["", f"Chosen in this study: **{res['final_variant']}** ({res['final_rule']}).  The library's constants "
+          f"(`template_descriptor.views`, tag `{lc['tag']}`, {lc['width']} values) compute {verdict}.", "",
           "## The family alone, whole collections (library path)", "",
           "`TemplateDescriptor(families=(\"views\",))` described every model (`repair=\"auto\"`: the family takes "
           "the mesh after `basic`); leave-one-out through `search.Retriever` with `QueryConfig()`.", "",

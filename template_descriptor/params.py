@@ -50,8 +50,8 @@ SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
 HYBRID_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
 #: Not FAMILIES: the rotation-invariant "energy" family (issue 24) is opt-in, since adding it did not raise the
 #: hybrid's first tier on every held-out class half (results/templates.md, part 2).  The views family joined with
-#: the fixed fusion weights: it raised the fused first tier on every collection measured, Watertight 71.1 → 73.6,
-#: shapedb-dev 50.3 → 63.5 (results/fusion_collections.md).
+#: the fixed fusion weights, which raised the fused first tier on the large collections measured
+#: (results/fusion_collections.md, results/fusion_three_families.md).
 HYBRID_FAMILIES = ("template", "shape-dna", "d2", "views")
 #: The parameters an index is built with where they are not given (``index build``, ``ShapeIndex.build``).
 INDEX_DEFAULTS = {"templates": HYBRID_TEMPLATES, "families": HYBRID_FAMILIES}
