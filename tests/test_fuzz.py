@@ -47,22 +47,27 @@ def test_reader_on_random_bytes(tmp_path, data, suffix):
     assert M.faces.min() >= 0 and M.faces.max() < M.n_vertices
 
 
-@SETTINGS
-@given(body=st.lists(st.sampled_from(["0", "1", "-1", "2.5", "nan", "inf", "x", ",", "\t", "\n", "#", "//", "7",
-                                      "1e400", "3", "x,y,z", ";"]), max_size=120),
-       suffix=st.sampled_from([".xyz", ".pts", ".csv"]))
-def test_point_text_reader_never_fails_unexpectedly(tmp_path, body, suffix):
-    """Any text gives either a valid PointCloud or a MeshError naming the file."""
+def _cloud_or_error_naming(p) -> None:
+    """``load_model(p)`` gives a PointCloud of finite (n, 3) points, or a MeshError that names the file."""
     from template_descriptor.io import load_model
 
-    p = tmp_path / f"c{suffix}"
-    p.write_text(" ".join(body))
     try:
         C = load_model(p)
     except MeshError as exc:
         assert p.name in str(exc), exc
         return
     assert np.isfinite(C.points).all() and C.points.shape[1] == 3
+
+
+@SETTINGS
+@given(body=st.lists(st.sampled_from(["0", "1", "-1", "2.5", "nan", "inf", "x", ",", "\t", "\n", "#", "//", "7",
+                                      "1e400", "3", "x,y,z", ";"]), max_size=120),
+       suffix=st.sampled_from([".xyz", ".pts", ".csv"]))
+def test_point_text_reader_never_fails_unexpectedly(tmp_path, body, suffix):
+    """Any text gives either a valid PointCloud or a MeshError naming the file."""
+    p = tmp_path / f"c{suffix}"
+    p.write_text(" ".join(body))
+    _cloud_or_error_naming(p)
 
 
 _PCD_HEAD = (b"VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\nWIDTH 6\nHEIGHT 1\n"
@@ -74,8 +79,6 @@ _PCD_HEAD = (b"VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 
                                                                          st.integers(0, 255)), max_size=6))
 def test_pcd_reader_never_fails_unexpectedly(tmp_path, cut, flips):
     """A binary PCD cut short or with bytes changed (header or data) gives a PointCloud or a MeshError naming it."""
-    from template_descriptor.io import load_model
-
     rec = np.zeros(6, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")])
     rec["x"], rec["y"], rec["z"] = np.random.default_rng(1).normal(size=(3, 6))
     data = bytearray(_PCD_HEAD + rec.tobytes())
@@ -83,12 +86,7 @@ def test_pcd_reader_never_fails_unexpectedly(tmp_path, cut, flips):
         data[i] = b
     p = tmp_path / "c.pcd"
     p.write_bytes(bytes(data[:cut]) if cut else bytes(data))
-    try:
-        C = load_model(p)
-    except MeshError as exc:
-        assert p.name in str(exc), exc
-        return
-    assert np.isfinite(C.points).all() and C.points.shape[1] == 3
+    _cloud_or_error_naming(p)
 
 
 def test_a_point_file_too_small_names_the_file(tmp_path):
