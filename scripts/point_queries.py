@@ -28,6 +28,8 @@
    ``--shape-dna-points`` also computes Shape-DNA from robust-laplacian's point-cloud Laplacian
    (:func:`~template_descriptor.peers.shape_dna_points`) and reports its eigenvalue error against the mesh's
    Shape-DNA block.
+``--sweep`` runs the settings of :data:`SWEEP` (densities 10³–10⁵ points, noise 0–1 %) into one table.
+
 4. **The figures.** *Own first*: the scan's own model ranked first; *class first*: the first model other than
    its own is of its class (the own model dropped from the ranking, as the mesh leave-one-out drops the query);
    beside them the mesh queries' leave-one-out NN on the same index.  Rows: each query-family choice.
@@ -146,6 +148,8 @@ def study(name: str, folder: str, args) -> dict:
     say(f"{name}: mesh leave-one-out NN {mesh['NN']:.1f} FT {mesh['FT']:.1f}")
     point_blocks = {b.family: b for b in family_blocks(est) if getattr(b, "takes_points", False)}
     choices = dict(CHOICES, **(CHOICES_SDNA if args.shape_dna_points else {}))
+    if getattr(args, "sweeping", False):  # the sweep: the families alone and the default
+        choices = {c: v for c, v in choices.items() if "queried as a mesh" not in c}
     scans = partial_blocks(name, paths, args.cache) if args.partial else None
     if scans is not None:
         choices["views, partial (nearest of the simulated scans)"] = (("partial",), True)
@@ -223,6 +227,31 @@ def markdown(res: dict, args, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: ``--sweep``: (points, noise) settings, each a row per collection.
+SWEEP = ((1_000, 0.005), (10_000, 0.005), (100_000, 0.005), (10_000, 0.0), (10_000, 0.01))
+
+
+def sweep_markdown(res: dict, args, command: str) -> str:
+    kind = "one-sided scans" if args.one_sided else "full point clouds"
+    lines = [f"# Point-cloud queries against the default mesh index: {kind} by density and noise", "",
+             f"Written by `{command}` on {datetime.now():%Y-%m-%d %H:%M} ({platform.python_version()}, one process). "
+             "Scans and queries as in results/point_queries.md (`scripts/point_queries.py`'s docstring); noise σ in "
+             "percent of the bounding-box diagonal.  Each cell: own model first / own model or a copy first / class "
+             "first (own model dropped).", "",
+             "| collection | points | noise % | views | d2 | views+d2, queried as a scan (the default) |",
+             "|---|---:|---:|---|---|---|"]
+    for name, rows in res.items():
+        for r in rows:
+            cells = []
+            for c in CHOICES:
+                if "queried as a mesh" in c:
+                    continue
+                v = r["rows"][c]
+                cells.append(f"{v['own_first']:.1f} / {v['own_or_duplicate_first']:.1f} / {v['class_first']:.1f}")
+            lines.append(f"| {name} | {r['points']} | {100 * r['noise']:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("collections", nargs="+", help="NAME=FOLDER (a folder of models with one .cla)")
@@ -236,13 +265,22 @@ def main(argv=None) -> int:
     ap.add_argument("--dump", default=None, help="folder: each collection's query blocks as queries-NAME.npz")
     ap.add_argument("--out", default=None)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--sweep", action="store_true", help="every (points, noise) of SWEEP, the families alone and "
+                    "the default, one table")
     args = ap.parse_args(argv)
     res = {}
+    command = "python scripts/point_queries.py " + " ".join(sys.argv[1:] if argv is None else argv)
     for spec in args.collections:
         name, _, folder = spec.partition("=")
-        res[name] = study(name, folder, args)
-    command = "python scripts/point_queries.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    md = markdown(res, args, command)
+        if args.sweep:
+            res[name] = []
+            for n_points, noise in SWEEP:
+                a = argparse.Namespace(**{**vars(args), "points": n_points, "noise": noise, "sweeping": True,
+                                          "shape_dna_points": False, "partial": False, "dump": None})
+                res[name].append({"points": n_points, "noise": noise, **study(name, folder, a)})
+        else:
+            res[name] = study(name, folder, args)
+    md = sweep_markdown(res, args, command) if args.sweep else markdown(res, args, command)
     print(md)
     if args.out:
         Path(args.out).write_text(md)
