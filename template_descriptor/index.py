@@ -907,28 +907,27 @@ def _simulated_scans(items: Sequence, *, n_jobs: int = 1, verbose: bool = False)
     items = list(items)
     if not items:
         return np.zeros((0, *_scan_shape()), np.float32)
-    with progress_bar(len(items), desc="one-sided scans", progress=verbose) as bar:
-        if n_jobs and n_jobs != 1 and len(items) > 1:
-            from joblib import Parallel, delayed
+    if n_jobs and n_jobs != 1 and len(items) > 1:
+        from joblib import Parallel, delayed
 
-            out = []
-            for r in Parallel(n_jobs=n_jobs, return_as="generator")(delayed(_model_scans)(it) for it in items):
-                out.append(r)
-                bar.update(1)
-        else:
-            out = []
-            for it in items:
-                out.append(_model_scans(it))
-                bar.update(1)
+        done = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(_model_scans)(it) for it in items)
+    else:
+        done = map(_model_scans, items)
+    out = []
+    with progress_bar(len(items), desc="one-sided scans", progress=verbose) as bar:
+        for r in done:
+            out.append(r)
+            bar.update(1)
     return np.stack(out)
 
 
 def _from_points(record: str) -> bool:
     """Whether a query's repair record says its families came from points (a point cloud: a scan)."""
+    from .repair import RepairReport
+
     if not record:
         return False
     try:
-        meshes = json.loads(record).get("meshes") or {}
-    except (ValueError, AttributeError):
+        return RepairReport.from_dict(json.loads(record)).from_points
+    except (ValueError, TypeError, AttributeError):
         return False
-    return any(v == "points" for v in meshes.values())

@@ -289,6 +289,11 @@ class RepairReport:
         """The families that could not describe the model, with why (from :attr:`meshes`)."""
         return {f: m.split(": ", 1)[1] if ": " in m else m for f, m in self.meshes.items() if m.startswith("missing")}
 
+    @property
+    def from_points(self) -> bool:
+        """Whether some family saw points (the model was a point cloud: a scan), from :attr:`meshes`."""
+        return any(m == "points" for m in self.meshes.values())
+
     def meshes_line(self) -> str:
         """One short line: which mesh each family saw, families with the same mesh together, e.g.
         ``meshes: template remeshed; shape-dna, d2 as is`` (``""`` for a record without :attr:`meshes`)."""
