@@ -279,13 +279,9 @@ def markdown(res: dict) -> str:
                  + " | ".join(fmt(ch["held_out"][c]) for c in cols) + " | "
                  + "; ".join(f"{c} {fmt(ch['probe'][c])}" for c in cols) + " |")
     lc = res["library_constants"]
-    if lc["variant"] is None:
-        verdict = ("none of this table's variants: the second-round recipe (seven views: the principal axes and the "
-                   "four cube diagonals; the z-buffer at 128² pooled to 64²; |DFT|^0.75, L2-normalised, with ring "
-                   "sums), chosen after this study; the sections below measure it")
-    else:
-        verdict = (f"{lc['variant']}: "
-                   f"{'the choice' if lc['is_the_choice'] else 'NOT the choice; set them and rerun'}")
+    verdict = ("none of this table's variants: the second-round recipe (seven views: the principal axes and the "
+               "four cube diagonals; the z-buffer at 128² pooled to 64²; |DFT|^0.75, L2-normalised, with ring "
+               "sums), chosen after this study; the sections below measure it")
     L += ["", f"Chosen in this study: **{res['final_variant']}** ({res['final_rule']}).  The library's constants "
           f"(`template_descriptor.views`, tag `{lc['tag']}`, {lc['width']} values) compute {verdict}.", "",
           "## The family alone, whole collections (library path)", "",
@@ -322,14 +318,9 @@ def markdown(res: dict) -> str:
 
 
 def library_variant() -> tuple[str, str, str] | None:
-    """The study's name of the variant that :mod:`template_descriptor.views`'s constants compute, if it has one."""
-    if not hasattr(vw, "METHOD"):  # the module's recipe (seven views, pooled z-buffer) is none of these variants
-        return None
-    for name, (method, res, fit, pool) in IMAGE_SETS.items():
-        if (method, res, fit, pool) == (vw.METHOD, vw.RESOLUTION, vw.FIT, 1):
-            for f, (freq, mult) in FREQS.items():
-                if (mult == 1).all() and np.array_equal(freq, vw.frequencies()):
-                    return name, f, "cityblock"
+    """The study's name of the variant that :mod:`template_descriptor.views`'s constants compute, if it has one:
+    none since the second-round recipe (seven views, the pooled z-buffer, compressed spectra), which lies outside
+    this study's variants."""
     return None
 
 
