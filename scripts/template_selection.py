@@ -39,11 +39,12 @@ import numpy as np
 from template_descriptor import invariant as inv
 from template_descriptor.batch import describe_blocks_batch
 from template_descriptor.datasets import Dataset
-from template_descriptor.descriptor import EnergyBlock, PeerBlock, TemplateBlock
+from template_descriptor.descriptor import D2Block, EnergyBlock, ShapeDNABlock, TemplateBlock
+from template_descriptor.families import family
 from template_descriptor.features import get_feature
 from template_descriptor.mapping import mean_value_interpolation
 from template_descriptor.mesh import icosphere
-from template_descriptor.params import HYBRID_TEMPLATES, param
+from template_descriptor.params import HYBRID_TEMPLATES, block_params, param
 from template_descriptor.pipeline import describe_model
 from template_descriptor.retrieval import distance_matrix, retrieval_stats
 from template_descriptor.search import QueryConfig, Retriever
@@ -68,6 +69,13 @@ class ShellValues(EnergyBlock):
 
     level: int = inv.LEVEL
     family = "energy-raw"
+
+    @property
+    def row(self):
+        return family("energy")  # the mesh and pose of the energy family: closed, unrotated
+
+    def params(self) -> dict:
+        return block_params("energy", {"tolerance": self.tolerance})
 
     @property
     def tag(self) -> str:
@@ -504,8 +512,8 @@ def main(argv=None) -> None:
     ico = Template(icosphere(inv.LEVEL), "icosphere642")
     bundled = [Template.load(n) for n in HYBRID_TEMPLATES]
     blocks = [*(TemplateBlock(T) for T in bundled), TemplateBlock(ico),
-              PeerBlock("shape-dna", param("n_eigenvalues").default),
-              PeerBlock("d2", param("d2_bins").default),
+              ShapeDNABlock(param("n_eigenvalues").default),
+              D2Block(param("d2_bins").default),
               EnergyBlock(), ShellValues(), ShellValues(level=FINE_LEVEL)]
     assert bundled[0].name == sphere.name
     res: dict = {"command": "python " + " ".join([sys.argv[0], *(argv or sys.argv[1:])]),

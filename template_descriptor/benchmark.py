@@ -32,7 +32,7 @@ import numpy as np
 from . import __version__
 from .batch import describe_blocks_batch, repair_steps
 from .datasets import Dataset
-from .descriptor import PeerBlock, TemplateBlock, ViewsBlock
+from .descriptor import D2Block, ShapeDNABlock, TemplateBlock, ViewsBlock
 from .errors import MeshError, ParameterError
 from .estimator import TemplateDescriptor
 from .params import HYBRID_FAMILIES, HYBRID_TEMPLATES, param
@@ -343,8 +343,8 @@ def run_benchmark(
     configs = list(table1_cfg.values()) + [c for n, c in table2_cfg.items() if n != "sphere"]
     names = list(table1_cfg) + [f"mv-{n}" for n in table2_cfg if n != "sphere"]
 
-    pcfg = [PeerBlock("shape-dna", estimator.n_eigenvalues, seed, estimator.shape_dna_weighting),
-            PeerBlock("d2", estimator.d2_bins, seed), ViewsBlock()] if peers else []
+    pcfg = [ShapeDNABlock(estimator.n_eigenvalues, estimator.shape_dna_weighting),
+            D2Block(estimator.d2_bins, seed), ViewsBlock()] if peers else []
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     # one pass over the models for every block: each file is read, repaired and normalized once

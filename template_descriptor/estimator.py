@@ -29,16 +29,24 @@ import numpy as np
 
 from . import __version__
 from .batch import BatchResult, describe_blocks_batch
-from .descriptor import family_blocks, family_columns
+from .descriptor import family_blocks, family_columns, family_identity_tags
 from .errors import ArgumentTypeError, ParameterError
+from .families import check_families
 from .mesh import Mesh
-from .params import PARAMS, Param, add_arguments, block_params, param
+from .params import EVERY, PARAMS, Param, add_arguments, block_params, param
 from .pipeline import check_blocks, describe_model
 from .template import Template
 
 __all__ = ["TemplateDescriptor", "describe"]
 
 _BY_NAME = {p.name: p for p in PARAMS}
+
+
+def _check(p: Param, value: Any) -> Any:
+    """The row's check, and for ``families`` that each is a row of :data:`template_descriptor.families.FAMILIES`
+    (``params`` cannot know the families: they import it)."""
+    v = p.check(value)
+    return check_families(v) if p.name == "families" else v
 
 
 def _parameters_doc() -> str:
@@ -73,7 +81,7 @@ class TemplateDescriptor:
             raise ArgumentTypeError(f"TemplateDescriptor got unknown parameters {', '.join(unknown)}; "
                                     f"parameters: {', '.join(_BY_NAME)}")
         for p in PARAMS:
-            setattr(self, p.name, p.check(params.get(p.name, p.default)))
+            setattr(self, p.name, _check(p, params.get(p.name, p.default)))
         self._resolved: dict = {}
 
     # ---------------------------------------------------------- sklearn API
@@ -84,7 +92,7 @@ class TemplateDescriptor:
     def set_params(self, **params: Any) -> TemplateDescriptor:
         """Set parameters (checked); returns ``self``."""
         for k, v in params.items():
-            setattr(self, k, param(k).check(v))
+            setattr(self, k, _check(param(k), v))
         if any(param(k).applies is not None for k in params):
             self._resolved = {}  # the templates may change; run-time settings keep them
         return self
@@ -123,6 +131,8 @@ class TemplateDescriptor:
     def _applies(self, p: Param) -> bool:
         if p.applies is None:
             return False
+        if EVERY in p.applies:
+            return True
         kinds = set(self.families) - {"template"}
         if "template" in self.families:
             kinds.add(self.mapping)
@@ -148,10 +158,8 @@ class TemplateDescriptor:
             else:
                 v = getattr(self, p.name)
                 out[p.name] = list(v) if isinstance(v, tuple) else v
-        if "views" in self.families:  # the view family's method and constants (template_descriptor.views)
-            from . import views
-
-            out["views"] = views.tag()
+        for name, tag in family_identity_tags(self.families).items():  # a family's constants (views: its recipe)
+            out[name] = tag
         out["version"] = __version__
         return out
 

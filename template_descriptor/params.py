@@ -30,17 +30,12 @@ import numpy as np
 
 from .errors import ParameterError
 
-__all__ = ["Param", "PARAMS", "MAPPINGS", "FAMILIES", "SHAPE_DNA_WEIGHTINGS", "REPAIR_LEVELS", "HYBRID_TEMPLATES",
-           "HYBRID_FAMILIES", "INDEX_DEFAULTS", "param",
+__all__ = ["Param", "PARAMS", "MAPPINGS", "SHAPE_DNA_WEIGHTINGS", "REPAIR_LEVELS", "HYBRID_TEMPLATES",
+           "HYBRID_FAMILIES", "INDEX_DEFAULTS", "EVERY", "param",
            "block_params", "check_scheduler", "add_arguments"]
 
 #: The mapping schemes (paper §2.2), by the names used in the API and the CLI.
 MAPPINGS = ("mean-value", "shepard", "projection")
-
-#: Descriptor families a model can be described by at once: the paper's template descriptor, the peers, and
-#: the rotation-invariant harmonic energies on spheres (:mod:`template_descriptor.invariant`; no PCA), and the
-#: depth images and silhouettes along the principal axes of the mesh as it is (:mod:`template_descriptor.views`).
-FAMILIES = ("template", "shape-dna", "d2", "energy", "views")
 
 #: Shape-DNA weightings (:func:`template_descriptor.peers.reweight_spectrum`), the default first.
 SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
@@ -48,10 +43,10 @@ SHAPE_DNA_WEIGHTINGS = ("index", "raw", "log")
 #: The best measured retrieval (Table 3's best row, results/tables.md): the templates and families an index is
 #: built with unless told otherwise, and the hybrid the benchmark reports.
 HYBRID_TEMPLATES = ("sphere", "plier", "fourleg", "teddy", "fish", "hand")
-#: Not FAMILIES: the rotation-invariant "energy" family (issue 24) is opt-in, since adding it did not raise the
-#: hybrid's first tier on every held-out class half (results/templates.md, part 2).  The views family joined with
-#: the fixed fusion weights, which raised the fused first tier on the large collections measured
-#: (results/fusion_collections.md, results/fusion_three_families.md).
+#: Not every family (``template_descriptor.families.FAMILIES``): the rotation-invariant "energy" family (issue 24)
+#: is opt-in, since adding it did not raise the hybrid's first tier on every held-out class half
+#: (results/templates.md, part 2).  The views family joined with the fixed fusion weights, which raised the fused
+#: first tier on the large collections measured (results/fusion_collections.md, results/fusion_three_families.md).
 HYBRID_FAMILIES = ("template", "shape-dna", "d2", "views")
 #: The parameters an index is built with where they are not given (``index build``, ``ShapeIndex.build``).
 INDEX_DEFAULTS = {"templates": HYBRID_TEMPLATES, "families": HYBRID_FAMILIES}
@@ -179,8 +174,10 @@ class Param:
     flags : tuple of str
         Command-line spellings, the first being the main one (empty: no flag).
     applies : tuple of str or None
-        The mappings or families whose descriptors it changes (None: not part of the identity, e.g. ``n_jobs``).
-        Only parameters that apply to the chosen mapping/families enter :meth:`TemplateDescriptor.identity`.
+        The mappings or families whose descriptors it changes (None: not part of the identity, e.g. ``n_jobs``;
+        :data:`EVERY`: every descriptor's).  Only parameters that apply to the chosen mapping/families enter
+        :meth:`TemplateDescriptor.identity`; a family's row lists them
+        (:attr:`template_descriptor.families.Family.params`).
     cli_type : callable, optional
         Parses the flag's string (default: ``check``'s own conversion).
     cli_list : bool
@@ -201,7 +198,8 @@ class Param:
 
 
 _MV, _SH, _PJ = MAPPINGS
-_ALL = (*MAPPINGS, "shape-dna", "d2", "energy", "views")
+#: ``applies`` of a parameter that every descriptor's identity holds (``families``).
+EVERY = "*"
 
 #: Every parameter of the descriptor pipeline, once.
 PARAMS: tuple[Param, ...] = (
@@ -223,11 +221,10 @@ PARAMS: tuple[Param, ...] = (
           ("--tolerance",), (_MV, "energy"), cli_type=float),
     Param("random_state", 0, _integer("random_state", 0), "seed of every random step (Shepard samples, D2 pairs)",
           ("--random-state", "--seed"), (_SH, "d2"), cli_type=int, metavar="SEED"),
-    Param("families", ("template",), _names("family", FAMILIES),
-          "descriptor families, each stored under its own key: template (the paper's), shape-dna, d2, "
-          "energy (rotation-invariant harmonic energies on spheres, no PCA), views (depth images and silhouettes of "
-          "the mesh as it is)",
-          ("--family",), (*_ALL,), cli_list=True, metavar="FAMILY"),
+    Param("families", ("template",), _names("family"),
+          "descriptor families, each stored under its own key (`template-descriptor families` lists them: what "
+          "each takes, its distance, its parameters)",
+          ("--family",), (EVERY,), cli_list=True, metavar="FAMILY"),
     Param("n_eigenvalues", 20, _integer("n_eigenvalues", 1), "Shape-DNA: non-zero eigenvalues kept",
           ("--n-eigenvalues",), ("shape-dna",), cli_type=int, metavar="K"),
     Param("shape_dna_weighting", "index", _choice("shape_dna_weighting", SHAPE_DNA_WEIGHTINGS),

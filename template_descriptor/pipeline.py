@@ -79,7 +79,7 @@ def describe_model(item: Mesh | PointCloud | str | os.PathLike, blocks: Sequence
     surface's filled surface (its remesh where its holes look modelled: :func:`~template_descriptor.repair.soup_mesh`)
     and otherwise (a closed mesh) the repaired mesh as it is; the others (Shepard,
     projection) the repaired mesh.  A mesh that needs no repair is the one mesh of every block.  A
-    ``rotation_free`` block (the sphere energies, :class:`~template_descriptor.descriptor.EnergyBlock`) gets
+    ``rotation_free`` block (the sphere energies, :class:`~template_descriptor.families.energy.EnergyBlock`) gets
     its mesh centred and scaled, not rotated.
 
     Parameters

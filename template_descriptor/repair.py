@@ -51,6 +51,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .errors import MeshError, ParameterError
+from .families import names
 from .mesh import (
     Mesh,
     connected_components,
@@ -298,7 +299,7 @@ class RepairReport:
         """One short line: which mesh each family saw, families with the same mesh together, e.g.
         ``meshes: template remeshed; shape-dna, d2 as is`` (``""`` for a record without :attr:`meshes`)."""
         groups: dict[str, list[str]] = {}
-        order = ("template", "shape-dna", "d2", "energy")  # the records' JSON sorts the keys: the CLI's order
+        order = names()  # the records' JSON sorts the keys: the families table's order
         for fam, what in sorted(self.meshes.items(), key=lambda kv: (order.index(kv[0]) if kv[0] in order
                                                                       else len(order), kv[0])):
             groups.setdefault(what, []).append(fam)

@@ -130,12 +130,12 @@ def test_workers_with_shepard_peers_and_a_partial_cache_give_identical_results(t
     # blocks go to each worker once; models whose blocks are partly cached ask for other subsets
     from template_descriptor.batch import describe_blocks_batch
     from template_descriptor.datasets import Dataset
-    from template_descriptor.descriptor import PeerBlock
+    from template_descriptor.descriptor import D2Block
 
     paths = Dataset.sample().paths[:4]
     T = Template.load("sphere")  # a fresh object: its basis is not computed yet
     blocks = [TemplateBlock(T, "shepard", alpha=a, samples=2000) for a in (1.0, 2.0)]
-    blocks += [TemplateBlock(T), PeerBlock("d2", 16, 0)]
+    blocks += [TemplateBlock(T), D2Block(16, 0)]
     one = describe_blocks_batch(paths, blocks, progress=False)
     describe_blocks_batch(paths[:2], blocks[:2], cache_dir=tmp_path, progress=False)
     two = describe_blocks_batch(paths, blocks, cache_dir=tmp_path, progress=False, workers=2)

@@ -54,7 +54,13 @@ def _imports(module: str) -> set[str]:
 
 
 def _graph() -> dict[str, set[str]]:
-    return {m: _imports(m) for m in MODULES}
+    """The import graph, with the families table's modules as edges of the one module that imports them by name
+    (``descriptor.family_blocks``, through ``importlib``), so the cycle check sees them too."""
+    from template_descriptor.families import FAMILIES
+
+    g = {m: _imports(m) for m in MODULES}
+    g[f"{NAME}.descriptor"] |= {f"{NAME}.families.{f.module}" for f in FAMILIES}
+    return g
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -107,6 +113,7 @@ def test_the_package_import_graph_has_no_cycle():
 @pytest.mark.parametrize("module, allowed", [
     ("errors", set()),
     ("params", {"errors"}),
+    ("families", {"errors", "params"}),  # the table; its modules are imported by descriptor alone
     ("storage", {"", "errors"}),  # "": the package, for __version__
     ("mesh", {"errors", "_compile", "_kernels"}),
 ])

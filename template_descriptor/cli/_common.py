@@ -9,6 +9,13 @@ from pathlib import Path
 __all__ = ["cache_flags", "cache_dir", "failure_line", "report_failures"]
 
 
+def text_table(rows: list[list[str]], header: list[str]) -> str:
+    """Rows as left-aligned columns under a header and a rule."""
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+    fmt = lambda r: "  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip()  # noqa: E731
+    return "\n".join([fmt(header), fmt(["-" * w for w in widths]), *map(fmt, rows)])
+
+
 def cache_flags(p: argparse.ArgumentParser) -> None:
     """``--cache DIR`` and ``--no-cache``."""
     p.add_argument("--cache", metavar="DIR",

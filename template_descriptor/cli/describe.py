@@ -1,4 +1,5 @@
-"""``template-descriptor describe MESH_OR_DIR... --out FILE.npz`` and ``template-descriptor demo``."""
+"""``template-descriptor describe MESH_OR_DIR... --out FILE.npz``, ``template-descriptor demo`` and
+``template-descriptor families``."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import sys
 
 from ..errors import TemplateDescriptorError
 from ..params import add_arguments
-from ._common import cache_dir, cache_flags, failure_line
+from ._common import cache_dir, cache_flags, failure_line, text_table
 
 __all__ = ["register"]
 
@@ -46,8 +47,27 @@ def _cmd_demo(args) -> int:
     return run_demo(TemplateDescriptor.from_args(args))
 
 
+def _cmd_families(args) -> int:
+    from ..families import family, table_rows
+    from ..params import INDEX_DEFAULTS, param
+
+    rows = table_rows()
+    cols = ["family", "metric", "mesh", "points", "pose"]
+    body = [[r[c] for c in cols]
+            + [", ".join(param(n).flags[0] for n in family(r["family"]).params if param(n).flags) or "-",
+               "yes" if r["family"] in INDEX_DEFAULTS["families"] else "no"] for r in rows]
+    print(text_table(body, [*cols, "flags", "index default"]))
+    print()
+    for r in rows:
+        print(f"{r['family']}: {r['what']}")
+    print("\nmesh: closed (a closed surface: the repair closes it, else the family is missing), as-is (the mesh after "
+          "basic repair), closed-for-soups (as it is, but the watertight remesh of a soup under --repair auto); "
+          "pose: pca (the paper's normalization), own (the family's own frame), unrotated (centred and scaled only)")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add ``describe`` and ``demo``."""
+    """Add ``describe``, ``demo`` and ``families``."""
     p = sub.add_parser("describe", help="compute descriptors of meshes or folders of meshes")
     p.add_argument("inputs", nargs="+", metavar="MESH_OR_DIR")
     add_arguments(p)
@@ -58,3 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="describe the bundled sample and print a leave-one-out nearest-neighbour table")
     add_arguments(p, only=("templates", "mapping", "tolerance", "verbose"))
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("families", help="the descriptor families (--family): what each takes, its distance, its "
+                                        "parameters")
+    p.set_defaults(func=_cmd_families)

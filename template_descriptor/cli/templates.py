@@ -19,14 +19,9 @@ import sys
 
 from ..errors import TemplateDescriptorError
 from ..params import add_arguments
+from ._common import text_table
 
 __all__ = ["register"]
-
-
-def _table(rows: list[list[str]], header: list[str]) -> str:
-    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
-    fmt = lambda r: "  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip()  # noqa: E731
-    return "\n".join([fmt(header), fmt(["-" * w for w in widths]), *map(fmt, rows)])
 
 
 def _need_out_or_display(args, what: str) -> bool:
@@ -84,7 +79,7 @@ def _cmd_list(args) -> int:
             row += [f"{x:.4f}" for x in lam[:k]]
         rows.append(row)
     header = ["name", "source", "vertices"] + [f"lambda_{i}" for i in range(1, k + 1)]
-    print(_table(rows, header))
+    print(text_table(rows, header))
     return 0
 
 
@@ -170,7 +165,7 @@ def _cmd_select(args) -> int:
     better = "lower is better" if sel.criterion == "coverage" else "higher is better"
     rows = [[str(i["selection"]["order"]), i["name"], i["source"], str(i["selection"]["source_class"] or ""),
              f"{i['selection']['value']:.4g}"] for i in sel.infos]
-    print(_table(rows, ["order", "template", "source", "class", f"{sel.criterion} ({better})"]))
+    print(text_table(rows, ["order", "template", "source", "class", f"{sel.criterion} ({better})"]))
     print(f"wrote {len(sel.templates)} templates and selection.json to {args.out} in {sel.seconds:.0f} s; "
           f"use them with --template {args.out}/NAME.off (the first K are the choice for K)")
     return 0

@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..errors import RetrievalError
+from ..families import metrics
 from .stats import distance_matrix
 
 log = logging.getLogger(__name__)
@@ -21,13 +22,13 @@ log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------ families
 
-#: The distance each descriptor family is compared with, as its authors recommend:
-#: the template descriptor and Shape-DNA (reweighted, see :func:`template_descriptor.peers.shape_dna`)
-#: by Euclidean distance, D2 histograms by the L1 distance of the PDFs (Osada et al. 2002), the sphere energies
-#: (:mod:`template_descriptor.invariant`) by L1, which retrieved best of L1 and L2 (results/templates.md), and the
-#: view spectra (:mod:`template_descriptor.views`) by L1, which retrieved better than L2 (results/views.md).
-METRICS: dict[str, str] = {"template": "euclidean", "shape-dna": "euclidean", "d2": "cityblock", "energy": "cityblock",
-                           "views": "cityblock"}
+#: The distance each descriptor family is compared with, as its authors recommend, by family name: the ``metric``
+#: of its row in :data:`template_descriptor.families.FAMILIES`.  The template descriptor and Shape-DNA (reweighted,
+#: see :func:`template_descriptor.peers.shape_dna`) by Euclidean distance, D2 histograms by the L1 distance of the
+#: PDFs (Osada et al. 2002), the sphere energies (:mod:`template_descriptor.invariant`) by L1, which retrieved best
+#: of L1 and L2 (results/templates.md), and the view spectra (:mod:`template_descriptor.views`) by L1, which
+#: retrieved better than L2 (results/views.md).
+METRICS: dict[str, str] = metrics()
 
 
 def family_distances(descriptors: Mapping[str, np.ndarray], metrics: Mapping[str, str] | None = None
