@@ -4,7 +4,7 @@
 Writes ``results/views.md`` (and ``--json``)::
 
     python scripts/views_study.py --watertight ../shared/data/watertight --shapedb ../shared/data/shapedb-dev \\
-        --cache /tmp/views-cache --out results/views.md --json results/views.json
+        --cache /tmp/cache-pts --fusion --out results/views.md --json results/views.json
 
 1. **Images.** Every model of both collections, loaded and repaired with ``basic`` (the mesh as it is, as the
    family takes it), is put in its frame (:func:`template_descriptor.views.frame`) and imaged along its three
@@ -19,10 +19,17 @@ Writes ``results/views.md`` (and ``--json``)::
    axes) × the distance (L1, L2).  The classes of each collection are split in two halves at random (seed
    ``--seed``, as ``scripts/template_selection.py`` does); on each half the variant of at most 512 values with the
    best mean of (NN + FT) / 2 over the two collections is chosen and scored leave-one-out on the other half.
-3. **Final figures** of the library's family (``TemplateDescriptor(families=("views",))``, its constants in
+3. **Second round** (:func:`second_round`): the library's recipe as one member of a grid of 336 variants (extra
+   views none / the 4 cube diagonals / the 10 dodecahedron directions of the light field descriptor, their
+   weight, the magnitude power, L1 or L2 per-spectrum normalisation, the axis frequencies and their ring tail's
+   weight, the distance) over one cached image set per model (:func:`round2_quadrant`), chosen on each half and
+   scored on the other by the same protocol; the library's combination is checked against
+   ``views.spectra(views.view_images(V, F))`` (:func:`library_check`); a rotation search over the frame's axis
+   permutations at comparison time is measured for the library's and the chosen variants (:func:`rotation_search`).
+4. **Final figures** of the library's family (``TemplateDescriptor(families=("views",))``, its constants in
    :mod:`template_descriptor.views`) leave-one-out over each whole collection through the query path
    (``search.Retriever``, ``QueryConfig()``), alone and re-ranked.
-4. **Fusion** (``--fusion``): today's default families (six templates; template, Shape-DNA, D2;
+5. **Fusion** (``--fusion``): today's default families (six templates; template, Shape-DNA, D2;
    ``repair="auto"``) fused and re-ranked by the query path with and without ``views``.
 
 Everything runs in one process (one model at a time); ``--cache`` keeps the images' spectra and the descriptor
@@ -209,6 +216,321 @@ def criterion(scores: dict) -> float:
     return float(np.mean([(s["NN"] + s["FT"]) / 2 for s in scores.values()]))
 
 
+# ------------------------------------------------------------------ second round: the library's recipe in a grid
+
+#: Round 2: DFT frequencies kept (0 ≤ k_u, k_v ≤ KMAX2) and the ring sums' range, as the library keeps them.
+KMAX2 = vw.KMAX
+#: The dodecahedron's 20 vertices up to their antipodes, the light field descriptor's 10 view directions (in the
+#: frame): the four cube diagonals (the library's :data:`template_descriptor.views.DIAGONALS`) and six more.
+_PHI = (1 + 5 ** 0.5) / 2
+DODECA_MORE = ((0, 1 / _PHI, _PHI), (0, 1 / _PHI, -_PHI), (1 / _PHI, _PHI, 0), (1 / _PHI, -_PHI, 0),
+               (_PHI, 0, 1 / _PHI), (_PHI, 0, -1 / _PHI))
+#: Round-2 image set: the three principal axes (sum, |difference|, silhouette), then the silhouettes of the cube
+#: diagonals and of the other six dodecahedron directions.
+N_AXIS_SPECTRA = vw.AXIS_VIEWS * 3
+EXTRA_VIEWS = {"none": 0, "diag4": len(vw.DIAGONALS), "dodeca10": len(vw.DIAGONALS) + len(DODECA_MORE)}
+POWERS = (1.0, 0.75, 0.5)
+NORMS = ("L1", "L2")
+#: axis frequencies: name -> (disc radius, ring tail from, or None)
+AXIS_FREQS = {f"disc {vw.FREQUENCY_RADIUS:g} + rings {vw.RING_MIN}-{KMAX2}": (vw.FREQUENCY_RADIUS, vw.RING_MIN),
+              f"disc {vw.FREQUENCY_RADIUS:g}": (vw.FREQUENCY_RADIUS, None), "disc 7.5": (7.5, None)}
+RING_WEIGHTS = (0.5, 1.0)
+EXTRA_WEIGHTS = (1.0, 1.5, 2.0)
+METRIC_NAMES = {"cityblock": "L1", "euclidean": "L2"}
+#: Models per collection whose round-2 block (the library's combination) is checked against the library's own.
+CHECK_MODELS = 3
+
+
+def dodeca_matrices() -> np.ndarray:
+    """The view frames of the six dodecahedron directions that are not cube diagonals (silhouettes only, compared
+    by ring sums, so their in-plane frames do not matter)."""
+    return np.stack([vw._plane_frame(d) for d in DODECA_MORE])
+
+
+def round2_matrices() -> np.ndarray:
+    """(13, 3, 3): the library's seven views, then :func:`dodeca_matrices`."""
+    return np.concatenate([vw.view_matrices(True), dodeca_matrices()])
+
+
+def round2_quadrant(P: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(19, KMAX2 + 1, KMAX2 + 1) unpowered mirror-symmetrised |DFT| of one model in its frame: the nine axis
+    spectra (the library's order), then the silhouettes of the four diagonals and the six other dodecahedron
+    directions; each view fitted, z-buffered at 128² and pooled to 64² as the library does."""
+    M = round2_matrices()
+    imgs = vw.pool(vw.zbuffer(P, F, M, vw.fit_zoom(P, F, M), vw.SUPERSAMPLE * vw.RESOLUTION))
+    ax = imgs[:vw.AXIS_VIEWS]
+    front, back, sil = ax[:, 0], ax[:, 1], ax[:, 2]
+    stack = np.concatenate([np.stack([front + back, np.abs(front - back), sil], axis=1).reshape(-1, *sil.shape[1:]),
+                            imgs[vw.AXIS_VIEWS:, 2]])
+    return vw._quadrant(stack, KMAX2)
+
+
+def round2_quadrants(name: str, ds: Dataset, cache: Path | None) -> dict:
+    """Per model the :func:`round2_quadrant` (cached in ``--cache``), and the seconds the imaging took."""
+    f = (cache / f"views2-q-{name}-{len(ds)}-k{KMAX2}-R{vw.SUPERSAMPLE * vw.RESOLUTION}to{vw.RESOLUTION}"
+                 f"-dodeca{len(DODECA_MORE)}.npz" if cache else None)
+    if f is not None and f.exists():
+        z = np.load(f, allow_pickle=False)
+        return {"Q": z["Q"], "keep": z["keep"], "seconds": float(z["seconds"])}
+    n = len(ds)
+    Q = np.zeros((n, N_AXIS_SPECTRA + EXTRA_VIEWS["dodeca10"], KMAX2 + 1, KMAX2 + 1))
+    keep = np.zeros(n, bool)
+    seconds = 0.0
+    for i, p in enumerate(ds.paths):
+        try:
+            R, _ = repair(load_mesh(p), "basic")
+        except Exception as e:  # noqa: BLE001 - counted and left out
+            say(f"{p}: {e}")
+            continue
+        t = time.perf_counter()
+        Q[i] = round2_quadrant(vw.in_frame(R.vertices, R.faces), np.ascontiguousarray(R.faces, np.int64))
+        seconds += time.perf_counter() - t
+        keep[i] = True
+        if (i + 1) % 100 == 0:
+            say(f"{name}: {i + 1}/{n} imaged (round 2)")
+    if f is not None:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(f, Q=Q, keep=keep, seconds=seconds)
+    return {"Q": Q, "keep": keep, "seconds": seconds}
+
+
+def variants2() -> list[tuple]:
+    """The round-2 grid: (extra views, extra weight, power, normalisation, axis frequencies, ring weight, metric);
+    a weight is None where its part is absent."""
+    out = []
+    for ex in EXTRA_VIEWS:
+        for ew in (EXTRA_WEIGHTS if EXTRA_VIEWS[ex] else (None,)):
+            for p in POWERS:
+                for nm in NORMS:
+                    for fr, (_, tail) in AXIS_FREQS.items():
+                        for rw in (RING_WEIGHTS if tail is not None else (None,)):
+                            for m in METRIC_NAMES:
+                                out.append((ex, ew, p, nm, fr, rw, m))
+    return out
+
+
+def name2(v: tuple) -> str:
+    ex, ew, p, nm, fr, rw, m = v
+    extra = "no extra views" if ew is None else f"{ex} silhouettes x{ew:g}"
+    tail = f" x{rw:g}" if rw is not None else ""
+    return f"{fr}{tail}, {extra}, power {p:g}, {nm}-normalised, {METRIC_NAMES[m]}"
+
+
+def n_values2(v: tuple) -> int:
+    ex, _, _, _, fr, _, _ = v
+    r, tail = AXIS_FREQS[fr]
+    axis = len(vw.frequencies(r)) + (KMAX2 + 1 - tail if tail is not None else 0)
+    return N_AXIS_SPECTRA * axis + EXTRA_VIEWS[ex] * (KMAX2 + 1)
+
+
+def _norm(S: np.ndarray, kind: str) -> np.ndarray:
+    n = np.abs(S).sum(axis=-1, keepdims=True) if kind == "L1" else np.linalg.norm(S, axis=-1, keepdims=True)
+    return np.divide(S, n, out=np.zeros_like(S), where=n > 0)
+
+
+def features2(Q: np.ndarray, v: tuple) -> np.ndarray:
+    """(n, :func:`n_values2`) round-2 descriptors of the spectra ``Q`` (n, 19, 13, 13) for the variant ``v``."""
+    ex, ew, p, nm, fr, rw, _ = v
+    r, tail = AXIS_FREQS[fr]
+    Qp = Q ** p
+    ring = vw.rings(KMAX2)
+    f = vw.frequencies(r)
+    A = Qp[:, :N_AXIS_SPECTRA]
+    parts = [A[:, :, f[:, 0], f[:, 1]]]
+    if tail is not None:
+        parts.append(rw * np.stack([A[:, :, ring == k].sum(axis=2) for k in range(tail, KMAX2 + 1)], axis=2))
+    out = [_norm(np.concatenate(parts, axis=2), nm).reshape(len(Q), -1)]
+    if EXTRA_VIEWS[ex]:
+        E = Qp[:, N_AXIS_SPECTRA:N_AXIS_SPECTRA + EXTRA_VIEWS[ex]]
+        E = np.stack([E[:, :, ring == k].sum(axis=2) for k in range(KMAX2 + 1)], axis=2)
+        out.append(ew * _norm(E, nm).reshape(len(Q), -1))
+    return np.concatenate(out, axis=1)
+
+
+def library_variant() -> tuple:
+    """The round-2 variant that :mod:`template_descriptor.views`'s constants compute (checked against the library's
+    own block by :func:`library_check`)."""
+    from template_descriptor.retrieval import METRICS
+
+    fr = f"disc {vw.FREQUENCY_RADIUS:g} + rings {vw.RING_MIN}-{vw.KMAX}"
+    return ("diag4" if len(vw.DIAGONALS) == 4 else None, vw.DIAGONAL_WEIGHT, vw.MAGNITUDE_POWER, "L2", fr,
+            vw.RING_WEIGHT, METRICS["views"])
+
+
+def library_check(datasets: dict, cols2: dict) -> dict:
+    """The round-2 block of :func:`library_variant` (from the cached spectra) against
+    ``views.spectra(views.view_images(V, F))`` of the first :data:`CHECK_MODELS` models of each collection."""
+    v = library_variant()
+    worst, n, ok = 0.0, 0, True
+    for name, ds in datasets.items():
+        rows = cols2[name]["rows"][:CHECK_MODELS]
+        mine = features2(cols2[name]["Q"][:CHECK_MODELS], v)
+        for i, r in enumerate(rows):
+            R, _ = repair(load_mesh(ds.paths[r]), "basic")
+            lib = vw.spectra(vw.view_images(R.vertices, R.faces))
+            ok &= mine[i].shape == lib.shape and bool(np.allclose(mine[i], lib))
+            worst = max(worst, float(np.abs(mine[i] - lib).max()) if mine[i].shape == lib.shape else np.inf)
+            n += 1
+    return {"models": n, "allclose": bool(ok), "max_abs_diff": worst, "width": vw.width(),
+            "values": n_values2(v)}
+
+
+def score_variants2(cols2: dict, rows_of: dict) -> dict:
+    out = {}
+    for v in variants2():
+        out[v] = {}
+        for name, c in cols2.items():
+            rows = rows_of[name]
+            X = features2(c["Q"][rows], v)
+            out[v][name] = stats(distance_matrix(X, metric=v[6]), [c["labels"][i] for i in rows])
+    return out
+
+
+# ---- rotation search at comparison time
+
+def frame_symmetries(signs: bool) -> list[np.ndarray]:
+    """The 3 × 3 permutation matrices of the principal axes (6), or (``signs``) the signed ones up to the
+    antipodal map (24: the cube's rotations and reflections modulo -I)."""
+    import itertools
+
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for s in (itertools.product((1, -1), repeat=3) if signs else [(1, 1, 1)]):
+            if signs and s[0] < 0:  # G and -G act alike (every view is taken up to its antipode)
+                continue
+            G = np.zeros((3, 3))
+            G[np.arange(3), perm] = s
+            out.append(G)
+    return out
+
+
+def _extra_directions() -> np.ndarray:
+    D = np.array(list(vw.DIAGONALS) + list(DODECA_MORE), np.float64)
+    return D / np.linalg.norm(D, axis=1, keepdims=True)
+
+
+def transform_quadrants(Q: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """The spectra of the models turned by the frame symmetry ``G`` (x -> G x): the view along a direction d of
+    the turned model is the view along Gᵀ d of the model.  Axis views are exact (their blocks permuted, a block
+    transposed where its image axes swap order; the mirror-symmetrised quadrant absorbs the signs); an extra
+    view's silhouette spectrum moves to the view whose direction G maps it onto (up to the antipode) and stays
+    where it is when G maps it off the set (the six non-diagonal dodecahedron directions under odd permutations)."""
+    out = np.empty_like(Q)
+    j = np.abs(G).argmax(axis=1)  # new axis a is old axis j[a]
+    for a in range(3):
+        b, c = [x for x in range(3) if x != a]
+        blk = Q[:, 3 * j[a]:3 * j[a] + 3]
+        out[:, 3 * a:3 * a + 3] = blk.swapaxes(-1, -2) if j[b] > j[c] else blk
+    D = _extra_directions()
+    for k, d in enumerate(D):
+        src = np.abs(D @ (G.T @ d))
+        i = int(src.argmax()) if src.max() > 1 - 1e-9 else k
+        out[:, N_AXIS_SPECTRA + k] = Q[:, N_AXIS_SPECTRA + i]
+    return out
+
+
+def searched_distances(Q: np.ndarray, v: tuple, group: list[np.ndarray]) -> np.ndarray:
+    """min over G in ``group`` of the distance between a model and the other turned by G."""
+    X = features2(Q, v)
+    D = None
+    for G in group:
+        Y = features2(transform_quadrants(Q, G), v)
+        d = distance_matrix(X, Y, metric=v[6])
+        D = d if D is None else np.minimum(D, d)
+    D = np.minimum(D, D.T)
+    np.fill_diagonal(D, 0.0)
+    return D
+
+
+SEARCHES = {"plain (no search)": None, "min over the 6 axis permutations": False,
+            "min over the 24 signed axis permutations": True}
+
+
+def rotation_search(cols2: dict, halves: dict, v: tuple) -> list[dict]:
+    """The variant ``v`` with each :data:`SEARCHES` distance on the whole collections and on the halves, and the
+    distance's throughput (pairs per second over the whole collection's (n, n) matrix)."""
+    rows = []
+    for label, signs in SEARCHES.items():
+        row = {"variant": name2(v), "distance": label, "whole": {}, "pairs_per_s": {}, "halves": {}}
+        group = None if signs is None else frame_symmetries(signs)
+        for name, c in cols2.items():
+            t = time.perf_counter()
+            D = (distance_matrix(features2(c["Q"], v), metric=v[6]) if group is None
+                 else searched_distances(c["Q"], v, group))
+            sec = time.perf_counter() - t
+            row["whole"][name] = stats(D, c["labels"])
+            row["pairs_per_s"][name] = len(D) ** 2 / sec
+            for idx, h in enumerate("AB"):
+                r = halves[name][idx]
+                row["halves"].setdefault(h, {})[name] = stats(D[np.ix_(r, r)], [c["labels"][i] for i in r])
+        row["criterion"] = {h: round(criterion(row["halves"][h]), 2) for h in "AB"}
+        rows.append(row)
+    return rows
+
+
+TOP2 = 15
+
+
+def second_round(cols: dict, halves: dict, seed: int, cache: Path | None) -> dict:
+    """Round 2 (:func:`variants2`): chosen on each half, scored on the other, by round 1's protocol; the
+    library's combination checked against the library; the rotation search for the library's and the chosen
+    variants."""
+    cols2 = {}
+    for name, c in cols.items():
+        ds = c["ds"]
+        q = round2_quadrants(name, ds, cache)
+        rows = np.flatnonzero(q["keep"])
+        cols2[name] = {"Q": q["Q"][rows], "rows": rows, "labels": [ds.labels[i] for i in rows],
+                       "seconds": q["seconds"]}
+        say(f"{name}: {len(rows)} of {len(ds)} models imaged (round 2)")
+    halves2 = {name: class_halves(c["labels"], seed) for name, c in cols2.items()}
+    same_split = all(cols2[n]["labels"] == cols[n]["labels"] and all(
+        np.array_equal(a, b) for a, b in zip(halves2[n], halves[n])) for n in cols2)
+    check = library_check({n: c["ds"] for n, c in cols.items()}, cols2)
+    say(f"round 2: library check {check}")
+    grid = variants2()
+    scored = {h: score_variants2(cols2, {n: halves2[n][i] for n in cols2}) for i, h in enumerate("AB")}
+    lib = library_variant()
+    eligible = [v for v in grid if n_values2(v) <= MAX_VALUES]
+    table, rank = {}, {}
+    for h in "AB":
+        order = sorted(grid, key=lambda v: -criterion(scored[h][v]))
+        rank[h] = {v: i + 1 for i, v in enumerate(order)}
+        table[h] = [{"variant": name2(v), "values": n_values2(v), "eligible": n_values2(v) <= MAX_VALUES,
+                     "rank": rank[h][v], "library": v == lib, "scores": scored[h][v],
+                     "criterion": round(criterion(scored[h][v]), 2)} for v in order]
+    choices = []
+    for on, other in (("A", "B"), ("B", "A")):
+        best = max(eligible, key=lambda v: criterion(scored[on][v]))
+        choices.append({"on": on, "scored": other, "variant": name2(best), "key": best,
+                        "is_library": best == lib, "held_out": scored[other][best],
+                        "held_out_criterion": round(criterion(scored[other][best]), 2),
+                        "library_held_out": scored[other][lib],
+                        "library_criterion": round(criterion(scored[other][lib]), 2),
+                        "library_rank_on_chosen_half": rank[on][lib], "library_rank_held_out": rank[other][lib],
+                        "rank_held_out": rank[other][best]})
+    both = max(eligible, key=lambda v: criterion(scored["A"][v]) + criterion(scored["B"][v]))
+    agree = choices[0]["key"] == choices[1]["key"]
+    rule = "chosen on both halves alike" if agree else (
+        "the halves chose differently; the best sum of the criterion over both halves")
+    searched = [lib] + [c["key"] for c in choices if c["key"] != lib]
+    searched = list(dict.fromkeys(searched + ([both] if both not in searched else [])))
+    rotation = []
+    for v in searched:
+        say(f"round 2: rotation search for {name2(v)}")
+        rotation += rotation_search(cols2, halves2, v)
+    whole = {name: stats(distance_matrix(features2(c["Q"], lib), metric=lib[6]), c["labels"])
+             for name, c in cols2.items()}
+    return {"grid": len(grid), "eligible": len(eligible), "same_split": bool(same_split), "check": check,
+            "library_variant": name2(lib), "library_whole": whole, "table": table,
+            "choices": [{k: v for k, v in c.items() if k != "key"} for c in choices],
+            "final_variant": name2(both), "final_rule": rule, "final_is_library": both == lib,
+            "final_criteria": {h: round(criterion(scored[h][both]), 2) for h in "AB"},
+            "library_criteria": {h: round(criterion(scored[h][lib]), 2) for h in "AB"},
+            "rotation": rotation,
+            "imaging_ms": {n: 1000 * c["seconds"] / max(len(c["rows"]), 1) for n, c in cols2.items()}}
+
+
 def loo(blocks: dict, labels, rerank: bool) -> dict:
     r = Retriever(blocks, QueryConfig())
     return stats(r.leave_one_out(rerank=rerank), labels)
@@ -248,6 +570,115 @@ def fmt(s: dict) -> str:
     return " / ".join(f"{s[k]:.1f}" for k in STATS)
 
 
+def second_round_markdown(r2: dict, cols: list) -> list[str]:
+    """The "Second round" section of :func:`markdown`."""
+    ck = r2["check"]
+    L = ["", "## Second round: the library's recipe in a grid, chosen on halves", "",
+         "One image set per model (`basic` repair, `views.in_frame`): the library's seven views "
+         "(`views.view_matrices(True)`: the three principal axes and the four cube diagonals) and the six other "
+         "view directions of the light field descriptor's dodecahedron (its 20 vertices up to the antipode are "
+         "10 directions, the cube diagonals among them), each fitted (`views.fit_zoom`), z-buffered at 128² and "
+         "pooled to 64² (`views.pool`); the unpowered mirror-symmetrised |DFT| (`views._quadrant`) of the axis "
+         "views' front + back, |front - back| and silhouette and of the other views' silhouettes, for "
+         f"0 ≤ k_u, k_v ≤ {KMAX2}.  Grid: extra views (none; the 4 diagonals; the 10 dodecahedron directions, "
+         f"silhouette ring sums 0..{KMAX2} as the library's diagonals) × extra-view weight "
+         f"{', '.join(f'{w:g}' for w in EXTRA_WEIGHTS)} (where there are extra views) × magnitude power "
+         f"{', '.join(f'{p:g}' for p in POWERS)} × per-spectrum normalisation {', '.join(NORMS)} × axis "
+         f"frequencies ({'; '.join(AXIS_FREQS)}) × ring-tail weight {', '.join(f'{w:g}' for w in RING_WEIGHTS)} "
+         f"(where there is a tail) × distance L1, L2: **{r2['grid']} variants**, {r2['eligible']} of them of at "
+         f"most {MAX_VALUES} values (eligible).  Same class halves (seed as above"
+         + ("; the same models and halves as the first round" if r2["same_split"] else
+            "; NOTE: the models or halves differ from the first round's") + "), same criterion.", "",
+         f"Tie to the library: the row **{r2['library_variant']}** ({ck['values']} values) is the library's "
+         f"block: on the first {CHECK_MODELS} models of each collection ({ck['models']} models) it equals "
+         f"`views.spectra(views.view_images(V, F))` ({ck['width']} values): np.allclose "
+         f"{'true' if ck['allclose'] else 'FALSE'}, max abs difference {ck['max_abs_diff']:.3g}.  Imaging (13 "
+         "views, 19 FFTs) when first made, per model: " + "; ".join(
+             f"{c} {ms:.1f} ms" for c, ms in r2["imaging_ms"].items()) + " (shared machine).", ""]
+    head = ("| rank | variant | values | " + " | ".join(f"{c} NN / FT / ST / DCG" for c in cols)
+            + " | criterion |")
+    for half in ("A", "B"):
+        rows = r2["table"][half]
+        shown = [r for r in rows if r["rank"] <= TOP2 or r["library"]]
+        L += [f"### Round 2 on half {half} (the top {TOP2} of {len(rows)}, and the library's row)", "", head,
+              "|---:|---|---:|" + "---|" * len(cols) + "---:|"]
+        for r in shown:
+            name = f"**{r['variant']} (the library's)**" if r["library"] else r["variant"]
+            el = "" if r["eligible"] else " (over 512)"
+            L.append(f"| {r['rank']} | {name} | {r['values']}{el} | "
+                     + " | ".join(fmt(r["scores"][c]) for c in cols) + f" | {r['criterion']:.2f} |")
+        L.append("")
+    L += ["### Round 2, held-out choice", "",
+          "| chosen on | variant | scored on | " + " | ".join(f"{c} NN / FT / ST / DCG" for c in cols)
+          + " | criterion (rank there) | library's recipe on the same half | library's criterion (rank there) |",
+          "|---|---|---|" + "---|" * len(cols) + "---:|---|---:|"]
+    for ch in r2["choices"]:
+        L.append(f"| half {ch['on']} | {ch['variant']} | half {ch['scored']} | "
+                 + " | ".join(fmt(ch["held_out"][c]) for c in cols)
+                 + f" | {ch['held_out_criterion']:.2f} ({ch['rank_held_out']}) | "
+                 + "; ".join(f"{c} {fmt(ch['library_held_out'][c])}" for c in cols)
+                 + f" | {ch['library_criterion']:.2f} ({ch['library_rank_held_out']}) |")
+    L.append("")
+    for ch in r2["choices"]:
+        if ch["is_library"]:
+            L.append(f"Chosen on half {ch['on']}: the library's recipe itself.")
+        else:
+            d = ch["library_criterion"] - ch["held_out_criterion"]
+            L.append(f"Chosen on half {ch['on']}: not the library's recipe (which ranks "
+                     f"{ch['library_rank_on_chosen_half']} there).  On the held-out half {ch['scored']} the "
+                     f"library's recipe scores {ch['library_criterion']:.2f} against the choice's "
+                     f"{ch['held_out_criterion']:.2f}: {abs(d):.2f} points of the criterion "
+                     f"{'above' if d > 0 else 'below' if d < 0 else 'level with'} it.")
+    fc, lcr = r2["final_criteria"], r2["library_criteria"]
+    held = [ch["is_library"] for ch in r2["choices"]]
+    L += ["", f"Round-2 choice: **{r2['final_variant']}** ({r2['final_rule']}, as in the first round; criterion "
+          f"{fc['A']:.2f} on half A, {fc['B']:.2f} on half B).  "
+          + ("It is the library's recipe" if r2["final_is_library"] else
+             f"It is not the library's recipe ({lcr['A']:.2f} on half A, {lcr['B']:.2f} on half B)")
+          + (", and so is each half's held-out choice." if all(held) else
+             (f"; {'neither half' if not any(held) else 'only one half'}'s own choice is, so the held-out "
+              "protocol alone does not select it: it is the variant that does best over both halves together "
+              "(a choice made with all the classes).  On the held-out halves it scores "
+              + ("above" if all(ch["library_criterion"] > ch["held_out_criterion"]
+                                for ch in r2["choices"] if not ch["is_library"]) else "not always above")
+              + " the variants chosen on the other halves." if r2["final_is_library"] else "."))
+          + "  The library's recipe on the whole collections by the same features (plain distance): "
+          + "; ".join(f"{c} {fmt(s)}" for c, s in r2["library_whole"].items()) + ".", ""]
+    L += ["### Rotation search at comparison time (reported)", "",
+          "The distance of two models is the smallest over the frame's symmetries G of the distance between one "
+          "and the other turned by G: the 6 permutations of the principal axes, or the 24 signed permutations "
+          "(up to -I).  The axis views' spectra move exactly (a view's block to the permuted axis, transposed "
+          "where its image axes swap order; the signs are absorbed by the mirror-symmetrised spectra); the extra "
+          "views' spectra move to the view whose direction G maps theirs onto (exact for sign flips; for "
+          "permutations the diagonal views' in-plane frames and fitted zooms differ, so the moved ring sums only "
+          "approximate the turned model's; the six non-diagonal dodecahedron directions stay in place under odd "
+          "permutations, which map them off the set; the signs change only the extra views' spectra, so without "
+          "extra views the two searches are one).  Throughput: pairs per second of the whole collection's (n, n) "
+          "distance matrix, features included, one process.", "",
+          "| variant | distance | " + " | ".join(f"{c} whole NN / FT / ST / DCG" for c in cols)
+          + " | criterion half A | criterion half B | " + " | ".join(f"{c} pairs/s" for c in cols) + " |",
+          "|---|---|" + "---|" * len(cols) + "---:|---:|" + "---:|" * len(cols)]
+    for r in r2["rotation"]:
+        L.append(f"| {r['variant']} | {r['distance']} | " + " | ".join(fmt(r["whole"][c]) for c in cols)
+                 + f" | {r['criterion']['A']:.2f} | {r['criterion']['B']:.2f} | "
+                 + " | ".join(f"{r['pairs_per_s'][c]:,.0f}" for c in cols) + " |")
+    L.append("")
+    by = {}
+    for r in r2["rotation"]:
+        by.setdefault(r["variant"], {})[r["distance"]] = r
+    plain = next(iter(SEARCHES))
+    for v, rs in by.items():
+        p = rs[plain]["criterion"]
+        wins = [d for d, r in rs.items() if d != plain and all(r["criterion"][h] > p[h] for h in "AB")]
+        L.append(f"{v}: " + (f"the search ({'; '.join(wins)}) beats the plain distance on both halves (each the "
+                             "held-out half of a choice made on the other): it wins held-out.  Adopting it is a "
+                             "change of the library's comparison (`retrieval`, `search`), not made by this study; "
+                             "the figures above and below are the plain distance's."
+                             if wins else "no search beats the plain distance on both halves, so it is not "
+                             "adopted (reported only)."))
+    return L
+
+
 def markdown(res: dict) -> str:
     cols = res["collections"]
     L = ["# The view family (issue 34): variants, held-out choice, final figures", "",
@@ -255,8 +686,9 @@ def markdown(res: dict) -> str:
          f"{res['seconds']:.0f} s in all).  NN / FT / ST / DCG in percent, leave-one-out.  Models loaded and "
          "repaired with `basic` (the mesh as it is; no remesh), put in their frame (area-weighted centroid and "
          "principal axes of the triangles, farthest point at radius 1), imaged along the three principal axes "
-         "(front depth, back depth, silhouette), spectra as in `template_descriptor.views` (front + back, "
-         "|front - back|, silhouette; |DFT| summed over the mirror flip; each spectrum L1-normalised).", "",
+         "(front depth, back depth, silhouette); the first round's spectra: front + back, |front - back|, "
+         "silhouette; |DFT| summed over the mirror flip; each spectrum L1-normalised.  The second round (below) "
+         "adds the library's recipe and its neighbours.", "",
          f"Class split: the classes of each collection in two halves at random (seed {res['seed']}); every "
          "half-row is leave-one-out within the half.  Criterion: mean over the two collections of (NN + FT) / 2; "
          f"only variants of at most {MAX_VALUES} values are eligible (the probe's grid and the square k <= 8, "
@@ -279,12 +711,17 @@ def markdown(res: dict) -> str:
                  + " | ".join(fmt(ch["held_out"][c]) for c in cols) + " | "
                  + "; ".join(f"{c} {fmt(ch['probe'][c])}" for c in cols) + " |")
     lc = res["library_constants"]
-    verdict = ("none of this table's variants: the second-round recipe (seven views: the principal axes and the "
-               "four cube diagonals; the z-buffer at 128² pooled to 64²; |DFT|^0.75, L2-normalised, with ring "
-               "sums), chosen after this study; the sections below measure it")
-    L += ["", f"Chosen in this study: **{res['final_variant']}** ({res['final_rule']}).  The library's constants "
-          f"(`template_descriptor.views`, tag `{lc['tag']}`, {lc['width']} values) compute {verdict}.", "",
-          "## The family alone, whole collections (library path)", "",
+    r2 = res["round2"]
+    L += ["", f"Chosen in the first round: **{res['final_variant']}** ({res['final_rule']}).  The library's "
+          f"constants (`template_descriptor.views`, tag `{lc['tag']}`, {lc['width']} values) compute none of the "
+          f"first round's variants: they are the second round's row **{r2['library_variant']}** (below); "
+          + ("the second round's choice (by the best sum over both halves: each half's held-out choice is another "
+             "variant, see its held-out table)." if r2["final_is_library"] and not all(
+                 ch["is_library"] for ch in r2["choices"]) else
+             "the second round's choice." if r2["final_is_library"] else
+             f"the second round chose **{r2['final_variant']}**.")]
+    L += second_round_markdown(r2, cols)
+    L += ["",           "## The family alone, whole collections (library path)", "",
           "`TemplateDescriptor(families=(\"views\",))` described every model (`repair=\"auto\"`: the family takes "
           "the mesh after `basic`); leave-one-out through `search.Retriever` with `QueryConfig()`.", "",
           "| collection | models (refused) | values | views NN / FT / ST / DCG | views re-ranked | "
@@ -315,13 +752,6 @@ def markdown(res: dict) -> str:
     L.append("Image-set times include the spectra (nine 2-D FFTs); the splats' times exclude the sampling, "
              "shown in the last column.")
     return "\n".join(L) + "\n"
-
-
-def library_variant() -> tuple[str, str, str] | None:
-    """The study's name of the variant that :mod:`template_descriptor.views`'s constants compute, if it has one:
-    none since the second-round recipe (seven views, the pooled z-buffer, compressed spectra), which lies outside
-    this study's variants."""
-    return None
 
 
 def main(argv=None) -> int:
@@ -367,11 +797,12 @@ def main(argv=None) -> int:
            "variants": table, "choices": [{k: v for k, v in c.items() if k != "key"} for c in choices],
            "final_variant": ", ".join(both), "final_rule": rule, "timing": timing}
     say(f"choices: {[c['variant'] for c in choices]}; final {both}")
+    res["round2"] = second_round(cols, halves, args.seed, cache)
     lib_cache = str(cache) if cache else None
     res["library"] = {name: library_figures(name, c["ds"], lib_cache, args.fusion) for name, c in cols.items()}
     lib = library_variant()
-    res["library_constants"] = {"tag": vw.tag(), "width": vw.width(), "variant": ", ".join(lib) if lib else None,
-                                "is_the_choice": lib == both}
+    res["library_constants"] = {"tag": vw.tag(), "width": vw.width(), "variant": name2(lib),
+                                "is_the_choice": name2(lib) == res["round2"]["final_variant"]}
     res["seconds"] = time.perf_counter() - t0
     text = markdown(res)
     if args.out:
