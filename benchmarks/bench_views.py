@@ -4,6 +4,7 @@ Run from the repository root::
 
     python benchmarks/bench_views.py                  # the table on stdout
     python benchmarks/bench_views.py --json out.json
+    python benchmarks/bench_views.py --out results/views_speed.md   # the table as Markdown too
 
 The models are bumpy tori of 2 · n_u · n_v triangles (n_u = 2 n_v), made here so that the face counts are exact.
 Timed: :func:`template_descriptor.views.views_block` on the mesh (frame from the triangles, the z-buffer along the
@@ -24,6 +25,7 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
+from datetime import datetime  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -54,6 +56,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default=None, help="also write the figures here")
+    ap.add_argument("--out", default=None, help="also write the table here (Markdown)")
     args = ap.parse_args()
 
     from template_descriptor import views as vw
@@ -88,6 +91,18 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"tag": vw.tag(), "rows": rows}, f, indent=1)
+    if args.out:
+        lines = ["# The views family: time per model, one core", "",
+                 f"Written by `python benchmarks/bench_views.py --repeats {args.repeats} --out {args.out}` on "
+                 f"{datetime.now():%Y-%m-%d %H:%M} ({platform.processor() or platform.machine()}, {os.cpu_count()} "
+                 f"CPUs, Python {platform.python_version()}).  Bumpy tori (the script's docstring); best of "
+                 f"{args.repeats} runs after a warm-up, one thread.  Recipe `{vw.tag()}`, {vw.width()} values.", "",
+                 "| faces | ms per model (frame, z-buffer, spectra) | of which z-buffer (ms) |", "|---:|---:|---:|"]
+        lines += [f"| {r['faces']:,} | {r['ms']:.1f} | {r['zbuffer_ms']:.1f} |" for r in rows]
+        lines += ["", f"Goal: at most {GOAL_MS:.0f} ms per 10,000-face model: "
+                  f"{'met' if ten['ms'] <= GOAL_MS else 'not met'} ({ten['ms']:.1f} ms)."]
+        with open(args.out, "w") as f:
+            f.write("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

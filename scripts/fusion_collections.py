@@ -8,7 +8,8 @@ four families template, Shape-DNA, D2 and views.  Then, leave-one-out and re-ran
 * each family alone (the best of them is the bar the fusion must clear);
 * the rule before this study: query-adaptive weights (separation excess) times the coherence prior
   (power 16), equal fixed weights — through the query path (``search.Retriever``);
-* every fixed weight vector on the simplex in steps of 0.1, times the coherence prior at power 16 and 32.
+* every fixed weight vector on the simplex in steps of 0.1, times the coherence prior at power 16, 32 and 64
+  (the library's power, ``retrieval.PRIOR_POWER``, is the default's).
   These are scored on the fused distance matrix (``search.fit_family_weights``'s scoring, which is what the
   query path gives with fixed weights when candidates cover the collection; the chosen default is scored
   through the query path too, and the two are printed side by side);
@@ -46,6 +47,7 @@ from template_descriptor.datasets import Dataset  # noqa: E402
 from template_descriptor.params import INDEX_DEFAULTS  # noqa: E402
 from template_descriptor.retrieval import (  # noqa: E402
     FAMILY_WEIGHTS,
+    PRIOR_POWER,
     coherence,
     coherence_prior,
     family_weights,
@@ -63,7 +65,9 @@ from template_descriptor.search import (  # noqa: E402
 )
 
 FAMILIES = ("template", "shape-dna", "d2", "views")
-POWERS = (16, 32)
+POWERS = (16, 32, 64)
+#: The library's prior power: the default's and the "fitted elsewhere" column's.
+P = str(PRIOR_POWER)
 LABELS_PER_CLASS = (2, 5)
 SEEDS = 5
 
@@ -175,17 +179,32 @@ def _ranking(res: dict, power: int) -> tuple[list[int], np.ndarray]:
 
 
 def _default_item(res: dict, gi: int, chosen: np.ndarray) -> str:
-    """Item 3 of the write-up: where the library's default vector ranks in the power-32 table."""
-    order, cleared = _ranking(res, 32)
+    """Item 3 of the write-up: where the library's default vector ranks in the table at the library's power."""
+    order, cleared = _ranking(res, PRIOR_POWER)
     w = dict(zip(FAMILIES, chosen.tolist()))
     if order[0] == gi:
-        return (f"3. **The default** is the first vector of the power-32 table (most collections cleared, then the "
+        return (f"3. **The default** is the first vector of the power-{P} table (most collections cleared, then the "
                 f"highest mean FT): {w}.")
     first = "/".join(f"{v:.1f}" for v in np.array(res["grid"])[order[0]])
-    return (f"3. **The default** {w} was the first vector of the power-32 table when it was chosen; with the families "
+    return (f"3. **The default** {w} was the first vector of the power-32 table when it was chosen; at power {P}, "
+            f"with the families "
             f"measured here it ranks {order.index(gi) + 1} (it clears {int(cleared[gi])} of {len(res['sets'])} sets; "
             f"the first, {first}, clears {int(cleared[order[0]])}): see the per-collection figures below for what "
             "each gives on the large collections.")
+
+
+def _power_item(res: dict, gi: int) -> str:
+    """The default vector at powers 32 and 64, set by set: which sets move (the second prior-power step)."""
+    if "64" not in next(iter(res["sets"].values()))["grid"]:
+        return ""
+    moved = [(n, s["grid"]["32"][gi], s["grid"]["64"][gi]) for n, s in res["sets"].items()
+             if (s["grid"]["32"][gi]["NN"], s["grid"]["32"][gi]["FT"]) != (s["grid"]["64"][gi]["NN"],
+                                                                          s["grid"]["64"][gi]["FT"])]
+    cells = "; ".join(f"{n} {a['NN']:.1f} / {a['FT']:.1f} at 32, {b['NN']:.1f} / {b['FT']:.1f} at 64"
+                      for n, a, b in moved)
+    return (f"Then the views family came to be compared over the orderings of its axes, which made it stronger, and "
+            f"the default vector, from power 32 to 64, moves on {len(moved)} of {len(res['sets'])} sets "
+            f"({cells or 'none'}); the prior power is {P}.")
 
 
 def markdown(res: dict, command: str) -> str:
@@ -209,7 +228,8 @@ def markdown(res: dict, command: str) -> str:
          "and half (the table *The fixed weight vectors over all collections*). At prior power 16 the best vectors "
          "fail the shared-pose collection, where even small weights on the extrinsic families cost Shape-DNA; at "
          "power 32 they clear it. The prior power went to 32 (a family whose coherence is within 0.8 of the best "
-         "has prior 1 at either power, so Watertight, shapedb-dev and the holed sets do not move).",
+         "has prior 1 at either power, so Watertight, shapedb-dev and the holed sets do not move). "
+         + _power_item(res, gi),
          _default_item(res, gi, chosen),
          "4. **Fitted elsewhere** (column below): the vector with the best mean FT over the other collections, "
          "scored on the one left out. On shapedb-dev, the only collection of web soups, the weights fitted "
@@ -220,9 +240,9 @@ def markdown(res: dict, command: str) -> str:
          "* **best alone**: the best single family, re-ranked (through the query path);",
          "* **before**: the rule of the last round: query-adaptive weights (separation excess) × coherence prior "
          "(power 16), through the query path;",
-         f"* **default**: the fixed weights {dict(zip(FAMILIES, chosen.tolist()))} × coherence prior (power 32), "
+         f"* **default**: the fixed weights {dict(zip(FAMILIES, chosen.tolist()))} × coherence prior (power {P}), "
          "through the query path (and, in brackets, the same on the fused distance matrix, the grid's scoring);",
-         "* **fitted elsewhere**: the fixed weights of the grid (power 32) with the best mean FT over the *other* "
+         f"* **fitted elsewhere**: the fixed weights of the grid (power {P}) with the best mean FT over the *other* "
          "collections (leave one collection out, its halves with it), scored here;",
          "* **best fixed here**: the best vector of the grid on this collection (an oracle: it uses the labels).", "",
          "| collection | models | best alone | before | default | fitted elsewhere (weights) | best fixed here "
@@ -231,7 +251,7 @@ def markdown(res: dict, command: str) -> str:
         s = sets[n]
         bf = max(s["alone"], key=lambda f: s["alone"][f]["FT"])
         b = s["alone"][bf]
-        g32 = s["grid"]["32"]
+        g32 = s["grid"][P]
         best = int(np.argmax([x["FT"] for x in g32]))
         lo = res["loco"][n]
         ok = s["default"]["FT"] >= b["FT"] and s["default"]["NN"] >= b["NN"] - 0.5
@@ -301,7 +321,7 @@ def three_families(collections: list[tuple[str, str]], cache: str | None, worker
          f"Produced by `{command}`. Leave-one-out, re-ranked, through the query path. **before**: query-adaptive "
          "weights × coherence prior (power 16), equal fixed weights; **default**: the fixed weights "
          f"{dict(zip(fams, family_weights(fams).round(3).tolist()))} (FAMILY_WEIGHTS renormalised) × coherence "
-         "prior (power 32). For an index built with `--family template,shape-dna,d2`.", "",
+         f"prior (power {P}). For an index built with `--family template,shape-dna,d2`.", "",
          "| collection | before NN / FT | default NN / FT |", "|---|---|---|"]
     for name, folder in collections:
         blocks, labels = load(folder, cache, workers)
@@ -350,8 +370,8 @@ def main(argv=None) -> int:
             labelled[name] = labelled_study(blocks, labels)
     grid, _ = weight_grid(len(FAMILIES))
     names = list(sets)
-    FT32 = np.array([[x["FT"] for x in sets[n]["grid"]["32"]] for n in names])
-    NN32 = np.array([[x["NN"] for x in sets[n]["grid"]["32"]] for n in names])
+    FT32 = np.array([[x["FT"] for x in sets[n]["grid"][P]] for n in names])
+    NN32 = np.array([[x["NN"] for x in sets[n]["grid"][P]] for n in names])
     loco = {}
     for n in names:
         fit = [i for i, m in enumerate(names) if parent[m] != parent[n]]

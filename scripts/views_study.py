@@ -55,7 +55,7 @@ from template_descriptor.io import load_mesh
 from template_descriptor.mapping import sample_surface
 from template_descriptor.params import INDEX_DEFAULTS
 from template_descriptor.repair import repair
-from template_descriptor.retrieval import distance_matrix, retrieval_stats
+from template_descriptor.retrieval import METRICS, distance_matrix, retrieval_stats
 from template_descriptor.search import QueryConfig, Retriever
 
 STATS = ("NN", "FT", "ST", "DCG")
@@ -349,12 +349,13 @@ def features2(Q: np.ndarray, v: tuple) -> np.ndarray:
 
 def library_variant() -> tuple:
     """The round-2 variant that :mod:`template_descriptor.views`'s constants compute (checked against the library's
-    own block by :func:`library_check`)."""
-    from template_descriptor.retrieval import METRICS
+    own block by :func:`library_check`), with the plain metric the library's distance minimises (the search over
+    the axis orderings is measured by :func:`rotation_search`)."""
+    from template_descriptor.retrieval import metric_orbit
 
     fr = f"disc {vw.FREQUENCY_RADIUS:g} + rings {vw.RING_MIN}-{vw.KMAX}"
     return ("diag4" if len(vw.DIAGONALS) == 4 else None, vw.DIAGONAL_WEIGHT, vw.MAGNITUDE_POWER, "L2", fr,
-            vw.RING_WEIGHT, METRICS["views"])
+            vw.RING_WEIGHT, metric_orbit(METRICS["views"], vw.width())[0])
 
 
 def library_check(datasets: dict, cols2: dict) -> dict:
@@ -644,7 +645,7 @@ def second_round_markdown(r2: dict, cols: list) -> list[str]:
               + " the variants chosen on the other halves." if r2["final_is_library"] else "."))
           + "  The library's recipe on the whole collections by the same features (plain distance): "
           + "; ".join(f"{c} {fmt(s)}" for c, s in r2["library_whole"].items()) + ".", ""]
-    L += ["### Rotation search at comparison time (reported)", "",
+    L += ["### Rotation search at comparison time", "",
           "The distance of two models is the smallest over the frame's symmetries G of the distance between one "
           "and the other turned by G: the 6 permutations of the principal axes, or the 24 signed permutations "
           "(up to -I).  The axis views' spectra move exactly (a view's block to the permuted axis, transposed "
@@ -671,11 +672,20 @@ def second_round_markdown(r2: dict, cols: list) -> list[str]:
         p = rs[plain]["criterion"]
         wins = [d for d, r in rs.items() if d != plain and all(r["criterion"][h] > p[h] for h in "AB")]
         L.append(f"{v}: " + (f"the search ({'; '.join(wins)}) beats the plain distance on both halves (each the "
-                             "held-out half of a choice made on the other): it wins held-out.  Adopting it is a "
-                             "change of the library's comparison (`retrieval`, `search`), not made by this study; "
-                             "the figures above and below are the plain distance's."
-                             if wins else "no search beats the plain distance on both halves, so it is not "
-                             "adopted (reported only)."))
+                             "held-out half of a choice made on the other): it wins held-out."
+                             if wins else "no search beats the plain distance on both halves."))
+    lib = by.get(name2(library_variant()), {})
+    six, signed = list(SEARCHES)[1:]
+    if six in lib and signed in lib:
+        a, b = lib[six], lib[signed]
+        gain = {h: b["criterion"][h] - a["criterion"][h] for h in "AB"}
+        speed = np.mean([b["pairs_per_s"][c] / a["pairs_per_s"][c] for c in cols])
+        L += ["", f"The library compares views blocks by the first search, {six} (`retrieval.METRICS['views']` = "
+              f"`{METRICS['views']}`, `views.symmetry_columns`), so the figures of the sections below, through the "
+              f"library's query path, are this search's (the tables above compute every distance themselves).  "
+              f"The signed permutations change only the diagonal spectra; on the library's recipe they move the "
+              f"criterion by {gain['A']:+.2f} on half A and {gain['B']:+.2f} on half B, at {speed:.2f} times the "
+              "throughput."]
     return L
 
 

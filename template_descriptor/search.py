@@ -41,6 +41,7 @@ from .retrieval import (
     family_weights,
     point_family_weights,
 )
+from .retrieval.stats import DISTANCE_METRICS, metric_orbit
 
 __all__ = ["FAISS_PARAMS", "FAISS_MIN_SIZE", "CANDIDATES", "REFERENCE_SIZE", "ExactSearch", "FaissSearch",
            "FusionState", "FusedSearch", "QueryConfig", "Ranked", "Retriever", "as_queries", "faiss_available",
@@ -84,7 +85,7 @@ SCALE_ALL_PAIRS = 2_000
 #: Pairs sampled for the scales of a larger collection.
 SCALE_PAIRS = 200_000
 
-_METRICS = ("euclidean", "cityblock")
+_METRICS = DISTANCE_METRICS
 #: :func:`row_distances` measures at most this many query–row values at a time (64 MiB of differences).
 ROW_CHUNK_VALUES = 1 << 23
 
@@ -149,12 +150,18 @@ def row_distances(X: np.ndarray, Q: np.ndarray, rows: np.ndarray, metric: str = 
     Q : (m, d) float64
     rows : (m, c) int
         For each query, the rows of X to measure; -1 marks no row (distance ``inf``).
-    metric : {"euclidean", "cityblock"}
+    metric : {"euclidean", "cityblock", "cityblock-axes"} (retrieval.DISTANCE_METRICS)
 
     Returns
     -------
     (m, c) float64
     """
+    base, orbit = metric_orbit(metric, X.shape[1])
+    if orbit is not None:  # the minimum over the orderings (retrieval.metric_orbit), the identity first
+        d = row_distances(X, Q, rows, base)
+        for cols in orbit[1:]:
+            np.minimum(d, row_distances(X, np.ascontiguousarray(Q[:, cols]), rows, base), out=d)
+        return d
     ok = rows >= 0
     m, c = rows.shape
     d = np.empty((m, c))
@@ -172,6 +179,10 @@ def _cdist(Q: np.ndarray, X: np.ndarray, metric: str) -> np.ndarray:
     """(m, n) exact distances between the rows of Q and of X (from differences: scipy's cdist)."""
     from scipy.spatial.distance import cdist
 
+    if metric_orbit(metric, X.shape[1])[1] is not None:
+        from .retrieval.stats import _orbit_cdist
+
+        return _orbit_cdist(Q, X, metric)
     return cdist(Q, X, metric)
 
 
@@ -199,7 +210,7 @@ class ExactSearch:
     ----------
     X : (n, d) array_like of float
         The database descriptors.
-    metric : {"euclidean", "cityblock"}, default "euclidean"
+    metric : {"euclidean", "cityblock", "cityblock-axes"}, default "euclidean"
     block_bytes : int, default 2**27
         Memory for one block of query-database products.
     """
@@ -239,7 +250,7 @@ class ExactSearch:
                 G *= -2.0
                 G += self.sq
             else:
-                G[:] = _cdist(Qb, X, "cityblock")
+                G[:] = _cdist(Qb, X, self.metric)
             if c < n:
                 cand = np.argpartition(G, c - 1, axis=1)[:, :c]
             else:
@@ -279,7 +290,7 @@ class FaissSearch:
         (uncompressed) lists, ``nprobe`` cells visited per query
         (``IndexIVFFlat``).  ``"hnsw"``: a hierarchical navigable small-world
         graph with ``M`` links per node (``IndexHNSWFlat``, Euclidean only).
-    metric : {"euclidean", "cityblock"}, default "euclidean"
+    metric : {"euclidean", "cityblock", "cityblock-axes"}, default "euclidean"
         FAISS's ``METRIC_L2`` or ``METRIC_L1``; candidates are re-scored in this metric.
     nlist : int, optional
         IVF cells; default ``round(sqrt(n))`` (at least 1).
@@ -321,7 +332,7 @@ class FaissSearch:
             self.set_search_params(nprobe=nprobe, ef_search=ef_search)
             return
         X32 = np.ascontiguousarray(self.X, dtype=np.float32)
-        fmetric = faiss.METRIC_L2 if metric == "euclidean" else faiss.METRIC_L1
+        fmetric = faiss.METRIC_L2 if metric == "euclidean" else faiss.METRIC_L1  # an orbit metric: L1 per ordering
         if method == "ivf":
             self.nlist = int(nlist or max(1, round(np.sqrt(n))))
             quantizer = faiss.IndexFlat(d, fmetric)
@@ -363,8 +374,16 @@ class FaissSearch:
         Q = as_queries(Q, self.X.shape[1])
         k = int(k)
         c = max(self.candidates or max(2 * k, k + 16), k)
-        _, cand = self.index.search(np.ascontiguousarray(Q, dtype=np.float32), c)
-        return _best(row_distances(self.X, Q, cand.astype(np.int64), self.metric), cand.astype(np.int64), k)
+        _, orbit = metric_orbit(self.metric, self.X.shape[1])
+        if orbit is None:
+            _, cand = self.index.search(np.ascontiguousarray(Q, dtype=np.float32), c)
+        else:  # each ordering of the query finds its candidates; the union is re-scored by the minimum
+            cand = np.hstack([self.index.search(np.ascontiguousarray(Q[:, cols], dtype=np.float32), c)[1]
+                              for cols in orbit])
+            cand = np.sort(cand, axis=1)
+            cand[:, 1:][cand[:, 1:] == cand[:, :-1]] = -1  # each model once
+        cand = cand.astype(np.int64)
+        return _best(row_distances(self.X, Q, cand, self.metric), cand, k)
 
 
 def resolve_search(search: str, n: int) -> str:
@@ -385,6 +404,17 @@ def family_search(X: np.ndarray, metric: str = "euclidean", search: str = "auto"
 
 
 # ------------------------------------------------------------------ fused search
+
+
+def _pair_distances(X: np.ndarray, metric: str) -> np.ndarray:
+    """The distances of all pairs of rows of X (scipy's pdist order)."""
+    from scipy.spatial.distance import pdist
+
+    if metric_orbit(metric, X.shape[1])[1] is None:
+        return pdist(X, metric)
+    from .retrieval import distance_matrix
+
+    return distance_matrix(X, metric=metric)[np.triu_indices(len(X), 1)]
 
 
 def _knn_rows(X: np.ndarray, Q: np.ndarray, rows: np.ndarray, k: int, metric: str) -> np.ndarray:
@@ -441,8 +471,6 @@ class FusionState:
             ) -> FusionState:
         """The state of a collection: its families' scales, coherence prior and reference sample, and the
         families' fixed weights (``weights``, default :data:`~template_descriptor.retrieval.FAMILY_WEIGHTS`)."""
-        from scipy.spatial.distance import pdist
-
         names = tuple(blocks)
         table = {**METRICS, **(metrics or {})}
         mets = tuple(_check_metric(table.get(f, "euclidean")) for f in names)
@@ -464,7 +492,7 @@ class FusionState:
         if len(names) == 1:
             scales = np.ones(1)
         elif n <= SCALE_ALL_PAIRS:
-            scales = np.array([np.median(pdist(np.asarray(blocks[f], np.float64)[have[f]], m))
+            scales = np.array([np.median(_pair_distances(np.asarray(blocks[f], np.float64)[have[f]], m))
                                for f, m in zip(names, mets)])
         else:
             i = rng.integers(0, n, SCALE_PAIRS)

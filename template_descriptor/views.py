@@ -28,12 +28,15 @@ topology: soups, open meshes and scans are described as they look.
    matter), divided by its L2 norm and multiplied by :data:`DIAGONAL_WEIGHT`.
 
 The block has :func:`width` values (the nine axis spectra first, then the four diagonal ones) and is compared by
-the L1 distance (``retrieval.METRICS["views"]``).  A sign flip of a principal axis leaves the axis spectra as they
-are and permutes the four diagonal spectra among themselves.
+the L1 distance minimised over the six orderings of the principal axes (``retrieval.METRICS["views"]``,
+``"cityblock-axes"``; :func:`symmetry_columns`), since PCA's order of two axes of near-equal variance is arbitrary.
+A sign flip of a principal axis leaves the axis spectra as they are and permutes the four diagonal spectra among
+themselves.
 
 The recipe (the seven views, the pooled 128² z-buffer, the magnitude power, the disc and its ring tail, the
 weights) was chosen in a study of variants on the halves of the classes of Watertight and shapedb-dev, scored on
-the other halves and on the whole collections by the plain L1 distance.
+the other halves and on the whole collections; the search over the axis orderings won on both held-out halves
+(results/views.md, second round).
 """
 
 from __future__ import annotations
@@ -43,7 +46,8 @@ import numpy as np
 __all__ = ["RESOLUTION", "SUPERSAMPLE", "DIAGONALS", "KMAX", "FREQUENCY_RADIUS", "RING_MIN", "MAGNITUDE_POWER",
            "RING_WEIGHT", "DIAGONAL_WEIGHT", "AXIS_VIEWS", "frame", "in_frame", "view_matrices", "fit_zoom",
            "zbuffer", "rasterize", "splat", "pool", "view_images", "images", "quadrant", "frequencies", "rings",
-           "spectra", "axis_width", "width", "views_block", "tag", "point_frame", "points_view_images", "points_images",
+           "spectra", "axis_width", "width", "symmetry_columns", "views_block", "tag", "point_frame",
+           "points_view_images", "points_images",
            "points_block", "denoise_points", "POINT_SAMPLES", "POINT_NEIGHBORS", "SCAN_DIRECTIONS", "SCAN_SAMPLES",
            "fibonacci_directions", "visible", "scan_points", "scan_blocks", "partial_distances"]
 
@@ -273,6 +277,44 @@ def width() -> int:
     return AXIS_VIEWS * IMAGES_PER_AXIS * axis_width() + len(DIAGONALS) * (KMAX + 1)
 
 
+def symmetry_columns() -> np.ndarray:
+    """(6, :func:`width`) int: for each ordering of the principal axes, the block's columns as the model with its
+    axes so reordered would have them (the identity first).
+
+    PCA orders the axes by variance, which is arbitrary where two variances are near-equal; the family's distance
+    (``retrieval.METRICS["views"]``, ``"cityblock-axes"``) is the L1 distance minimised over these six orderings.
+    Under a reordering G (new axis a = old axis j[a]) the view along new axis a is the view along old axis j[a],
+    its image transposed where the other two axes swap order (a transposed quadrant keeps the disc and the rings,
+    so only the disc's entries move): exact.  Each diagonal view stands for the view of the diagonal G maps it onto
+    (up to its antipode, whose silhouette is the mirror image, with the same ring sums): near, not exact, since
+    the diagonal's in-plane frame, and so its fitted zoom, changes.  The columns of the six orderings form a group
+    (the reorderings act on the blocks), so the minimised distance is symmetric.
+    """
+    import itertools
+
+    f = frequencies()
+    aw = axis_width()
+    at = {(int(u), int(v)): i for i, (u, v) in enumerate(f)}
+    transposed = np.array([at[(int(v), int(u))] for u, v in f] + list(range(len(f), aw)))
+    same = np.arange(aw)
+    diag = np.asarray(DIAGONALS, np.float64) / np.sqrt(3.0)
+    rw = KMAX + 1
+    out = []
+    for perm in itertools.permutations(range(AXIS_VIEWS)):
+        j = np.asarray(perm)
+        cols = []
+        for a in range(AXIS_VIEWS):
+            b, c = [x for x in range(AXIS_VIEWS) if x != a]
+            inner = transposed if j[b] > j[c] else same
+            cols += [(IMAGES_PER_AXIS * j[a] + s) * aw + inner for s in range(IMAGES_PER_AXIS)]
+        start = AXIS_VIEWS * IMAGES_PER_AXIS * aw
+        for d in diag:
+            src = int(np.abs(diag @ d[np.argsort(j)]).argmax())  # the diagonal whose view this one becomes
+            cols.append(start + src * rw + np.arange(rw))
+        out.append(np.concatenate(cols))
+    return np.asarray(out, dtype=np.int64)
+
+
 def tag() -> str:
     """What identifies the block in caches and indexes (changes with the module's constants)."""
     return (f"views2:pca3+diag{len(DIAGONALS)}:zbuffer:R{SUPERSAMPLE * RESOLUTION}/{SUPERSAMPLE}:fit"
@@ -433,7 +475,12 @@ def scan_blocks(V: np.ndarray, F: np.ndarray, directions: np.ndarray | None = No
 
 
 def partial_distances(query: np.ndarray, blocks: np.ndarray) -> np.ndarray:
-    """The L1 distance of a one-sided query's views block (``(width(),)``) to each model's nearest simulated scan:
-    ``blocks`` ``(n, directions, width())`` → ``(n,)``."""
-    q = np.asarray(query, np.float64).reshape(1, 1, -1)
-    return np.abs(np.asarray(blocks, np.float64) - q).sum(axis=2).min(axis=1)
+    """The family's distance (L1 minimised over the axis orderings, :func:`symmetry_columns`) of a one-sided
+    query's views block (``(width(),)``) to each model's nearest simulated scan: ``blocks``
+    ``(n, directions, width())`` → ``(n,)``."""
+    q = np.asarray(query, np.float64).reshape(-1)
+    B = np.asarray(blocks, np.float64)
+    out = np.full(B.shape[0], np.inf)
+    for cols in symmetry_columns():
+        np.minimum(out, np.abs(B - q[cols][None, None, :]).sum(axis=2).min(axis=1), out=out)
+    return out

@@ -107,3 +107,9 @@ def test_cli_families_lists_every_row(capsys):
     for row in FAMILIES:
         assert row.name in out and row.summary in out
     assert "--n-eigenvalues" in out  # the flags of a family's parameters
+
+
+def test_the_tables_metric_names_are_the_ones_retrieval_computes():
+    from template_descriptor.retrieval import DISTANCE_METRICS
+
+    assert families.METRIC_NAMES == DISTANCE_METRICS

@@ -237,13 +237,14 @@ def test_a_scan_is_weighted_as_a_scan_and_its_nearest_model_leads(tmp_path, clou
 def test_with_re_ranking_a_scans_nearest_model_stays_first():
     """Retriever.query(points=True): the first hit is the nearest model by fused distance, where the diffusion
     alone (points=False) puts another model first for some queries."""
-    from template_descriptor.search import QueryConfig, Retriever
+    from template_descriptor.search import FusionState, QueryConfig, Retriever
 
     rng = np.random.default_rng(0)
     centres = rng.normal(size=(6, 8))
     X = np.repeat(centres, 10, axis=0) + 0.6 * rng.normal(size=(60, 8))
     blocks = {"views": np.abs(X), "d2": np.abs(X[:, ::-1] + 0.3 * rng.normal(size=(60, 8)))}
-    R = Retriever(blocks, QueryConfig())
+    state = FusionState.fit(blocks, metrics={"views": "cityblock"})  # 8 made-up values, not a views block
+    R = Retriever(blocks, QueryConfig(), state=state)
     Q = {f: np.abs(B[rng.integers(0, 60, 40)] + 0.5 * rng.normal(size=(40, 8))) for f, B in blocks.items()}
     nearest = [r.indices[0] for r in R.query(Q, 5, rerank=False, points=np.ones(40, bool))]
     as_scan = [r.indices[0] for r in R.query(Q, 5, points=np.ones(40, bool))]

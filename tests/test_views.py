@@ -210,6 +210,53 @@ def test_block_barely_moves_under_a_random_rotation():
     assert _l1(b[:AX], t[:AX]) + _diag_l1(b, t) < 0.05 * far
 
 
+def _axis_spectra_of_frame(P: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """The block of vertices already in a frame (no PCA of their own: the frame is the one given)."""
+    M = vw.view_matrices()
+    return vw.spectra(vw.pool(vw.zbuffer(P, F, M, vw.fit_zoom(P, F, M), vw.SUPERSAMPLE * vw.RESOLUTION)))
+
+
+def test_symmetry_columns_are_the_axis_orderings_exactly_on_the_axis_spectra():
+    """The six column orderings of a block are a group of permutations of its columns, and the block of a model
+    whose principal axes are reordered is, on the axis spectra, exactly the block's columns so reordered (the
+    diagonal spectra move to the diagonal the reordering maps them onto, up to their in-plane frame)."""
+    C = vw.symmetry_columns()
+    assert C.shape == (6, vw.width()) and np.array_equal(C[0], np.arange(vw.width()))
+    assert all(np.array_equal(np.sort(c), np.arange(vw.width())) for c in C)
+    rows = {tuple(c) for c in C}
+    assert all(tuple(a[b]) in rows for a in C for b in C)  # closed under composition: a group
+    M = _model(0)
+    P, F = vw.in_frame(M.vertices, M.faces), np.asarray(M.faces, np.int64)
+    x = _axis_spectra_of_frame(P, F)
+    other = _model(5)
+    far = _l1(x, vw.views_block(other.vertices, other.faces))
+    for perm, c in zip(itertools.permutations(range(3)), C):
+        y = _axis_spectra_of_frame(np.ascontiguousarray(P[:, list(perm)]), F)
+        np.testing.assert_allclose(y[:AX], x[c][:AX], atol=1e-12)
+        assert _l1(y[AX:], x[c][AX:]) < 0.25 * far
+
+
+def test_the_views_distance_is_the_least_l1_over_the_axis_orderings_symmetric_and_searched_exactly():
+    from template_descriptor.retrieval import distance_matrix
+    from template_descriptor.search import ExactSearch, FusionState, row_distances
+
+    rng = np.random.default_rng(1)
+    X = rng.gamma(1.0, size=(60, vw.width()))
+    X[30:] = np.stack([X[i][vw.symmetry_columns()[1 + i % 5]] for i in range(30)])  # reordered copies
+    D = distance_matrix(X, metric="cityblock-axes")
+    L1 = distance_matrix(X, metric="cityblock")
+    brute = np.min([distance_matrix(X[:, c], X, metric="cityblock") for c in vw.symmetry_columns()], axis=0)
+    np.testing.assert_allclose(D, np.minimum(brute, brute.T), rtol=1e-12)
+    np.testing.assert_allclose(brute, brute.T, rtol=1e-12)  # the orderings are a group: symmetric as it is
+    assert np.all(D <= L1 + 1e-12) and np.all(np.diag(D) == 0)
+    assert np.allclose(np.diag(D[:30, 30:]), 0.0, atol=1e-12) and np.all(np.diag(L1[:30, 30:]) > 0)
+    d, i = ExactSearch(X, "cityblock-axes").search(X[:30], 2)
+    assert np.array_equal(np.sort(i, axis=1), np.stack([np.arange(30), np.arange(30, 60)], 1))
+    np.testing.assert_allclose(row_distances(X, X[:5], np.arange(60)[None].repeat(5, 0), "cityblock-axes"),
+                               D[:5], rtol=1e-12)
+    assert FusionState.fit({"views": X, "d2": rng.random((60, 8))}).metrics == ("cityblock-axes", "cityblock")
+
+
 def test_block_width_finite_normalised_and_the_family_in_the_api():
     est = TemplateDescriptor(families=("views",), verbose=False)
     res = est.describe_batch([str(p) for p in SAMPLE.paths[:3]])
@@ -217,7 +264,7 @@ def test_block_width_finite_normalised_and_the_family_in_the_api():
     assert X.shape == (3, vw.width()) and np.isfinite(X).all() and (X >= 0).all()
     np.testing.assert_allclose(np.linalg.norm(X[:, :AX].reshape(3, 9, -1), axis=2), 1.0, atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(X[:, AX:].reshape(3, 4, -1), axis=2), vw.DIAGONAL_WEIGHT, atol=1e-9)
-    assert METRICS["views"] == "cityblock"
+    assert METRICS["views"] == "cityblock-axes"
     (b,) = est.blocks()
     assert b.family == "views" and not b.needs_closed and not b.closes_soups and b.width == vw.width()
 
@@ -295,3 +342,14 @@ def test_faiss_l1_serves_view_blocks_as_the_exact_search_does():
     d0, i0 = ExactSearch(X, metric).search(X[:20], 5)
     d1, i1 = FaissSearch(X, "ivf", metric=metric, nlist=8, nprobe=8).search(X[:20], 5)
     assert np.array_equal(i0, i1) and np.allclose(d0, d1)
+
+
+def test_partial_distances_are_the_least_over_scans_and_axis_orderings():
+    rng = np.random.default_rng(2)
+    B = rng.gamma(1.0, size=(5, 4, vw.width()))
+    C = vw.symmetry_columns()
+    q = B[3, 2][C[4]]  # model 3's third scan, its axes in another order
+    d = vw.partial_distances(q, B)
+    brute = np.array([[[np.abs(B[i, s] - q[c]).sum() for c in C] for s in range(4)] for i in range(5)]).min(axis=(1, 2))
+    np.testing.assert_allclose(d, brute, rtol=1e-12)
+    assert d[3] == 0.0 and np.all(np.delete(d, 3) > 0)

@@ -26,7 +26,7 @@ they compute with, and nothing imports them but :func:`template_descriptor.descr
 Examples
 --------
 >>> family("views").metric
-'cityblock'
+'cityblock-axes'
 >>> [f.name for f in FAMILIES if f.points]
 ['d2', 'views']
 >>> family("shape-dna").params
@@ -44,6 +44,9 @@ from ..params import MAPPINGS, PARAMS
 __all__ = ["Family", "FAMILIES", "MESHES", "POSES", "FamilyBlock", "family", "names", "check_families", "metrics",
            "table_rows"]
 
+#: What a family's ``metric`` may say: :data:`template_descriptor.retrieval.DISTANCE_METRICS` (a test checks the two
+#: agree; this module sits below retrieval).
+METRIC_NAMES = ("euclidean", "cityblock", "cityblock-axes")
 #: What a family's ``mesh`` may say (see the module's docstring).
 MESHES = ("closed", "as-is", "closed-for-soups")
 #: What a family's ``pose`` may say.
@@ -68,8 +71,9 @@ class Family:
             raise ParameterError(f"family {self.name!r}: mesh must be one of {', '.join(MESHES)}, got {self.mesh!r}")
         if self.pose not in POSES:
             raise ParameterError(f"family {self.name!r}: pose must be one of {', '.join(POSES)}, got {self.pose!r}")
-        if self.metric not in ("euclidean", "cityblock"):
-            raise ParameterError(f"family {self.name!r}: metric must be euclidean or cityblock, got {self.metric!r}")
+        if self.metric not in METRIC_NAMES:
+            raise ParameterError(f"family {self.name!r}: metric must be one of {', '.join(METRIC_NAMES)}, got "
+                                 f"{self.metric!r}")
 
     @property
     def params(self) -> tuple[str, ...]:
@@ -91,7 +95,7 @@ FAMILIES: tuple[Family, ...] = (
     Family("energy", "rotation-invariant harmonic energies of |p| on concentric spheres (no PCA)",
            "cityblock", "closed", False, "unrotated", "energy", "EnergyBlock"),
     Family("views", "depth images and silhouettes along the principal axes and the cube diagonals",
-           "cityblock", "as-is", True, "own", "views", "ViewsBlock"),
+           "cityblock-axes", "as-is", True, "own", "views", "ViewsBlock"),
 )
 # (The template family's ``mesh`` is its default mapping's: the Shepard and projection mappings take the mesh as
 # it is, which its block says, :attr:`template_descriptor.families.template.TemplateBlock.needs_closed`.)

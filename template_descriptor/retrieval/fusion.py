@@ -27,7 +27,8 @@ log = logging.getLogger(__name__)
 #: see :func:`template_descriptor.peers.shape_dna`) by Euclidean distance, D2 histograms by the L1 distance of the
 #: PDFs (Osada et al. 2002), the sphere energies (:mod:`template_descriptor.invariant`) by L1, which retrieved best
 #: of L1 and L2 (results/templates.md), and the view spectra (:mod:`template_descriptor.views`) by L1, which
-#: retrieved better than L2 (results/views.md).
+#: retrieved better than L2, minimised over the orderings of the principal axes, which retrieved better than the
+#: plain L1 on both held-out class halves (results/views.md).
 METRICS: dict[str, str] = metrics()
 
 
@@ -141,8 +142,10 @@ COHERENCE_K = 5
 #: A family whose coherence is below this fraction of the most coherent family's is discounted...
 PRIOR_RATIO = 0.8
 #: ...by (its fraction / PRIOR_RATIO) to this power (:func:`coherence_prior`; 32 since the fixed weights: with them
-#: 16 let the extrinsic families cost the shared-pose collection 1.5 FT, results/fusion_collections.md).
-PRIOR_POWER = 32
+#: 16 let the extrinsic families cost the shared-pose collection 1.5 FT; 64 since the views are compared over the
+#: orderings of their axes: with that stronger family 32 let it cost shared-pose 1.5 NN and 0.6 FT, and 64 moves no
+#: other collection measured, results/fusion_collections.md).
+PRIOR_POWER = 64
 
 
 def coherence(D: np.ndarray, k: int = COHERENCE_K) -> float:

@@ -56,6 +56,7 @@ __all__ = [
     "STAT_NAMES",
     "RECALL_LEVELS",
     "DISTANCE_METRICS",
+    "metric_orbit",
     "distance_matrix",
     "ranked_lists",
     "query_stats",
@@ -63,8 +64,37 @@ __all__ = [
     "precision_recall",
 ]
 
-#: Metrics :func:`distance_matrix` accepts (scipy.spatial.distance names).
-DISTANCE_METRICS = ("euclidean", "cityblock")
+#: Metrics :func:`distance_matrix` accepts: scipy.spatial.distance's ``"euclidean"`` and ``"cityblock"`` (L1), and
+#: ``"cityblock-axes"``, the L1 distance minimised over the six orderings of the principal axes of a views block
+#: (:func:`template_descriptor.views.symmetry_columns`): min_G Σ |x_G(k) − y_k|.
+DISTANCE_METRICS = ("euclidean", "cityblock", "cityblock-axes")
+
+
+def metric_orbit(metric: str, dim: int) -> tuple[str, np.ndarray | None]:
+    """A metric as (the plain metric it minimises, the (g, dim) column permutations it minimises over, or None).
+
+    ``"cityblock-axes"`` is ``("cityblock", views.symmetry_columns())``; the other metrics have no orbit.
+    """
+    if metric != "cityblock-axes":
+        return metric, None
+    from ..views import symmetry_columns, width
+
+    if dim != width():
+        raise RetrievalError(f"metric 'cityblock-axes' compares views blocks of {width()} values, got rows of {dim}")
+    return "cityblock", symmetry_columns()
+
+
+def _orbit_cdist(X: np.ndarray, Y: np.ndarray, metric: str) -> np.ndarray:
+    """(n, m) distances of ``metric`` between the rows of X and Y (:func:`metric_orbit` minimised)."""
+    from scipy.spatial.distance import cdist
+
+    base, cols = metric_orbit(metric, X.shape[1])
+    if cols is None:
+        return cdist(X, Y, base)
+    D = cdist(X, Y, base)  # the identity first
+    for c in cols[1:]:
+        np.minimum(D, cdist(X[:, c], Y, base), out=D)
+    return D
 
 
 # ------------------------------------------------------------------ distances
@@ -97,9 +127,10 @@ def distance_matrix(X: np.ndarray, Y: np.ndarray | None = None, metric: str = "e
         One descriptor FV(S) per row (a 1-D array is read as n scalars).
     Y : (m, d) array_like of float, optional
         A second set of rows; when omitted, ``Y = X``.
-    metric : {"euclidean", "cityblock"}, default "euclidean"
+    metric : {"euclidean", "cityblock", "cityblock-axes"}, default "euclidean"
         ``"cityblock"`` is the L1 distance Σ |x_k − y_k| (D2 histograms,
-        see :data:`METRICS`).
+        see :data:`METRICS`); ``"cityblock-axes"`` the L1 distance minimised over the orderings of a views block's
+        principal axes (:data:`DISTANCE_METRICS`).
 
     Returns
     -------
@@ -132,11 +163,16 @@ def distance_matrix(X: np.ndarray, Y: np.ndarray | None = None, metric: str = "e
     if Y is None:
         if X.shape[0] < 2:
             return np.zeros((X.shape[0], X.shape[0]))
+        if metric_orbit(metric, X.shape[1])[1] is not None:
+            D = _orbit_cdist(X, X, metric)
+            D = np.minimum(D, D.T)  # symmetric up to rounding already (the orderings are a group); exactly now
+            np.fill_diagonal(D, 0.0)
+            return D
         return squareform(pdist(X, metric))
     Y = _as_descriptors(Y, "Y")
     if X.shape[1] != Y.shape[1]:
         raise RetrievalError(f"X has {X.shape[1]}-dimensional rows but Y has {Y.shape[1]}-dimensional rows")
-    return cdist(X, Y, metric)
+    return _orbit_cdist(X, Y, metric) if metric_orbit(metric, X.shape[1])[1] is not None else cdist(X, Y, metric)
 
 
 # ---------------------------------------------------------------- rankings
