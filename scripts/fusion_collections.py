@@ -47,10 +47,12 @@ from template_descriptor.datasets import Dataset  # noqa: E402
 from template_descriptor.params import INDEX_DEFAULTS  # noqa: E402
 from template_descriptor.retrieval import (  # noqa: E402
     FAMILY_WEIGHTS,
+    LABEL_PENALTY,
     PRIOR_POWER,
     coherence,
     coherence_prior,
     family_weights,
+    query_stats,
     retrieval_stats,
 )
 from template_descriptor.search import (  # noqa: E402
@@ -145,8 +147,15 @@ def labelled_study(blocks: dict, labels: list[str]) -> dict:
     return out
 
 
+def _on(R: np.ndarray, labels: list[str], queries: np.ndarray) -> dict:
+    """NN / FT (percent) of some queries of a leave-one-out rank matrix (each ranking over every model)."""
+    s = query_stats(R, labels)
+    return {"NN": float(100 * np.nanmean(s["NN"][queries])), "FT": float(100 * np.nanmean(s["FT"][queries]))}
+
+
 def _labelled_runs(blocks: dict, labels: list[str], lab: np.ndarray, st: FusionState) -> dict:
     out = {"default": query_path(blocks, labels, st)}
+    R0 = Retriever(blocks, QueryConfig(), state=st).leave_one_out(rerank=True)
     for per in LABELS_PER_CLASS:
         runs = []
         for seed in range(SEEDS):
@@ -158,8 +167,16 @@ def _labelled_runs(blocks: dict, labels: list[str], lab: np.ndarray, st: FusionS
             part = [labels[i] if i in pick else None for i in range(len(labels))]
             w, rep = fit_family_weights(blocks, part, state=st)
             fitted = query_path(blocks, labels, st.with_weights(w))
+            # what an index built with these labels answers: the weights use="auto" takes, and the rankings
+            # moved towards each query's predicted class; scored on the unlabelled models, against the start
+            r = Retriever(blocks, QueryConfig(), state=st.with_weights(w) if rep["better"] else st)
+            r.set_labels(part)
+            unl = np.array([i not in pick for i in range(len(labels))])
             runs.append({"weights": rep["weights"], "cv": rep["cv"], "better": rep["better"], **fitted,
-                         "auto": fitted if rep["better"] else out["default"]})
+                         "auto": fitted if rep["better"] else out["default"],
+                         "start_unlabelled": _on(R0, labels, unl),
+                         "with_labels_unlabelled": _on(r.leave_one_out(rerank=True), labels, unl),
+                         "predicted": float(100 * np.mean([r.predicted[i] == labels[i] for i in np.flatnonzero(unl)]))})
         out[str(per)] = runs
     return out
 
@@ -311,6 +328,30 @@ def markdown(res: dict, command: str) -> str:
                      f"{np.mean([x['NN'] for x in runs]):.1f} / {np.mean(ft):.1f} ({min(ft):.1f}–{max(ft):.1f}) | "
                      f"{cvs} | {np.mean([a['NN'] for a in auto]):.1f} / {np.mean([a['FT'] for a in auto]):.1f} "
                      f"({sum(x['better'] for x in runs)} of {len(runs)}) |")
+    L += ["", "## An index built with the labels (`index build --classes`): rankings moved towards the predicted class",
+          "", "The same draws. The index keeps the labels: each model's predicted class is its label or its nearest "
+          "labelled model's (by the fused distance), and each query's ranking moves every model of another "
+          f"predicted class down by {LABEL_PENALTY:g} × the size of the query's predicted class (the nearest model "
+          "stays first; `retrieval.label_order`), with the weights `use=\"auto\"` takes. Scored leave-one-out on "
+          "the *unlabelled* models only (a labelled query knows its class), against the start's figures on the "
+          "same queries.", "",
+          "| collection | start | k | start, unlabelled queries NN / FT | with the labels NN / FT (mean over draws, "
+          "min–max FT) | FT gain (min–max) | predicted class right (unlabelled) |", "|---|---|---:|---|---|---|---:|"]
+    for (n, start), r in ((k, v) for name, by in res["labels"].items() for k, v in
+                          (((name, s), x) for s, x in by.items())):
+        for per in LABELS_PER_CLASS:
+            runs = [x for x in r[str(per)] if "with_labels_unlabelled" in x]
+            if not runs:
+                continue
+            a = [x["start_unlabelled"] for x in runs]
+            b = [x["with_labels_unlabelled"] for x in runs]
+            gain = [y["FT"] - x["FT"] for x, y in zip(a, b)]
+            L.append(f"| {n} | {start} | {per} | {np.mean([x['NN'] for x in a]):.1f} / "
+                     f"{np.mean([x['FT'] for x in a]):.1f} | {np.mean([x['NN'] for x in b]):.1f} / "
+                     f"{np.mean([x['FT'] for x in b]):.1f} "
+                     f"({min(x['FT'] for x in b):.1f}–{max(x['FT'] for x in b):.1f}) "
+                     f"| {np.mean(gain):+.1f} ({min(gain):+.1f}–{max(gain):+.1f}) | "
+                     f"{np.mean([x['predicted'] for x in runs]):.1f} % |")
     return "\n".join(L) + "\n"
 
 

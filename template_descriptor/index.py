@@ -232,6 +232,9 @@ class ShapeIndex:
         #: (n, directions, width) float32: the views blocks of each model's simulated one-sided scans
         #: (:meth:`add_scans`), or None.
         self.scans: np.ndarray | None = None
+        #: Labels of some models, by name (:meth:`fit_weights`, ``index build --classes``): the query path
+        #: moves each ranking towards the query's predicted class (``QueryConfig.label_penalty``).
+        self.classes: dict[str, str] = {}
 
     # ------------------------------------------------------------ building
 
@@ -374,6 +377,8 @@ class ShapeIndex:
                                     search=self.search)
         if self.config.rerank:
             self._retriever.ensure_graph()
+        self.classes = {str(k): str(v) for k, v in classes.items()}  # a model added later under one of these names
+        self._retriever.set_labels(labels)                          # gets its label
         return report
 
     def add(self, paths_or_meshes, *, cache_dir: str | os.PathLike | None = None, on_error: str = "collect",
@@ -454,11 +459,12 @@ class ShapeIndex:
         self.paths += [str(s) for s in paths]
         self.sha256 += [str(s) for s in sha256] if sha256 is not None else [""] * k
         self.repairs += [str(s) for s in repairs] if repairs else [""] * k
+        new_labels = [self.classes.get(str(s)) for s in names]
         if self._retriever is not None:
-            self._retriever.extend(self.blocks(D))
+            self._retriever.extend(self.blocks(D), new_labels)
         elif self._stored:  # a loaded index: its state and graph, then the new rows
             self._retriever = self._make_retriever(len(self) - k)
-            self._retriever.extend(self.blocks(D))
+            self._retriever.extend(self.blocks(D), new_labels)
         if len(self) >= 2:
             r = self.retriever()
             if self.config.rerank:
@@ -482,8 +488,16 @@ class ShapeIndex:
         n = len(self) if n is None else n
         st = self._stored
         self._stored = {}
-        return Retriever(self.blocks(self.descriptors[:n]), self.config, state=st.get("state"),
-                         graph=st.get("graph"), search=self.search, prebuilt=st.get("faiss"))
+        r = Retriever(self.blocks(self.descriptors[:n]), self.config, state=st.get("state"),
+                      graph=st.get("graph"), search=self.search, prebuilt=st.get("faiss"))
+        if self.classes:
+            pred = st.get("predicted")
+            r.set_labels(self._row_labels(n), predicted=pred if pred is not None and len(pred) == n else None)
+        return r
+
+    def _row_labels(self, n: int | None = None) -> list[str | None]:
+        """:attr:`classes` as a label per row (None: unlabelled), for the first n rows."""
+        return [self.classes.get(name) for name in self.names[:len(self) if n is None else n]]
 
     def retriever(self) -> Retriever:
         """The collection's query path, built once (the fusion state is fitted then, unless stored)."""
@@ -599,7 +613,8 @@ class ShapeIndex:
         """The k models a one-sided scan (a point cloud, or a partial mesh) most likely shows.
 
         The query's views block (of its points, or of area-uniform samples of a mesh:
-        :func:`~template_descriptor.views.points_block`) is compared by L1 with each model's simulated one-sided
+        :func:`~template_descriptor.views.points_block`) is compared by the family's distance (L1 minimised over
+        the axis orderings) with each model's simulated one-sided
         scans (:meth:`add_scans`), and the models ranked by the nearest of them
         (:func:`~template_descriptor.views.partial_distances`): a scan shows a part of a model, which the
         model's whole views do not look like.  No fusion and no re-ranking: the other families describe whole
@@ -653,6 +668,7 @@ class ShapeIndex:
             "query": self.config.to_dict(), "created": self.created,
             "missing": dict(zip(self.families, self.missing.sum(axis=0).tolist())),
             "scans": None if self.scans is None else {"directions": int(self.scans.shape[1]), "tag": _scan_tag()},
+            "labelled": sum(name in self.classes for name in self.names), "label_penalty": self.config.label_penalty,
         }
         st = self._retriever.state if self._retriever is not None else self._stored.get("state")
         if st is not None:
@@ -723,7 +739,9 @@ class ShapeIndex:
                 "identity": self.identity, "template_sources": _template_sources(self.estimator),
                 "n": len(self), "dim": self.dim, "search": self.search, "query": self.config.to_dict(),
                 "data": data, "data_sha256": sha, "fusion": fusion_entry, "faiss": faiss_entries or None,
-                "created": self.created, "updated": _now(),
+                "created": self.created, "updated": _now(), "classes": self.classes or None,
+                "predicted": (self._retriever.predicted if self._retriever is not None
+                              else self._stored.get("predicted")) if self.classes else None,
             }
             atomic_write_text(p / "index.json", json.dumps(manifest, indent=1, sort_keys=True) + "\n",
                               sync_dir=True)  # the commit point
@@ -830,6 +848,9 @@ class ShapeIndex:
                   repairs=None if repairs is None else repairs.tolist())
         idx._stored = stored
         idx.scans = scans
+        idx.classes = {str(k): str(v) for k, v in (m.get("classes") or {}).items()}
+        if m.get("predicted") is not None:
+            stored["predicted"] = list(m["predicted"])
         return idx
 
     def check_templates(self) -> None:

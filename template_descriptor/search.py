@@ -32,13 +32,16 @@ from .errors import IndexMismatchError, ParameterError, RetrievalError, ShapeInd
 from .retrieval import (
     COHERENCE_K,
     FUSION_K,
+    LABEL_PENALTY,
     LOCAL_NODES,
     METRICS,
     RERANK_ALPHA,
     RERANK_K,
+    class_sizes,
     coherence_of_neighbours,
     coherence_prior,
     family_weights,
+    label_order,
     point_family_weights,
 )
 from .retrieval.stats import DISTANCE_METRICS, metric_orbit
@@ -199,7 +202,8 @@ def _best(d: np.ndarray, rows: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarr
 
 
 class ExactSearch:
-    """Exact k-nearest-neighbour search (NumPy/BLAS) in Euclidean or L1 distance.
+    """Exact k-nearest-neighbour search (NumPy/BLAS) in Euclidean or L1 distance (or L1 minimised over a views
+    block's axis orderings, ``"cityblock-axes"``).
 
     Euclidean candidates come from the Gram expansion ‖x‖² − 2 x·q (one matrix product per block of
     queries), L1 ones from the distances themselves; the best ``k + 16`` are then re-scored from the
@@ -299,7 +303,8 @@ class FaissSearch:
     M, ef_construction, ef_search : int
         HNSW links per node, build-time and query-time beam widths.
     candidates : int, optional
-        How many FAISS neighbours to re-score; default ``max(2 k, k + 16)``.
+        How many FAISS neighbours to re-score; default ``max(2 k, k + 16)`` (per axis ordering of the query with
+        ``"cityblock-axes"``, whose union is re-scored).
     seed : int, default 0
         k-means seed and training sample (IVF), so builds are repeatable.
     threads : int, optional
@@ -885,6 +890,10 @@ class QueryConfig:
         Candidates per family (:data:`CANDIDATES`).
     local_nodes : int
         Subgraph of a query's diffusion (:data:`~template_descriptor.retrieval.LOCAL_NODES`).
+    label_penalty : float
+        Where some models are labelled (:meth:`Retriever.set_labels`, ``index build --classes``), models of
+        another predicted class than the query's move down by this many times the size of the query's predicted
+        class (:func:`~template_descriptor.retrieval.label_order`; 0 turns it off).
     clear_match : float
         With re-ranking, the nearest model (after exact matches) stays first when it is nearer than
         this fraction of the next one's distance: a copy of an indexed model (moved, rescaled,
@@ -904,6 +913,11 @@ class QueryConfig:
     candidates: int = CANDIDATES
     local_nodes: int = LOCAL_NODES
     clear_match: float = CLEAR_MATCH
+    label_penalty: float = LABEL_PENALTY
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.label_penalty) and self.label_penalty >= 0):
+            raise ParameterError(f"label_penalty must be a finite number >= 0, got {self.label_penalty!r}")
 
     def to_dict(self) -> dict:
         return {"fusion": "adaptive" if self.fusion_adaptive else "fixed",
@@ -957,6 +971,10 @@ class Retriever:
         self.fused = self._fused(blocks, state, prebuilt)
         self.graph = graph
         self._reranker = None
+        #: Each model's label (None: unlabelled) and predicted class (:meth:`set_labels`), or None.
+        self.labels: list | None = None
+        self.predicted: list | None = None
+        self._sizes: dict = {}
 
     def _fused(self, blocks: Mapping[str, np.ndarray], state: FusionState,
                prebuilt: Mapping[str, bytes] | None = None) -> FusedSearch:
@@ -990,13 +1008,24 @@ class Retriever:
         return self._reranker
 
     def query(self, Q: Mapping[str, np.ndarray], k: int, *, rerank: bool | None = None,
-              points: np.ndarray | None = None) -> list[Ranked]:
+              points: np.ndarray | None = None, _skip: np.ndarray | None = None) -> list[Ranked]:
         """The k best models of each query (:class:`Ranked`, one per query row).
 
         ``points`` (m,) bool: the queries whose families come from points (scans): weighted by
         :func:`~template_descriptor.retrieval.point_family_weights`, and, with re-ranking, their nearest model
-        by fused distance first (:data:`POINT_NEAREST_FIRST`).
+        by fused distance first (:data:`POINT_NEAREST_FIRST`).  With labels (:meth:`set_labels`) each ranking
+        is then moved towards the query's predicted class (its distances stay the fused ones, so they need not
+        grow down the list).
         """
+        k = min(int(k), self.n)
+        if self.predicted is not None and self.config.label_penalty > 0 and len(self._sizes) > 1:
+            reach = int(np.ceil(self.config.label_penalty * max(self._sizes.values(), default=0)))
+            ranked = self._query(Q, min(self.n, k + reach + 1), rerank=rerank, points=points)
+            return self._labelled(ranked, k, _skip)
+        return self._query(Q, k, rerank=rerank, points=points)
+
+    def _query(self, Q: Mapping[str, np.ndarray], k: int, *, rerank: bool | None = None,
+               points: np.ndarray | None = None) -> list[Ranked]:
         rerank = self.config.rerank if rerank is None else bool(rerank)
         k = min(int(k), self.n)
         first = Q[self.state.families[0]]
@@ -1040,14 +1069,78 @@ class Retriever:
             out.append(Ranked(order, dist, np.array([max(score.get(o, 0.0), 0.0) for o in order.tolist()])))
         return out
 
+    def set_labels(self, labels: Sequence | None, predicted: Sequence | None = None) -> None:
+        """Labels of some models (a class per model, None for the unlabelled; None: no labels).
+
+        Each model's predicted class is its own label, or its nearest labelled model's by the fused distance
+        (``predicted``: as found before, e.g. stored with an index); a query's ranking then moves towards the
+        class of the first labelled model in its ranking (:attr:`QueryConfig.label_penalty`,
+        :func:`~template_descriptor.retrieval.label_order`)."""
+        if labels is None:
+            self.labels = self.predicted = None
+            self._sizes = {}
+            return
+        labels = [None if c is None else str(c) for c in labels]
+        if len(labels) != self.n:
+            raise ShapeIndexError(f"{len(labels)} labels for a collection of {self.n} models")
+        if not any(c is not None for c in labels):
+            self.set_labels(None)
+            return
+        self.labels = labels
+        if predicted is not None and len(predicted) == self.n:
+            pred = [None if c is None else str(c) for c in predicted]
+            if any(c is not None and p != c for c, p in zip(labels, pred)):
+                raise ShapeIndexError("stored predicted classes disagree with the labels; set the labels again")
+        else:
+            pred = self._predict(labels, np.flatnonzero([c is None for c in labels]), list(labels))
+        self.predicted = pred
+        self._sizes = class_sizes(pred)
+
+    def _predict(self, labels: list, todo: np.ndarray, pred: list) -> list:
+        """``pred`` with the rows ``todo`` given their nearest labelled model's label (by the fused distance)."""
+        lab = np.flatnonzero([c is not None for c in labels])
+        X = self.fused.X
+        c = min(self.n, 64)
+        for s in range(0, todo.size, 1024):
+            rows = todo[s:s + 1024]
+            Q = {f: X[f][rows] for f in self.state.families}
+            _, idx, W = self.fused.search(Q, c)
+            for r, q in enumerate(rows.tolist()):
+                hit = next((j for j in idx[r].tolist() if j >= 0 and j != q and labels[j] is not None), None)
+                if hit is None:  # no labelled model among its candidates: all of them measured
+                    Qr = {f: Q[f][r:r + 1] for f in self.state.families}
+                    d = self.fused.fused_distances(Qr, W[r:r + 1], lab[None, :])[0]
+                    hit = int(lab[int(np.argmin(d))])
+                pred[q] = labels[hit]
+        return pred
+
+    def _labelled(self, ranked: list[Ranked], k: int, skip: np.ndarray | None) -> list[Ranked]:
+        """Each ranking moved towards its query's predicted class (the label of the first labelled model in the
+        ranking; ``skip``: a model per query whose label it may not use, the query itself in
+        :meth:`leave_one_out`), the exact matches and the first hit kept first, cut to k."""
+        out = []
+        for r, rk in enumerate(ranked):
+            own = None if skip is None else int(skip[r])
+            qc = next((self.labels[j] for j in rk.indices.tolist() if j != own and self.labels[j] is not None),
+                      None)
+            keep = int(np.sum(rk.distances == 0)) + 1  # exact matches, then the nearest model, stay first
+            order = label_order(rk.indices, qc, self.predicted, self._sizes, self.config.label_penalty, keep)[:k]
+            at = {j: p for p, j in enumerate(rk.indices.tolist())}
+            sel = np.array([at[j] for j in order.tolist()], dtype=np.int64)
+            out.append(Ranked(order, rk.distances[sel], None if rk.scores is None else rk.scores[sel]))
+        return out
+
     def leave_one_out(self, *, rerank: bool | None = None) -> np.ndarray:
         """Each model queried against the others through :meth:`query`: an (n, n) rank matrix.
 
         ``R[q, j]`` is the position of model j in model q's ranking, the model itself dropped (its own
         entry is 0); :func:`~template_descriptor.retrieval.retrieval_stats` reads it like a distance matrix.
+        With labels (:meth:`set_labels`), a labelled query's own label does not choose the class its ranking moves
+        towards; the other models' predicted classes were found with it, though, so figures over labelled queries
+        are optimistic: score the unlabelled ones (as results/fusion_collections.md does).
         """
         n = self.n
-        ranked = self.query({f: X for f, X in self.fused.X.items()}, n, rerank=rerank)
+        ranked = self.query({f: X for f, X in self.fused.X.items()}, n, rerank=rerank, _skip=np.arange(n))
         R = np.zeros((n, n))
         for q, r in enumerate(ranked):
             others = r.indices[r.indices != q]
@@ -1056,7 +1149,28 @@ class Retriever:
             R[q, missing] = others.size + 1 + np.arange(missing.size)
         return R
 
-    def extend(self, blocks: Mapping[str, np.ndarray]) -> np.ndarray:
+    def extend(self, blocks: Mapping[str, np.ndarray], labels: Sequence | None = None) -> np.ndarray:
+        """:meth:`_extend`; with labels set, the new models get ``labels`` (default none) and every model's
+        predicted class is found again."""
+        old, old_pred = self.labels, self.predicted
+        new = len(next(iter(blocks.values())))
+        labels = [None] * new if labels is None else [None if c is None else str(c) for c in labels]
+        if len(labels) != new:
+            raise ShapeIndexError(f"{len(labels)} labels for {new} new models")
+        rows = self._extend(blocks)
+        if old is None:
+            if any(c is not None for c in labels):
+                self.set_labels([None] * (self.n - new) + labels)
+        elif any(c is not None for c in labels):  # a new labelled model may be any model's nearest: all again
+            self.set_labels(list(old) + labels)
+        else:  # only the new models need a prediction
+            every = list(old) + labels
+            self.labels = every
+            self.predicted = self._predict(every, np.arange(self.n - new, self.n), list(old_pred) + labels)
+            self._sizes = class_sizes(self.predicted)
+        return rows
+
+    def _extend(self, blocks: Mapping[str, np.ndarray]) -> np.ndarray:
         """Add models (their blocks, in the state's family order); returns the graph rows recomputed.
 
         The scales and the reference sample stay as they were fixed.  The graph gains the new models'

@@ -36,14 +36,16 @@ def test_each_row_names_a_module_whose_blocks_say_what_the_row_says(row):
 
 
 def test_the_fusion_metrics_are_the_tables():
-    assert METRICS == {f.name: f.metric for f in FAMILIES}
+    assert METRICS == {"template": "euclidean", "shape-dna": "euclidean", "d2": "cityblock", "energy": "cityblock",
+                       "views": "cityblock-axes"}
 
 
 def test_a_familys_parameters_are_the_params_rows_that_name_it_and_its_cache_key_holds_them():
-    for row in FAMILIES:
-        kinds = {"mean-value"} if row.name == "template" else {row.name}
-        named = {p.name for p in PARAMS if p.applies and kinds & set(p.applies)} - {"families"}
-        assert set(row.params) >= named
+    assert {f.name: f.params for f in FAMILIES} == {
+        "template": ("templates", "mapping", "n_harmonics", "alpha", "samples", "tolerance", "random_state"),
+        "shape-dna": ("n_eigenvalues", "shape_dna_weighting"), "d2": ("random_state", "d2_bins"),
+        "energy": ("tolerance",), "views": ()}
+    assert all(param_of in {p.name for p in PARAMS} for f in FAMILIES for param_of in f.params)
     e = TemplateDescriptor(families=("shape-dna", "d2"))
     keys = {b.family: set(b.params()) - {"kind"} for b in e.blocks()}
     assert keys == {"shape-dna": set(family("shape-dna").params), "d2": set(family("d2").params)}

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from template_descriptor.cli import main
+from template_descriptor.datasets import read_cla
 from template_descriptor.errors import IndexFormatError, IndexMismatchError, TemplateDescriptorError
 from template_descriptor.index import FORMAT_VERSION, ShapeIndex
 from template_descriptor.io import load_mesh, save_mesh
@@ -547,13 +548,18 @@ def test_build_with_classes_fits_the_weights_and_info_shows_them(tmp_path, cache
     printed = capsys.readouterr().out
     assert "fusion weights fitted on 38 labelled models of 19 classes" in printed
     assert "not cross-validated" in printed and "keeps the default weights" in printed
+    assert "rankings move towards the class of their first labelled model (38 labelled" in printed
     idx = ShapeIndex.load(out)
+    assert idx.classes == read_cla(SAMPLE / "sample.cla") and idx.retriever().labels == [idx.classes[m]
+                                                                                          for m in idx.names]
     info = idx.info()
+    assert info["labelled"] == 38
     assert info["fusion_fit"]["labelled"] == 38 and info["fusion_fit"]["applied"] == "defaults"
     assert info["fusion_weights"] == pytest.approx({"template": 0.5, "d2": 0.5})  # FAMILY_WEIGHTS, renormalised
     assert main(["index", "info", str(out)]) == 0
     shown = capsys.readouterr().out
     assert "fusion: fixed weights template 0.50, d2 0.50" in shown and "fitted on 38 labelled models" in shown
+    assert "labels: 38 models labelled" in shown
     # the fitted weights themselves, where asked for: saved and loaded with the index, the graph rebuilt
     rep = idx.fit_weights(SAMPLE / "sample.cla", use="fitted")
     want = [rep["weights"][f] for f in idx.families]

@@ -65,6 +65,9 @@ def _cmd_build(args) -> int:
         raise TemplateDescriptorError("no model could be described; nothing was written")
     if classes is not None:
         print(fit_summary(idx.fit_weights(classes)))
+        if idx.config.label_penalty > 0:
+            print(f"  rankings move towards the class of their first labelled model ({idx.info()['labelled']} "
+                  f"labelled; label penalty {idx.config.label_penalty:g})")
     idx.save(out)
     report_failures(idx.failures, len(idx), f"wrote {out}: indexed", idx.repairs)
     return 1 if idx.failures else 0
@@ -145,6 +148,9 @@ def _cmd_info(args) -> int:
             print("  " + fit_summary(info["fusion_fit"]).replace("\n", "\n  "))
     if info.get("scans"):
         print(f"  one-sided scans: {info['scans']['directions']} directions per model (query --partial)")
+    if info.get("labelled"):
+        print(f"  labels: {info['labelled']} models labelled; rankings move towards the query's predicted class "
+              f"(label penalty {info['label_penalty']:g})")
     print(f"  created: {info['created']}")
     return 0
 
@@ -325,7 +331,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "results/fusion_three_families.md); default: search.FUSION_ADAPTIVE (fixed); stored in the index")
     p.add_argument("--classes", metavar="FILE.cla", default=None,
                    help="classes of some of the models (Princeton .cla, model names as the index names them): the "
-                   "families' fusion weights are fitted on them, with cross-validated figures (index info shows them)")
+                   "families' fusion weights are fitted on them, with cross-validated figures (index info shows them), "
+                   "and each query's ranking moves towards the class of the first labelled model in it (the index "
+                   "keeps the labels)")
     p.add_argument("--partial", action="store_true",
                    help="also simulate one-sided scans of every model (views.SCAN_DIRECTIONS directions; about half "
                    "a second a model), so that `query --partial` matches one-sided scans")

@@ -21,7 +21,8 @@ Each row of the table says, once for the whole package,
 Adding a family is one module in this folder and one row here: the estimator, the CLI (``--family``,
 ``template-descriptor families``), the fusion's metrics and the cache keys read the table.  This module imports
 only :mod:`~template_descriptor.params` and :mod:`~template_descriptor.errors`; the family modules import what
-they compute with, and nothing imports them but :func:`template_descriptor.descriptor.family_blocks`.
+they compute with, and :mod:`template_descriptor.descriptor` imports them
+(:func:`~template_descriptor.descriptor.family_blocks` by the table's names, and the block types for re-export).
 
 Examples
 --------

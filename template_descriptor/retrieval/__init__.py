@@ -2,7 +2,8 @@
 
 * :mod:`.stats` -- distance matrices, ranked lists, NN / FT / ST / DCG / ADR, precision–recall;
 * :mod:`.fusion` -- each family's own metric, robust scales, fixed and query-adaptive fusion weights;
-* :mod:`.rerank` -- diffusion on the collection's k-nearest-neighbour graph, new queries included.
+* :mod:`.rerank` -- diffusion on the collection's k-nearest-neighbour graph, new queries included;
+* :mod:`.labels` -- a ranking moved towards the query's predicted class, where some models are labelled.
 
 Every public name is importable from here (``from template_descriptor.retrieval import fuse``).
 """
@@ -30,6 +31,7 @@ from .fusion import (
     point_family_weights,
     robust_scale,
 )
+from .labels import LABEL_PENALTY, class_sizes, label_order
 from .rerank import LOCAL_NODES, RERANK_ALPHA, RERANK_K, Reranker, knn_euclidean, rerank
 from .stats import (
     DISTANCE_METRICS,
@@ -78,4 +80,7 @@ __all__ = [
     "Reranker",
     "rerank",
     "knn_euclidean",
+    "LABEL_PENALTY",
+    "class_sizes",
+    "label_order",
 ]
