@@ -331,8 +331,9 @@ def markdown(res: dict, command: str) -> str:
     L += ["", "## An index built with the labels (`index build --classes`): rankings moved towards the predicted class",
           "", "The same draws. The index keeps the labels: each model's predicted class is its label or its nearest "
           "labelled model's (by the fused distance), and each query's ranking moves every model of another "
-          f"predicted class down by {LABEL_PENALTY:g} × the size of the query's predicted class (the nearest model "
-          "stays first; `retrieval.label_order`), with the weights `use=\"auto\"` takes. Scored leave-one-out on "
+          f"predicted class down by {LABEL_PENALTY:g} × the size of the query's predicted class (its predicted "
+          "class: the first labelled model's in its ranking; the first hit stays first; `retrieval.label_order`), "
+          "with the weights `use=\"auto\"` takes. Scored leave-one-out on "
           "the *unlabelled* models only (a labelled query knows its class), against the start's figures on the "
           "same queries.", "",
           "| collection | start | k | start, unlabelled queries NN / FT | with the labels NN / FT (mean over draws, "
