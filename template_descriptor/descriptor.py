@@ -41,9 +41,13 @@ def family_blocks(estimator) -> list:
     ``estimator.families`` order: each family's row names its module, whose ``blocks(estimator)`` makes them."""
     out: list = []
     for name in estimator.families:
-        module = importlib.import_module(f"{__package__}.families.{family(name).module}")
-        out += module.blocks(estimator)
+        out += _family_module(name).blocks(estimator)
     return out
+
+
+def _family_module(name: str):
+    """The module of the family called ``name``, named by its row of the table."""
+    return importlib.import_module(f"{__package__}.families.{family(name).module}")
 
 
 def family_identity_tags(families: Sequence[str]) -> dict[str, str]:
@@ -51,7 +55,7 @@ def family_identity_tags(families: Sequence[str]) -> dict[str, str]:
     family name, for the families that have one."""
     out = {}
     for name in families:
-        module = importlib.import_module(f"{__package__}.families.{family(name).module}")
+        module = _family_module(name)
         if hasattr(module, "identity_tag"):
             out[name] = module.identity_tag()
     return out

@@ -179,14 +179,11 @@ def row_distances(X: np.ndarray, Q: np.ndarray, rows: np.ndarray, metric: str = 
 
 
 def _cdist(Q: np.ndarray, X: np.ndarray, metric: str) -> np.ndarray:
-    """(m, n) exact distances between the rows of Q and of X (from differences: scipy's cdist)."""
-    from scipy.spatial.distance import cdist
+    """(m, n) exact distances between the rows of Q and of X (from differences: scipy's cdist, minimised over the
+    metric's orbit where it has one)."""
+    from .retrieval.stats import _orbit_cdist
 
-    if metric_orbit(metric, X.shape[1])[1] is not None:
-        from .retrieval.stats import _orbit_cdist
-
-        return _orbit_cdist(Q, X, metric)
-    return cdist(Q, X, metric)
+    return _orbit_cdist(Q, X, metric)
 
 
 def _best(d: np.ndarray, rows: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

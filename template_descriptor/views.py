@@ -41,6 +41,8 @@ the other halves and on the whole collections; the search over the axis ordering
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 __all__ = ["RESOLUTION", "SUPERSAMPLE", "DIAGONALS", "KMAX", "FREQUENCY_RADIUS", "RING_MIN", "MAGNITUDE_POWER",
@@ -279,7 +281,8 @@ def width() -> int:
 
 def symmetry_columns() -> np.ndarray:
     """(6, :func:`width`) int: for each ordering of the principal axes, the block's columns as the model with its
-    axes so reordered would have them (the identity first).
+    axes so reordered would have them (the identity first).  Made once and read-only: the views distance asks for
+    it on every search.
 
     PCA orders the axes by variance, which is arbitrary where two variances are near-equal; the family's distance
     (``retrieval.METRICS["views"]``, ``"cityblock-axes"``) is the L1 distance minimised over these six orderings.
@@ -290,6 +293,11 @@ def symmetry_columns() -> np.ndarray:
     the diagonal's in-plane frame, and so its fitted zoom, changes.  The columns of the six orderings form a group
     (the reorderings act on the blocks), so the minimised distance is symmetric.
     """
+    return _symmetry_columns()
+
+
+@functools.lru_cache(maxsize=1)
+def _symmetry_columns() -> np.ndarray:
     import itertools
 
     f = frequencies()
@@ -312,7 +320,9 @@ def symmetry_columns() -> np.ndarray:
             src = int(np.abs(diag @ d[np.argsort(j)]).argmax())  # the diagonal whose view this one becomes
             cols.append(start + src * rw + np.arange(rw))
         out.append(np.concatenate(cols))
-    return np.asarray(out, dtype=np.int64)
+    cols = np.asarray(out, dtype=np.int64)
+    cols.flags.writeable = False
+    return cols
 
 
 def tag() -> str:

@@ -155,7 +155,7 @@ def distance_matrix(X: np.ndarray, Y: np.ndarray | None = None, metric: str = "e
     array([[0., 5.],
            [5., 0.]])
     """
-    from scipy.spatial.distance import cdist, pdist, squareform
+    from scipy.spatial.distance import pdist, squareform
 
     if metric not in DISTANCE_METRICS:
         raise RetrievalError(f"metric must be one of {', '.join(DISTANCE_METRICS)}, got {metric!r}")
@@ -172,7 +172,7 @@ def distance_matrix(X: np.ndarray, Y: np.ndarray | None = None, metric: str = "e
     Y = _as_descriptors(Y, "Y")
     if X.shape[1] != Y.shape[1]:
         raise RetrievalError(f"X has {X.shape[1]}-dimensional rows but Y has {Y.shape[1]}-dimensional rows")
-    return _orbit_cdist(X, Y, metric) if metric_orbit(metric, X.shape[1])[1] is not None else cdist(X, Y, metric)
+    return _orbit_cdist(X, Y, metric)
 
 
 # ---------------------------------------------------------------- rankings
