@@ -9,7 +9,9 @@ four families template, Shape-DNA, D2 and views.  Then, leave-one-out and re-ran
 * the rule before this study: query-adaptive weights (separation excess) times the coherence prior
   (power 16), equal fixed weights — through the query path (``search.Retriever``);
 * every fixed weight vector on the simplex in steps of 0.1, times the coherence prior at power 16, 32 and 64
-  (the library's power, ``retrieval.PRIOR_POWER``, is the default's).
+  (the library's power, ``retrieval.PRIOR_POWER``, is the default's), times the remesh prior
+  (``retrieval.remesh_prior`` of the share of models each family saw remeshed, from the repair records);
+* the default vector with the remesh prior at powers 0 (none), 1, 1.5, 2 and 3;
   These are scored on the fused distance matrix (``search.fit_family_weights``'s scoring, which is what the
   query path gives with fixed weights when candidates cover the collection; the chosen default is scored
   through the query path too, and the two are printed side by side);
@@ -22,11 +24,12 @@ four families template, Shape-DNA, D2 and views.  Then, leave-one-out and re-ran
 
     python scripts/fusion_collections.py watertight=../shared/data/watertight \\
         shapedb-dev=../shared/data/shapedb-dev holed=/tmp/holed-wt arap=/tmp/arap holed-arap=/tmp/holed-arap \\
-        shared-pose=/tmp/shared-pose --cache /tmp/cache --out results/fusion_collections.md \\
-        --json results/fusion_collections.json
+        shared-pose=/tmp/shared-pose soup-wt=/tmp/soup-wt --held-out soup-wt --cache /tmp/cache \\
+        --out results/fusion_collections.md --json results/fusion_collections.json
 
 (holed: ``scripts/make_holed_collection.py``; arap, holed-arap: ``scripts/make_pose_collection.py --save``
-and ``make_holed_collection.py``; shared-pose: ``scripts/shared_pose_collection.py --save``.)
+and ``make_holed_collection.py``; shared-pose: ``scripts/shared_pose_collection.py --save``; soup-wt:
+``scripts/make_soup_collection.py``.)
 """
 
 from __future__ import annotations
@@ -45,14 +48,17 @@ REPO = Path(__file__).resolve().parents[1]
 from template_descriptor import TemplateDescriptor  # noqa: E402
 from template_descriptor.datasets import Dataset  # noqa: E402
 from template_descriptor.params import INDEX_DEFAULTS  # noqa: E402
+from template_descriptor.repair import remeshed_shares  # noqa: E402
 from template_descriptor.retrieval import (  # noqa: E402
     FAMILY_WEIGHTS,
     LABEL_PENALTY,
     PRIOR_POWER,
+    REMESH_POWER,
     coherence,
     coherence_prior,
     family_weights,
     query_stats,
+    remesh_prior,
     retrieval_stats,
 )
 from template_descriptor.search import (  # noqa: E402
@@ -68,6 +74,10 @@ from template_descriptor.search import (  # noqa: E402
 
 FAMILIES = ("template", "shape-dna", "d2", "views")
 POWERS = (16, 32, 64)
+#: Powers of the remesh prior measured with the default vector (the library's is retrieval.REMESH_POWER).
+REMESH_POWERS = (0, 1, 1.5, 2, 3)
+#: The pseudo-block that carries each model's remeshed flags (one per family) through the class split.
+REM = "_remeshed"
 #: The library's prior power: the default's and the "fitted elsewhere" column's.
 P = str(PRIOR_POWER)
 LABELS_PER_CLASS = (2, 5)
@@ -75,11 +85,20 @@ SEEDS = 5
 
 
 def load(folder: str, cache: str | None, workers: int) -> tuple[dict, list[str]]:
+    """The four families' blocks of a collection (and, under :data:`REM`, each model's (F,) flags: which families
+    described it from a watertight remesh, from its repair record), and the models' labels."""
     ds = Dataset.from_folder(folder)
     est = TemplateDescriptor(**{**INDEX_DEFAULTS, "families": FAMILIES}, n_jobs=workers, verbose=False)
     res = est.describe_batch(list(ds.paths), cache_dir=cache)
     keep = [ds.names.index(n) for n in res.names]
-    return {f: res.family(f) for f in FAMILIES}, [ds.labels[i] for i in keep]
+    rem = np.array([[remeshed_shares([r], [f])[f] for f in FAMILIES] for r in res.repairs], np.float64)
+    return {**{f: res.family(f) for f in FAMILIES}, REM: rem.reshape(-1, len(FAMILIES))}, [ds.labels[i] for i in keep]
+
+
+def split_remeshed(blocks: dict) -> tuple[dict, dict]:
+    """The families' blocks, and each family's remeshed share (the state's ``remeshed``)."""
+    b = {f: X for f, X in blocks.items() if f != REM}
+    return b, dict(zip(FAMILIES, np.asarray(blocks[REM]).mean(axis=0).tolist()))
 
 
 def halves(blocks: dict, labels: list[str], seed: int = 0) -> list[tuple[dict, list[str]]]:
@@ -120,18 +139,24 @@ def scaled_distances(blocks: dict, st: FusionState) -> list[np.ndarray]:
 
 def study_set(blocks: dict, labels: list[str]) -> dict:
     """Every measurement of one collection (or half)."""
-    st = FusionState.fit(blocks)
+    blocks, shares = split_remeshed(blocks)
+    st = FusionState.fit(blocks, remeshed=shares)
     names = st.families
     cfg = QueryConfig()
     Ds = scaled_distances(blocks, st)
     coh = [coherence(D[np.ix_(np.isfinite(D).any(axis=1), np.isfinite(D).any(axis=1))], 5) for D in Ds]
     grid, _ = weight_grid(len(names))
+    rp = remesh_prior([shares[f] for f in names])
     out = {"models": len(labels), "classes": len(set(labels)), "coherence": dict(zip(names, coh)),
-           "alone": {f: alone(blocks, labels, f) for f in names}, "grid": {}}
+           "remeshed": shares, "alone": {f: alone(blocks, labels, f) for f in names}, "grid": {}, "remesh": {}}
     for p in POWERS:
-        pri = coherence_prior(coh, power=p)
+        pri = coherence_prior(coh, power=p) * rp
         out["grid"][str(p)] = [dict(zip(("FT", "NN"), _score(_fused_matrix(Ds, w * pri), labels, cfg))) for w in grid]
-    before = replace(st.with_weights([1.0] * len(names)), prior=coherence_prior(coh, power=16))
+    default = np.array([FAMILY_WEIGHTS[f] for f in names])
+    for q in REMESH_POWERS:  # the default vector with the remesh prior at other powers (0: none)
+        pri = coherence_prior(coh) * remesh_prior([shares[f] for f in names], power=q)
+        out["remesh"][str(q)] = dict(zip(("FT", "NN"), _score(_fused_matrix(Ds, default * pri), labels, cfg)))
+    before = replace(st.with_weights([1.0] * len(names)), prior=coherence_prior(coh, power=16), remeshed=None)
     out["before"] = query_path(blocks, labels, before, QueryConfig(fusion_adaptive=True))
     out["default"] = query_path(blocks, labels, st)
     return out
@@ -139,10 +164,11 @@ def study_set(blocks: dict, labels: list[str]) -> dict:
 
 def labelled_study(blocks: dict, labels: list[str]) -> dict:
     """Weights fitted on k labelled models per class, scored on the whole collection (query path)."""
+    blocks, shares = split_remeshed(blocks)
     lab = np.array(labels)
     out = {}
-    for start, st in (("default", FusionState.fit(blocks)),
-                      ("equal", FusionState.fit(blocks, weights=[1.0] * len(blocks)))):
+    for start, st in (("default", FusionState.fit(blocks, remeshed=shares)),
+                      ("equal", FusionState.fit(blocks, weights=[1.0] * len(blocks), remeshed=shares))):
         out[start] = _labelled_runs(blocks, labels, lab, st)
     return out
 
@@ -224,13 +250,89 @@ def _power_item(res: dict, gi: int) -> str:
             f"({cells or 'none'}); the prior power is {P}.")
 
 
+def _cleared(s: dict, r: dict) -> bool:
+    b = s["alone"][max(s["alone"], key=lambda f: s["alone"][f]["FT"])]
+    return r["FT"] >= b["FT"] and r["NN"] >= b["NN"] - 0.5
+
+
+def _loco_item(res: dict) -> str:
+    """Item 4 of the write-up: where the weights fitted on the other collections fall short of the best family."""
+    short = [n for n, s in res["sets"].items() if not _cleared(s, res["loco"][n])]
+    return (f"it falls short of the best family on {len(short)} of {len(res['sets'])} sets"
+            + (f" ({', '.join(short)})." if short else "."))
+
+
+def _remesh_item(res: dict, gi: int) -> str:
+    """Item 5 of the write-up: the remesh prior, how its power was chosen and what it costs where it acts."""
+    sets = res["sets"]
+    qs = [str(q) for q in REMESH_POWERS]
+    held_out = set(res.get("held_out", ()))
+    held = [n for n in sets if n.split("/")[0] in held_out]
+    chosen_on = [n for n in sets if n not in held]
+    acting = [n for n, s in sets.items() if max(s["remeshed"].values()) > 0.05]
+    ok = {q: sum(_cleared(sets[n], sets[n]["remesh"][q]) for n in chosen_on) for q in qs}
+    least = next((q for q in qs if ok[q] == len(chosen_on)), None)
+    chosen = ("the least power that clears every set" if least == f"{REMESH_POWER:g}" else
+              f"the library's power (the least that clears every set: {least or 'none of those measured'})")
+    # the class halves of each remeshed collection: the best power of one half, scored on the other
+    cross = []
+    for n in acting:
+        h = [f"{n}/h0", f"{n}/h1"]
+        if "/" in n or not all(x in sets for x in h):
+            continue
+        if n in held:
+            continue
+        for a, b in (h, h[::-1]):
+            q = max(qs, key=lambda q: (sets[a]["remesh"][q]["FT"], -float(q)))
+            r = sets[b]["remesh"][q]
+            verdict = "clears" if _cleared(sets[b], r) else "short of"
+            cross.append(f"{a}'s best p = {q} gives {b} {r['NN']:.1f} / {r['FT']:.1f} ({verdict} its best family)")
+    cost = "; ".join(f"{n} {sets[n]['remesh']['0']['FT']:.1f} → {sets[n]['remesh'][f'{REMESH_POWER:g}']['FT']:.1f} FT"
+                     for n in held)
+    return (f"5. **What repair did, as a prior.** Without it the default vector clears {ok['0']} of {len(chosen_on)} "
+            "sets. "
+            "None of the neighbourhood statistics tells shapedb-dev from the others (item 1), but the repair records "
+            "do: there the template, Shape-DNA and D2 families described about half of the models from the "
+            "watertight remesh of a soup, a stand-in for the surface the user gave, while the views saw every model "
+            "as it is. The remesh prior multiplies each family's weight by ((1 − r_f) / (1 − r_min))^p, r_f the share "
+            "of the models family f saw remeshed (`retrieval.remesh_prior`; the index computes the shares from its "
+            "repair records). Sets cleared by the default vector at p = "
+            f"{', '.join(f'{q}: {v}' for q, v in ok.items())} (the table *The remesh prior* below); p = "
+            f"{REMESH_POWER:g} is {chosen}. It acts only where a family saw remeshes ({', '.join(acting) or 'none'}). "
+            + (f"Across the class halves: {'; '.join(cross)}; so the power is the least that clears the halves, "
+               "not a fit of one. " if cross else "")
+            + (f"Held out (made after the power was chosen, not used to choose it: {', '.join(sorted(held_out))}): "
+               f"FT with no prior → with it: {cost}; the table says whether the fusion clears the best family there."
+               if held else ""))
+
+
+def _remesh_table(res: dict) -> list[str]:
+    sets = res["sets"]
+    qs = [str(q) for q in REMESH_POWERS]
+    L = ["", "## The remesh prior", "",
+         "The default vector × coherence prior (power " + P + ") × remesh prior at power p (0: none), on the fused "
+         "matrix, re-ranked; the sets where some family saw remeshes. ✓: FT ≥ the best family's, NN ≥ its NN − 0.5.",
+         "", "| collection | remeshed (template / shape-dna / d2 / views) | best alone | "
+         + " | ".join(f"p = {q}" for q in qs) + " |", "|---|---|---|" + "---|" * len(qs)]
+    for n, s in sets.items():
+        if max(s["remeshed"].values()) <= 0.05:
+            continue
+        bf = max(s["alone"], key=lambda f: s["alone"][f]["FT"])
+        b = s["alone"][bf]
+        cells = [f"{s['remesh'][q]['NN']:.1f} / {s['remesh'][q]['FT']:.1f}"
+                 + (" ✓" if _cleared(s, s["remesh"][q]) else "") for q in qs]
+        shares = " / ".join(f"{100 * s['remeshed'][f]:.0f} %" for f in FAMILIES)
+        L.append(f"| {n} | {shares} | {bf} {b['NN']:.1f} / {b['FT']:.1f} | " + " | ".join(cells) + " |")
+    return L
+
+
 def markdown(res: dict, command: str) -> str:
     grid = np.array(res["grid"])
     sets = res["sets"]
     names = list(sets)
     chosen = np.array([FAMILY_WEIGHTS[f] for f in FAMILIES])
     gi = int(np.argmin(np.abs(grid - chosen).sum(axis=1)))
-    L = ["# Fusion rules across collections: fixed family weights against query-adaptive ones", "",
+    L = ["# Fusion rules across collections: fixed family weights, a coherence prior and a remesh prior", "",
          f"Produced by `{command}`. Leave-one-out, re-ranked (diffusion, k = 5, α = 0.9), index defaults "
          f"(six templates, `repair=\"auto\"`), families {', '.join(FAMILIES)}. Each collection and its two "
          "class-split halves (`/h0`, `/h1`). NN / FT in percent.", "",
@@ -249,16 +351,16 @@ def markdown(res: dict, command: str) -> str:
          + _power_item(res, gi),
          _default_item(res, gi, chosen),
          "4. **Fitted elsewhere** (column below): the vector with the best mean FT over the other collections, "
-         "scored on the one left out. On shapedb-dev, the only collection of web soups, the weights fitted "
-         "without it put less on the views than the default does, and fall short of the views alone: the "
-         "default is fitted on the soups we have, and a collection of another kind may want other weights, "
-         "which is what `index build --classes` is for (last table).", "",
+         "scored on the one left out: " + _loco_item(res) + " A collection of another kind may want other "
+         "weights, which is what `index build --classes` is for (last tables).",
+         _remesh_item(res, gi), "",
          "## The rules, per collection", "",
          "* **best alone**: the best single family, re-ranked (through the query path);",
          "* **before**: the rule of the last round: query-adaptive weights (separation excess) × coherence prior "
          "(power 16), through the query path;",
-         f"* **default**: the fixed weights {dict(zip(FAMILIES, chosen.tolist()))} × coherence prior (power {P}), "
-         "through the query path (and, in brackets, the same on the fused distance matrix, the grid's scoring);",
+         f"* **default**: the fixed weights {dict(zip(FAMILIES, chosen.tolist()))} × coherence prior (power {P}) × "
+         f"remesh prior (power {REMESH_POWER:g}), through the query path (and, in brackets, the same on the fused "
+         "distance matrix, the grid's scoring);",
          f"* **fitted elsewhere**: the fixed weights of the grid (power {P}) with the best mean FT over the *other* "
          "collections (leave one collection out, its halves with it), scored here;",
          "* **best fixed here**: the best vector of the grid on this collection (an oracle: it uses the labels).", "",
@@ -286,9 +388,10 @@ def markdown(res: dict, command: str) -> str:
         s = sets[n]
         L.append(f"| {n} | " + " | ".join(f"{s['alone'][f]['NN']:.1f} / {s['alone'][f]['FT']:.1f} "
                                           f"(c {s['coherence'][f]:.3f})" for f in FAMILIES) + " |")
+    L += _remesh_table(res)
     L += ["", "## The fixed weight vectors over all collections", "",
-          "Per prior power, the vectors that clear the bar on the most collections (FT ≥ the best family's FT, NN ≥ "
-          "its NN − 0.5), then by mean FT:", "",
+          "Per coherence-prior power (each times the remesh prior), the vectors that clear the bar on the most "
+          "collections (FT ≥ the best family's FT, NN ≥ its NN − 0.5), then by mean FT:", "",
           "| prior power | weights | collections cleared | mean FT | lowest FT − best alone | not cleared |",
           "|---:|---|---:|---:|---:|---|"]
     bestFT = np.array([max(v["FT"] for v in sets[n]["alone"].values()) for n in names])
@@ -363,16 +466,17 @@ def three_families(collections: list[tuple[str, str]], cache: str | None, worker
          f"Produced by `{command}`. Leave-one-out, re-ranked, through the query path. **before**: query-adaptive "
          "weights × coherence prior (power 16), equal fixed weights; **default**: the fixed weights "
          f"{dict(zip(fams, family_weights(fams).round(3).tolist()))} (FAMILY_WEIGHTS renormalised) × coherence "
-         f"prior (power {P}). For an index built with `--family template,shape-dna,d2`.", "",
+         f"prior (power {P}) × remesh prior (power {REMESH_POWER:g}). For an index built with "
+         "`--family template,shape-dna,d2`.", "",
          "| collection | before NN / FT | default NN / FT |", "|---|---|---|"]
     for name, folder in collections:
         blocks, labels = load(folder, cache, workers)
         b = {f: blocks[f] for f in fams}
-        st = FusionState.fit(b)
+        st = FusionState.fit(b, remeshed={f: v for f, v in split_remeshed(blocks)[1].items() if f in fams})
         coh = [coherence(D[np.ix_(np.isfinite(D).any(axis=1), np.isfinite(D).any(axis=1))], 5)
                for D in scaled_distances(b, st)]
-        before = query_path(b, labels, replace(st.with_weights([1.0] * 3), prior=coherence_prior(coh, power=16)),
-                            QueryConfig(fusion_adaptive=True))
+        before = query_path(b, labels, replace(st.with_weights([1.0] * 3), prior=coherence_prior(coh, power=16),
+                                               remeshed=None), QueryConfig(fusion_adaptive=True))
         default = query_path(b, labels, st)
         L.append(f"| {name} | {before['NN']:.1f} / {before['FT']:.1f} | {default['NN']:.1f} / {default['FT']:.1f} |")
     return "\n".join(L) + "\n"
@@ -385,6 +489,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=None, help="descriptor cache folder (default: none)")
     ap.add_argument("--labels", default="watertight,shapedb-dev,shared-pose",
                     help="collections of the labelled-weights study (comma-separated names)")
+    ap.add_argument("--held-out", default="", help="collections (comma-separated names) made after the remesh "
+                    "prior's power was chosen: reported, not used to choose it")
     ap.add_argument("--out", default=None, help="Markdown file to write (default: print)")
     ap.add_argument("--json", default=None, help="JSON file of the figures")
     ap.add_argument("--three-families", default=None, metavar="OUT.md",
@@ -421,7 +527,7 @@ def main(argv=None) -> int:
         i = names.index(n)
         loco[n] = {"weights": grid[g].tolist(), "FT": float(FT32[i, g]), "NN": float(NN32[i, g])}
     res = {"families": FAMILIES, "grid": grid.tolist(), "sets": sets, "loco": loco, "labels": labelled,
-           "seconds": time.perf_counter() - t0}
+           "held_out": [s.strip() for s in args.held_out.split(",") if s.strip()], "seconds": time.perf_counter() - t0}
     md = markdown(res, command)
     if args.out:
         Path(args.out).write_text(md)

@@ -31,7 +31,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fusion_collections import FAMILIES, load  # noqa: E402  (the same collections, described alike)
+from fusion_collections import FAMILIES, load, split_remeshed  # noqa: E402  (the same collections, described alike)
 
 from template_descriptor.retrieval import METRICS, coherence, distance_matrix  # noqa: E402
 
@@ -66,7 +66,8 @@ def spectral(N: dict) -> dict:
 def study(folder: str, cache: str | None, workers: int) -> dict:
     from scipy.stats import skew
 
-    blocks, labels = load(folder, cache, workers)
+    loaded, labels = load(folder, cache, workers)
+    blocks, _ = split_remeshed(loaded)
     lab = np.array(labels)
     have = np.all([np.isfinite(X).all(axis=1) for X in blocks.values()], axis=0)  # models every family describes
     lab = lab[have]

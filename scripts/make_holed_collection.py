@@ -103,6 +103,21 @@ def holed_copy(M: Mesh, rng: np.random.Generator, args) -> tuple[Mesh, dict]:
     return Mesh(V, F, M.name), rec
 
 
+def write_copies(ds, out: Path, make, args, cla: str) -> dict:
+    """Each model of ``ds`` through ``make(mesh, rng, args) -> (copy, record)`` (rng seeded by ``args.seed`` and
+    the model's row), written as ``out/off/NAME.off``, with the class file ``out/CLA`` and ``out/manifest.json``
+    (the arguments and each model's record).  Returns the records."""
+    (out / "off").mkdir(parents=True, exist_ok=True)
+    manifest = {}
+    for k, (path, name) in enumerate(zip(ds.paths, ds.names)):
+        copy, rec = make(load_mesh(path), np.random.default_rng([args.seed, k]), args)
+        save_mesh(out / "off" / f"{name}.off", copy)
+        manifest[name] = rec
+    ClassFile.from_labels(dict(zip(ds.names, ds.labels))).write(out / cla)
+    (out / "manifest.json").write_text(json.dumps({"args": vars(args), "models": manifest}, indent=1))
+    return manifest
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="a folder of meshes with its .cla class file")
@@ -117,15 +132,7 @@ def main(argv=None) -> int:
     if ds.labels is None:
         ap.error(f"{args.data}: no class file; the holed copies keep the classes, so one is needed")
     out = Path(args.out)
-    (out / "off").mkdir(parents=True, exist_ok=True)
-    manifest = {}
-    for k, (path, name) in enumerate(zip(ds.paths, ds.names)):
-        rng = np.random.default_rng([args.seed, k])
-        H, rec = holed_copy(load_mesh(path), rng, args)
-        save_mesh(out / "off" / f"{name}.off", H)
-        manifest[name] = rec
-    ClassFile.from_labels(dict(zip(ds.names, ds.labels))).write(out / "holed.cla")
-    (out / "manifest.json").write_text(json.dumps({"args": vars(args), "models": manifest}, indent=1))
+    manifest = write_copies(ds, out, holed_copy, args, "holed.cla")
     holes = np.array([r["holes"] for r in manifest.values()])
     bnd = np.array([r["boundary_edges"] for r in manifest.values()])
     print(f"{out}: {len(manifest)} holed copies; holes {holes.min()}-{holes.max()} (median {np.median(holes):.0f}); "

@@ -19,9 +19,12 @@
 3. **The query blocks** are the production's (``family_blocks`` of the index's estimator, ``compute_points``):
    D2 from point pairs, the views from point splats; the template family (and Shape-DNA, unless
    ``--shape-dna-points``) missing, and the query fused over the families both sides have, queried as a scan
-   (``Retriever.query(..., points=True)``, as ``query -i`` does a point cloud: weights
-   :data:`retrieval.POINT_FAMILY_WEIGHTS`, its nearest model by fused distance first) or, for comparison, as a
-   mesh would be (the index's weights, re-ranked).  ``--partial`` adds
+   (``Retriever.query(..., points=True)``, as ``query -i`` does a point cloud).  It is compared with each
+   model's cloud blocks, as the default index holds them (``ShapeIndex.add_clouds``: the point families' blocks
+   of ``index.CLOUD_POINTS`` area-uniform samples of the model, one seed for every model; ranked by the index's
+   weights over these families, its nearest by :data:`retrieval.POINT_FAMILY_WEIGHTS` first, re-ranked on the
+   collection's graph), or, for comparison, with the meshes' blocks (an index built with ``--no-clouds``:
+   weights :data:`retrieval.POINT_FAMILY_WEIGHTS`, its nearest model first).  ``--partial`` adds
    the one-sided rule: each model's views blocks of its simulated scans from :data:`views.SCAN_DIRECTIONS`
    directions (:func:`views.scan_blocks`), the models ranked by the nearest of them to the query's views block
    (:func:`views.partial_distances`).
@@ -55,18 +58,25 @@ from template_descriptor.io import load_mesh
 from template_descriptor.mapping import sample_surface
 from template_descriptor.params import INDEX_DEFAULTS
 from template_descriptor.peers import shape_dna_points
-from template_descriptor.repair import repair
-from template_descriptor.retrieval import retrieval_stats
+from template_descriptor.repair import remeshed_shares, repair
+from template_descriptor.retrieval import fusion, retrieval_stats
 from template_descriptor.search import FusionState, QueryConfig, Retriever
 
 FAMILIES = tuple(INDEX_DEFAULTS["families"])
-#: Query-family choices: the families the scan brings (the others missing in the query), and whether it is
-#: queried as a scan (``points``: retrieval.POINT_FAMILY_WEIGHTS, nearest first) or as a mesh would be.
-CHOICES = {"views": (("views",), True), "d2": (("d2",), True),
-           "views+d2, queried as a mesh (the index's weights, re-ranked)": (("views", "d2"), False),
-           "views+d2, queried as a scan (the default)": (("views", "d2"), True)}
-CHOICES_SDNA = {"shape-dna (points)": (("shape-dna",), True),
-                "views+d2+shape-dna (points), queried as a scan": (("views", "d2", "shape-dna"), True)}
+#: Query-family choices: the families the scan brings (the others missing in the query), whether it is queried as
+#: a scan (``points``: nearest by retrieval.POINT_FAMILY_WEIGHTS first) or as a mesh would be, and what it is
+#: compared with: the models' clouds (``ShapeIndex.clouds``, the default index) or the meshes' blocks (an index
+#: built with ``--no-clouds``).
+CHOICES = {"views": (("views",), True, "clouds"), "d2": (("d2",), True, "clouds"),
+           "views, against the meshes": (("views",), True, "meshes"),
+           "d2, against the meshes": (("d2",), True, "meshes"),
+           "views+d2 against the meshes (an index built with --no-clouds)": (("views", "d2"), True, "meshes"),
+           "views+d2 against the models' clouds (the default)": (("views", "d2"), True, "clouds")}
+#: The study of retrieval.POINT_NEAREST_WEIGHTS: the default, its first hit found with other views : D2 weights.
+NEAREST_GRID = {"the default, its first hit by views 0.5 : D2 0.5": {"views": 0.5, "d2": 0.5},
+                "the default, its first hit by views 0 : D2 1": {"views": 0.0, "d2": 1.0}}
+CHOICES_SDNA = {"shape-dna (points), against the meshes": (("shape-dna",), True, "meshes"),
+                "views+d2+shape-dna (points), against the meshes": (("views", "d2", "shape-dna"), True, "meshes")}
 
 
 def say(*a) -> None:
@@ -78,7 +88,32 @@ def load(folder: str, cache: str | None, workers: int):
     est = TemplateDescriptor(**INDEX_DEFAULTS, n_jobs=workers, verbose=False)
     res = est.describe_batch(list(ds.paths), cache_dir=cache)
     keep = [ds.names.index(n) for n in res.names]
-    return est, {f: res.family(f) for f in FAMILIES}, [ds.labels[i] for i in keep], [ds.paths[i] for i in keep]
+    return (est, {f: res.family(f) for f in FAMILIES}, [ds.labels[i] for i in keep], [ds.paths[i] for i in keep],
+            res.repairs)
+
+
+def model_clouds(name: str, est, paths, cache: str | None, workers: int) -> dict:
+    """Each model's cloud blocks, as ``index build`` makes them (``ShapeIndex.add_clouds``), cached."""
+    import hashlib
+
+    from template_descriptor.index import _cloud_tag, _model_clouds
+
+    blocks = [b for b in family_blocks(est) if getattr(b, "takes_points", False)]
+    recipe = hashlib.sha256(f"{_cloud_tag()}:{est.identity()}".encode()).hexdigest()[:12]
+    f = Path(cache) / f"clouds-{name}-{recipe}.npy" if cache else None
+    if f is not None and f.exists():
+        C = np.load(f)
+    else:
+        t = time.time()
+        C = _model_clouds(paths, blocks, n_jobs=workers)
+        say(f"{name}: clouds of {len(paths)} models ({time.time() - t:.0f} s)")
+        if f is not None:
+            np.save(f, C)
+    out, at = {}, 0
+    for b in blocks:
+        out[b.family] = C[:, at:at + b.width]
+        at += b.width
+    return out
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -140,19 +175,23 @@ def duplicates(blocks: dict) -> list[set]:
 
 def study(name: str, folder: str, args) -> dict:
     t0 = time.time()
-    est, blocks, labels, paths = load(folder, args.cache, args.workers)
+    est, blocks, labels, paths, repairs = load(folder, args.cache, args.workers)
     say(f"{name}: {len(labels)} models described ({time.time() - t0:.0f} s)")
-    state = FusionState.fit(blocks)
+    state = FusionState.fit(blocks, remeshed=remeshed_shares(repairs, FAMILIES))  # as an index of them has it
     R = Retriever(blocks, QueryConfig(), state=state)
+    Rc = Retriever(blocks, QueryConfig(), state=state, graph=R.ensure_graph())
+    Rc.set_clouds(model_clouds(name, est, paths, args.cache, args.workers))
     mesh = retrieval_stats(R.leave_one_out(rerank=True), labels)
     say(f"{name}: mesh leave-one-out NN {mesh['NN']:.1f} FT {mesh['FT']:.1f}")
     point_blocks = {b.family: b for b in family_blocks(est) if getattr(b, "takes_points", False)}
     choices = dict(CHOICES, **(CHOICES_SDNA if args.shape_dna_points else {}))
-    if getattr(args, "sweeping", False):  # the sweep: the families alone and the default
-        choices = {c: v for c, v in choices.items() if "queried as a mesh" not in c}
+    if getattr(args, "sweeping", False):  # the sweep: the families alone and the two defaults
+        choices = {c: v for c, v in choices.items() if ", against the meshes" not in c}
+    else:
+        choices.update({c: (("views", "d2"), True, "clouds", w) for c, w in NEAREST_GRID.items()})
     scans = partial_blocks(name, paths, args.cache) if args.partial else None
     if scans is not None:
-        choices["views, partial (nearest of the simulated scans)"] = (("partial",), True)
+        choices["views, partial (nearest of the simulated scans)"] = (("partial",), True, "scans")
     twins = duplicates(blocks)
     hits = {c: {"own": 0, "own_or_twin": 0, "class": 0} for c in choices}
     err, n_pts, times, dump = [], [], [], []
@@ -169,12 +208,18 @@ def study(name: str, folder: str, args) -> dict:
                 err.append(float(np.median(np.abs(q["shape-dna"][0] / ref - 1))))
         times.append(time.perf_counter() - t)
         dump.append(q)
-        for c, (fams, as_scan) in choices.items():
+        for c, (fams, as_scan, against, *nearest) in choices.items():
             if fams == ("partial",):
                 order = np.argsort(vw.partial_distances(q["views"][0], scans), kind="stable")[:10]
             else:
                 Q = {f: (q[f] if f in fams else np.full((1, X.shape[1]), np.nan)) for f, X in blocks.items()}
-                order = R.query(Q, min(len(labels), 10), points=np.array([as_scan]))[0].indices
+                saved = fusion.POINT_NEAREST_WEIGHTS
+                fusion.POINT_NEAREST_WEIGHTS = nearest[0] if nearest else saved  # the study of the constant
+                try:
+                    order = (Rc if against == "clouds" else R).query(Q, min(len(labels), 10),
+                                                                     points=np.array([as_scan]))[0].indices
+                finally:
+                    fusion.POINT_NEAREST_WEIGHTS = saved
             hits[c]["own"] += int(order[0] == row)
             hits[c]["own_or_twin"] += int(order[0] == row or order[0] in twins[row])
             other = order[order != row]
@@ -189,6 +234,7 @@ def study(name: str, folder: str, args) -> dict:
     out = {"models": n, "mesh_NN": float(mesh["NN"]), "mesh_FT": float(mesh["FT"]),
            "points_median": float(np.median(n_pts)), "seconds_per_query_blocks": float(np.median(times)),
            "duplicated": int(sum(1 for t in twins if t)),
+           "own_first_cap": float(100 * np.mean([1 / (1 + len(t)) for t in twins])),
            "rows": {c: {"own_first": 100 * h["own"] / n, "own_or_duplicate_first": 100 * h["own_or_twin"] / n,
                         "class_first": 100 * h["class"] / n} for c, h in hits.items()}}
     if err:
@@ -216,6 +262,11 @@ def markdown(res: dict, args, command: str) -> str:
             lines.append(f"| {name} | {r['models']} ({r['duplicated']}) | {r['mesh_NN']:.1f} / {r['mesh_FT']:.1f} "
                          f"| {c} | {v['own_first']:.1f} | {v['own_or_duplicate_first']:.1f} | "
                          f"{v['class_first']:.1f} |")
+    lines += ["", "Own model first is bounded by the copies: a scan of a model filed twice is as near the copy's "
+              "cloud as its own, so at best every such scan finds its own file half the time (with k copies, "
+              "1 / (k + 1) of the time): "
+              + "; ".join(f"{name} at most {r['own_first_cap']:.1f} %" for name, r in res.items()
+                          if "own_first_cap" in r) + "."]
     lines += ["", "| collection | points a scan (median) | query blocks, s (median) | Shape-DNA of points: median "
               "relative eigenvalue error (quartiles) | run, s |", "|---|---:|---:|---|---:|"]
     for name, r in res.items():
@@ -238,13 +289,13 @@ def sweep_markdown(res: dict, args, command: str) -> str:
              "Scans and queries as in results/point_queries.md (`scripts/point_queries.py`'s docstring); noise σ in "
              "percent of the bounding-box diagonal.  Each cell: own model first / own model or a copy first / class "
              "first (own model dropped).", "",
-             "| collection | points | noise % | views | d2 | views+d2, queried as a scan (the default) |",
-             "|---|---:|---:|---|---|---|"]
+             "| collection | points | noise % | " + " | ".join(c for c in CHOICES if ", against the meshes" not in c)
+             + " |", "|---|---:|---:|" + "---|" * sum(", against the meshes" not in c for c in CHOICES)]
     for name, rows in res.items():
         for r in rows:
             cells = []
             for c in CHOICES:
-                if "queried as a mesh" in c:
+                if ", against the meshes" in c:
                     continue
                 v = r["rows"][c]
                 cells.append(f"{v['own_first']:.1f} / {v['own_or_duplicate_first']:.1f} / {v['class_first']:.1f}")

@@ -24,7 +24,8 @@ import os
 import platform
 import resource
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,7 @@ from .descriptor import D2Block, ShapeDNABlock, TemplateBlock, ViewsBlock
 from .errors import MeshError, ParameterError
 from .estimator import TemplateDescriptor
 from .params import HYBRID_FAMILIES, HYBRID_TEMPLATES, param
+from .repair import remeshed_shares
 from .retrieval import (
     METRICS,
     STAT_NAMES,
@@ -45,7 +47,7 @@ from .retrieval import (
     rerank,
     retrieval_stats,
 )
-from .search import QueryConfig, Retriever
+from .search import FusionState, QueryConfig, Retriever
 from .template import Template
 
 log = logging.getLogger(__name__)
@@ -104,16 +106,20 @@ def _sub(D: dict, idx: np.ndarray) -> dict:
 CRITERIA = {"mean4": ("NN", "FT", "ST", "DCG"), "FT": ("FT",)}
 
 
-def default_fusion(distances: dict, families: Sequence[str]) -> np.ndarray:
+def default_fusion(distances: dict, families: Sequence[str], remeshed: Mapping[str, float] | None = None
+                   ) -> np.ndarray:
     """The dense form of the index's default fusion: each family's distances over its scale, weighed by its fixed
-    weight (:func:`~template_descriptor.retrieval.family_weights`) times its coherence prior."""
-    from .retrieval import COHERENCE_K, coherence, coherence_prior, family_weights
+    weight (:func:`~template_descriptor.retrieval.family_weights`) times its coherence prior and, where
+    ``remeshed`` gives the share of the models each family saw remeshed, its remesh prior."""
+    from .retrieval import COHERENCE_K, coherence, coherence_prior, family_weights, remesh_prior
 
     mats = {f: distances[f] for f in families}
     n = len(next(iter(mats.values())))
     w = family_weights(list(mats))
     if len(mats) > 1 and n > 2:
         w = w * coherence_prior([coherence(D, min(COHERENCE_K, n - 1)) for D in mats.values()])
+        if remeshed:
+            w = w * remesh_prior([remeshed.get(f, 0.0) for f in mats])
     return fuse(mats, weights=w / w.sum())
 
 
@@ -198,17 +204,23 @@ def cross_validate_rerank(distances: dict, labels, *, seed: int = 0, families=HY
             "default": (GRID_K[best[0]], GRID_ALPHA[best[1]])}
 
 
-def _loo(descriptors: dict, families: Sequence[str], reranked: bool, config: QueryConfig
-         ) -> tuple[np.ndarray, np.ndarray]:
+def _loo(descriptors: dict, families: Sequence[str], reranked: bool, config: QueryConfig,
+         remeshed: Mapping[str, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Leave-one-out through the index's query path (the :class:`~template_descriptor.search.Retriever` a
     :class:`~template_descriptor.index.ShapeIndex` answers with): each model queried with its own descriptor,
-    itself dropped from its hits.  Returns (rank matrix, the queries' family weights)."""
-    r = Retriever({f: descriptors[f] for f in families}, config)
+    itself dropped from its hits; ``remeshed``: each family's share of models it saw remeshed (the index's
+    remesh prior).  Returns (rank matrix, the queries' family weights)."""
+    blocks = {f: descriptors[f] for f in families}
+    state = None
+    if remeshed:
+        state = FusionState.fit(blocks, k=config.fusion_k, remeshed={f: remeshed.get(f, 0.0) for f in families})
+    r = Retriever(blocks, config, state=state)
     _, _, W = r.fused.search(r.fused.X, 1)
     return r.leave_one_out(rerank=reranked), W
 
 
-def table3(descriptors: dict, labels, *, config: QueryConfig | None = None, seed: int = 0) -> dict:
+def table3(descriptors: dict, labels, *, config: QueryConfig | None = None, seed: int = 0,
+           remeshed: Mapping[str, float] | None = None) -> dict:
     """Table 3: each family, the fused hybrid, and their re-ranked forms, as ``query`` returns them.
 
     Every row is leave-one-out through :meth:`ShapeIndex.query <template_descriptor.index.ShapeIndex.query>`'s
@@ -225,6 +237,9 @@ def table3(descriptors: dict, labels, *, config: QueryConfig | None = None, seed
     config : QueryConfig, optional
         The query path's settings (default: the index defaults).
     seed : seed of the class split of :func:`cross_validate_rerank`.
+    remeshed : mapping family -> float, optional
+        The share of the models each family saw remeshed (:func:`~template_descriptor.repair.remeshed_shares`
+        of the batch's repair records), for the remesh prior an index of these models would have.
 
     Returns
     -------
@@ -247,7 +262,7 @@ def table3(descriptors: dict, labels, *, config: QueryConfig | None = None, seed
                 "template+shape-dna+rerank": (("template", "shape-dna"), True)}
     dists, W = {}, None
     for name, (fams, rr) in rows_cfg.items():
-        dists[name], w = _loo(descriptors, fams, rr, config)
+        dists[name], w = _loo(descriptors, fams, rr, config, remeshed)
         if fams == hybrid:
             W = w
     rows = {name: _stat_row(M, labels) for name, M in dists.items()}
@@ -257,9 +272,10 @@ def table3(descriptors: dict, labels, *, config: QueryConfig | None = None, seed
     lab = np.asarray(labels)
     weights = {c: {f: float(W[lab == c, i].mean()) for i, f in enumerate(hybrid)} for c in dict.fromkeys(lab.tolist())}
     D = {f: distance_matrix(X, metric=METRICS.get(f, "euclidean")) for f, X in descriptors.items()}
-    grid = rerank_grid(D, labels, hybrid)
+    fusion = partial(default_fusion, remeshed=remeshed)
+    grid = rerank_grid(D, labels, hybrid, fusion=fusion)
     return {"rows": rows, "distances": dists, "grid": {st: grid[st].tolist() for st in ("NN", "FT")},
-            "cv": cross_validate_rerank(D, labels, seed=seed, families=hybrid), "weights": weights,
+            "cv": cross_validate_rerank(D, labels, seed=seed, families=hybrid, fusion=fusion), "weights": weights,
             "per_class": per_class, "families": list(hybrid),
             "k": config.rerank_k, "alpha": config.rerank_alpha}
 
@@ -381,7 +397,8 @@ def run_benchmark(
     t3: dict = {}
     if peers:
         t2 = time.perf_counter()
-        t3 = table3({"template": desc2["combined"], **peer_desc}, labels, seed=seed)
+        t3 = table3({"template": desc2["combined"], **peer_desc}, labels, seed=seed,
+                    remeshed=remeshed_shares(res.repairs, ["template", *peer_desc]))
         timings["table3_s"] = time.perf_counter() - t2
         t3["seconds_per_model"] = _family_seconds(ds.paths, estimator)
         t3["seconds_fuse_rerank"] = timings["table3_s"]

@@ -24,6 +24,10 @@ An index is a directory::
       scans-<sha12>.npy     optional (``index build --partial``): (n, directions, width) float32,
                             the views blocks of each model's simulated one-sided scans, which
                             ``query --partial`` compares a one-sided scan with
+      clouds-<sha12>.npy    optional (made by default; ``index build --no-clouds`` leaves it out):
+                            (n, width) float64, the blocks of the families that take points computed
+                            from a point cloud of each model's surface, which a point-cloud query
+                            is compared with
       .lock                 taken (flock) while a process writes the index
 
 ``index.json`` holds ``format`` (``"template-descriptor-index"``),
@@ -232,6 +236,8 @@ class ShapeIndex:
         #: (n, directions, width) float32: the views blocks of each model's simulated one-sided scans
         #: (:meth:`add_scans`), or None.
         self.scans: np.ndarray | None = None
+        #: (n, width) float64: each model's point-cloud blocks (:meth:`add_clouds`, :meth:`cloud_blocks`), or None.
+        self.clouds: np.ndarray | None = None
         #: Labels of some models, by name (:meth:`fit_weights`, ``index build --classes``): the query path
         #: moves each ranking towards the query's predicted class (``QueryConfig.label_penalty``).
         self.classes: dict[str, str] = {}
@@ -279,7 +285,7 @@ class ShapeIndex:
               estimator: TemplateDescriptor | None = None, cache_dir: str | os.PathLike | None = None,
               on_error: str = "collect", search: str = "auto", config: QueryConfig | None = None,
               classes: Mapping[str, str] | str | os.PathLike | None = None, partial: bool = False,
-              **params: Any) -> ShapeIndex:
+              clouds: bool = True, **params: Any) -> ShapeIndex:
         """Describe a collection and index it: its descriptors, fusion state and re-ranking graph.
 
         Parameters
@@ -305,6 +311,9 @@ class ShapeIndex:
         partial : bool, default False
             Also simulate one-sided scans of every model (:meth:`add_scans`), so that :meth:`query_partial`
             can match one-sided scans.
+        clouds : bool, default True
+            Also describe a point cloud of every model's surface with the families that take points
+            (:meth:`add_clouds`), which point-cloud queries are compared with (about 0.1 to 0.2 s a model).
 
         Returns
         -------
@@ -318,6 +327,8 @@ class ShapeIndex:
                   config=config)
         if partial:
             idx.scans = np.zeros((0, *_scan_shape()), np.float32)
+        if clouds and idx.cloud_families():
+            idx.clouds = np.zeros((0, idx.cloud_width()))
         idx.add(paths_or_meshes, cache_dir=cache_dir, on_error=on_error)
         if classes is not None:
             idx.fit_weights(classes)
@@ -357,7 +368,8 @@ class ShapeIndex:
         if not isinstance(classes, Mapping):
             classes = read_cla(classes)
         if len(self.families) < 2:
-            raise ShapeIndexError(f"the index has one family ({self.families[0]}); there are no weights to fit")
+            raise ShapeIndexError(f"the index has one family ({next(iter(self.families))}); there are no weights "
+                                  "to fit")
         r = self.retriever()
         names = {n: i for i, n in enumerate(self.names)}
         labels: list[str | None] = [None] * len(self)
@@ -414,12 +426,64 @@ class ShapeIndex:
         res = estimator.describe_batch(items, cache_dir=cache_dir, on_error=on_error, desc="index")
         sel = self._succeeded(items, res)
         self.failures = list(res.failures)
-        scans = None
+        scans = clouds = None
         if self.scans is not None and len(sel):
             scans = _simulated_scans([items[i] for i in sel], n_jobs=estimator.n_jobs, verbose=estimator.verbose)
+        if self.clouds is not None and len(sel):
+            clouds = _model_clouds([items[i] for i in sel], self._point_blocks(), n_jobs=estimator.n_jobs,
+                                   verbose=estimator.verbose)
         self.append(res.descriptors, res.names, [paths[i] for i in sel], [shas[i] for i in sel], res.repairs,
-                    scans=scans)
+                    scans=scans, clouds=clouds)
         return list(res.names)
+
+    # ------------------------------------------------------------ the models' clouds
+
+    def _point_blocks(self) -> list:
+        """The index's blocks that take points, in the index's family order."""
+        from .descriptor import family_blocks
+
+        return [b for b in family_blocks(self.estimator) if getattr(b, "takes_points", False)]
+
+    def cloud_families(self) -> list[str]:
+        """The families of the index that describe points (whose blocks :attr:`clouds` holds)."""
+        return [b.family for b in self._point_blocks()]
+
+    def cloud_width(self) -> int:
+        fam = self.families
+        return sum(fam[f].stop - fam[f].start for f in self.cloud_families())
+
+    def cloud_blocks(self, n: int | None = None) -> dict[str, np.ndarray]:
+        """:attr:`clouds` of the first n models (default all) as family -> (n, d_f) float64 blocks."""
+        if self.clouds is None:
+            raise ShapeIndexError("this index has no model clouds; add them with `index clouds INDEX` "
+                                  "(ShapeIndex.add_clouds)")
+        C = np.asarray(self.clouds[:len(self) if n is None else n], np.float64)
+        out, at = {}, 0
+        for f in self.cloud_families():
+            w = self.families[f].stop - self.families[f].start
+            out[f] = C[:, at:at + w]
+            at += w
+        return out
+
+    def add_clouds(self, *, n_jobs: int | None = None, verbose: bool | None = None) -> None:
+        """Describe a point cloud of every model's surface (:data:`CLOUD_POINTS` area-uniform samples, seeded,
+        of the mesh after basic repair; a point cloud in the index is its own) with the index's families that
+        take points, for point-cloud queries (:meth:`query`).  Later :meth:`add` calls keep them up to date.
+
+        Raises
+        ------
+        ShapeIndexError
+            If no family of the index takes points, or a model's file cannot be read (it moved, or the index
+            was built from meshes in memory).
+        """
+        if not self.cloud_families():
+            raise ShapeIndexError(f"no family of this index ({', '.join(self.families)}) describes point clouds; "
+                                  "the families that do: d2, views")
+        e = self.estimator
+        self.clouds = _model_clouds(self.paths, self._point_blocks(), n_jobs=e.n_jobs if n_jobs is None else n_jobs,
+                                    verbose=e.verbose if verbose is None else verbose)
+        if self._retriever is not None and len(self) >= 2:
+            self._retriever.set_clouds(self.cloud_blocks())
 
     def add_scans(self, *, n_jobs: int | None = None, verbose: bool | None = None) -> None:
         """Simulate one-sided scans of every model (from its file), for :meth:`query_partial`.
@@ -439,10 +503,12 @@ class ShapeIndex:
                                       verbose=e.verbose if verbose is None else verbose)
 
     def append(self, descriptors, names: Sequence[str], paths: Sequence[str], sha256: Sequence[str] | None = None,
-               repairs: Sequence[str] | None = None, *, scans: np.ndarray | None = None) -> None:
+               repairs: Sequence[str] | None = None, *, scans: np.ndarray | None = None,
+               clouds: np.ndarray | None = None) -> None:
         """Append described models (rows of this index's width) and bring the query path up to date.
 
-        ``scans``: their simulated scans, where the index has them (default: simulated from ``paths``)."""
+        ``scans``: their simulated scans, where the index has them (default: simulated from ``paths``);
+        ``clouds``: their point-cloud blocks, where the index has them (default: described from ``paths``)."""
         D = np.asarray(descriptors, dtype=np.float64).reshape(-1, self.dim)
         if len(D) == 0:
             return
@@ -454,17 +520,26 @@ class ShapeIndex:
                 raise ShapeIndexError(f"scans of shape {S.shape} for {k} models, expected "
                                       f"({k}, {', '.join(map(str, self.scans.shape[1:]))})")
             self.scans = np.concatenate([self.scans, S])
+        new_clouds = None
+        if self.clouds is not None:
+            C = _model_clouds(list(paths), self._point_blocks()) if clouds is None else np.asarray(clouds, np.float64)
+            if C.shape != (k, self.clouds.shape[1]):
+                raise ShapeIndexError(f"clouds of shape {C.shape} for {k} models, expected "
+                                      f"({k}, {self.clouds.shape[1]})")
+            self.clouds = np.concatenate([self.clouds, C])
         self.descriptors = np.vstack([self.descriptors, D])
         self.names += [str(s) for s in names]
         self.paths += [str(s) for s in paths]
         self.sha256 += [str(s) for s in sha256] if sha256 is not None else [""] * k
         self.repairs += [str(s) for s in repairs] if repairs else [""] * k
         new_labels = [self.classes.get(str(s)) for s in names]
+        if self.clouds is not None:
+            new_clouds = {f: X[len(self) - k:] for f, X in self.cloud_blocks().items()}
         if self._retriever is not None:
-            self._retriever.extend(self.blocks(D), new_labels)
+            self._retriever.extend(self.blocks(D), new_labels, clouds=new_clouds)
         elif self._stored:  # a loaded index: its state and graph, then the new rows
             self._retriever = self._make_retriever(len(self) - k)
-            self._retriever.extend(self.blocks(D), new_labels)
+            self._retriever.extend(self.blocks(D), new_labels, clouds=new_clouds)
         if len(self) >= 2:
             r = self.retriever()
             if self.config.rerank:
@@ -485,11 +560,20 @@ class ShapeIndex:
 
     def _make_retriever(self, n: int | None = None) -> Retriever:
         """The query path of the first n rows, from what a loaded index stored (else fitted now)."""
+        from .repair import remeshed_shares
+
         n = len(self) if n is None else n
         st = self._stored
         self._stored = {}
-        r = Retriever(self.blocks(self.descriptors[:n]), self.config, state=st.get("state"),
-                      graph=st.get("graph"), search=self.search, prebuilt=st.get("faiss"))
+        blocks = self.blocks(self.descriptors[:n])
+        state = st.get("state")
+        if state is None:  # fitted now: the remesh prior from what repair did to the models
+            state = FusionState.fit(blocks, k=self.config.fusion_k,
+                                    remeshed=remeshed_shares(self.repairs[:n], list(self.families)))
+        r = Retriever(blocks, self.config, state=state, graph=st.get("graph"), search=self.search,
+                      prebuilt=st.get("faiss"))
+        if self.clouds is not None and n >= 2:
+            r.set_clouds(self.cloud_blocks(n))
         if self.classes:
             pred = st.get("predicted")
             r.set_labels(self._row_labels(n), predicted=pred if pred is not None and len(pred) == n else None)
@@ -539,8 +623,11 @@ class ShapeIndex:
 
         Parameters
         ----------
-        query : Mesh, path, or (d,) array_like
-            A model (described here with the index's parameters) or a descriptor.
+        query : Mesh, PointCloud, path, or (d,) array_like
+            A model (described here with the index's parameters) or a descriptor.  A point cloud (a scan) is
+            compared with the models' clouds where the index has them (:meth:`add_clouds`), else with the
+            meshes' blocks, over the families that take points (:meth:`Retriever.query
+            <template_descriptor.search.Retriever.query>`).
         k : int, default 10
         rerank : bool, optional
             Re-rank by diffusion on the collection's fused k-NN graph (default: as the index's
@@ -668,12 +755,15 @@ class ShapeIndex:
             "query": self.config.to_dict(), "created": self.created,
             "missing": dict(zip(self.families, self.missing.sum(axis=0).tolist())),
             "scans": None if self.scans is None else {"directions": int(self.scans.shape[1]), "tag": _scan_tag()},
+            "clouds": None if self.clouds is None else {"points": CLOUD_POINTS, "families": self.cloud_families(),
+                                                        "tag": _cloud_tag()},
             "labelled": sum(name in self.classes for name in self.names), "label_penalty": self.config.label_penalty,
         }
         st = self._retriever.state if self._retriever is not None else self._stored.get("state")
         if st is not None:
             out["fusion_scales"] = dict(zip(st.families, st.scales.tolist()))
             out["fusion_prior"] = dict(zip(st.families, st.priors.tolist()))
+            out["fusion_remeshed"] = None if st.remeshed is None else dict(zip(st.families, st.remeshed.tolist()))
             out["fusion_weights"] = dict(zip(st.families, st.fixed_weights.tolist()))
             out["fusion_fit"] = st.fitted  # None: the default weights
         return out
@@ -729,13 +819,16 @@ class ShapeIndex:
                         name, bsha = self._content_file(p, f"faiss.{fam}.bin", lambda fh, b=blob: fh.write(b))
                         faiss_entries[fam] = {"file": name, "sha256": bsha, "metric": searcher.metric,
                                               **FAISS_PARAMS, "faiss_version": __import__("faiss").__version__}
-            scans_entry = None
+            scans_entry = clouds_entry = None
             if self.scans is not None:
                 name, ssha = self._content_file(p, "scans.npy", lambda fh: np.save(fh, self.scans))
                 scans_entry = {"file": name, "sha256": ssha, "tag": _scan_tag()}
+            if self.clouds is not None:
+                name, csha = self._content_file(p, "clouds.npy", lambda fh: np.save(fh, self.clouds))
+                clouds_entry = {"file": name, "sha256": csha, "tag": _cloud_tag()}
             manifest = {
                 "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
-                "scans": scans_entry,
+                "scans": scans_entry, "clouds": clouds_entry,
                 "identity": self.identity, "template_sources": _template_sources(self.estimator),
                 "n": len(self), "dim": self.dim, "search": self.search, "query": self.config.to_dict(),
                 "data": data, "data_sha256": sha, "fusion": fusion_entry, "faiss": faiss_entries or None,
@@ -746,10 +839,10 @@ class ShapeIndex:
             atomic_write_text(p / "index.json", json.dumps(manifest, indent=1, sort_keys=True) + "\n",
                               sync_dir=True)  # the commit point
             keep = {data, *(e["file"] for e in faiss_entries.values()), fusion_entry["file"] if fusion_entry else None,
-                    scans_entry["file"] if scans_entry else None}
+                    scans_entry["file"] if scans_entry else None, clouds_entry["file"] if clouds_entry else None}
             for q in p.iterdir():  # data of earlier versions, leftovers of killed saves
                 if q.name not in keep and (q.name.startswith(("data-", "fusion-")) and q.suffix == ".npz"
-                                           or q.name.startswith("scans-") and q.suffix == ".npy"
+                                           or q.name.startswith(("scans-", "clouds-")) and q.suffix == ".npy"
                                            or q.name.startswith("faiss-") and q.suffix == ".bin"
                                            or q.name.startswith(".") and q.suffix in (".tmp", ".new")):
                     q.unlink(missing_ok=True)
@@ -806,6 +899,20 @@ class ShapeIndex:
                 raise IndexFormatError(f"{p}: corrupt index ({problem}); rebuild it with `index build`")
             return f
 
+        def stored_array(key: str, dtype, ndim: int, tag: str, what: str, command: str) -> np.ndarray | None:
+            """A per-model array the manifest names (n rows), None where it names none or one made otherwise."""
+            if not m.get(key):
+                return None
+            A = np.load(checked(m[key], key), allow_pickle=False)
+            if A.dtype != dtype or A.ndim != ndim or A.shape[0] != n:
+                raise ValueError(f"{key} of shape {A.shape}, dtype {A.dtype}, expected {n} rows of {ndim - 1} "
+                                 f"dimension(s), {np.dtype(dtype).name}")
+            if m[key].get("tag") != tag:
+                log.warning("%s: its %s were made otherwise (%s; this version: %s) and are left out; add them again "
+                            "with `%s %s`", p, what, m[key].get("tag"), tag, command, p)
+                return None
+            return A
+
         stored: dict = {}
         try:
             ident = m["identity"]
@@ -822,16 +929,8 @@ class ShapeIndex:
                     if "graph_indices" in z.files:
                         stored["graph"] = (z["graph_indices"], z["graph_distances"], z["graph_radii"])
             stored["faiss"] = {fam: checked(e, "FAISS").read_bytes() for fam, e in (m.get("faiss") or {}).items()}
-            scans = None
-            if m.get("scans"):
-                scans = np.load(checked(m["scans"], "scans"), allow_pickle=False)
-                if scans.dtype != np.float32 or scans.shape[0] != n or scans.ndim != 3:
-                    raise ValueError(f"scans of shape {scans.shape}, dtype {scans.dtype}, expected ({n}, directions, "
-                                     "width) float32")
-                if m["scans"].get("tag") != _scan_tag():
-                    log.warning("%s: its simulated scans were made otherwise (%s; this version: %s) and are left "
-                                "out; add them again with `index scans %s`", p, m["scans"].get("tag"), _scan_tag(), p)
-                    scans = None
+            scans = stored_array("scans", np.float32, 3, _scan_tag(), "simulated scans", "index scans")
+            clouds = stored_array("clouds", np.float64, 2, _cloud_tag(), "model clouds", "index clouds")
             sources = m.get("template_sources") or ident["templates"]
             estimator = TemplateDescriptor.from_identity({**ident, "templates": sources})
             config = QueryConfig.from_dict(m.get("query") or {})
@@ -848,6 +947,10 @@ class ShapeIndex:
                   repairs=None if repairs is None else repairs.tolist())
         idx._stored = stored
         idx.scans = scans
+        if clouds is not None and clouds.shape[1] != idx.cloud_width():
+            raise IndexFormatError(f"{p}: corrupt index (clouds of width {clouds.shape[1]}, its families that take "
+                                   f"points have {idx.cloud_width()}); rebuild it with `index build`")
+        idx.clouds = clouds
         idx.classes = {str(k): str(v) for k, v in (m.get("classes") or {}).items()}
         if m.get("predicted") is not None:
             stored["predicted"] = list(m["predicted"])
@@ -900,21 +1003,49 @@ def _scan_shape() -> tuple[int, int]:
     return views.SCAN_DIRECTIONS, views.width()
 
 
+def _load_item(item, what: str):
+    """A model of the index (path, Mesh or PointCloud) for the per-model arrays (``what``: what is made of it)."""
+    from .io import load_model
+
+    if isinstance(item, (str, os.PathLike)) and not str(item):
+        raise ShapeIndexError(f"a model of the index has no file (it was given in memory); {what} cannot be made")
+    try:
+        return load_model(item) if isinstance(item, (str, os.PathLike)) else item
+    except TemplateDescriptorError as exc:
+        raise ShapeIndexError(f"cannot make {what} of {item}: {exc}") from None
+
+
+def _per_model(items: Sequence, fn, empty: tuple[tuple[int, ...], type], desc: str, *, n_jobs: int = 1,
+               verbose: bool = False) -> np.ndarray:
+    """``fn(item)`` of each model (paths or meshes), stacked, in parallel where ``n_jobs`` says, with a progress
+    bar; ``empty``: the (shape, dtype) of one row, for no models."""
+    from .batch import progress_bar
+
+    items = list(items)
+    if not items:
+        return np.zeros((0, *empty[0]), empty[1])
+    if n_jobs and n_jobs != 1 and len(items) > 1:
+        from joblib import Parallel, delayed
+
+        done = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(fn)(it) for it in items)
+    else:
+        done = map(fn, items)
+    out = []
+    with progress_bar(len(items), desc=desc, progress=verbose) as bar:
+        for r in done:
+            out.append(r)
+            bar.update(1)
+    return np.stack(out)
+
+
 def _model_scans(item) -> np.ndarray:
     """One model's simulated scans (:func:`~template_descriptor.views.scan_blocks`) as float32; a point cloud's
     views block repeated (a cloud is a scan already)."""
     from . import views
-    from .io import load_model
     from .points import PointCloud
     from .repair import repair
 
-    if isinstance(item, (str, os.PathLike)) and not str(item):
-        raise ShapeIndexError("a model of the index has no file (it was given in memory); its one-sided scans "
-                              "cannot be simulated")
-    try:
-        M = load_model(item) if isinstance(item, (str, os.PathLike)) else item
-    except TemplateDescriptorError as exc:
-        raise ShapeIndexError(f"cannot simulate the one-sided scans of {item}: {exc}") from None
+    M = _load_item(item, "its one-sided scans")
     if isinstance(M, PointCloud):
         return np.repeat(views.points_block(M.points)[None].astype(np.float32), views.SCAN_DIRECTIONS, axis=0)
     R, _ = repair(M, "basic")  # the mesh as the views family takes it
@@ -923,23 +1054,44 @@ def _model_scans(item) -> np.ndarray:
 
 def _simulated_scans(items: Sequence, *, n_jobs: int = 1, verbose: bool = False) -> np.ndarray:
     """(len(items), directions, width) float32 simulated scans of models (paths or meshes), with a progress bar."""
-    from .batch import progress_bar
+    return _per_model(items, _model_scans, (_scan_shape(), np.float32), "one-sided scans", n_jobs=n_jobs,
+                      verbose=verbose)
 
-    items = list(items)
-    if not items:
-        return np.zeros((0, *_scan_shape()), np.float32)
-    if n_jobs and n_jobs != 1 and len(items) > 1:
-        from joblib import Parallel, delayed
 
-        done = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(_model_scans)(it) for it in items)
+#: A model's cloud (:meth:`ShapeIndex.add_clouds`): this many area-uniform samples of its surface...
+CLOUD_POINTS = 10_000
+#: ...drawn with this seed (one for every model: a model's cloud depends on its surface alone).
+CLOUD_SEED = 20_261_224
+
+
+def _cloud_tag() -> str:
+    """What identifies the models' clouds (the families' own parameters are in the index's identity)."""
+    from . import views
+
+    return f"{views.tag()}:clouds{CLOUD_POINTS}:area-uniform:seed{CLOUD_SEED}:basic"
+
+
+def _model_cloud(item, blocks: Sequence) -> np.ndarray:
+    """One model's point-cloud blocks (``blocks``: those that take points), concatenated (float64)."""
+    from .mapping import sample_surface
+    from .points import PointCloud
+    from .repair import repair
+
+    M = _load_item(item, "its cloud")
+    if isinstance(M, PointCloud):
+        P = M.points
     else:
-        done = map(_model_scans, items)
-    out = []
-    with progress_bar(len(items), desc="one-sided scans", progress=verbose) as bar:
-        for r in done:
-            out.append(r)
-            bar.update(1)
-    return np.stack(out)
+        R, _ = repair(M, "basic")  # the mesh as the views family takes it
+        P, _ = sample_surface(R.vertices, R.faces, CLOUD_POINTS, seed=CLOUD_SEED)
+    return np.concatenate([np.asarray(b.compute_points(P), np.float64).ravel() for b in blocks])
+
+
+def _model_clouds(items: Sequence, blocks: Sequence, *, n_jobs: int = 1, verbose: bool = False) -> np.ndarray:
+    """(len(items), width) float64 point-cloud blocks of models (paths or meshes), with a progress bar."""
+    from functools import partial
+
+    return _per_model(items, partial(_model_cloud, blocks=blocks), ((sum(b.width for b in blocks),), np.float64),
+                      "model clouds", n_jobs=n_jobs, verbose=verbose)
 
 
 def _from_points(record: str) -> bool:

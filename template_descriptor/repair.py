@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -84,6 +85,7 @@ __all__ = [
     "WELD_TOLERANCE",
     "TINY_PIECE_AREA",
     "RepairReport",
+    "remeshed_shares",
     "repair",
     "repair_for",
     "closed_defects",
@@ -321,6 +323,36 @@ class RepairReport:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
+
+
+def remeshed_shares(records: Sequence[str | dict | RepairReport | None], families: Sequence[str]) -> dict[str, float]:
+    """Per family, the share of the models it described from a watertight remesh (:attr:`RepairReport.meshes`
+    ``"remeshed"``): the input of :func:`~template_descriptor.retrieval.remesh_prior`.
+
+    Parameters
+    ----------
+    records : sequence of JSON str, dict, RepairReport or None
+        One repair record per model (:meth:`RepairReport.to_json`, as a batch and an index keep them); an empty
+        or missing record (a descriptor given without its mesh, an index of an older format) counts as not
+        remeshed.
+    families : sequence of str
+
+    Examples
+    --------
+    >>> soup = RepairReport(level="auto", meshes={"template": "remeshed", "views": "as is"}).to_json()
+    >>> remeshed_shares([soup, "", None, soup], ["template", "views"])
+    {'template': 0.5, 'views': 0.0}
+    """
+    counts = dict.fromkeys(families, 0)
+    for r in records:
+        if not r:
+            continue
+        meshes = (r.meshes if isinstance(r, RepairReport) else
+                  (r if isinstance(r, dict) else json.loads(r)).get("meshes") or {})
+        for f in counts:
+            counts[f] += meshes.get(f) == "remeshed"
+    n = len(records)
+    return {f: (c / n if n else 0.0) for f, c in counts.items()}
 
 
 # ------------------------------------------------------------------- checks

@@ -43,6 +43,7 @@ from .retrieval import (
     family_weights,
     label_order,
     point_family_weights,
+    remesh_prior,
 )
 from .retrieval.stats import DISTANCE_METRICS, metric_orbit
 
@@ -77,9 +78,10 @@ CLEAR_MATCH = 0.5
 #: ...and so do the nearest g ≤ CLEAR_GROUP models (the largest such g) when the g-th is nearer than that
 #: fraction of the next (a copy of a model that the collection holds twice: shapedb-dev has duplicate files).
 CLEAR_GROUP = 3
-#: A point-cloud query (a scan) is weighted by retrieval.POINT_FAMILY_WEIGHTS, and with re-ranking its nearest
-#: model by fused distance stays first (the object scanned; the diffusion ranks the rest, its class):
-#: results/point_queries.md.
+#: A point-cloud query (a scan) has its nearest model by the fused distance of retrieval.POINT_FAMILY_WEIGHTS
+#: first (the object scanned); the diffusion ranks the rest, its class: results/point_queries.md.  Where the
+#: collection has its models' clouds (Retriever.set_clouds), the scan is compared with those, like with like:
+#: ranked by the collection's own weights, its nearest by retrieval.POINT_NEAREST_WEIGHTS first.
 POINT_NEAREST_FIRST = True
 #: Models of the collection whose distances give each query's typical distance (all of them when fewer).
 REFERENCE_SIZE = 1024
@@ -456,6 +458,12 @@ class FusionState:
         :func:`fit_family_weights`).  None (an index saved before fixed weights) counts as equal weights.
     fitted : dict, optional
         How the weights were fitted on labels (:func:`fit_family_weights`'s report), None for the defaults.
+    remeshed : (F,) float64, optional
+        Each family's share r_f of the collection's models that it described from a watertight remesh (a
+        soup's stand-in; :func:`~template_descriptor.repair.remeshed_shares` of the repair records), whose
+        :func:`~template_descriptor.retrieval.remesh_prior` multiplies the coherence prior
+        (:attr:`priors`).  None (a collection given without its repair records, an index saved before the
+        remesh prior) counts as nothing remeshed.
     """
 
     families: tuple[str, ...]
@@ -466,14 +474,28 @@ class FusionState:
     prior: np.ndarray | None = None
     weights: np.ndarray | None = None
     fitted: dict | None = None
+    remeshed: np.ndarray | None = None
 
     @classmethod
     def fit(cls, blocks: Mapping[str, np.ndarray], metrics: Mapping[str, str] | None = None, *,
-            k: int = FUSION_K, seed: int = 0, weights: Mapping[str, float] | Sequence[float] | None = None
-            ) -> FusionState:
-        """The state of a collection: its families' scales, coherence prior and reference sample, and the
-        families' fixed weights (``weights``, default :data:`~template_descriptor.retrieval.FAMILY_WEIGHTS`)."""
+            k: int = FUSION_K, seed: int = 0, weights: Mapping[str, float] | Sequence[float] | None = None,
+            remeshed: Mapping[str, float] | None = None) -> FusionState:
+        """The state of a collection: its families' scales, coherence prior and reference sample, the families'
+        fixed weights (``weights``, default :data:`~template_descriptor.retrieval.FAMILY_WEIGHTS`) and the
+        share of the models each family saw remeshed (``remeshed``: family -> share,
+        :func:`~template_descriptor.repair.remeshed_shares`; a family not named: 0)."""
         names = tuple(blocks)
+        shares = None
+        if remeshed is not None:
+            unknown = sorted(set(remeshed) - set(names))
+            if unknown:
+                raise ShapeIndexError(f"remeshed shares name {unknown[0]!r}, which is not one of the families "
+                                      f"{', '.join(names)}")
+            shares = np.array([float(remeshed.get(f, 0.0)) for f in names])
+            try:
+                remesh_prior(shares)
+            except RetrievalError as exc:
+                raise ShapeIndexError(str(exc)) from None
         table = {**METRICS, **(metrics or {})}
         mets = tuple(_check_metric(table.get(f, "euclidean")) for f in names)
         try:
@@ -522,7 +544,7 @@ class FusionState:
                 coh.append(coherence_of_neighbours(N))
             prior = coherence_prior(coh)
         return cls(names, mets, np.asarray(scales, np.float64), reference.astype(np.int64), int(k),
-                   np.asarray(prior, np.float64), fixed)
+                   np.asarray(prior, np.float64), fixed, None, shares)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The state as plain arrays (for an ``.npz``; :attr:`fitted` travels as JSON text)."""
@@ -530,15 +552,20 @@ class FusionState:
 
         out = {"families": np.array(self.families, dtype=np.str_), "metrics": np.array(self.metrics, dtype=np.str_),
                "scales": self.scales, "reference": self.reference, "k": np.array(self.k),
-               "prior": self.priors, "weights": self.fixed_weights}
+               "prior": np.ones(len(self.families)) if self.prior is None else np.asarray(self.prior, np.float64),
+               "weights": self.fixed_weights}
         if self.fitted is not None:
             out["fitted"] = np.array(json.dumps(self.fitted))  # in the families' order, as index info shows it
+        if self.remeshed is not None:
+            out["remeshed"] = np.asarray(self.remeshed, np.float64)
         return out
 
     @property
     def priors(self) -> np.ndarray:
-        """:attr:`prior`, ones where the state has none (an index of format 2)."""
-        return np.ones(len(self.families)) if self.prior is None else np.asarray(self.prior, np.float64)
+        """Each family's collection-level factor on its weights: the coherence prior :attr:`prior` (ones where
+        the state has none: an index of format 2) times the remesh prior of :attr:`remeshed`."""
+        p = np.ones(len(self.families)) if self.prior is None else np.asarray(self.prior, np.float64)
+        return p if self.remeshed is None else p * remesh_prior(self.remeshed)
 
     @property
     def fixed_weights(self) -> np.ndarray:
@@ -566,7 +593,8 @@ class FusionState:
                    np.asarray(z["scales"], np.float64), np.asarray(z["reference"], np.int64), int(z["k"]),
                    np.asarray(z["prior"], np.float64) if "prior" in z else None,
                    np.asarray(z["weights"], np.float64) if "weights" in z else None,
-                   json.loads(str(z["fitted"])) if "fitted" in z else None)
+                   json.loads(str(z["fitted"])) if "fitted" in z else None,
+                   np.asarray(z["remeshed"], np.float64) if "remeshed" in z else None)
 
 
 class FusedSearch:
@@ -577,7 +605,8 @@ class FusedSearch:
         D(q, j) = Σ_f w_f(q) · d_f(q, j) / s_f,
 
     with the scales s_f of :class:`FusionState` and w_f(q) ∝ ω_f · π_f, the family's fixed weight ω_f
-    (:attr:`FusionState.weights`) times its coherence prior π_f (:attr:`FusionState.prior`).  With
+    (:attr:`FusionState.weights`) times its collection-level prior π_f (:attr:`FusionState.priors`: the
+    coherence prior, times the remesh prior where the collection's soups were remeshed).  With
     ``adaptive=True`` the weights also follow the query, as in
     :func:`~template_descriptor.retrieval.fusion_weights` (rule ``"excess"``): times max(r_f − 1, 0) ** power,
     r_f = (median distance from q to the reference models) / (mean distance to its k nearest), an exact
@@ -672,17 +701,20 @@ class FusedSearch:
         return out
 
     def weights(self, Q: Mapping[str, np.ndarray], near: Mapping[str, np.ndarray],
-                near_idx: Mapping[str, np.ndarray] | None = None, points: np.ndarray | None = None) -> np.ndarray:
+                near_idx: Mapping[str, np.ndarray] | None = None, points: np.ndarray | None = None,
+                fixed: np.ndarray | None = None) -> np.ndarray:
         """(m, F) weights of the queries: the fixed weights times the priors, or, where ``adaptive``, these times
         each query's separation from each family's nearest distances ``near[f]`` (m, c), ascending, and (for
         ``shared_votes``) the models ``near_idx[f]`` they belong to.  ``points`` (m,) bool: the queries whose
         families come from points, whose fixed weights are :func:`~template_descriptor.retrieval.point_family_weights`
-        (the index's own, fitted or default, are for its models)."""
+        (the index's own, fitted or default, are for its models); ``fixed`` (F,): other fixed weights for every
+        query."""
         st = self.state
         if len(st.families) == 1:
             return np.ones((len(near[st.families[0]]), 1))
         m = len(near[st.families[0]])
-        fixed = np.broadcast_to(st.fixed_weights, (m, len(st.families))).copy()
+        fixed = np.broadcast_to(st.fixed_weights if fixed is None else np.asarray(fixed, np.float64),
+                                (m, len(st.families))).copy()
         if points is not None and np.any(points):
             fixed[np.asarray(points, bool)] = point_family_weights(st.families)
         if not self.adaptive:
@@ -763,8 +795,8 @@ class FusedSearch:
         return np.where(ok & (shared > 0), out, np.inf)
 
     # ------------------------------------------------------------------ queries
-    def search(self, Q: Mapping[str, np.ndarray], k: int, *, batch: int = 256, points: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def search(self, Q: Mapping[str, np.ndarray], k: int, *, batch: int = 256, points: np.ndarray | None = None,
+               fixed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The k models nearest to each query in the fused distance.
 
         Parameters
@@ -775,6 +807,8 @@ class FusedSearch:
             Queries handled together (memory: about batch · F · candidates · d values).
         points : (m,) bool, optional
             The queries whose families come from points (:meth:`weights`).
+        fixed : (F,) array, optional
+            Fixed weights in place of the state's (:meth:`weights`).
 
         Returns
         -------
@@ -797,7 +831,7 @@ class FusedSearch:
             Qb = {f: Q[f][s:s + batch] for f in st.families}
             nb = self.family_neighbours(Qb, c)
             W = self.weights(Qb, {f: nb[f][0] for f in st.families}, {f: nb[f][1] for f in st.families},
-                             None if points is None else np.asarray(points, bool)[s:s + batch])
+                             None if points is None else np.asarray(points, bool)[s:s + batch], fixed)
             rows = np.concatenate([nb[f][1] for f in st.families], axis=1)
             rows = np.sort(rows, axis=1)
             rows[:, 1:][rows[:, 1:] == rows[:, :-1]] = -1  # each candidate once
@@ -972,6 +1006,45 @@ class Retriever:
         self.labels: list | None = None
         self.predicted: list | None = None
         self._sizes: dict = {}
+        self._cloud_data: tuple[dict, FusionState] | None = None  # the models' clouds and their state
+        self._clouds: FusedSearch | None = None  # their fused search, built on the first scan query
+
+    @property
+    def clouds(self) -> FusedSearch | None:
+        """The fused search of the models' clouds (:meth:`set_clouds`; built when first needed), or None."""
+        if self._clouds is None and self._cloud_data is not None:
+            self._clouds = self._fused(*self._cloud_data)
+        return self._clouds
+
+    def set_clouds(self, blocks: Mapping[str, np.ndarray] | None) -> None:
+        """Each model's blocks of the families that take points, computed from a point cloud of its surface (as a
+        scan of it would be: :meth:`ShapeIndex.clouds <template_descriptor.index.ShapeIndex.clouds>`); None: none.
+
+        A point-cloud query is then compared with these, not with the blocks of the meshes: a cloud's views and
+        D2 differ from its mesh's (splats against rendered triangles, point pairs against area samples), and
+        like with like they do not.  It is ranked with the collection's fixed weights over these families (and
+        their own coherence prior), its nearest model by :data:`~template_descriptor.retrieval.POINT_NEAREST_WEIGHTS`
+        first, the rest re-ranked by the diffusion on the collection's graph (results/point_queries.md).
+        """
+        self._clouds = None
+        if blocks is None:
+            self._cloud_data = None
+            return
+        st = self.state
+        fams = [f for f in st.families if f in blocks]
+        if not fams:
+            raise ShapeIndexError(f"clouds of {', '.join(blocks) or 'no family'}: none of them is a family of the "
+                                  f"collection ({', '.join(st.families)})")
+        X = {f: np.asarray(blocks[f], np.float64) for f in fams}
+        for f in fams:
+            if X[f].shape != (self.n, self.fused.X[f].shape[1]):
+                raise ShapeIndexError(f"clouds of family {f!r} have shape {X[f].shape}, expected "
+                                      f"({self.n}, {self.fused.X[f].shape[1]})")
+        w = {f: float(st.fixed_weights[st.families.index(f)]) for f in fams}
+        if not sum(w.values()) > 0:
+            w = dict.fromkeys(fams, 1.0)
+        mets = {f: st.metrics[st.families.index(f)] for f in fams}  # compared as the collection compares them
+        self._cloud_data = (X, FusionState.fit(X, mets, k=st.k, weights=w))
 
     def _fused(self, blocks: Mapping[str, np.ndarray], state: FusionState,
                prebuilt: Mapping[str, bytes] | None = None) -> FusedSearch:
@@ -1008,9 +1081,11 @@ class Retriever:
               points: np.ndarray | None = None, _skip: np.ndarray | None = None) -> list[Ranked]:
         """The k best models of each query (:class:`Ranked`, one per query row).
 
-        ``points`` (m,) bool: the queries whose families come from points (scans): weighted by
-        :func:`~template_descriptor.retrieval.point_family_weights`, and, with re-ranking, their nearest model
-        by fused distance first (:data:`POINT_NEAREST_FIRST`).  With labels (:meth:`set_labels`) each ranking
+        ``points`` (m,) bool: the queries whose families come from points (scans): compared with the models'
+        clouds where the collection has them (:meth:`set_clouds`: ranked by the collection's weights, their
+        nearest cloud by :data:`~template_descriptor.retrieval.POINT_NEAREST_WEIGHTS` first), else with the
+        meshes' blocks, weighted by :func:`~template_descriptor.retrieval.point_family_weights`, their nearest
+        model by fused distance first (:data:`POINT_NEAREST_FIRST`).  With labels (:meth:`set_labels`) each ranking
         is then moved towards the query's predicted class (its distances stay the fused ones, so they need not
         grow down the list).
         """
@@ -1030,8 +1105,33 @@ class Retriever:
         pts = np.zeros(m, bool) if points is None else np.asarray(points, bool).reshape(m)
         kc = max(k, self.config.rerank_k) if rerank else k
         d, i, W = self.fused.search(Q, kc, points=pts)
+        near = {}  # a scan compared with the models' clouds: its nearest by the point weights
+        if self._cloud_data is not None and pts.any():
+            rows = np.flatnonzero(pts)
+            cf = self.clouds.state.families
+            Qc = {f: np.asarray(Q[f], np.float64)[rows] for f in cf}
+            dc, ic, Wc = self.clouds.search(Qc, kc)
+            d, i = d.copy(), i.copy()
+            d[rows], i[rows] = dc, ic
+            _, first, _ = self.clouds.search(Qc, 1, fixed=point_family_weights(cf, nearest=True))
+            for j, r in enumerate(rows.tolist()):
+                if first[j, 0] >= 0:
+                    near[r] = int(first[j, 0])
+            cloud_rows = dict(zip(rows.tolist(), range(len(rows))))
         if not rerank:
-            return [Ranked(i[r][i[r] >= 0][:k], d[r][i[r] >= 0][:k]) for r in range(m)]
+            out = []
+            for r in range(m):
+                order, dist = i[r][i[r] >= 0][:k], d[r][i[r] >= 0][:k]
+                if r in near and order.size and order[0] != near[r] and POINT_NEAREST_FIRST:
+                    j = np.flatnonzero(order == near[r])
+                    at = int(j[0]) if j.size else order.size - 1
+                    jc = cloud_rows[r]
+                    nd = self.clouds.fused_distances({f: Qc[f][jc:jc + 1] for f in cf}, Wc[jc:jc + 1],
+                                                     np.array([[near[r]]]))[0, 0]
+                    order = np.r_[near[r], np.delete(order, at)][:k]
+                    dist = np.r_[nd, np.delete(dist, at)][:k]
+                out.append(Ranked(order, dist))
+            return out
         R = self.reranker()
         nodes = max(self.config.local_nodes, 2 * k)
         out = []
@@ -1044,7 +1144,7 @@ class Retriever:
             by_f = sub[pos][np.lexsort((sub[pos], -f[pos]))]
             lead = cand[cd == 0]  # exact matches
             if pts[r] and POINT_NEAREST_FIRST and cand.size:
-                lead = np.r_[lead, cand[:1]]  # a scan: the object scanned first
+                lead = np.r_[lead, near.get(r, cand[0])]  # a scan: the object scanned first
             rest = np.flatnonzero(cd > 0)
             for g in range(min(CLEAR_GROUP, rest.size - 1), 0, -1):  # the largest clear nearest group stays first:
                 if cd[rest[g - 1]] < self.config.clear_match * cd[rest[g]]:  # a copy of a model (and its
@@ -1058,7 +1158,11 @@ class Retriever:
             for j, o in enumerate(order.tolist()):
                 dist[j] = known.get(o, np.nan)
             need = np.flatnonzero(np.isnan(dist))
-            if need.size:
+            if need.size and r in near:  # the distances a scan was ranked by: to the models' clouds
+                j = cloud_rows[r]
+                Qr = {fam: Qc[fam][j:j + 1] for fam in self.clouds.state.families}
+                dist[need] = self.clouds.fused_distances(Qr, Wc[j:j + 1], order[need][None, :])[0]
+            elif need.size:
                 Qr = {fam: Q[fam][r:r + 1] for fam in self.state.families}
                 dist[need] = self.fused.fused_distances(Qr, W[r:r + 1], order[need][None, :])[0]
             fmax = float(f.max()) if f.size and f.max() > 0 else 1.0
@@ -1146,15 +1250,24 @@ class Retriever:
             R[q, missing] = others.size + 1 + np.arange(missing.size)
         return R
 
-    def extend(self, blocks: Mapping[str, np.ndarray], labels: Sequence | None = None) -> np.ndarray:
+    def extend(self, blocks: Mapping[str, np.ndarray], labels: Sequence | None = None,
+               clouds: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
         """:meth:`_extend`; with labels set, the new models get ``labels`` (default none) and every model's
-        predicted class is found again."""
+        predicted class is found again; with clouds set (:meth:`set_clouds`), ``clouds`` are the new models'."""
         old, old_pred = self.labels, self.predicted
         new = len(next(iter(blocks.values())))
         labels = [None] * new if labels is None else [None if c is None else str(c) for c in labels]
         if len(labels) != new:
             raise ShapeIndexError(f"{len(labels)} labels for {new} new models")
+        if self._cloud_data is not None:
+            X, cs = self._cloud_data
+            if clouds is None or any(f not in clouds or len(clouds[f]) != new for f in cs.families):
+                raise ShapeIndexError(f"the collection has its models' clouds: give the {new} new models' clouds "
+                                      f"of {', '.join(cs.families)} too (or set_clouds(None) first)")
+            joined = {f: np.vstack([X[f], np.asarray(clouds[f], np.float64)]) for f in cs.families}
         rows = self._extend(blocks)
+        if self._cloud_data is not None:
+            self._cloud_data, self._clouds = (joined, cs), None
         if old is None:
             if any(c is not None for c in labels):
                 self.set_labels([None] * (self.n - new) + labels)
@@ -1250,7 +1363,10 @@ def _fused_matrix(Ds: Sequence[np.ndarray], w: np.ndarray) -> np.ndarray:
     from .retrieval import fuse
 
     w = np.asarray(w, np.float64)
-    return fuse(list(Ds), weights=w / w.sum(), scales=np.ones(len(Ds)), missing=True)
+    # weights that the priors zero out everywhere (every weighted family seen only remeshed): equal weights, as the
+    # query path gives them (FusedSearch._normalised)
+    w = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / len(w))
+    return fuse(list(Ds), weights=w, scales=np.ones(len(Ds)), missing=True)
 
 
 def _score(D: np.ndarray, labels: Sequence[str], config: QueryConfig) -> tuple[float, float]:

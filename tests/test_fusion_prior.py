@@ -96,3 +96,85 @@ def test_a_noise_family_costs_watertight_at_most_half_a_point_and_the_defaults_h
     r = Retriever(noisy)
     assert r.state.priors[-1] < 0.01
     assert retrieval_stats(r.leave_one_out(rerank=True), labels)["FT"] >= base["FT"] - 0.5
+
+
+# ------------------------------------------------------------------ the remesh prior
+
+
+def test_remesh_prior_discounts_a_family_by_the_share_it_saw_remeshed():
+    from template_descriptor.retrieval import REMESH_POWER, remesh_prior
+
+    np.testing.assert_allclose(remesh_prior([0.0, 0.5, 1.0], power=2), [1.0, 0.25, 0.0])
+    assert remesh_prior([0.2, 0.6])[1] == pytest.approx(0.5 ** REMESH_POWER)  # relative to the least remeshed
+    assert remesh_prior([0.3, 0.8], power=0).tolist() == [1.0, 1.0]
+    assert remesh_prior([1.0, 1.0]).tolist() == [1.0, 1.0]  # every family saw only remeshes: no preference
+    for bad in ([1.5], [-0.1], [float("nan")]):
+        with pytest.raises(RetrievalError, match=r"\[0, 1\]"):
+            remesh_prior(bad)
+
+
+def test_remeshed_shares_read_the_repair_records():
+    from template_descriptor.repair import RepairReport, remeshed_shares
+
+    soup = RepairReport("auto", meshes={"template": "remeshed", "shape-dna": "remeshed", "views": "as is"})
+    holed = RepairReport("auto", meshes={"template": "holes filled", "shape-dna": "holes filled", "views": "as is"})
+    records = [soup.to_json(), holed.to_json(), "", soup.to_dict()]
+    assert remeshed_shares(records, ["template", "shape-dna", "d2", "views"]) == {
+        "template": 0.5, "shape-dna": 0.5, "d2": 0.0, "views": 0.0}
+    assert remeshed_shares([], ["views"]) == {"views": 0.0}
+
+
+def test_state_priors_are_coherence_times_remesh_and_survive_saving():
+    from template_descriptor.errors import ShapeIndexError
+    from template_descriptor.retrieval import remesh_prior
+    from template_descriptor.search import FusionState
+
+    blocks, _ = two_groupings()
+    plain = FusionState.fit(blocks)
+    st = FusionState.fit(blocks, remeshed={"extrinsic-a": 0.6})
+    np.testing.assert_array_equal(st.remeshed, [0.0, 0.6, 0.0])
+    np.testing.assert_allclose(st.priors, plain.priors * remesh_prior([0.0, 0.6, 0.0]))
+    back = FusionState.from_arrays(st.to_arrays())
+    np.testing.assert_array_equal(back.priors, st.priors)
+    assert FusionState.from_arrays(plain.to_arrays()).remeshed is None  # an index saved without shares
+    np.testing.assert_array_equal(st.with_weights([1, 1, 1]).remeshed, st.remeshed)
+    with pytest.raises(ShapeIndexError, match="not one of the families"):
+        FusionState.fit(blocks, remeshed={"views": 0.5})
+    with pytest.raises(ShapeIndexError, match=r"\[0, 1\]"):
+        FusionState.fit(blocks, remeshed={"intrinsic": 2.0})
+
+
+def test_an_index_of_soups_fits_its_state_with_the_remeshed_shares():
+    """An index whose repair records say the template family saw remeshed soups discounts it in every query."""
+    from template_descriptor import TemplateDescriptor
+    from template_descriptor.index import ShapeIndex
+    from template_descriptor.repair import RepairReport
+    from template_descriptor.retrieval import remesh_prior
+
+    est = TemplateDescriptor(families=("shape-dna", "d2"), n_jobs=1, verbose=False)
+    widths = [b.width for b in est.blocks()]
+    rng = np.random.default_rng(3)
+    D = rng.random((12, sum(widths)))
+    soup = RepairReport("auto", meshes={"shape-dna": "remeshed", "d2": "remeshed"}).to_json()
+    closed = RepairReport("auto", meshes={"shape-dna": "as is", "d2": "as is"}).to_json()
+    repairs = [soup] * 3 + [closed] * 9
+    idx = ShapeIndex(D, [f"m{i}" for i in range(12)], [f"m{i}.off" for i in range(12)], est, repairs=repairs)
+    st = idx.retriever().state
+    np.testing.assert_allclose(st.remeshed, [0.25, 0.25])
+    bare = ShapeIndex(D, idx.names, idx.paths, est).retriever().state
+    np.testing.assert_allclose(st.priors, bare.priors)  # both families alike: the prior prefers neither
+    assert idx.info()["fusion_remeshed"] == {"shape-dna": 0.25, "d2": 0.25}
+    idx.repairs = [soup.replace('"d2": "remeshed"', '"d2": "as is"')] * 3 + [closed] * 9
+    idx._retriever = None
+    np.testing.assert_allclose(idx.retriever().state.priors, bare.priors * remesh_prior([0.25, 0.0]))
+    assert idx.info()["fusion_remeshed"] == {"shape-dna": 0.25, "d2": 0.0}
+
+
+def test_weights_the_priors_zero_everywhere_fall_back_to_equal_weights():
+    """Every weighted family seen only remeshed (prior 0): the grid's fused matrix takes equal weights, as the
+    query path does, instead of failing."""
+    from template_descriptor.search import _fused_matrix
+
+    rng = np.random.default_rng(0)
+    Ds = [distance_matrix(rng.random((10, 3))) for _ in range(2)]
+    np.testing.assert_allclose(_fused_matrix(Ds, np.zeros(2)), _fused_matrix(Ds, np.ones(2)))

@@ -4,9 +4,10 @@ Registered by :func:`template_descriptor.cli.build_parser`::
 
     template-descriptor index build MESH_OR_DIR... --out INDEX [--template NAME ...] [--family ...]
                                     [--workers N | --scheduler local:N | --scheduler tcp://HOST:8786]
-                                    [--partial] [--classes FILE.cla]
+                                    [--partial] [--no-clouds] [--classes FILE.cla]
     template-descriptor index add INDEX MESH_OR_DIR... [--workers N | --scheduler ADDRESS]
     template-descriptor index scans INDEX [--workers N]
+    template-descriptor index clouds INDEX [--workers N]
     template-descriptor index info INDEX [--json]
     template-descriptor query MESH... --index INDEX [--top 10] [--json] [--render hits.png] [--partial]
 
@@ -59,7 +60,7 @@ def _cmd_build(args) -> int:
 
     config = QueryConfig() if args.fusion is None else QueryConfig(fusion_adaptive=args.fusion == "adaptive")
     idx = ShapeIndex.build(paths, estimator=estimator, cache_dir=cache_dir(args), search=args.search, config=config,
-                           partial=args.partial)
+                           partial=args.partial, clouds=not args.no_clouds)
     if len(idx) == 0:
         report_failures(idx.failures, 0, "indexed")
         raise TemplateDescriptorError("no model could be described; nothing was written")
@@ -126,6 +127,17 @@ def _cmd_scans(args) -> int:
     return 0
 
 
+def _cmd_clouds(args) -> int:
+    from ..index import ShapeIndex
+
+    idx = ShapeIndex.load(args.index)
+    idx.add_clouds(n_jobs=args.n_jobs, verbose=args.verbose)
+    idx.save(args.index)
+    print(f"{args.index}: point clouds of {len(idx)} models described ({', '.join(idx.cloud_families())}); point-cloud "
+          "queries are compared with them", file=sys.stderr)
+    return 0
+
+
 def _cmd_info(args) -> int:
     from ..index import ShapeIndex
 
@@ -143,9 +155,16 @@ def _cmd_info(args) -> int:
     if info.get("fusion_weights"):
         rule = "adaptive" if info["query"].get("fusion_adaptive") else "fixed"
         print(f"  fusion: {rule} weights " + ", ".join(f"{f} {v:.2f}" for f, v in info["fusion_weights"].items())
-              + ("; coherence prior " + ", ".join(f"{f} {v:.2f}" for f, v in info["fusion_prior"].items())))
+              + ("; prior " + ", ".join(f"{f} {v:.2f}" for f, v in info["fusion_prior"].items())))
+        rem = {f: v for f, v in (info.get("fusion_remeshed") or {}).items() if v > 0}
+        if rem:
+            print("  remeshed soups: " + ", ".join(f"{f} {100 * v:.0f} %" for f, v in rem.items())
+                  + " of the models (the prior discounts these families)")
         if info.get("fusion_fit"):
             print("  " + fit_summary(info["fusion_fit"]).replace("\n", "\n  "))
+    if info.get("clouds"):
+        print(f"  model clouds: {info['clouds']['points']} points a model ({', '.join(info['clouds']['families'])}), "
+              "which point-cloud queries are compared with")
     if info.get("scans"):
         print(f"  one-sided scans: {info['scans']['directions']} directions per model (query --partial)")
     if info.get("labelled"):
@@ -337,7 +356,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--partial", action="store_true",
                    help="also simulate one-sided scans of every model (views.SCAN_DIRECTIONS directions; about half "
                    "a second a model), so that `query --partial` matches one-sided scans")
+    p.add_argument("--no-clouds", action="store_true",
+                   help="do not describe a point cloud of every model's surface (index.CLOUD_POINTS samples; about "
+                   "0.1 to 0.2 s a model), which point-cloud queries are compared with: without them a point-cloud "
+                   "query is compared with the meshes' blocks, and finds its class less often "
+                   "(results/point_queries.md); add them later with `index clouds INDEX`")
     p.set_defaults(func=_cmd_build)
+
+    p = isub.add_parser("clouds", help="describe a point cloud of every model of an index (for point-cloud queries)")
+    p.add_argument("index", metavar="INDEX")
+    add_arguments(p, only=("n_jobs", "verbose"))
+    p.set_defaults(func=_cmd_clouds)
 
     p = isub.add_parser("scans", help="simulate one-sided scans of every model of an index (for query --partial)")
     p.add_argument("index", metavar="INDEX")

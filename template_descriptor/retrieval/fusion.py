@@ -74,12 +74,19 @@ OTHER_FAMILY_WEIGHT = 0.25
 #: checked on shapedb-dev's (results/point_queries.md, ``scripts/point_queries.py``): a scan's own model is
 #: found first more often than with the meshes' weights (views 6 : D2 1), at the same class first.
 POINT_FAMILY_WEIGHTS: dict[str, float] = {"views": 0.5, "d2": 0.5}
+#: Where the collection has its models' clouds (``search.Retriever.set_clouds``), a scan is ranked by the
+#: collection's own weights over its families, and the model it is a scan of (ranked first) is its nearest cloud by
+#: these weights: D2 of point pairs tells one object's cloud from another's best, the views its class.  Of views : D2
+#: at 0.5 : 0.5, 0.2 : 0.8 and 0 : 1, 0.2 : 0.8 found the own model first most often on the scans of both
+#: Watertight and shapedb-dev (results/point_queries.md, scripts/point_queries.py).
+POINT_NEAREST_WEIGHTS: dict[str, float] = {"views": 0.2, "d2": 0.8}
 
 
-def point_family_weights(families: Sequence[str]) -> np.ndarray:
-    """The fixed weights of a point-cloud query over ``families``: :data:`POINT_FAMILY_WEIGHTS` where it names the
-    family, :data:`FAMILY_WEIGHTS` otherwise, summing to 1."""
-    return family_weights(families, {f: POINT_FAMILY_WEIGHTS[f] for f in families if f in POINT_FAMILY_WEIGHTS})
+def point_family_weights(families: Sequence[str], *, nearest: bool = False) -> np.ndarray:
+    """The fixed weights of a point-cloud query over ``families``: :data:`POINT_FAMILY_WEIGHTS` (``nearest``:
+    :data:`POINT_NEAREST_WEIGHTS`) where it names the family, :data:`FAMILY_WEIGHTS` otherwise, summing to 1."""
+    table = POINT_NEAREST_WEIGHTS if nearest else POINT_FAMILY_WEIGHTS
+    return family_weights(families, {f: table[f] for f in families if f in table})
 
 
 def family_weights(families: Sequence[str], weights: Mapping[str, float] | Sequence[float] | None = None
@@ -209,6 +216,41 @@ def coherence_prior(coherences: Sequence[float], *, ratio: float = PRIOR_RATIO,
     if not c.max() > 0:
         return np.ones_like(c)
     return np.minimum(1.0, (c / c.max()) / float(ratio)) ** float(power)
+
+
+#: A family that described a larger share r_f of the collection's models from a watertight remesh (a soup's
+#: stand-in, not the surface the user gave) than the least remeshed family has its fusion weights times
+#: ((1 − r_f) / (1 − r_min)) to this power (:func:`remesh_prior`; 1.5 is the least that clears every collection
+#: measured, results/fusion_collections.md).
+REMESH_POWER = 1.5
+
+
+def remesh_prior(shares: Sequence[float], *, power: float = REMESH_POWER) -> np.ndarray:
+    """A collection-level factor on each family's fusion weights, from what the family saw of the models.
+
+    π'_f = ((1 − r_f) / max_g (1 − r_g)) ** power, with r_f the share of the collection's models that family f
+    described from the watertight remesh that repair made of a polygon soup (the repair record's ``meshes``:
+    ``"remeshed"``; :func:`template_descriptor.repair.remeshed_shares`).  A family that sees the models as the
+    user gave them as often as the best (closed meshes, scans whose holes were filled, a family that takes
+    soups as they are) keeps its weight; one that saw stand-ins more often is discounted.  Ones where every
+    family saw every model remeshed.  No label is used: it is what repair did.
+
+    Examples
+    --------
+    >>> remesh_prior([0.0, 0.5, 1.0]).round(3).tolist()
+    [1.0, 0.354, 0.0]
+    >>> remesh_prior([0.5, 0.5]).tolist()   # every family alike: nothing to prefer
+    [1.0, 1.0]
+    """
+    r = np.asarray(shares, dtype=np.float64)
+    if not np.all(np.isfinite(r)) or (r < 0).any() or (r > 1).any():
+        raise RetrievalError(f"remeshed shares must lie in [0, 1], got {r.tolist()}")
+    if not float(power) >= 0:
+        raise RetrievalError(f"the remesh prior's power must be >= 0, got {power}")
+    kept = 1.0 - r
+    if r.size == 0 or not kept.max() > 0:
+        return np.ones_like(r)
+    return (kept / kept.max()) ** float(power)
 
 
 def _as_distances(D, what: str, *, square: bool = True, missing: bool = False) -> np.ndarray:
