@@ -905,8 +905,9 @@ class ShapeIndex:
                 return None
             A = np.load(checked(m[key], key), allow_pickle=False)
             if A.dtype != dtype or A.ndim != ndim or A.shape[0] != n:
-                raise ValueError(f"{key} of shape {A.shape}, dtype {A.dtype}, expected {n} rows of {ndim - 1} "
-                                 f"dimension(s), {np.dtype(dtype).name}")
+                raise IndexFormatError(f"{p}: corrupt index ({key} of shape {A.shape}, dtype {A.dtype}, expected "
+                                       f"{n} rows of {ndim - 1} dimension(s), {np.dtype(dtype).name}); rebuild it "
+                                       "with `index build`")
             if m[key].get("tag") != tag:
                 log.warning("%s: its %s were made otherwise (%s; this version: %s) and are left out; add them again "
                             "with `%s %s`", p, what, m[key].get("tag"), tag, command, p)
