@@ -449,8 +449,8 @@ class ShapeIndex:
         return [b.family for b in self._point_blocks()]
 
     def cloud_width(self) -> int:
-        fam = self.families
-        return sum(fam[f].stop - fam[f].start for f in self.cloud_families())
+        """Values of a model's cloud: the widths of the blocks that take points."""
+        return sum(b.width for b in self._point_blocks())
 
     def cloud_blocks(self, n: int | None = None) -> dict[str, np.ndarray]:
         """:attr:`clouds` of the first n models (default all) as family -> (n, d_f) float64 blocks."""
@@ -459,10 +459,9 @@ class ShapeIndex:
                                   "(ShapeIndex.add_clouds)")
         C = np.asarray(self.clouds[:len(self) if n is None else n], np.float64)
         out, at = {}, 0
-        for f in self.cloud_families():
-            w = self.families[f].stop - self.families[f].start
-            out[f] = C[:, at:at + w]
-            at += w
+        for b in self._point_blocks():
+            out[b.family] = C[:, at:at + b.width]
+            at += b.width
         return out
 
     def add_clouds(self, *, n_jobs: int | None = None, verbose: bool | None = None) -> None:

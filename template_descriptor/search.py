@@ -1006,14 +1006,15 @@ class Retriever:
         self.labels: list | None = None
         self.predicted: list | None = None
         self._sizes: dict = {}
-        self._cloud_data: tuple[dict, FusionState] | None = None  # the models' clouds and their state
-        self._clouds: FusedSearch | None = None  # their fused search, built on the first scan query
+        self._cloud_data: tuple[dict, dict, dict] | None = None  # the models' clouds, their metrics and weights
+        self._clouds: FusedSearch | None = None  # their state and fused search, made on the first scan query
 
     @property
     def clouds(self) -> FusedSearch | None:
         """The fused search of the models' clouds (:meth:`set_clouds`; built when first needed), or None."""
         if self._clouds is None and self._cloud_data is not None:
-            self._clouds = self._fused(*self._cloud_data)
+            X, mets, w = self._cloud_data
+            self._clouds = self._fused(X, FusionState.fit(X, mets, k=self.state.k, weights=w))
         return self._clouds
 
     def set_clouds(self, blocks: Mapping[str, np.ndarray] | None) -> None:
@@ -1044,7 +1045,7 @@ class Retriever:
         if not sum(w.values()) > 0:
             w = dict.fromkeys(fams, 1.0)
         mets = {f: st.metrics[st.families.index(f)] for f in fams}  # compared as the collection compares them
-        self._cloud_data = (X, FusionState.fit(X, mets, k=st.k, weights=w))
+        self._cloud_data = (X, mets, w)
 
     def _fused(self, blocks: Mapping[str, np.ndarray], state: FusionState,
                prebuilt: Mapping[str, bytes] | None = None) -> FusedSearch:
@@ -1104,20 +1105,24 @@ class Retriever:
         m = len(first)
         pts = np.zeros(m, bool) if points is None else np.asarray(points, bool).reshape(m)
         kc = max(k, self.config.rerank_k) if rerank else k
-        d, i, W = self.fused.search(Q, kc, points=pts)
         near = {}  # a scan compared with the models' clouds: its nearest by the point weights
         if self._cloud_data is not None and pts.any():
-            rows = np.flatnonzero(pts)
+            rows, others = np.flatnonzero(pts), np.flatnonzero(~pts)
+            d, i = np.full((m, kc), np.inf), np.full((m, kc), -1, dtype=np.int64)
+            W = np.zeros((m, len(self.state.families)))
+            if others.size:  # the mesh queries of the batch: the meshes' blocks
+                d[others], i[others], W[others] = self.fused.search(
+                    {f: np.asarray(Q[f], np.float64)[others] for f in self.state.families}, kc)
             cf = self.clouds.state.families
             Qc = {f: np.asarray(Q[f], np.float64)[rows] for f in cf}
-            dc, ic, Wc = self.clouds.search(Qc, kc)
-            d, i = d.copy(), i.copy()
-            d[rows], i[rows] = dc, ic
+            d[rows], i[rows], Wc = self.clouds.search(Qc, kc)
             _, first, _ = self.clouds.search(Qc, 1, fixed=point_family_weights(cf, nearest=True))
             for j, r in enumerate(rows.tolist()):
                 if first[j, 0] >= 0:
                     near[r] = int(first[j, 0])
             cloud_rows = dict(zip(rows.tolist(), range(len(rows))))
+        else:
+            d, i, W = self.fused.search(Q, kc, points=pts)
         if not rerank:
             out = []
             for r in range(m):
@@ -1260,14 +1265,16 @@ class Retriever:
         if len(labels) != new:
             raise ShapeIndexError(f"{len(labels)} labels for {new} new models")
         if self._cloud_data is not None:
-            X, cs = self._cloud_data
-            if clouds is None or any(f not in clouds or len(clouds[f]) != new for f in cs.families):
+            X, mets, w = self._cloud_data
+            if clouds is None or any(f not in clouds or len(clouds[f]) != new for f in X):
                 raise ShapeIndexError(f"the collection has its models' clouds: give the {new} new models' clouds "
-                                      f"of {', '.join(cs.families)} too (or set_clouds(None) first)")
-            joined = {f: np.vstack([X[f], np.asarray(clouds[f], np.float64)]) for f in cs.families}
+                                      f"of {', '.join(X)} too (or set_clouds(None) first)")
+            joined = {f: np.vstack([X[f], np.asarray(clouds[f], np.float64)]) for f in X}
+        cloud_state = self._clouds.state if self._clouds is not None else None
         rows = self._extend(blocks)
-        if self._cloud_data is not None:
-            self._cloud_data, self._clouds = (joined, cs), None
+        if self._cloud_data is not None:  # the scales stay as they were fixed, as the collection's do
+            self._cloud_data = (joined, mets, w)
+            self._clouds = None if cloud_state is None else self._fused(joined, cloud_state)
         if old is None:
             if any(c is not None for c in labels):
                 self.set_labels([None] * (self.n - new) + labels)
